@@ -1,0 +1,239 @@
+"""Gauss-Newton scan-to-map matching, coarse to fine (Kohlbrecher et al. 2011, Sec. IV).
+
+Pure core, no Zenoh.  The pose is ``xi = (x, y, yaw)`` of the robot in the world frame;
+scan end points are given in the robot frame (laser offset already applied).  For each
+point ``s_i`` the residual is ``1 - M(S_i(xi))`` with ``M`` the bilinear occupancy
+probability; one Gauss-Newton step solves ``(H + W) dxi = g + W (xi_prior - xi)`` with
+
+    H = sum J_i^T J_i,  g = sum J_i^T (1 - M_i),  J_i = grad M(S_i) * dS_i/dxi,
+
+``W`` an optional diagonal information matrix tying the estimate to the prior (odometry),
+which keeps a corridor (rank-deficient H) from sliding.  Levels are visited from the
+coarsest to the finest, each starting from the previous estimate.
+
+A :class:`MatchResult` carries a quality verdict so a caller never feeds a bad match
+into the map: too few points on the map, a low mean occupancy at the end points, a
+correction much larger than the prior allows, or a degenerate Hessian.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from services.mapper.grid import MultiResGrid, OccupancyGrid, interp_point
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Gauss-Newton and match-quality settings.
+
+    iterations_coarse / iterations_fine: Gauss-Newton steps on every coarser level and on
+        the finest level (a level stops early when a step is below ``step_tol_*``).
+    max_step_yaw: clamp of one rotation step (Hector uses 0.2 rad).
+    prior_weight_xy / prior_weight_yaw: diagonal of ``W`` relative to the number of
+        points (``W = weight * n_points``), 0 disables the prior term.
+    min_points: fewer end points inside the map than this is a bad match.
+    min_score: mean occupancy probability at the end points (finest level) below this is
+        a bad match (a well matched scan scores 0.6..0.9, a random one ~0.1..0.3).
+    max_correction_xy / max_correction_yaw: a match moving this far from the prior is
+        rejected as a jump to a wrong local minimum.
+    min_hessian_eig: smallest eigenvalue of H / n_points below this means the scan does
+        not constrain the pose (reported; rejected only when ``reject_degenerate``).
+    """
+
+    iterations_coarse: int = 4
+    iterations_fine: int = 6
+    max_step_yaw: float = 0.2
+    step_tol_xy: float = 1e-4
+    step_tol_yaw: float = 1e-4
+    prior_weight_xy: float = 0.0
+    prior_weight_yaw: float = 0.0
+    min_points: int = 20
+    min_score: float = 0.3
+    max_correction_xy: float = 0.5
+    max_correction_yaw: float = 0.5
+    min_hessian_eig: float = 1e-3
+    reject_degenerate: bool = False
+
+    def __post_init__(self) -> None:
+        if self.iterations_coarse < 0 or self.iterations_fine < 1:
+            raise ValueError("iterations must be >= 0 (coarse) and >= 1 (fine)")
+        for name in ("max_step_yaw", "max_correction_xy", "max_correction_yaw"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.prior_weight_xy < 0 or self.prior_weight_yaw < 0:
+            raise ValueError("prior weights must be >= 0")
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Outcome of one scan match.
+
+    pose: estimated (x, y, yaw); equals the prior when ``ok`` is False.
+    estimate: the Gauss-Newton estimate whatever the verdict.
+    ok / reason: verdict, reason is "" when ok.
+    score: mean occupancy probability at the end points at the finest level.
+    residual: mean squared residual ``(1 - M)^2`` at the finest level.
+    n_points: end points that fell inside the finest map.
+    min_eig / condition: of ``H / n_points`` at the finest level (information per point).
+    correction: matched pose minus prior (x, y, wrapped yaw).
+    hessian: H at the final estimate (3x3), usable as an information matrix.
+    """
+
+    pose: np.ndarray
+    estimate: np.ndarray
+    ok: bool
+    reason: str
+    score: float
+    residual: float
+    n_points: int
+    min_eig: float
+    condition: float
+    correction: np.ndarray
+    hessian: np.ndarray
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle (or array of angles) to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@nb.njit(cache=True)
+def accumulate_kernel(lo: np.ndarray, ox: float, oy: float, res: float,
+                      pts: np.ndarray, x: float, y: float, th: float,
+                      H: np.ndarray, g: np.ndarray) -> tuple[int, float, float]:
+    """Accumulate Gauss-Newton normal equations for robot-frame points ``pts`` (N, 2)
+    at pose (x, y, th).  Returns (points inside the map, sum M, sum residual^2)."""
+    inv = 1.0 / res
+    c = math.cos(th)
+    s = math.sin(th)
+    for a in range(3):
+        g[a] = 0.0
+        for b in range(3):
+            H[a, b] = 0.0
+    n_in = 0
+    sum_m = 0.0
+    sum_r2 = 0.0
+    for k in range(pts.shape[0]):
+        px = pts[k, 0]
+        py = pts[k, 1]
+        m, dmx, dmy, inside = interp_point(lo, ox, oy, inv, c * px - s * py + x,
+                                           s * px + c * py + y)
+        if not inside:
+            continue
+        r = 1.0 - m
+        jt = dmx * (-s * px - c * py) + dmy * (c * px - s * py)
+        j0 = dmx
+        j1 = dmy
+        g[0] += j0 * r
+        g[1] += j1 * r
+        g[2] += jt * r
+        H[0, 0] += j0 * j0
+        H[0, 1] += j0 * j1
+        H[0, 2] += j0 * jt
+        H[1, 1] += j1 * j1
+        H[1, 2] += j1 * jt
+        H[2, 2] += jt * jt
+        n_in += 1
+        sum_m += m
+        sum_r2 += r * r
+    H[1, 0] = H[0, 1]
+    H[2, 0] = H[0, 2]
+    H[2, 1] = H[1, 2]
+    return n_in, sum_m, sum_r2
+
+
+class ScanMatcher:
+    """Coarse-to-fine Gauss-Newton matcher over a :class:`MultiResGrid`."""
+
+    def __init__(self, config: MatcherConfig | None = None) -> None:
+        self.config = config or MatcherConfig()
+        self._H = np.zeros((3, 3))
+        self._g = np.zeros(3)
+
+    def _gn_level(self, grid: OccupancyGrid, pts: np.ndarray, pose: np.ndarray,
+                  prior: np.ndarray, iterations: int) -> np.ndarray:
+        cfg = self.config
+        ox, oy = grid.origin
+        xi = pose.copy()
+        for _ in range(iterations):
+            n, _, _ = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+                                        xi[0], xi[1], xi[2], self._H, self._g)
+            if n < 3:
+                break
+            H = self._H.copy()
+            g = self._g.copy()
+            w = np.array([cfg.prior_weight_xy, cfg.prior_weight_xy, cfg.prior_weight_yaw]) * n
+            if w.any():
+                d = prior - xi
+                d[2] = wrap_angle(float(d[2]))
+                H[np.diag_indices(3)] += w
+                g += w * d
+            try:
+                step = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                break
+            if not np.all(np.isfinite(step)):
+                break
+            step[2] = float(np.clip(step[2], -cfg.max_step_yaw, cfg.max_step_yaw))
+            xi += step
+            if (abs(step[0]) < cfg.step_tol_xy and abs(step[1]) < cfg.step_tol_xy
+                    and abs(step[2]) < cfg.step_tol_yaw):
+                break
+        xi[2] = wrap_angle(float(xi[2]))
+        return xi
+
+    def match(self, grids: MultiResGrid, pts: np.ndarray, prior: np.ndarray) -> MatchResult:
+        """Match robot-frame end points ``pts`` (N, 2) against ``grids`` from ``prior``."""
+        cfg = self.config
+        pts = np.ascontiguousarray(pts, dtype=np.float64).reshape(-1, 2)
+        prior = np.asarray(prior, dtype=np.float64).reshape(3).copy()
+        if not np.all(np.isfinite(prior)):
+            raise ValueError("match: non-finite prior pose")
+        xi = prior.copy()
+        for level in range(len(grids) - 1, -1, -1):
+            iters = cfg.iterations_fine if level == 0 else cfg.iterations_coarse
+            if iters:
+                xi = self._gn_level(grids.levels[level], pts, xi, prior, iters)
+        return self._assess(grids.finest, pts, xi, prior)
+
+    def _assess(self, grid: OccupancyGrid, pts: np.ndarray, xi: np.ndarray,
+                prior: np.ndarray) -> MatchResult:
+        cfg = self.config
+        ox, oy = grid.origin
+        n, sum_m, sum_r2 = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+                                             xi[0], xi[1], xi[2], self._H, self._g)
+        H = self._H.copy()
+        score = sum_m / n if n else 0.0
+        residual = sum_r2 / n if n else 1.0
+        if n:
+            eig = np.linalg.eigvalsh(H / n)
+            min_eig = float(max(eig[0], 0.0))
+            condition = float(eig[-1] / eig[0]) if eig[0] > 0 else math.inf
+        else:
+            min_eig, condition = 0.0, math.inf
+        corr = xi - prior
+        corr[2] = wrap_angle(float(corr[2]))
+        reason = ""
+        if n < cfg.min_points:
+            reason = "too_few_points_on_map"
+        elif not np.all(np.isfinite(xi)):
+            reason = "diverged"
+        elif score < cfg.min_score:
+            reason = "low_score"
+        elif math.hypot(corr[0], corr[1]) > cfg.max_correction_xy:
+            reason = "translation_jump"
+        elif abs(corr[2]) > cfg.max_correction_yaw:
+            reason = "rotation_jump"
+        elif cfg.reject_degenerate and min_eig < cfg.min_hessian_eig:
+            reason = "degenerate"
+        ok = reason == ""
+        return MatchResult(pose=xi.copy() if ok else prior.copy(),
+                           estimate=xi.copy(), ok=ok, reason=reason,
+                           score=float(score), residual=float(residual), n_points=int(n),
+                           min_eig=min_eig, condition=condition, correction=corr,
+                           hessian=H)

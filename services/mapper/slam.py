@@ -1,0 +1,280 @@
+"""Hector-style SLAM front end (pure core, no Zenoh).
+
+``HectorSlam.process(ranges, angles, stamp, odom_prior)`` validates a scan, predicts the
+pose (last estimate, composed with the odometry increment when odometry is given), matches
+the scan coarse-to-fine against the multi-resolution map and, when the match is good and
+the pose moved more than a distance/angle threshold since the last map update, ray-traces
+the scan into every level.  A rejected scan or a bad match never touches the map.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.mapper.grid import GridParams, MultiResGrid
+from services.mapper.matcher import MatcherConfig, MatchResult, ScanMatcher, wrap_angle
+
+
+class ScanRejected(ValueError):
+    """A scan that cannot be used; ``reason`` is a short stable key for counters."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Everything tunable in the SLAM front end (defaults used for both real logs).
+
+    levels / finest_resolution / initial_size_m / grow_chunk: the map pyramid.
+    grid: inverse sensor model (log-odds updates and clamps).
+    matcher: Gauss-Newton and match-quality settings.
+    map_update_distance / map_update_angle: the map is updated only after the pose moved
+        this far (m / rad) from the last update pose (Hector's thresholds).
+    min_range / max_range: usable readings; a reading >= the scan's max range, 0 or +inf
+        means "no return".  ``max_range`` caps the sensor's own.
+    no_return_free_range: no-return beams clear free space up to this distance (0: drop).
+    min_valid_beams: a scan with fewer usable beams is rejected.
+    expected_beams: reject scans of any other length (None: any length).
+    laser_offset: (x, y, yaw) of the laser in the robot frame.
+    max_consecutive_rejects: after this many bad matches in a row the match is accepted
+        anyway (a robot that drove into unmapped space must be able to map it).
+    """
+
+    levels: int = 3
+    finest_resolution: float = 0.05
+    initial_size_m: float = 40.0
+    grow_chunk: int = 64
+    grid: GridParams = field(default_factory=GridParams)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    map_update_distance: float = 0.2
+    map_update_angle: float = 0.1
+    min_range: float = 0.05
+    max_range: float = 40.0
+    no_return_free_range: float = 0.0
+    min_valid_beams: int = 20
+    expected_beams: int | None = None
+    laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_consecutive_rejects: int = 5
+
+    def __post_init__(self) -> None:
+        if self.levels < 1 or not self.finest_resolution > 0:
+            raise ValueError("need levels >= 1 and finest_resolution > 0")
+        if self.map_update_distance < 0 or self.map_update_angle < 0:
+            raise ValueError("map update thresholds must be >= 0")
+        if not 0 <= self.min_range < self.max_range:
+            raise ValueError("need 0 <= min_range < max_range")
+        if self.min_valid_beams < 1:
+            raise ValueError("min_valid_beams must be >= 1")
+
+
+@dataclass(frozen=True)
+class ScanQuality:
+    """Per-scan verdict returned by :meth:`HectorSlam.process`.
+
+    ok: the match was used (or it was the first scan); reason explains a rejection
+    ("" when ok).  score / n_points / min_eig / condition come from the matcher
+    (score is 1.0 for the first scan, 0.0 for a rejected scan).
+    """
+
+    ok: bool
+    reason: str
+    score: float
+    n_points: int = 0
+    min_eig: float = 0.0
+    condition: float = math.inf
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """SE(2) composition ``a ∘ b`` of (x, y, yaw) poses."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+                     wrap_angle(a[2] + b[2])])
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """SE(2) inverse of an (x, y, yaw) pose."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2])])
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``inverse(a) ∘ b``: pose b in the frame of pose a."""
+    return compose(inverse(a), b)
+
+
+class HectorSlam:
+    """Scan-matching SLAM on a multi-resolution log-odds grid."""
+
+    def __init__(self, config: SlamConfig | None = None,
+                 initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        self.config = config or SlamConfig()
+        c = self.config
+        self.pose = np.asarray(initial_pose, dtype=np.float64).copy()
+        if self.pose.shape != (3,) or not np.all(np.isfinite(self.pose)):
+            raise ValueError("initial_pose must be 3 finite numbers")
+        self.maps = MultiResGrid(c.levels, c.finest_resolution, c.initial_size_m,
+                                 (float(self.pose[0]), float(self.pose[1])), c.grid,
+                                 c.grow_chunk)
+        self.matcher = ScanMatcher(c.matcher)
+        self.rejected: Counter[str] = Counter()
+        self.scans_processed = 0
+        self.map_updates = 0
+        self.last_stamp: float | None = None
+        self.last_match: MatchResult | None = None
+        self._last_update_pose: np.ndarray | None = None
+        self._last_odom: np.ndarray | None = None
+        self._consecutive_bad = 0
+
+    # ------------------------------------------------------------------ input checks
+    def _valid_points(self, ranges: np.ndarray, angles: np.ndarray, max_range: float | None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Robot-frame end points of returns (N, 2) and of no-return free rays (M, 2)."""
+        c = self.config
+        if ranges.ndim != 1 or angles.ndim != 1:
+            raise ScanRejected("bad_shape", f"ranges {ranges.shape}, angles {angles.shape}")
+        if ranges.shape != angles.shape:
+            raise ScanRejected("wrong_length", f"{ranges.size} ranges, {angles.size} angles")
+        if c.expected_beams is not None and ranges.size != c.expected_beams:
+            raise ScanRejected("wrong_length", f"{ranges.size} beams, expected {c.expected_beams}")
+        if ranges.size == 0:
+            raise ScanRejected("empty")
+        if np.isnan(ranges).any() or np.isneginf(ranges).any():
+            raise ScanRejected("nan_range")
+        if not np.all(np.isfinite(angles)):
+            raise ScanRejected("nan_angle")
+        if (ranges < 0).any():
+            raise ScanRejected("negative_range")
+        if not ranges.any():
+            raise ScanRejected("all_zero")
+        rmax = c.max_range if max_range is None else min(c.max_range, float(max_range))
+        if not (math.isfinite(rmax) and rmax > c.min_range):
+            raise ScanRejected("bad_max_range", str(max_range))
+        valid = (ranges >= c.min_range) & (ranges < rmax)
+        if int(valid.sum()) < c.min_valid_beams:
+            raise ScanRejected("too_few_valid_beams", f"{int(valid.sum())} < {c.min_valid_beams}")
+        lx, ly, lyaw = c.laser_offset
+        a = angles.astype(np.float64) + lyaw
+        r = ranges.astype(np.float64)
+        pts = np.column_stack([lx + r * np.cos(a), ly + r * np.sin(a)])
+        if c.no_return_free_range > 0:
+            nr = ~valid & ((ranges == 0) | (ranges >= rmax))
+            free = np.column_stack([lx + c.no_return_free_range * np.cos(a[nr]),
+                                    ly + c.no_return_free_range * np.sin(a[nr])])
+        else:
+            free = np.zeros((0, 2))
+        return np.ascontiguousarray(pts[valid]), free
+
+    # ------------------------------------------------------------------ main entry
+    def process(self, ranges: np.ndarray, angles: np.ndarray, stamp: float,
+                odom_prior: tuple[float, float, float] | np.ndarray | None = None,
+                max_range: float | None = None) -> tuple[np.ndarray, ScanQuality, bool]:
+        """Use one scan; returns ``(pose (x, y, yaw) copy, quality, map_updated)``.
+
+        ranges / angles: per beam, metres / radians in the laser frame (x forward, CCW).
+        stamp: seconds; must increase.  odom_prior: an odometry pose (x, y, yaw) in the
+        odometry's own frame; only its increment since the previous scan is used.
+        max_range: the sensor's no-return reading (readings >= it are dropped).
+        A rejected scan returns the unchanged pose, ``quality.ok`` False, and is counted
+        in :attr:`rejected`; the state (map, pose, odometry reference) is untouched.
+        """
+        try:
+            r = np.asarray(ranges, dtype=np.float32)
+            a = np.asarray(angles, dtype=np.float32)
+            st = float(stamp)
+            if not math.isfinite(st):
+                raise ScanRejected("bad_stamp", str(stamp))
+            if self.last_stamp is not None and st <= self.last_stamp:
+                raise ScanRejected("stale_stamp", f"{st} <= {self.last_stamp}")
+            odom = None
+            if odom_prior is not None:
+                odom = np.asarray(odom_prior, dtype=np.float64).reshape(-1)
+                if odom.shape != (3,) or not np.all(np.isfinite(odom)):
+                    raise ScanRejected("bad_odometry", str(odom_prior))
+            pts, free = self._valid_points(r, a, max_range)
+        except ScanRejected as exc:
+            self.rejected[exc.reason] += 1
+            return self.pose.copy(), ScanQuality(False, exc.reason, 0.0), False
+        except (TypeError, ValueError) as exc:
+            self.rejected["bad_input"] += 1
+            return self.pose.copy(), ScanQuality(False, f"bad_input: {exc}", 0.0), False
+        return self._step(pts, free, st, odom)
+
+    def _predict(self, odom: np.ndarray | None) -> np.ndarray:
+        if odom is None or self._last_odom is None:
+            return self.pose.copy()
+        return compose(self.pose, relative(self._last_odom, odom))
+
+    def _step(self, pts: np.ndarray, free: np.ndarray, stamp: float,
+              odom: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
+        prior = self._predict(odom)
+        self.last_stamp = stamp
+        if odom is not None:
+            self._last_odom = odom.copy()
+        self.scans_processed += 1
+        if self._last_update_pose is None:          # first scan: it defines the map
+            self.pose = prior
+            self._update_map(pts, free)
+            return self.pose.copy(), ScanQuality(True, "", 1.0, len(pts)), True
+        m = self.matcher.match(self.maps, pts, prior)
+        self.last_match = m
+        forced = False
+        if not m.ok:
+            self._consecutive_bad += 1
+            self.rejected[f"match_{m.reason}"] += 1
+            forced = self._consecutive_bad > self.config.max_consecutive_rejects
+            if not forced:
+                self.pose = prior
+                return self.pose.copy(), self._quality(m, False, m.reason), False
+            # after a run of rejections take the matcher's own estimate when it has one
+            finite = bool(np.all(np.isfinite(m.estimate)))
+            self.pose = m.estimate.copy() if finite and m.n_points else prior
+        else:
+            self.pose = m.pose.copy()
+        self._consecutive_bad = 0
+        updated = False
+        if forced or self._moved_enough():
+            self._update_map(pts, free)
+            updated = True
+        return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
+
+    @staticmethod
+    def _quality(m: MatchResult, ok: bool, reason: str) -> ScanQuality:
+        return ScanQuality(ok, reason, m.score, m.n_points, m.min_eig, m.condition)
+
+    def _moved_enough(self) -> bool:
+        assert self._last_update_pose is not None
+        d = self.pose - self._last_update_pose
+        return (math.hypot(d[0], d[1]) > self.config.map_update_distance
+                or abs(wrap_angle(float(d[2]))) > self.config.map_update_angle)
+
+    def _update_map(self, pts: np.ndarray, free: np.ndarray) -> None:
+        c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
+        R = np.array([[c, -s], [s, c]])
+        ends = np.vstack([pts, free]) @ R.T + self.pose[:2]
+        hit = np.zeros(len(ends), dtype=np.bool_)
+        hit[:len(pts)] = True
+        lx, ly, _ = self.config.laser_offset
+        sensor = R @ np.array([lx, ly]) + self.pose[:2]
+        self.maps.update((float(sensor[0]), float(sensor[1])), ends, hit)
+        self._last_update_pose = self.pose.copy()
+        self.map_updates += 1
+
+    # ------------------------------------------------------------------ state access
+    def state(self) -> dict:
+        """Small-state snapshot (for persistence and health): pose and counters."""
+        return {
+            "pose": self.pose.copy(),
+            "last_update_pose": (None if self._last_update_pose is None
+                                 else self._last_update_pose.copy()),
+            "last_odom": None if self._last_odom is None else self._last_odom.copy(),
+            "last_stamp": self.last_stamp,
+            "scans_processed": self.scans_processed,
+            "map_updates": self.map_updates,
+            "rejected": dict(self.rejected),
+        }
