@@ -1,0 +1,542 @@
+"""Vector Field Histogram obstacle avoidance (seed paper section 2.2.3, hardened with VFH+).
+
+Pure core: numpy in, numpy out, no Zenoh.  One :class:`VectorFieldHistogram` instance per
+vehicle holds the small amount of memory VFH+ needs (the previous binary histogram and the
+previous choice); :meth:`VectorFieldHistogram.decide` turns one lidar scan plus the vehicle
+pose/velocity and the global-path direction into a :class:`VfhDecision`.
+
+Pipeline (numbers refer to the seed paper, VFH+ is Ulrich & Borenstein 1998):
+
+1. Obstacle points (Eq. 1): every valid beam ``(theta_i, d_i)`` in the vehicle frame becomes a
+   point at ENU bearing ``beta_i = yaw + theta_i`` and distance ``d_i``.  Beams that are NaN,
+   infinite, shorter than ``range_min`` (RPLidar reports 0 for "no return") or longer than
+   ``range_max`` are dropped and counted in :attr:`VfhDecision.n_invalid`.
+2. Sector index (Eq. 2): ``k = int(beta / alpha)`` with ``beta`` wrapped into ``[0, 2 pi)``.
+   Sector ``k`` covers bearings ``[k alpha, (k + 1) alpha)``; the histogram is kept in the
+   world (ENU) frame so that its memory stays aligned while the vehicle yaws.
+3. Magnitude (Eq. 3): ``m = c^2 (a - b d)`` with ``a - b d_max = 0``; obstacles beyond the
+   avoidance range ``d_max`` weigh nothing.  A lidar return is certain, so ``c = 1`` by
+   default, and ``a = 1`` so that magnitudes (and thresholds) live in ``[0, 1]``.  Each sector
+   takes the magnitude of its *closest* obstacle (max, not sum), so the histogram does not
+   depend on the beam density (360 and 1600 beams give the same picture).
+4. Enlargement (VFH+): an obstacle at distance ``d`` is grown by ``r = vehicle_radius +
+   safety_margin`` and blocks every sector that overlaps ``beta +- asin(r / d)``; an obstacle
+   closer than ``r`` blocks the whole half plane towards it (the vehicle may still back off).
+5. Smoothing (VFH, triangular window of half-width ``smoothing_l``).  The decision uses the
+   element-wise maximum of the enlarged and the smoothed histograms, so smoothing spreads an
+   obstacle into its neighbours but never weakens a peak (a thin pole stays blocked).
+6. Binary histogram with hysteresis (VFH+): blocked above ``threshold_high``, free below
+   ``threshold_low``, otherwise as in the previous decision (memory).
+7. Candidates (VFH+): runs of free sectors are valleys.  A wide valley (more than ``wide_valley``
+   sectors) offers its two borders moved ``wide_valley / 2`` sectors inwards plus the target
+   direction if it lies between them; a narrow valley offers its centre.
+8. Cost (VFH+): ``mu_target * |c - target| + mu_heading * |c - heading| + mu_previous * |c -
+   previous|`` (angles on the circle); the cheapest candidate wins.
+9. Output: the chosen (avoidance) unit vector blended with the global-path unit vector when the
+   path direction is itself free; speed limited by clearance near the chosen direction (VFH's
+   ``V' = V_max (1 - h_c / h_m)``, plus a braking-distance limit on the free travel along it)
+   and by the turn; zero velocity when every sector is blocked.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+TWO_PI = 2.0 * math.pi
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+def wrap_pi(angle: float) -> float:
+    """Wrap an angle to ``(-pi, pi]``."""
+    wrapped = math.remainder(angle, TWO_PI)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def angle_diff(a: float, b: float) -> float:
+    """Absolute angular distance between two angles, in ``[0, pi]``."""
+    return abs(wrap_pi(a - b))
+
+
+@dataclass(frozen=True)
+class VfhConfig:
+    """Tuning of the VFH+ planner.  Defaults suit a ~8 kg octocopter of radius 0.55 m flying at
+    1-2 m/s with a 360 degree lidar of 0.2-25 m range scanning at ~10 Hz."""
+
+    sector_deg: float = 5.0
+    """Angular width ``alpha`` of a histogram sector (360 / 5 = 72 sectors, as in VFH+)."""
+    sub_bins: int = 4
+    """Beams are first reduced to ``sub_bins`` bins per sector (closest return per bin) before
+    enlargement; more bins = less angular quantisation, slightly more work."""
+    d_max: float = 6.0
+    """Avoidance range (m): obstacles farther away do not weigh (``a - b d_max = 0``)."""
+    a: float = 1.0
+    """Eq. 3 constant ``a``; ``b = a / d_max`` follows from ``a - b d_max = 0``."""
+    certainty: float = 1.0
+    """Eq. 3 certainty ``c`` of a lidar return (1: a return is an obstacle)."""
+    vehicle_radius: float = 0.55
+    """Radius of the vehicle's circumscribed circle, props included (m)."""
+    safety_margin: float = 0.6
+    """Extra enlargement beyond the vehicle radius (m); the closed-loop tests ask for >= 0.5 m
+    surface clearance, the extra 0.1 m absorbs sector quantisation and braking lag."""
+    smoothing_l: int = 2
+    """Half-width ``l`` of the VFH triangular smoothing window, in sectors (0 disables)."""
+    threshold_high: float = 0.4
+    """Sector becomes blocked above this magnitude (obstacle closer than d_max (1 - 0.4) = 3.6 m)."""
+    threshold_low: float = 0.25
+    """Sector becomes free again below this magnitude (obstacle farther than 4.5 m)."""
+    wide_valley: int = 6
+    """``s_max`` of VFH+: valleys wider than this many sectors (30 deg) are "wide"; their border
+    candidates sit ``s_max / 2`` sectors (15 deg) inside the valley.  VFH+ used 16 with sectors
+    that were not enlarged as conservatively; 6 keeps detours short since the enlargement
+    already holds the vehicle radius and the safety margin."""
+    min_valley: int = 1
+    """Valleys narrower than this many sectors are ignored."""
+    mu_target: float = 5.0
+    """Cost weight for deviating from the global-path (target) direction."""
+    mu_heading: float = 2.0
+    """Cost weight for turning away from the current heading (direction of motion)."""
+    mu_previous: float = 2.0
+    """Cost weight for switching away from the previous choice (stops flip-flopping)."""
+    blend: float = 0.5
+    """Weight of the avoidance vector when it is blended with a *free* global-path vector
+    (0: follow the path vector, 1: pure avoidance).  A blocked path vector is never blended in."""
+    v_max: float = 2.0
+    """Speed cap (m/s)."""
+    v_min_factor: float = 0.25
+    """Speed factor left at full obstacle magnitude near the chosen direction (VFH ``V'``)."""
+    clearance_cone_deg: float = 30.0
+    """Half-width of the cone around the chosen direction whose magnitude slows the vehicle."""
+    brake_decel: float = 1.5
+    """Deceleration (m/s^2) used for the braking-distance speed limit along the chosen direction."""
+    stop_margin: float = 0.3
+    """Free travel (m) kept in reserve by the braking-distance limit."""
+    turn_slow_deg: float = 90.0
+    """A turn of this size (or more) away from the current motion slows to ``turn_min_factor``."""
+    turn_min_factor: float = 0.3
+    """Speed factor at a turn of ``turn_slow_deg`` or more."""
+    heading_speed_min: float = 0.3
+    """Below this speed (m/s) the yaw, not the velocity, defines the current heading."""
+    yaw_gain: float = 1.5
+    """P gain (1/s) from yaw error to yaw rate (the nose points along the motion)."""
+    yaw_rate_max: float = 1.0
+    """Yaw rate cap (rad/s)."""
+    range_min: float = 0.2
+    """Shorter returns are invalid (m)."""
+    range_max: float = 25.0
+    """Longer returns are invalid (m)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "sector_deg must divide 360": (360.0 / self.sector_deg) % 1.0 < 1e-9,
+            "sub_bins >= 1": self.sub_bins >= 1,
+            "d_max > 0": self.d_max > 0.0,
+            "a > 0": self.a > 0.0,
+            "certainty in (0, 1]": 0.0 < self.certainty <= 1.0,
+            "vehicle_radius >= 0": self.vehicle_radius >= 0.0,
+            "safety_margin >= 0": self.safety_margin >= 0.0,
+            "smoothing_l >= 0": self.smoothing_l >= 0,
+            "0 <= threshold_low <= threshold_high": 0.0 <= self.threshold_low <= self.threshold_high,
+            "wide_valley >= 1": self.wide_valley >= 1,
+            "min_valley >= 1": self.min_valley >= 1,
+            "0 <= blend <= 1": 0.0 <= self.blend <= 1.0,
+            "v_max > 0": self.v_max > 0.0,
+            "0 <= v_min_factor <= 1": 0.0 <= self.v_min_factor <= 1.0,
+            "0 <= turn_min_factor <= 1": 0.0 <= self.turn_min_factor <= 1.0,
+            "brake_decel > 0": self.brake_decel > 0.0,
+            "0 <= range_min < range_max": 0.0 <= self.range_min < self.range_max,
+        }
+        failed = [name for name, ok in checks.items() if not ok]
+        if failed:
+            raise ValueError(f"invalid VfhConfig: {', '.join(failed)}")
+
+    @property
+    def n_sectors(self) -> int:
+        return int(round(360.0 / self.sector_deg))
+
+    @property
+    def alpha(self) -> float:
+        """Sector width (rad)."""
+        return math.radians(self.sector_deg)
+
+    @property
+    def b(self) -> float:
+        """Eq. 3 constant ``b`` from ``a - b d_max = 0``."""
+        return self.a / self.d_max
+
+    @property
+    def enlarge_radius(self) -> float:
+        """Obstacle enlargement radius ``r = vehicle_radius + safety_margin`` (m)."""
+        return self.vehicle_radius + self.safety_margin
+
+
+class VfhStatus(str, enum.Enum):
+    """Why the decision is what it is."""
+
+    CLEAR = "clear"
+    """The global-path direction is free: the vehicle goes (about) where the path says."""
+    AVOIDING = "avoiding"
+    """The path direction is blocked: the vehicle steers through the best free valley."""
+    BLOCKED = "blocked"
+    """Every sector is blocked (or no valley is wide enough): zero velocity."""
+    HOLD = "hold"
+    """The caller asked for zero speed (no target): zero velocity, histogram still computed."""
+
+
+@dataclass(frozen=True)
+class VfhDecision:
+    """One VFH decision.  Angles are ENU (CCW from east), velocities ENU m/s."""
+
+    status: VfhStatus
+    direction: float
+    """Chosen direction of motion (rad, ENU); NaN when there is none (blocked / hold)."""
+    velocity: FloatArray
+    """Horizontal velocity setpoint ``[vx, vy]`` (m/s, ENU)."""
+    speed: float
+    """Norm of :attr:`velocity` (m/s)."""
+    yaw_rate: float
+    """Yaw rate setpoint (rad/s, CCW positive) turning the nose towards the motion."""
+    histogram: FloatArray
+    """Per-sector magnitude in ``[0, a]`` (enlarged, smoothed), world frame: sector ``k`` covers
+    bearings ``[k alpha, (k+1) alpha)``.  For display and logging."""
+    blocked: BoolArray
+    """Per-sector binary histogram after hysteresis (True = blocked), world frame."""
+    target_direction: float
+    """The global-path direction that was asked for (rad, ENU)."""
+    clearance: float
+    """Distance (m) from the vehicle surface to the closest valid return (inf if none)."""
+    free_travel: float
+    """Free travel (m) along the chosen direction before the enlarged vehicle touches a return
+    inside the avoidance range (inf if none is in the way, or no direction)."""
+    n_points: int
+    """Valid returns used."""
+    n_invalid: int
+    """Returns dropped as NaN / inf / out of range."""
+    reason: str
+    """Human-readable explanation of the decision."""
+
+
+@dataclass
+class _Memory:
+    blocked: BoolArray | None = None
+    previous_direction: float | None = None
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Per-config constant tables, computed once."""
+
+    bin_centres: FloatArray
+    bin_half_width: float
+    sector_centres: FloatArray
+    bin_to_sector: FloatArray
+    """``|bin centre - sector centre|`` on the circle, shape (n_bins, n_sectors)."""
+    smoothing_kernel: FloatArray
+
+
+def _make_geometry(cfg: VfhConfig) -> _Geometry:
+    n_sec = cfg.n_sectors
+    n_bins = n_sec * cfg.sub_bins
+    bin_w = TWO_PI / n_bins
+    bin_centres = (np.arange(n_bins) + 0.5) * bin_w
+    sector_centres = (np.arange(n_sec) + 0.5) * cfg.alpha
+    diff = np.abs(bin_centres[:, None] - sector_centres[None, :])
+    diff = np.minimum(diff, TWO_PI - diff)
+    l = cfg.smoothing_l
+    kernel = np.array([l + 1 - abs(i) for i in range(-l, l + 1)], dtype=np.float64)
+    kernel /= kernel.sum()
+    return _Geometry(bin_centres, bin_w / 2.0, sector_centres, diff, kernel)
+
+
+class VectorFieldHistogram:
+    """VFH+ planner with memory (binary histogram and previous choice) between decisions."""
+
+    def __init__(self, config: VfhConfig | None = None) -> None:
+        self.config = config or VfhConfig()
+        self._geo = _make_geometry(self.config)
+        self._memory = _Memory()
+
+    def reset(self) -> None:
+        """Forget the hysteresis memory and the previous choice (e.g. after a long gap)."""
+        self._memory = _Memory()
+
+    # ------------------------------------------------------------------ public API
+    def decide(
+        self,
+        angles: NDArray[np.floating],
+        ranges: NDArray[np.floating],
+        pose: tuple[float, float, float] | NDArray[np.floating],
+        velocity: tuple[float, float] | NDArray[np.floating],
+        target_direction: float,
+        desired_speed: float,
+    ) -> VfhDecision:
+        """Choose a direction and a speed for one scan.
+
+        ``angles``/``ranges``: beams in the vehicle frame (rad CCW from forward, m), same shape.
+        ``pose``: ``(x, y, yaw)`` ENU (only yaw is used: the histogram is vehicle-centred).
+        ``velocity``: current ``(vx, vy)`` ENU (m/s), defines the heading when moving.
+        ``target_direction``: global-path direction (rad, ENU).
+        ``desired_speed``: speed the path follower asks for (m/s, >= 0; 0 means hold).
+        Raises ValueError on malformed input (shapes, NaN pose/target/speed).
+        """
+        ang, rng = self._validate_scan(angles, ranges)
+        yaw = self._finite("pose yaw", np.asarray(pose, dtype=np.float64).reshape(-1)[2])
+        vel = np.asarray(velocity, dtype=np.float64).reshape(-1)[:2]
+        if vel.shape != (2,) or not np.all(np.isfinite(vel)):
+            raise ValueError(f"velocity must be 2 finite numbers, got {velocity!r}")
+        target = self._finite("target_direction", target_direction)
+        want = self._finite("desired_speed", desired_speed)
+        if want < 0.0:
+            raise ValueError(f"desired_speed must be >= 0, got {want}")
+
+        cfg = self.config
+        valid = np.isfinite(rng) & (rng >= cfg.range_min) & (rng <= cfg.range_max)
+        n_invalid = int(rng.size - np.count_nonzero(valid))
+        dist = rng[valid]
+        clearance = float(dist.min() - cfg.vehicle_radius) if dist.size else math.inf
+        near = valid & (rng < cfg.d_max)  # only returns inside the avoidance range matter
+        bearing = np.mod(ang[near] + yaw, TWO_PI)
+        dist_near = rng[near]
+
+        histogram = self._histogram(bearing, dist_near)
+        blocked = self._hysteresis(histogram)
+        heading = self._heading(vel, yaw)
+
+        common = dict(
+            histogram=histogram,
+            blocked=blocked,
+            target_direction=target,
+            clearance=clearance,
+            n_points=int(dist.size),
+            n_invalid=n_invalid,
+        )
+        if blocked.all():
+            self._memory.previous_direction = None
+            return self._stop(VfhStatus.BLOCKED, "every sector is blocked", **common)
+
+        choice = self._choose(blocked, target, heading)
+        if choice is None:
+            self._memory.previous_direction = None
+            return self._stop(VfhStatus.BLOCKED, "no valley wide enough", **common)
+        if want == 0.0:
+            return self._stop(VfhStatus.HOLD, "zero desired speed", **common)
+
+        target_free = not blocked[self._sector_of(target)]
+        direction = self._blend(choice, target, target_free, blocked)
+        self._memory.previous_direction = direction
+        free_travel = self._free_travel(bearing, dist_near, direction)
+        speed = self._speed(want, histogram, direction, heading, vel, free_travel)
+        status = VfhStatus.CLEAR if target_free else VfhStatus.AVOIDING
+        reason = "path direction free" if target_free else "path direction blocked, steering round"
+        if speed == 0.0:
+            reason += "; braking: no free travel"
+        velocity_out = speed * np.array([math.cos(direction), math.sin(direction)])
+        return VfhDecision(
+            status=status,
+            direction=direction,
+            velocity=velocity_out,
+            speed=speed,
+            yaw_rate=self._yaw_rate(yaw, direction),
+            free_travel=free_travel,
+            reason=reason,
+            **common,
+        )
+
+    # ------------------------------------------------------------------ validation
+    @staticmethod
+    def _finite(name: str, value: float) -> float:
+        out = float(value)
+        if not math.isfinite(out):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        return out
+
+    @staticmethod
+    def _validate_scan(
+        angles: NDArray[np.floating], ranges: NDArray[np.floating]
+    ) -> tuple[FloatArray, FloatArray]:
+        ang = np.asarray(angles, dtype=np.float64)
+        rng = np.asarray(ranges, dtype=np.float64)
+        if ang.ndim != 1 or rng.ndim != 1 or ang.shape != rng.shape:
+            raise ValueError(
+                f"angles and ranges must be 1-D of equal length, got {ang.shape} and {rng.shape}"
+            )
+        if not np.all(np.isfinite(ang)):
+            raise ValueError("scan angles must be finite")
+        return ang, rng
+
+    # ------------------------------------------------------------------ histogram
+    def _histogram(self, bearing: FloatArray, dist: FloatArray) -> FloatArray:
+        """Eq. 1-3 + enlargement + smoothing: per-sector magnitude in ``[0, a]``."""
+        cfg, geo = self.config, self._geo
+        n_bins = geo.bin_centres.size
+        if dist.size == 0:
+            return np.zeros(cfg.n_sectors)
+        bins = (bearing / (2.0 * geo.bin_half_width)).astype(np.intp) % n_bins
+        closest = np.full(n_bins, np.inf)
+        np.minimum.at(closest, bins, dist)
+        occupied = np.flatnonzero(np.isfinite(closest))
+        d = closest[occupied]
+        magnitude = cfg.certainty**2 * (cfg.a - cfg.b * d)
+        ratio = np.minimum(cfg.enlarge_radius / d, 1.0)
+        gamma = np.where(ratio < 1.0, np.arcsin(ratio), math.pi / 2.0)
+        # A sector is hit when any part of it overlaps any part of the enlarged bin.
+        reach = gamma + geo.bin_half_width + cfg.alpha / 2.0
+        hit = geo.bin_to_sector[occupied] <= reach[:, None]
+        enlarged = np.where(hit, magnitude[:, None], 0.0).max(axis=0)
+        return np.maximum(enlarged, self._smooth(enlarged))
+
+    def _smooth(self, h: FloatArray) -> FloatArray:
+        l = self.config.smoothing_l
+        if l == 0:
+            return h
+        padded = np.concatenate((h[-l:], h, h[:l]))
+        return np.convolve(padded, self._geo.smoothing_kernel, mode="valid")
+
+    def _hysteresis(self, histogram: FloatArray) -> BoolArray:
+        cfg = self.config
+        previous = self._memory.blocked
+        if previous is None:
+            previous = histogram > 0.5 * (cfg.threshold_low + cfg.threshold_high)
+        blocked = np.where(
+            histogram > cfg.threshold_high,
+            True,
+            np.where(histogram < cfg.threshold_low, False, previous),
+        )
+        self._memory.blocked = blocked
+        return blocked
+
+    # ------------------------------------------------------------------ selection
+    def _sector_of(self, angle: float) -> int:
+        return int((angle % TWO_PI) / self.config.alpha) % self.config.n_sectors
+
+    def _heading(self, vel: FloatArray, yaw: float) -> float:
+        if math.hypot(vel[0], vel[1]) >= self.config.heading_speed_min:
+            return math.atan2(vel[1], vel[0])
+        return yaw
+
+    def _valleys(self, blocked: BoolArray) -> list[tuple[int, int]]:
+        """Runs of free sectors as ``(start, length)``; start is the most clockwise sector.
+        A run may wrap past sector 0.  An all-free histogram is one valley of full length."""
+        n = blocked.size
+        free = ~blocked
+        if free.all():
+            return [(0, n)]
+        first_blocked = int(np.flatnonzero(blocked)[0])
+        rolled = np.roll(free, -first_blocked)  # starts with a blocked sector
+        edges = np.diff(np.concatenate(([0], rolled.astype(np.int8), [0])))
+        starts = np.flatnonzero(edges == 1)
+        ends = np.flatnonzero(edges == -1)
+        return [
+            (int((s + first_blocked) % n), int(e - s))
+            for s, e in zip(starts, ends)
+            if e - s >= self.config.min_valley
+        ]
+
+    def _candidates(self, blocked: BoolArray, target: float) -> list[float]:
+        cfg = self.config
+        alpha = cfg.alpha
+        out: list[float] = []
+        for start, length in self._valleys(blocked):
+            if length == cfg.n_sectors:
+                return [target]
+            if length > cfg.wide_valley:
+                half = cfg.wide_valley / 2.0
+                right = (start + half) * alpha  # border moved inwards (CCW)
+                left = (start + length - half) * alpha
+                out += [right, left]
+                offset = (target - start * alpha) % TWO_PI
+                if half * alpha <= offset <= (length - half) * alpha:
+                    out.append(target)
+            else:
+                out.append((start + length / 2.0) * alpha)
+        return [wrap_pi(c) for c in out]
+
+    def _choose(self, blocked: BoolArray, target: float, heading: float) -> float | None:
+        cfg = self.config
+        candidates = self._candidates(blocked, target)
+        if not candidates:
+            return None
+        previous = self._memory.previous_direction
+        best, best_cost = None, math.inf
+        for c in candidates:
+            cost = cfg.mu_target * angle_diff(c, target) + cfg.mu_heading * angle_diff(c, heading)
+            if previous is not None:
+                cost += cfg.mu_previous * angle_diff(c, previous)
+            if cost < best_cost - 1e-12:
+                best, best_cost = c, cost
+        return best
+
+    def _blend(self, choice: float, target: float, target_free: bool, blocked: BoolArray) -> float:
+        """Blend the avoidance direction with a free path direction; never into a blocked sector."""
+        w = self.config.blend
+        if not target_free or w >= 1.0 or angle_diff(choice, target) < 1e-9:
+            return choice
+        x = w * math.cos(choice) + (1.0 - w) * math.cos(target)
+        y = w * math.sin(choice) + (1.0 - w) * math.sin(target)
+        if math.hypot(x, y) < 1e-9:
+            return choice
+        blended = math.atan2(y, x)
+        return choice if blocked[self._sector_of(blended)] else blended
+
+    # ------------------------------------------------------------------ speed / yaw
+    def _free_travel(self, bearing: FloatArray, dist: FloatArray, direction: float) -> float:
+        """Distance along ``direction`` before the enlarged disc around the vehicle touches a
+        return (a swept corridor of half-width ``enlarge_radius``), from the returns inside the
+        avoidance range; inf when none of them is in the corridor."""
+        if dist.size == 0:
+            return math.inf
+        r = self.config.enlarge_radius
+        rel = bearing - direction
+        forward = dist * np.cos(rel)
+        lateral = np.abs(dist * np.sin(rel))
+        inside = (lateral < r) & (forward > -r)
+        if not np.any(inside):
+            return math.inf
+        along = forward[inside] - np.sqrt(r * r - lateral[inside] ** 2)
+        return float(max(along.min(), 0.0))
+
+    def _speed(
+        self,
+        want: float,
+        histogram: FloatArray,
+        direction: float,
+        heading: float,
+        vel: FloatArray,
+        free_travel: float,
+    ) -> float:
+        cfg, geo = self.config, self._geo
+        near = np.abs(geo.sector_centres - direction % TWO_PI)
+        near = np.minimum(near, TWO_PI - near)
+        cone = histogram[near <= math.radians(cfg.clearance_cone_deg) + cfg.alpha / 2.0]
+        h_c = float(cone.max()) if cone.size else 0.0
+        clear_factor = 1.0 - (1.0 - cfg.v_min_factor) * min(h_c / cfg.a, 1.0)
+        turn_factor = 1.0
+        if math.hypot(vel[0], vel[1]) >= cfg.heading_speed_min:
+            turn = min(angle_diff(direction, heading) / math.radians(cfg.turn_slow_deg), 1.0)
+            turn_factor = 1.0 - (1.0 - cfg.turn_min_factor) * turn
+        brake_limit = math.sqrt(2.0 * cfg.brake_decel * max(free_travel - cfg.stop_margin, 0.0))
+        speed = min(want, cfg.v_max) * clear_factor * turn_factor
+        return float(min(speed, brake_limit))
+
+    def _yaw_rate(self, yaw: float, direction: float) -> float:
+        cfg = self.config
+        rate = cfg.yaw_gain * wrap_pi(direction - yaw)
+        return float(np.clip(rate, -cfg.yaw_rate_max, cfg.yaw_rate_max))
+
+    def _stop(self, status: VfhStatus, reason: str, **common: object) -> VfhDecision:
+        return VfhDecision(
+            status=status,
+            direction=math.nan,
+            velocity=np.zeros(2),
+            speed=0.0,
+            yaw_rate=0.0,
+            free_travel=math.inf,
+            reason=reason,
+            **common,  # type: ignore[arg-type]
+        )
