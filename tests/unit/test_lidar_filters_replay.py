@@ -1,0 +1,103 @@
+"""Scan filtering and CARMEN replay."""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.lidar.filters import FilterConfig, RateMeter, ScanFilter
+from services.lidar.replay import CarmenReplay
+from services.lidar.scan import Scan, ScanSource
+
+CSAIL = Path("/work/shared/data/slam/mit-csail.clf")
+
+
+def _scan(ranges: list[float], stamp: float = 0.0) -> Scan:
+    r = np.asarray(ranges, dtype=np.float32)
+    a = np.linspace(0, 2 * math.pi, r.size, endpoint=False).astype(np.float32)
+    return Scan(stamp, a, r, np.arange(r.size, dtype=np.float32))
+
+
+def test_filter_drops_no_returns_and_out_of_range_and_counts_them() -> None:
+    f = ScanFilter(FilterConfig(min_range=0.2, max_range=10.0))
+    out = f.apply(_scan([0.0, np.nan, np.inf, -1.0, 0.1, 0.2, 5.0, 10.0, 12.0]))
+    assert out.ranges.tolist() == pytest.approx([0.2, 5.0, 10.0])
+    assert out.intensities.tolist() == [5.0, 6.0, 7.0]        # beams stay paired
+    h = f.health()
+    assert h["dropped_no_return"] == 4 and h["dropped_min_range"] == 1
+    assert h["dropped_max_range"] == 1 and h["dropped_beams"] == 6 and h["beams_out"] == 3
+
+
+def test_downsampling_keeps_the_nearest_return_per_bin() -> None:
+    n = 360
+    r = np.full(n, 5.0)
+    r[7] = 1.0                                            # an obstacle in bin 0 (10 beams/bin)
+    f = ScanFilter(FilterConfig(angular_resolution=math.radians(10)))
+    out = f.apply(_scan(r.tolist()))
+    assert len(out) == 36 and 1.0 in out.ranges.tolist()
+    assert np.all(np.diff(out.angles) > 0)                # original order kept
+    assert f.stats.dropped_downsample == 324
+
+
+def test_filter_config_rejects_nonsense() -> None:
+    with pytest.raises(ValueError):
+        FilterConfig(min_range=5, max_range=1)
+    with pytest.raises(ValueError):
+        FilterConfig(max_range=math.nan)
+    with pytest.raises(ValueError):
+        Scan(0.0, np.zeros(3, np.float32), np.zeros(2, np.float32), np.zeros(3, np.float32))
+
+
+def test_rate_meter() -> None:
+    m = RateMeter(window=5)
+    for k in range(10):
+        m.tick(k * 0.1)
+    m.tick(math.nan)
+    assert m.rate_hz == pytest.approx(10.0)
+
+
+def test_replay_of_mit_csail_yields_1988_scans_of_361_beams() -> None:
+    src = CarmenReplay(CSAIL, speed=math.inf)
+    assert isinstance(src, ScanSource)
+    scans = list(src.scans())
+    assert len(scans) == 1988
+    assert all(len(s) == 361 for s in scans)
+    s0 = scans[0]
+    assert s0.angles[0] == pytest.approx(-math.pi / 2) and s0.angles[-1] == pytest.approx(math.pi / 2)
+    assert s0.ranges[0] == pytest.approx(1.40) and s0.ranges[24] == 0.0   # 81.91 = no return
+    stamps = np.array([s.stamp for s in scans])
+    assert np.all(np.diff(stamps) >= 0) and src.health()["scans"] == 1988
+
+
+def test_replay_paces_at_scaled_speed(tmp_path: Path) -> None:
+    log = tmp_path / "mini.clf"
+    line = "FLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 {t} host {t}\n"
+    log.write_text("".join(line.format(t=100.0 + 0.5 * k) for k in range(5)))
+    now = [0.0]
+    slept: list[float] = []
+
+    class FakeStop(threading.Event):
+        def wait(self, timeout: float | None = None) -> bool:   # advances simulated time
+            slept.append(float(timeout or 0.0))
+            now[0] += float(timeout or 0.0)
+            return False
+
+    src = CarmenReplay(log, speed=2.0, restamp=True, clock=lambda: now[0], wall_clock=lambda: 1000.0)
+    src._stop = FakeStop()
+    scans = list(src.scans())
+    assert [s.stamp for s in scans] == pytest.approx([1000.0, 1000.25, 1000.5, 1000.75, 1001.0])
+    assert sum(slept) == pytest.approx(1.0)               # 2 s of log at 2x
+
+
+def test_replay_close_stops_a_looping_source() -> None:
+    src = CarmenReplay(CSAIL, speed=math.inf, loop=True)
+    n = 0
+    for _ in src.scans():
+        n += 1
+        if n == 2500:
+            src.close()
+    assert n == 2500 and src.health()["passes"] == 1
