@@ -1,0 +1,428 @@
+"""Planning protocol of the global planner: problem, result, planner interface, validity.
+
+Modelled on Nav2's ``nav2_core::GlobalPlanner`` and OMPL's small interfaces: a
+:class:`PlanningProblem` says *what* to solve (grid, inflation, start, goal, budget, seed),
+a :class:`Planner` says *how*, and a :class:`ValidityChecker` is the single authority on
+which points and segments are free.  Everything is pure numpy and knows nothing of Zenoh.
+
+Grid convention (zenav occupancy grid)
+--------------------------------------
+``grid`` is a 2-D ``int8`` array indexed ``grid[row, col]`` with ``row`` along +y (north) and
+``col`` along +x (east).  Values: ``-1`` unknown, ``0..100`` occupancy probability in percent.
+``origin`` is the ENU position (x, y) in metres of the *outer corner* of cell (0, 0), so the
+centre of cell (row, col) is ``origin + ((col + 0.5) * res, (row + 0.5) * res)``.
+
+Validity
+--------
+A cell is an obstacle when its value is ``>= occupied_threshold`` (or unknown and
+``unknown_as == "occupied"``).  The grid is inflated with a Euclidean distance transform: a cell is
+blocked when its centre lies within ``inflation_radius_m`` of an obstacle cell's centre.
+Points outside the map are invalid.  Segments are checked exactly (every cell a segment crosses,
+at sub-cell precision), vectorised over many segments at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+from scipy import ndimage
+
+UnknownPolicy = Literal["free", "occupied"]
+
+#: Reasons a plan can fail, one constant each, so callers (the service shell, the ground
+#: station) can switch on them.  The human-readable detail follows after a colon.
+REASON_BAD_PROBLEM = "bad_problem"
+REASON_START_OUTSIDE = "start_outside_map"
+REASON_GOAL_OUTSIDE = "goal_outside_map"
+REASON_START_BLOCKED = "start_in_obstacle"
+REASON_GOAL_BLOCKED = "goal_in_obstacle"
+REASON_UNREACHABLE = "goal_unreachable"
+REASON_BUDGET = "budget_exhausted"
+
+_ZERO_ONE = np.array([0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Termination budget: wall-clock seconds and/or iterations (at least one must be set)."""
+
+    max_time_s: float | None = 1.0
+    max_iterations: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_time_s is None and self.max_iterations is None:
+            raise ValueError("Budget needs max_time_s and/or max_iterations")
+        if self.max_time_s is not None and not (math.isfinite(self.max_time_s) and self.max_time_s > 0):
+            raise ValueError(f"max_time_s must be finite and > 0, got {self.max_time_s!r}")
+        if self.max_iterations is not None and self.max_iterations <= 0:
+            raise ValueError(f"max_iterations must be > 0, got {self.max_iterations!r}")
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """One global planning query on an occupancy grid.
+
+    Attributes:
+        grid: ``int8`` (H, W) occupancy grid, -1 unknown, 0..100 percent (see module doc).
+        resolution: cell size in metres.
+        origin: ENU (x, y) in metres of cell (0, 0)'s outer corner.
+        start: ENU (x, y) start position in metres.
+        goal: ENU (x, y) goal position in metres.
+        inflation_radius_m: vehicle radius plus safety margin, metres.
+        unknown_as: whether unknown cells are treated as ``"free"`` or ``"occupied"``.
+        occupied_threshold: occupancy percent at or above which a cell is an obstacle.
+        budget: time and/or iteration budget.
+        seed: seed of the planner's random generator (determinism).
+        goal_tolerance_m: a path ending this close to the goal counts as reaching it.
+    """
+
+    grid: np.ndarray
+    resolution: float
+    origin: tuple[float, float]
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    inflation_radius_m: float = 0.5
+    unknown_as: UnknownPolicy = "free"
+    occupied_threshold: int = 50
+    budget: Budget = field(default_factory=Budget)
+    seed: int = 0
+    goal_tolerance_m: float = 1e-6
+
+    def with_goal(self, goal: tuple[float, float]) -> "PlanningProblem":
+        """Same problem with another goal."""
+        return replace(self, goal=(float(goal[0]), float(goal[1])))
+
+    def with_start(self, start: tuple[float, float]) -> "PlanningProblem":
+        """Same problem with another start."""
+        return replace(self, start=(float(start[0]), float(start[1])))
+
+    def with_seed(self, seed: int) -> "PlanningProblem":
+        """Same problem with another random seed."""
+        return replace(self, seed=int(seed))
+
+
+@dataclass
+class PlanResult:
+    """Outcome of one planning query.
+
+    Attributes:
+        success: whether ``path`` joins start to goal through free space.
+        path: (N, 2) float array of ENU waypoints in metres (empty (0, 2) on failure).
+        cost: distance cost, Eq. 6 of the seed: path length in metres (``inf`` on failure).
+        nodes: vertices in the planner's tree/graph when it stopped.
+        iterations: planner iterations performed.
+        time_s: wall-clock seconds spent.
+        reason: empty on success, else ``"<code>: <detail>"`` with a ``REASON_*`` code.
+        first_solution_iteration: iteration of the first solution (-1 if none).
+    """
+
+    success: bool
+    path: np.ndarray
+    cost: float
+    nodes: int
+    iterations: int
+    time_s: float
+    reason: str = ""
+    first_solution_iteration: int = -1
+
+    @property
+    def reason_code(self) -> str:
+        """The ``REASON_*`` code part of :attr:`reason` (empty on success)."""
+        return self.reason.split(":", 1)[0]
+
+    @staticmethod
+    def failure(reason: str, nodes: int = 0, iterations: int = 0, time_s: float = 0.0) -> "PlanResult":
+        """A failed result with an empty path and infinite cost."""
+        return PlanResult(False, np.zeros((0, 2)), math.inf, nodes, iterations, time_s, reason)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A global planner: stateless between calls, deterministic for ``problem.seed``."""
+
+    name: str
+
+    def plan(self, problem: PlanningProblem, checker: "ValidityChecker | None" = None) -> PlanResult:
+        """Solve ``problem``; never raises on an unsolvable query (returns a failed result)."""
+        ...
+
+
+def path_length(path: np.ndarray) -> float:
+    """Distance cost of Eq. 6: sum of segment lengths of an (N, 2) path, metres."""
+    p = np.asarray(path, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"path must be (N, 2), got {p.shape}")
+    if len(p) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
+
+
+def _check_grid(problem: PlanningProblem) -> np.ndarray:
+    grid = np.asarray(problem.grid)
+    if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
+        raise ValueError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
+    if not np.issubdtype(grid.dtype, np.integer):
+        raise ValueError(f"grid must be an integer (int8) array, got {grid.dtype}")
+    if not (math.isfinite(problem.resolution) and problem.resolution > 0):
+        raise ValueError(f"resolution must be finite and > 0, got {problem.resolution!r}")
+    if not all(math.isfinite(v) for v in problem.origin) or len(problem.origin) != 2:
+        raise ValueError(f"origin must be two finite numbers, got {problem.origin!r}")
+    if not (math.isfinite(problem.inflation_radius_m) and problem.inflation_radius_m >= 0):
+        raise ValueError(f"inflation_radius_m must be finite and >= 0, got {problem.inflation_radius_m!r}")
+    if problem.unknown_as not in ("free", "occupied"):
+        raise ValueError(f"unknown_as must be 'free' or 'occupied', got {problem.unknown_as!r}")
+    return grid
+
+
+class ValidityChecker:
+    """Point and segment validity against the inflated grid of one problem.
+
+    Build once per map (the distance transform is the expensive part) and share between
+    planners, the benchmark's OMPL adapters, the smoother and the replanning logic.
+    """
+
+    def __init__(self, problem: PlanningProblem) -> None:
+        grid = _check_grid(problem)
+        self.resolution = float(problem.resolution)
+        self.origin = np.array(problem.origin, dtype=float)
+        self.inflation_radius_m = float(problem.inflation_radius_m)
+        self.shape = grid.shape
+        obstacle = grid >= problem.occupied_threshold
+        if problem.unknown_as == "occupied":
+            obstacle |= grid < 0
+        self.obstacle = obstacle
+        self.free = inflate_free(obstacle, self.resolution, self.inflation_radius_m)
+        h, w = self.shape
+        self.bounds_min = self.origin.copy()
+        self.bounds_max = self.origin + np.array([w, h], dtype=float) * self.resolution
+        self.segment_checks = 0
+        self._origin_xy = (float(self.origin[0]), float(self.origin[1]))
+
+    # -- coordinates -------------------------------------------------------------------
+    def to_cells(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) integer indices of (N, 2) points (may be out of range)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        rel = (p - self.origin) / self.resolution
+        with np.errstate(invalid="ignore"):
+            col = np.floor(rel[:, 0])
+            row = np.floor(rel[:, 1])
+        bad = ~np.isfinite(col) | ~np.isfinite(row)
+        col[bad] = -1
+        row[bad] = -1
+        return row.astype(np.int64), col.astype(np.int64)
+
+    def cell_center(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """ENU centres (N, 2) of cells."""
+        return self.origin + (np.stack([col, row], axis=-1) + 0.5) * self.resolution
+
+    def in_bounds(self, points: np.ndarray) -> np.ndarray:
+        """Boolean (N,) mask: points inside the map's rectangle (NaN -> False)."""
+        row, col = self.to_cells(points)
+        return (row >= 0) & (row < self.shape[0]) & (col >= 0) & (col < self.shape[1])
+
+    # -- validity ----------------------------------------------------------------------
+    def points_valid(self, points: np.ndarray) -> np.ndarray:
+        """Boolean (N,) mask: points in the map and in a free (inflated) cell."""
+        row, col = self.to_cells(points)
+        inside = (row >= 0) & (row < self.shape[0]) & (col >= 0) & (col < self.shape[1])
+        out = np.zeros(row.shape, dtype=bool)
+        out[inside] = self.free[row[inside], col[inside]]
+        return out
+
+    def point_valid(self, x: float, y: float) -> bool:
+        """Scalar point check (fast path for planners and OMPL callbacks)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        c = int(math.floor((x - self.origin[0]) / self.resolution))
+        r = int(math.floor((y - self.origin[1]) / self.resolution))
+        if r < 0 or c < 0 or r >= self.shape[0] or c >= self.shape[1]:
+            return False
+        return bool(self.free[r, c])
+
+    def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether the straight segment a -> b lies in free space (every cell it crosses).
+
+        Scalar fast path of :meth:`segments_valid` (same exact traversal, less overhead).
+        """
+        self.segment_checks += 1
+        ox, oy = self._origin_xy
+        res = self.resolution
+        ax, ay = (float(a[0]) - ox) / res, (float(a[1]) - oy) / res
+        bx, by = (float(b[0]) - ox) / res, (float(b[1]) - oy) / res
+        h, w = self.shape
+        if not (0.0 <= ax < w and 0.0 <= bx < w and 0.0 <= ay < h and 0.0 <= by < h):
+            return False  # also catches NaN
+        x0, x1 = (ax, bx) if ax <= bx else (bx, ax)
+        y0, y1 = (ay, by) if ay <= by else (by, ay)
+        kx0, ky0 = math.floor(x0) + 1, math.floor(y0) + 1
+        nx, ny = max(0, math.ceil(x1) - kx0), max(0, math.ceil(y1) - ky0)
+        if nx + ny == 0:
+            return bool(self.free[int(ay), int(ax)])
+        if nx + ny > 4_000_000:
+            return False
+        dx, dy = bx - ax, by - ay
+        parts = [_ZERO_ONE]
+        if nx:
+            parts.append((np.arange(kx0, kx0 + nx, dtype=float) - ax) / dx)
+        if ny:
+            parts.append((np.arange(ky0, ky0 + ny, dtype=float) - ay) / dy)
+        t = np.concatenate(parts)
+        t.sort()
+        mid = 0.5 * (t[:-1] + t[1:])
+        col = (ax + dx * mid).astype(np.int64)  # non-negative, so truncation == floor
+        row = (ay + dy * mid).astype(np.int64)
+        np.minimum(col, w - 1, out=col)
+        np.minimum(row, h - 1, out=row)
+        return bool(self.free[row, col].all())
+
+    def segments_valid(self, a: np.ndarray, b: np.ndarray, chunk_cells: int = 1_000_000) -> np.ndarray:
+        """Vectorised exact check of M segments a[i] -> b[i]; returns a boolean (M,) mask.
+
+        Exact grid traversal (supercover): the parameters where a segment crosses vertical and
+        horizontal cell borders split it into pieces, and the cell under each piece's midpoint
+        must be free.  Being exact, any sub-segment of a free segment is free, which keeps the
+        planners, the smoother and the replanning logic consistent with one another.
+        ``a`` may be a single point (2,) broadcast against many ends ``b`` (M, 2).
+        """
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        m = len(b)
+        if m == 0:
+            return np.zeros(0, dtype=bool)
+        self.segment_checks += m
+        inv = 1.0 / self.resolution
+        rb = (b - self.origin) * inv
+        ra = (np.asarray(a, dtype=float).reshape(-1, 2) - self.origin) * inv
+        if len(ra) != m:
+            ra = np.repeat(ra, m, axis=0)
+        h, w = self.shape
+        lo = np.minimum(ra, rb)
+        hi = np.maximum(ra, rb)
+        # NaN compares False, so non-finite segments fail the inside test
+        inside = (lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] < w) & (hi[:, 1] < h)
+        if not inside.all():
+            out = np.zeros(m, dtype=bool)
+            todo = np.flatnonzero(inside)
+            if len(todo):
+                out[todo] = self._cells_free(ra[todo], rb[todo], lo[todo], hi[todo], chunk_cells)
+            return out
+        return self._cells_free(ra, rb, lo, hi, chunk_cells)
+
+    def _cells_free(self, ra: np.ndarray, rb: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    chunk_cells: int) -> np.ndarray:
+        """Exact check of in-grid segments given in cell coordinates, chunked by width."""
+        m = len(ra)
+        first = np.floor(lo) + 1.0  # first cell border strictly above lo
+        n_cross = np.maximum(np.ceil(hi) - first, 0.0).astype(np.int64)  # borders inside (lo, hi)
+        total = n_cross.sum(axis=1)
+        if m * (int(total.max()) + 2) <= chunk_cells:
+            return self._pieces_free(ra, rb, first, n_cross)
+        out = np.empty(m, dtype=bool)
+        order = np.argsort(-total)  # widest first: each chunk's head sets its width
+        start = 0
+        while start < m:
+            size = max(1, chunk_cells // (int(total[order[start]]) + 2))
+            idx = order[start:start + size]
+            out[idx] = self._pieces_free(ra[idx], rb[idx], first[idx], n_cross[idx])
+            start += size
+        return out
+
+    def _pieces_free(self, ra: np.ndarray, rb: np.ndarray, first: np.ndarray,
+                     n_cross: np.ndarray) -> np.ndarray:
+        """Supercover check of segments in cell coordinates (all inside the grid)."""
+        d = rb - ra
+        d_safe = np.where(d == 0.0, 1.0, d)  # no crossings on a zero extent (masked below)
+        cols = [np.zeros((len(ra), 1)), np.ones((len(ra), 1))]
+        for axis in (0, 1):
+            k = int(n_cross[:, axis].max())
+            if k == 0:
+                continue
+            steps = np.arange(k)
+            t = (first[:, axis, None] + steps - ra[:, axis, None]) / d_safe[:, axis, None]
+            cols.append(np.where(steps < n_cross[:, axis, None], t, 1.0))
+        t = np.concatenate(cols, axis=1)
+        t.sort(axis=1)
+        mid = 0.5 * (t[:, :-1] + t[:, 1:])
+        # mid in [0, 1] and both ends inside, so coordinates are in [0, size): truncation == floor
+        col = (ra[:, 0, None] + d[:, 0, None] * mid).astype(np.int64)
+        row = (ra[:, 1, None] + d[:, 1, None] * mid).astype(np.int64)
+        np.minimum(col, self.shape[1] - 1, out=col)
+        np.minimum(row, self.shape[0] - 1, out=row)
+        return self.free[row, col].all(axis=1)
+
+    def path_valid(self, path: np.ndarray) -> bool:
+        """Whether every segment of an (N, 2) path is free (a single point: point check)."""
+        p = np.asarray(path, dtype=float).reshape(-1, 2)
+        if len(p) == 0:
+            return False
+        if len(p) == 1:
+            return bool(self.points_valid(p)[0])
+        return bool(self.segments_valid(p[:-1], p[1:]).all())
+
+    def first_blocked_segment(self, path: np.ndarray) -> int:
+        """Index of the first blocked segment of a path, or -1 if the path is free."""
+        p = np.asarray(path, dtype=float).reshape(-1, 2)
+        if len(p) < 2:
+            return -1 if len(p) == 0 or self.points_valid(p)[0] else 0
+        ok = self.segments_valid(p[:-1], p[1:])
+        bad = np.flatnonzero(~ok)
+        return int(bad[0]) if len(bad) else -1
+
+    # -- connectivity ------------------------------------------------------------------
+    def components(self) -> np.ndarray:
+        """8-connected labels of the free cells (0 = blocked); cached."""
+        if not hasattr(self, "_labels"):
+            self._labels, _ = ndimage.label(self.free, structure=np.ones((3, 3), dtype=bool))
+        return self._labels
+
+    def connected(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether two valid points lie in the same 8-connected free component."""
+        labels = self.components()
+        ra, ca = self.to_cells(np.asarray(a))
+        rb, cb = self.to_cells(np.asarray(b))
+        la = labels[ra[0], ca[0]]
+        return bool(la != 0 and la == labels[rb[0], cb[0]])
+
+
+def inflate_free(obstacle: np.ndarray, resolution: float, radius_m: float) -> np.ndarray:
+    """Free mask after inflating ``obstacle`` cells by ``radius_m`` (Euclidean, centre to centre)."""
+    if not obstacle.any():
+        return np.ones(obstacle.shape, dtype=bool)
+    if radius_m <= 0:
+        return ~obstacle
+    dist_m = ndimage.distance_transform_edt(~obstacle) * resolution
+    return dist_m > radius_m
+
+
+def check_query(problem: PlanningProblem, checker: ValidityChecker) -> str:
+    """Reason the query cannot be solved ("" if it may be): outside, blocked, disconnected."""
+    for name, p, outside, blocked in (
+        ("start", problem.start, REASON_START_OUTSIDE, REASON_START_BLOCKED),
+        ("goal", problem.goal, REASON_GOAL_OUTSIDE, REASON_GOAL_BLOCKED),
+    ):
+        arr = np.asarray(p, dtype=float)
+        if arr.shape != (2,) or not np.isfinite(arr).all():
+            return f"{REASON_BAD_PROBLEM}: {name} must be two finite numbers, got {p!r}"
+        if not checker.in_bounds(arr)[0]:
+            lo, hi = checker.bounds_min, checker.bounds_max
+            return (f"{outside}: {name} ({arr[0]:.2f}, {arr[1]:.2f}) is outside the map "
+                    f"[{lo[0]:.2f}, {hi[0]:.2f}] x [{lo[1]:.2f}, {hi[1]:.2f}] m")
+        if not checker.point_valid(arr[0], arr[1]):
+            return (f"{blocked}: {name} ({arr[0]:.2f}, {arr[1]:.2f}) is inside an obstacle "
+                    f"inflated by {checker.inflation_radius_m:.2f} m")
+    if not checker.connected(np.asarray(problem.start), np.asarray(problem.goal)):
+        return (f"{REASON_UNREACHABLE}: no free connection from start {tuple(problem.start)} "
+                f"to goal {tuple(problem.goal)} with inflation {checker.inflation_radius_m:.2f} m")
+    return ""
+
+
+def prepare(problem: PlanningProblem, checker: ValidityChecker | None = None) -> tuple[ValidityChecker | None, str]:
+    """Build (or reuse) the checker and vet the query; bad grids become a reason, not a raise."""
+    try:
+        if checker is None:
+            checker = ValidityChecker(problem)
+        return checker, check_query(problem, checker)
+    except (ValueError, TypeError) as exc:
+        return None, f"{REASON_BAD_PROBLEM}: {exc}"
