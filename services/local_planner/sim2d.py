@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from .planner import LocalPlanner
 
 FloatArray = NDArray[np.float64]
 
@@ -174,3 +177,62 @@ class PointVehicle:
         self.velocity = new_velocity
         rate = float(np.clip(yaw_rate, -self.yaw_rate_max, self.yaw_rate_max))
         self.yaw = math.remainder(self.yaw + rate * dt, 2.0 * math.pi)
+
+
+@dataclass
+class ClosedLoopResult:
+    """Trace of a closed-loop run, one row per control step."""
+
+    times: FloatArray
+    positions: FloatArray
+    """``(T, 3)`` vehicle positions (m)."""
+    speeds: FloatArray
+    """Horizontal speed (m/s)."""
+    clearances: FloatArray
+    """Surface clearance (m): centre-to-surface distance minus the vehicle radius."""
+    modes: list[str]
+    goal_reached: bool
+
+    @property
+    def min_clearance(self) -> float:
+        return float(self.clearances.min()) if self.clearances.size else math.inf
+
+
+def run_closed_loop(
+    planner: LocalPlanner,
+    world: World2D,
+    vehicle: PointVehicle,
+    *,
+    lidar: Lidar2D | None = None,
+    duration_s: float = 60.0,
+    dt: float = 0.1,
+    link_up: Callable[[float], bool] | None = None,
+    stop_on_goal: bool = True,
+) -> ClosedLoopResult:
+    """Fly ``vehicle`` under ``planner`` in ``world``: one scan, state and step every ``dt``
+    (a 10 Hz lidar by default).  ``link_up(t)`` drives the link state (always up if None).
+    The planner's path must already be set.  Stops at ``duration_s`` or when the goal is held."""
+    from .planner import ScanData, VehicleState  # local: the harness is optional for the core
+
+    lidar = lidar or Lidar2D()
+    radius = planner.config.vfh.vehicle_radius
+    times, positions, speeds, clearances, modes = [], [], [], [], []
+    goal = False
+    for i in range(int(round(duration_s / dt)) + 1):
+        t = i * dt
+        planner.update_link(True if link_up is None else link_up(t), t)
+        x, y = float(vehicle.position[0]), float(vehicle.position[1])
+        angles, ranges = lidar.scan(world, x, y, vehicle.yaw)
+        state = VehicleState(vehicle.position.copy(), vehicle.velocity.copy(), vehicle.yaw, t)
+        out = planner.step(ScanData(angles, ranges, t), state, t)
+        times.append(t)
+        positions.append(vehicle.position.copy())
+        speeds.append(float(np.hypot(vehicle.velocity[0], vehicle.velocity[1])))
+        clearances.append(world.surface_distance(x, y) - radius)
+        modes.append(out.mode.value)
+        goal = out.goal_reached
+        if stop_on_goal and goal and speeds[-1] < 0.05:
+            break
+        vehicle.step((out.vx, out.vy, out.vz), out.yaw_rate, dt)
+    return ClosedLoopResult(np.array(times), np.array(positions), np.array(speeds),
+                            np.array(clearances), modes, goal)

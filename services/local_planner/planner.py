@@ -1,0 +1,284 @@
+"""The local planner: VFH+ avoidance, path follower and safety policy in one step function.
+
+:class:`LocalPlanner` is what the Zenoh service shell drives.  The shell feeds it
+
+- paths (``set_path``: points, ``seq``, ``stamp``, mission altitude) from ``path/global``,
+- the link state (``update_link``) from liveliness / heartbeat,
+- scans and vehicle states (``step``) from ``lidar/scan`` and ``fc/state``,
+
+and publishes what ``step`` returns: a :class:`LocalSetpoint` (ENU ``vx, vy, vz, yaw_rate``,
+``ttl_s``, ``mode``) on ``local/setpoint`` and its histogram on ``local/histogram``.
+
+``step`` never raises on bad *data*: a malformed scan or state is counted in
+:attr:`LocalPlanner.stats` and ignored, so the safety policy brakes once it goes stale.
+It does raise on a non-finite ``now`` (a programming error of the caller).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .follower import FollowerCommand, FollowerConfig, PathFollower, validate_path
+from .policy import LinkTransition, Mode, PathVerdict, PolicyConfig, SafetyPolicy
+from .vfh import VectorFieldHistogram, VfhConfig, VfhDecision, VfhStatus
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ScanData:
+    """One lidar scan: beam ``angles`` (rad, vehicle frame, CCW from forward) and ``ranges``
+    (m; 0, NaN or inf = no return), stamped in seconds."""
+
+    angles: FloatArray
+    ranges: FloatArray
+    stamp: float
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Vehicle state in ENU: ``position`` ``[x, y, z]`` (m), ``velocity`` ``[vx, vy, vz]``
+    (m/s), ``yaw`` (rad CCW from east), stamped in seconds."""
+
+    position: FloatArray
+    velocity: FloatArray
+    yaw: float
+    stamp: float
+
+
+@dataclass(frozen=True)
+class LocalPlannerConfig:
+    """All local-planner configuration; see each part for its documented defaults."""
+
+    vfh: VfhConfig = field(default_factory=VfhConfig)
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    setpoint_ttl_s: float = 0.5
+    """A setpoint older than this is void: fc_bridge brakes (DESIGN: onboard safety)."""
+    land_descent_speed: float = 0.5
+    """Vertical speed (m/s, downwards) sent in ``land`` mode, for a bridge without a LAND mode."""
+
+    def __post_init__(self) -> None:
+        if not self.setpoint_ttl_s > 0.0:
+            raise ValueError("setpoint_ttl_s must be > 0")
+        if not self.land_descent_speed > 0.0:
+            raise ValueError("land_descent_speed must be > 0")
+
+
+@dataclass(frozen=True)
+class LocalSetpoint:
+    """The planner's output for one step (ENU, m/s, rad/s)."""
+
+    stamp: float
+    vx: float
+    vy: float
+    vz: float
+    yaw_rate: float
+    ttl_s: float
+    mode: Mode
+    reason: str
+    histogram: FloatArray
+    """Sector magnitudes of the last VFH decision, world frame, sector k = ``[k, k+1) *
+    sector_deg`` degrees CCW from east; zeros before the first scan."""
+    blocked: BoolArray
+    """Binary (hysteresis) histogram of the last VFH decision."""
+    sector_deg: float
+    vfh_status: VfhStatus | None
+    """None when no VFH decision was made this step (brake / land)."""
+    direction: float
+    """Chosen ENU direction (rad), NaN when not moving horizontally by choice."""
+    progress: float
+    """Arc length along the path (m), NaN without a path."""
+    goal_reached: bool
+
+    @property
+    def velocity(self) -> FloatArray:
+        return np.array([self.vx, self.vy, self.vz])
+
+
+@dataclass
+class PlannerStats:
+    """Counters of inputs the planner refused or repaired, for health reporting."""
+
+    rejected_scans: int = 0
+    rejected_states: int = 0
+    rejected_paths: int = 0
+    invalid_returns: int = 0
+    steps: int = 0
+
+
+def _clean_scan(scan: ScanData) -> ScanData:
+    angles = np.asarray(scan.angles, dtype=np.float64)
+    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    stamp = float(scan.stamp)
+    if angles.ndim != 1 or angles.shape != ranges.shape or angles.size == 0:
+        raise ValueError(f"scan angles/ranges shapes {angles.shape}/{ranges.shape}")
+    if not (np.all(np.isfinite(angles)) and math.isfinite(stamp)):
+        raise ValueError("scan angles and stamp must be finite")
+    return ScanData(angles, ranges, stamp)
+
+
+def _clean_state(state: VehicleState) -> VehicleState:
+    position = np.asarray(state.position, dtype=np.float64).reshape(-1)
+    velocity = np.asarray(state.velocity, dtype=np.float64).reshape(-1)
+    yaw, stamp = float(state.yaw), float(state.stamp)
+    if position.shape != (3,) or velocity.shape != (3,):
+        raise ValueError(f"state position/velocity shapes {position.shape}/{velocity.shape}")
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))
+            and math.isfinite(yaw) and math.isfinite(stamp)):
+        raise ValueError("state values must be finite")
+    return VehicleState(position, velocity, yaw, stamp)
+
+
+class LocalPlanner:
+    """VFH+ avoidance + carrot follower + safety policy; see the module doc."""
+
+    def __init__(self, config: LocalPlannerConfig | None = None) -> None:
+        self.config = config or LocalPlannerConfig()
+        self.vfh = VectorFieldHistogram(self.config.vfh)
+        self.follower = PathFollower(self.config.follower)
+        self.policy = SafetyPolicy(self.config.policy)
+        self.stats = PlannerStats()
+        self._scan: ScanData | None = None
+        self._state: VehicleState | None = None
+        n = self.config.vfh.n_sectors
+        self._histogram: FloatArray = np.zeros(n)
+        self._blocked: BoolArray = np.zeros(n, dtype=bool)
+        self._last_vfh: VfhDecision | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def set_path(
+        self, points: NDArray[np.floating], *, seq: int, stamp: float, altitude: float
+    ) -> PathVerdict:
+        """Offer a global path (``(N, 2)`` ENU) to be flown at ``altitude`` (m).  Taken only if
+        valid and newer than the current one; the verdict says which and why."""
+        try:
+            path = validate_path(points)
+            alt = float(altitude)
+            if not math.isfinite(alt):
+                raise ValueError(f"altitude must be finite, got {altitude!r}")
+            if not math.isfinite(float(stamp)):
+                raise ValueError(f"stamp must be finite, got {stamp!r}")
+        except (TypeError, ValueError) as exc:
+            self.stats.rejected_paths += 1
+            return PathVerdict(False, f"invalid path: {exc}")
+        verdict = self.policy.offer_path(int(seq), float(stamp))
+        if verdict.accepted:
+            self.follower.set_path(path, alt)
+        else:
+            self.stats.rejected_paths += 1
+        return verdict
+
+    def update_link(self, up: bool, now: float) -> LinkTransition | None:
+        """Report the ground link state; returns the transition to log, if any."""
+        return self.policy.link_update(up, now)
+
+    def cancel_landing(self) -> None:
+        """Clear a link-loss landing latch (ground command)."""
+        self.policy.cancel_landing()
+
+    # ------------------------------------------------------------------ step
+    def step(self, scan: ScanData | None, state: VehicleState | None, now: float) -> LocalSetpoint:
+        """Take the newest inputs (either may be None) and return the setpoint for ``now``."""
+        now = float(now)
+        if not math.isfinite(now):
+            raise ValueError(f"now must be finite, got {now!r}")
+        self.stats.steps += 1
+        fresh_scan = self._take(scan, state)
+
+        follow: FollowerCommand | None = None
+        if self.follower.has_path and self._state is not None:
+            follow = self.follower.step(self._state.position)
+        decision = self.policy.evaluate(
+            now,
+            scan_stamp=None if self._scan is None else self._scan.stamp,
+            state_stamp=None if self._state is None else self._state.stamp,
+            has_path=self.follower.has_path,
+            goal_reached=follow is not None and follow.goal_reached,
+        )
+        if decision.mode is Mode.FOLLOW and follow is not None:
+            return self._follow(now, follow, decision.reason, fresh_scan)
+        if decision.mode is Mode.HOLD:
+            vfh = self._run_vfh(0.0, 0.0) if fresh_scan else None
+            return self._hold(now, follow, decision.reason, vfh)
+        if decision.mode is Mode.LAND:
+            return self._output(now, (0.0, 0.0, -self.config.land_descent_speed), 0.0,
+                                Mode.LAND, decision.reason, None, follow)
+        return self._output(now, (0.0, 0.0, 0.0), 0.0, Mode.BRAKE, decision.reason, None, follow)
+
+    # ------------------------------------------------------------------ internals
+    def _take(self, scan: ScanData | None, state: VehicleState | None) -> bool:
+        """Store valid inputs; returns whether a new scan was taken."""
+        if state is not None:
+            try:
+                self._state = _clean_state(state)
+            except (TypeError, ValueError):
+                self.stats.rejected_states += 1
+        if scan is None:
+            return False
+        try:
+            self._scan = _clean_scan(scan)
+        except (TypeError, ValueError):
+            self.stats.rejected_scans += 1
+            return False
+        return True
+
+    def _run_vfh(self, target: float, speed: float) -> VfhDecision:
+        scan, state = self._scan, self._state
+        assert scan is not None and state is not None
+        pose = (state.position[0], state.position[1], state.yaw)
+        decision = self.vfh.decide(scan.angles, scan.ranges, pose, state.velocity[:2], target, speed)
+        self.stats.invalid_returns += decision.n_invalid
+        self._histogram, self._blocked = decision.histogram, decision.blocked
+        self._last_vfh = decision
+        return decision
+
+    def _follow(self, now: float, follow: FollowerCommand, reason: str,
+                fresh_scan: bool) -> LocalSetpoint:
+        """VFH on a new scan; between scans (a timer tick) the last decision stands, since the
+        old scan no longer matches the vehicle's pose.  The policy brakes once it is stale."""
+        if fresh_scan or self._last_vfh is None:
+            vfh = self._run_vfh(follow.target_direction, follow.desired_speed)
+        else:
+            vfh = self._last_vfh
+            reason += "; no new scan, last avoidance decision kept"
+        if vfh.status is VfhStatus.BLOCKED:
+            return self._output(now, (0.0, 0.0, follow.vz), 0.0, Mode.BRAKE,
+                                f"avoidance: {vfh.reason}", vfh, follow)
+        velocity = (float(vfh.velocity[0]), float(vfh.velocity[1]), follow.vz)
+        return self._output(now, velocity, vfh.yaw_rate, Mode.FOLLOW,
+                            f"{reason}; avoidance: {vfh.reason}", vfh, follow)
+
+    def _hold(self, now: float, follow: FollowerCommand | None, reason: str,
+              vfh: VfhDecision | None) -> LocalSetpoint:
+        vz = 0.0
+        if self.follower.has_path and self._state is not None:
+            vz = self.follower.vertical_speed(float(self._state.position[2]))
+        return self._output(now, (0.0, 0.0, vz), 0.0, Mode.HOLD, reason, vfh, follow)
+
+    def _output(self, now: float, velocity: tuple[float, float, float], yaw_rate: float,
+                mode: Mode, reason: str, vfh: VfhDecision | None,
+                follow: FollowerCommand | None) -> LocalSetpoint:
+        moving = vfh is not None and vfh.speed > 0.0 and mode is Mode.FOLLOW
+        return LocalSetpoint(
+            stamp=now,
+            vx=float(velocity[0]),
+            vy=float(velocity[1]),
+            vz=float(velocity[2]),
+            yaw_rate=float(yaw_rate),
+            ttl_s=self.config.setpoint_ttl_s,
+            mode=mode,
+            reason=reason,
+            histogram=self._histogram,
+            blocked=self._blocked,
+            sector_deg=self.config.vfh.sector_deg,
+            vfh_status=None if vfh is None else vfh.status,
+            direction=vfh.direction if moving and vfh is not None else math.nan,
+            progress=math.nan if follow is None else follow.progress,
+            goal_reached=follow is not None and follow.goal_reached,
+        )
