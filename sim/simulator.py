@@ -1,0 +1,343 @@
+"""The steppable simulator core: a pybullet (DIRECT) scene built from a :class:`World`, a
+heavy octocopter rigid body driven by thrust and torques from the cascaded controllers of
+:mod:`sim.control`, contact detection reported as events, ground truth and the lidar.
+
+It knows nothing of MAVLink or Zenoh: the emulated autopilot (:mod:`sim.autopilot`) decides
+*what* the vehicle should do and hands it a :class:`VehicleCommand`; the runner
+(:mod:`sim.runner`) calls :meth:`Simulator.step` in real time.
+
+Frames: ENU world (x east, y north, z up), FLU body.  The truth position is the body's
+centre of mass; standing on the ground it is ``rest_height`` above z = 0.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pybullet as pb
+
+from sim.control import (ControlGains, ControlLimits, PositionController, Setpoint, attitude_torque,
+                         desired_rotation, thrust_vector)
+from sim.lidar import Lidar, LidarConfig
+from sim.world import Box, Cylinder, Obstacle, World, moved_obstacle
+
+#: Collision filter groups: rays see the world, never the vehicle itself.
+GROUP_WORLD = 1
+GROUP_VEHICLE = 2
+
+
+class MotorState(enum.Enum):
+    """What the motors do: stopped (disarmed), idling on the ground, or under control."""
+
+    OFF = "off"
+    IDLE = "idle"
+    ACTIVE = "active"
+
+
+@dataclass(frozen=True)
+class VehicleCommand:
+    """What the autopilot asks of the airframe for the next steps."""
+
+    motors: MotorState = MotorState.OFF
+    setpoint: Setpoint = field(default_factory=Setpoint.hold)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Airframe (Tarot S1000-like heavy octocopter) and physics settings."""
+
+    mass: float = 8.0                 # kg
+    radius: float = 0.55              # m, rotor-tip radius (collision cylinder)
+    height: float = 0.35              # m, body + landing gear
+    drag_linear: float = 0.15         # N per m/s
+    drag_quadratic: float = 0.25      # N per (m/s)^2
+    idle_thrust: float = 0.15         # fraction of the weight at idle
+    physics_hz: float = 240.0
+    limits: ControlLimits = field(default_factory=ControlLimits)
+    gains: ControlGains = field(default_factory=ControlGains)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth of the vehicle at ``stamp`` (simulation seconds)."""
+
+    stamp: float
+    position: np.ndarray          # (3,) ENU, centre of mass [m]
+    velocity: np.ndarray          # (3,) ENU [m/s]
+    quaternion: np.ndarray        # (4,) x, y, z, w; body FLU -> ENU
+    rpy: np.ndarray               # (3,) roll, pitch, yaw [rad] (yaw CCW from east)
+    angular_velocity: np.ndarray  # (3,) body FLU [rad/s]
+    on_ground: bool               # touching the ground plane
+    in_collision: bool            # touching an obstacle
+
+    @property
+    def yaw(self) -> float:
+        return float(self.rpy[2])
+
+
+@dataclass(frozen=True)
+class SimEvent:
+    """Something that happened in the world: ``kind`` is ``collision`` (contact with an
+    obstacle began), ``collision_end``, ``popup`` (the pop-up obstacle appeared) or
+    ``hard_landing`` (ground contact faster than 2 m/s)."""
+
+    stamp: float
+    kind: str
+    obstacle: str
+    position: tuple[float, float, float]
+    speed: float
+
+
+class Simulator:
+    """Physics world with one vehicle.  All public methods are thread-safe."""
+
+    HARD_LANDING_SPEED = 2.0
+
+    def __init__(self, world: World, seed: int = 0, vehicle: VehicleConfig | None = None,
+                 lidar: LidarConfig | None = None) -> None:
+        self.world = world
+        self.vehicle = vehicle or VehicleConfig()
+        self._lock = threading.RLock()
+        self._cid = pb.connect(pb.DIRECT)
+        self._dt = 1.0 / self.vehicle.physics_hz
+        self._time = 0.0
+        self._remainder = 0.0
+        self._events: list[SimEvent] = []
+        self._bodies: dict[int, str] = {}
+        self._contacts: set[int] = set()
+        self._ground_contact = False
+        self._popup_body: int | None = None
+        self._command = VehicleCommand()
+        self._ctrl = PositionController(self.vehicle.limits, self.vehicle.gains)
+        seeds = np.random.SeedSequence(seed).spawn(2)
+        self._rng = np.random.default_rng(seeds[0])
+        pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=self._cid)
+        pb.setTimeStep(self._dt, physicsClientId=self._cid)
+        self._ground = self._create_ground()
+        for obs in world.obstacles:
+            self._add_obstacle(obs)
+        self._vehicle_id = self._create_vehicle()
+        self.rest_height = self.vehicle.height / 2.0
+        self._inertia = np.array(pb.getDynamicsInfo(self._vehicle_id, -1, physicsClientId=self._cid)[2])
+        self._lidar = Lidar(self._cid, lidar or LidarConfig(), np.random.default_rng(seeds[1]), GROUP_WORLD)
+        self._state = self._read_state()
+
+    # ------------------------------------------------------------------ scene building
+
+    def _create_ground(self) -> int:
+        shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=self._cid)
+        body = pb.createMultiBody(0.0, shape, physicsClientId=self._cid)
+        pb.setCollisionFilterGroupMask(body, -1, GROUP_WORLD, GROUP_WORLD | GROUP_VEHICLE, physicsClientId=self._cid)
+        pb.changeDynamics(body, -1, lateralFriction=0.9, physicsClientId=self._cid)
+        return body
+
+    def _add_obstacle(self, obs: Obstacle) -> int:
+        if isinstance(obs, Box):
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[s / 2.0 for s in obs.size],
+                                            physicsClientId=self._cid)
+            pos = list(obs.center)
+            orn = pb.getQuaternionFromEuler([0.0, 0.0, obs.yaw])
+        elif isinstance(obs, Cylinder):
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=obs.radius, height=obs.height,
+                                            physicsClientId=self._cid)
+            pos = [obs.center[0], obs.center[1], obs.base + obs.height / 2.0]
+            orn = [0.0, 0.0, 0.0, 1.0]
+        else:  # pragma: no cover - the world loader only builds the two kinds
+            raise TypeError(f"unknown obstacle {obs!r}")
+        body = pb.createMultiBody(0.0, shape, basePosition=pos, baseOrientation=orn, physicsClientId=self._cid)
+        pb.setCollisionFilterGroupMask(body, -1, GROUP_WORLD, GROUP_WORLD | GROUP_VEHICLE, physicsClientId=self._cid)
+        self._bodies[body] = obs.name
+        return body
+
+    def _create_vehicle(self) -> int:
+        v = self.vehicle
+        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=v.radius, height=v.height, physicsClientId=self._cid)
+        start = self.world.start
+        orn = pb.getQuaternionFromEuler([0.0, 0.0, self.world.start_yaw])
+        body = pb.createMultiBody(v.mass, shape, basePosition=[start[0], start[1], v.height / 2.0],
+                                  baseOrientation=orn, physicsClientId=self._cid)
+        pb.setCollisionFilterGroupMask(body, -1, GROUP_VEHICLE, GROUP_WORLD, physicsClientId=self._cid)
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, lateralFriction=0.9,
+                          physicsClientId=self._cid)
+        return body
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def time(self) -> float:
+        """Simulation time [s]."""
+        return self._time
+
+    @property
+    def physics_dt(self) -> float:
+        return self._dt
+
+    def command(self, cmd: VehicleCommand) -> None:
+        """Set what the airframe does from now on (motor state and guidance setpoint)."""
+        with self._lock:
+            if cmd.motors is MotorState.ACTIVE and self._command.motors is not MotorState.ACTIVE:
+                s = self._state
+                self._ctrl.reset(s.position, s.yaw)
+            self._command = cmd
+
+    def step(self, dt: float) -> Truth:
+        """Advance the simulation by ``dt`` seconds (whole physics steps; the fraction is
+        carried to the next call) and return the truth afterwards."""
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt must be a finite number >= 0, got {dt!r}")
+        with self._lock:
+            self._remainder += dt
+            n = int(self._remainder / self._dt + 1e-9)
+            self._remainder -= n * self._dt
+            for _ in range(n):
+                self._physics_step()
+            return self._state
+
+    def truth(self) -> Truth:
+        """The latest ground truth."""
+        with self._lock:
+            return self._state
+
+    def drain_events(self) -> list[SimEvent]:
+        """Events since the last call, oldest first."""
+        with self._lock:
+            out, self._events = self._events, []
+            return out
+
+    def lidar_scan(self) -> tuple[np.ndarray, np.ndarray]:
+        """One revolution from the current pose: (angles [rad, sensor frame, CCW from forward,
+        in [0, 2 pi)], ranges [m, 0.0 = no return]).  Safe to call from another thread."""
+        with self._lock:
+            s = self._state
+            rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
+            return self._lidar.scan(s.position, rot)
+
+    @property
+    def popup_spawned(self) -> bool:
+        return self._popup_body is not None
+
+    def spawn_popup(self, path: np.ndarray | Sequence[Sequence[float]] | None = None) -> SimEvent:
+        """Make the world's pop-up obstacle appear.
+
+        With a ``path`` ((N, 2) or (N, 3) ENU way-points) it is placed on the path, ``ahead``
+        metres along it from the point closest to the vehicle and turned across it; without
+        one, at the position given in the world file.  Returns the ``popup`` event (also queued).
+        Raises ``RuntimeError`` if the world has no pop-up or it already appeared.
+        """
+        with self._lock:
+            if self.world.popup is None:
+                raise RuntimeError(f"world {self.world.name!r} defines no popup obstacle")
+            if self._popup_body is not None:
+                raise RuntimeError("the popup obstacle has already appeared")
+            obs = self.world.popup.obstacle
+            if path is not None:
+                xy, heading = self._point_along_path(np.asarray(path, dtype=float), self.world.popup.ahead)
+                obs = moved_obstacle(obs, xy, yaw=heading)
+            self._popup_body = self._add_obstacle(obs)
+            center = obs.center if isinstance(obs, Box) else (*obs.center, obs.height / 2.0)
+            ev = SimEvent(self._time, "popup", obs.name, tuple(float(c) for c in center), 0.0)  # type: ignore[arg-type]
+            self._events.append(ev)
+            return ev
+
+    def close(self) -> None:
+        """Disconnect from pybullet (idempotent)."""
+        with self._lock:
+            if self._cid >= 0:
+                pb.disconnect(physicsClientId=self._cid)
+                self._cid = -1
+
+    def __enter__(self) -> "Simulator":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+
+    def _point_along_path(self, path: np.ndarray, ahead: float) -> tuple[np.ndarray, float]:
+        if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] not in (2, 3) or not np.all(np.isfinite(path)):
+            raise ValueError(f"path must be a finite (N>=2, 2|3) array, got shape {path.shape}")
+        pts = path[:, :2]
+        seg = np.diff(pts, axis=0)
+        lens = np.linalg.norm(seg, axis=1)
+        me = self._state.position[:2]
+        # closest point on the polyline to the vehicle
+        t = np.clip(np.einsum("ij,ij->i", me - pts[:-1], seg) / np.maximum(lens**2, 1e-12), 0.0, 1.0)
+        foot = pts[:-1] + seg * t[:, None]
+        k = int(np.argmin(np.linalg.norm(foot - me, axis=1)))
+        remaining, i, frac = ahead, k, float(t[k])
+        while i < len(seg):
+            left = lens[i] * (1.0 - frac)
+            if left >= remaining or i == len(seg) - 1:
+                frac = min(1.0, frac + remaining / max(lens[i], 1e-12))
+                break
+            remaining -= left
+            i, frac = i + 1, 0.0
+        xy = pts[i] + seg[i] * frac
+        heading = math.atan2(seg[i][1], seg[i][0])
+        return xy, heading  # a box's local x along the path: the wide side (local y) blocks it
+
+    def _read_state(self) -> Truth:
+        cid, vid = self._cid, self._vehicle_id
+        pos, orn = pb.getBasePositionAndOrientation(vid, physicsClientId=cid)
+        lin, ang = pb.getBaseVelocity(vid, physicsClientId=cid)
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return Truth(stamp=self._time, position=np.array(pos), velocity=np.array(lin), quaternion=np.array(orn),
+                     rpy=np.array(pb.getEulerFromQuaternion(orn)), angular_velocity=rot.T @ np.array(ang),
+                     on_ground=self._ground_contact, in_collision=bool(self._contacts))
+
+    def _physics_step(self) -> None:
+        s = self._state
+        rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
+        force, torque_body = self._actuation(s, rot)
+        v = s.velocity
+        force = force - (self.vehicle.drag_linear + self.vehicle.drag_quadratic * float(np.linalg.norm(v))) * v
+        cid, vid = self._cid, self._vehicle_id
+        pb.applyExternalForce(vid, -1, force.tolist(), s.position.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.applyExternalTorque(vid, -1, (rot @ torque_body).tolist(), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
+        self._time += self._dt
+        pre_speed = float(np.linalg.norm(v))
+        self._update_contacts(pre_speed, s.velocity[2])
+        self._state = self._read_state()
+
+    def _actuation(self, s: Truth, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Thrust force (ENU) and body torque for the current command."""
+        v, cmd = self.vehicle, self._command
+        weight = v.mass * 9.80665
+        if cmd.motors is MotorState.OFF:
+            return np.zeros(3), np.zeros(3)
+        if cmd.motors is MotorState.IDLE:
+            self._ctrl.reset(s.position, s.yaw)
+            level = desired_rotation(np.array([0.0, 0.0, 1.0]), s.yaw)
+            tq = attitude_torque(rot, level, s.angular_velocity, self._inertia, v.gains, v.limits.yaw_rate_max)
+            return rot[:, 2] * (v.idle_thrust * weight), tq if not s.on_ground else np.zeros(3)
+        accel = self._ctrl.update(cmd.setpoint, s.position, s.velocity, self._dt)
+        f_des = thrust_vector(accel, v.mass, v.limits)
+        r_des = desired_rotation(f_des, self._ctrl.yaw_target)
+        thrust = max(0.0, float(f_des @ rot[:, 2]))
+        tq = attitude_torque(rot, r_des, s.angular_velocity, self._inertia, v.gains, v.limits.yaw_rate_max)
+        return rot[:, 2] * thrust, tq
+
+    def _update_contacts(self, speed: float, vz: float) -> None:
+        now: set[int] = set()
+        ground = False
+        for c in pb.getContactPoints(bodyA=self._vehicle_id, physicsClientId=self._cid):
+            other = c[2]
+            if other == self._ground:
+                ground = True
+            elif other in self._bodies:
+                now.add(other)
+        pos = tuple(float(x) for x in self._state.position)
+        for body in sorted(now - self._contacts):
+            self._events.append(SimEvent(self._time, "collision", self._bodies[body], pos, speed))  # type: ignore[arg-type]
+        for body in sorted(self._contacts - now):
+            self._events.append(SimEvent(self._time, "collision_end", self._bodies[body], pos, speed))  # type: ignore[arg-type]
+        if ground and not self._ground_contact and -vz > self.HARD_LANDING_SPEED:
+            self._events.append(SimEvent(self._time, "hard_landing", "ground", pos, speed))  # type: ignore[arg-type]
+        self._contacts, self._ground_contact = now, ground
