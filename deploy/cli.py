@@ -1,0 +1,373 @@
+"""The `zenav` command.
+
+    zenav up PROFILE [--config FILE]        start a host profile under the supervisor
+    zenav run SERVICE [--config FILE]       run one service in the foreground
+    zenav router [--config FILE]            this host's Zenoh router
+    zenav status [--watch] [--json]         which services are alive, on which host
+    zenav echo KEY [--count N] [--json]     decode and print live messages
+    zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]
+    zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, bus)
+    zenav sim [--scenario NAME] [--seed N]  the all-in-one simulated mission
+
+Every command takes --vehicle (default uav1), --config (a host TOML) and --set KEY=VALUE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from zenav import DEFAULT_VEHICLE
+from zenav import config as zconfig
+
+DEFAULT_GOTO_ALT_M = 1.8     # the mission altitude default (issue 12)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="host config TOML (default: built-in single-host defaults)")
+    p.add_argument("--vehicle", default=None, help=f"vehicle name (default {DEFAULT_VEHICLE})")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set services.lidar.source=replay")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="router endpoint for this command (overrides bus.connect)")
+
+
+def _load_cfg(args: argparse.Namespace, extra: Sequence[str] = ()) -> zconfig.HostConfig:
+    over = list(args.overrides) + list(extra)
+    if getattr(args, "connect", None):
+        over.append("bus.connect=" + json.dumps(args.connect))
+    return zconfig.load(args.config, over, vehicle=args.vehicle)
+
+
+def _tool_bus(cfg: zconfig.HostConfig, timeout_ms: int = 3000):
+    """A short-lived client session for CLI tools: fails fast when no router is up."""
+    from zenav.bus import Bus, BusConfig
+    bc = BusConfig.from_section(cfg.bus, connect_timeout_ms=timeout_ms)
+    try:
+        return Bus(bc)
+    except Exception as exc:
+        raise SystemExit(f"zenav: cannot reach a router at {', '.join(bc.connect)} ({exc}).\n"
+                         f"Is `zenav router` (or `zenav up ...`) running?") from None
+
+
+# ----------------------------------------------------------------------------- run / router / up
+
+def cmd_run(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy import registry
+    from zenav.service import run_service
+    try:
+        cls = registry.load(registry.SERVICES, args.service)
+    except registry.Missing as exc:
+        print(f"zenav run: {exc}", file=sys.stderr)
+        return 3
+    sp = argparse.ArgumentParser(prog=f"zenav run {args.service}")
+    cls.add_arguments(sp)
+    sargs = sp.parse_args(rest)
+    cfg = _load_cfg(args, cls.config_overrides(sargs))
+    return run_service(cls, cfg)
+
+
+def cmd_router(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy.router import run_router
+    cfg = _load_cfg(args)
+    return run_router(cfg, args.listen, args.router_connect)
+
+
+def cmd_up(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy.supervisor import ProfileError, run_profile
+    try:
+        return run_profile(args.profile, args.config, args.duration, args.log_dir)
+    except (ProfileError, zconfig.ConfigError) as exc:
+        print(f"zenav up: {exc}", file=sys.stderr)
+        return 2
+
+
+# ----------------------------------------------------------------------------- status
+
+def _health_snapshot(bus: Any, vehicle_expr: str, listen_s: float) -> dict[str, dict]:
+    """Alive services from liveliness, enriched with their last heartbeat."""
+    from zenav import keys, messages as m
+    beats: dict[str, m.Health] = {}
+    expr = keys.all_vehicles("health/*") if vehicle_expr == "*" else keys.Keys(vehicle_expr).health_all
+    bus.subscribe(expr, m.Health, lambda h, k: beats.__setitem__(k, h), name="status")
+    alive = bus.alive(expr, timeout_s=min(1.0, listen_s))
+    deadline = time.monotonic() + listen_s
+    while time.monotonic() < deadline and not all(k in beats for k in alive):
+        time.sleep(0.05)
+    out = {}
+    for k in alive:
+        veh, _, svc = keys.parse(k)
+        h = beats.get(k)
+        host = h.host if h else (svc.split("-", 1)[1] if svc.startswith("router-") else "?")
+        out[k] = {"vehicle": veh, "service": svc, "host": host, "alive": True,
+                  "state": h.state if h else ("running" if svc.startswith("router-") else "?"),
+                  "pid": h.pid if h else None, "uptime_s": round(h.uptime_s, 1) if h else None,
+                  "detail": h.detail if h else ""}
+    return out
+
+
+def cmd_status(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav import keys
+    cfg = _load_cfg(args)
+    veh = "*" if args.all else cfg.vehicle
+    with _tool_bus(cfg) as bus:
+        if args.watch:
+            return _status_watch(bus, veh, args)
+        snap = _health_snapshot(bus, veh, args.listen)
+    if args.json:
+        print(json.dumps(sorted(snap.values(), key=lambda r: (r["vehicle"], r["host"], r["service"]))))
+        return 0
+    if not snap:
+        print(f"no zenav service alive for vehicle {veh!r} (is a router and a service running?)")
+        return 1
+    print(f"{'vehicle':<8} {'host':<10} {'service':<18} {'state':<9} {'pid':>7} {'uptime':>8}  detail")
+    for r in sorted(snap.values(), key=lambda r: (r["vehicle"], r["host"], r["service"])):
+        up = f"{r['uptime_s']:.0f}s" if r["uptime_s"] is not None else "-"
+        print(f"{r['vehicle']:<8} {r['host']:<10} {r['service']:<18} {r['state']:<9} "
+              f"{r['pid'] or '-':>7} {up:>8}  {r['detail']}")
+    del keys
+    return 0
+
+
+def _status_watch(bus: Any, veh: str, args: argparse.Namespace) -> int:
+    from zenav import keys
+    expr = keys.all_vehicles("health/*") if veh == "*" else keys.Keys(veh).health_all
+    done = threading.Event()
+    t_end = None if args.duration is None else time.monotonic() + args.duration
+
+    def on_change(k: str, alive: bool) -> None:
+        v, _, svc = keys.parse(k)
+        if args.json:
+            print(json.dumps({"t": time.time(), "vehicle": v, "service": svc, "alive": alive}), flush=True)
+        else:
+            print(f"{time.strftime('%H:%M:%S')} {'UP  ' if alive else 'DOWN'} {v}/{svc}", flush=True)
+
+    bus.watch_alive(expr, on_change, history=True)
+    try:
+        while not done.is_set():
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+            done.wait(0.1)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+# ----------------------------------------------------------------------------- echo
+
+def _summarise(v: Any) -> str:
+    if isinstance(v, np.ndarray):
+        if v.size == 0:
+            return f"array{list(v.shape)} {v.dtype}"
+        return f"array{list(v.shape)} {v.dtype} [{v.min():.4g} .. {v.max():.4g}]"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, tuple):
+        return "(" + ", ".join(_summarise(x) for x in v) + ")"
+    if isinstance(v, list) and len(v) > 4:
+        return f"[{len(v)} items]"
+    return repr(v)
+
+
+def format_message(key: str, msg: Any) -> str:
+    import dataclasses
+    lines = [f"--- {key}  ({msg.TYPE} v{msg.VERSION}, stamp {msg.stamp:.3f})"]
+    for f in dataclasses.fields(msg):
+        if f.name != "stamp":
+            lines.append(f"  {f.name}: {_summarise(getattr(msg, f.name))}")
+    return "\n".join(lines)
+
+
+def cmd_echo(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav import keys, messages as m
+    cfg = _load_cfg(args)
+    k = keys.Keys(cfg.vehicle)
+    key = k.expand(args.key)
+    types: tuple = tuple(m.REGISTRY.values())
+    try:
+        types = keys.info(key).types
+    except keys.KeyNameError:
+        pass  # a wildcard expression: accept any zenav message
+    got: list[tuple[str, Any]] = []
+    cond = threading.Condition()
+
+    def on_msg(msg: Any, key_: str) -> None:
+        with cond:
+            got.append((key_, msg))
+            cond.notify_all()
+
+    printed = 0
+    with _tool_bus(cfg) as bus:
+        bus.subscribe(key, types, on_msg, name="echo")
+        deadline = None if args.timeout is None else time.monotonic() + args.timeout
+        try:
+            while args.count is None or printed < args.count:
+                with cond:
+                    while not got:
+                        left = None if deadline is None else deadline - time.monotonic()
+                        if left is not None and left <= 0:
+                            print(f"zenav echo: no message on {key} within {args.timeout} s",
+                                  file=sys.stderr)
+                            return 1
+                        cond.wait(0.2 if left is None else min(0.2, left))
+                    batch, got[:] = list(got), []
+                for key_, msg in batch:
+                    if args.count is not None and printed >= args.count:
+                        break
+                    if args.json:
+                        d = msg.to_jsonable()
+                        d["key"] = key_
+                        print(json.dumps(d, allow_nan=False), flush=True)
+                    else:
+                        print(format_message(key_, msg), flush=True)
+                    printed += 1
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+# ----------------------------------------------------------------------------- cmd
+
+def cmd_cmd(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav import keys, messages as m
+    cfg = _load_cfg(args)
+    a = args.action
+    vals = [float(v) for v in args.values]
+    try:
+        if a == "takeoff":
+            if len(vals) != 1:
+                raise ValueError("takeoff needs an altitude: zenav cmd takeoff 2.0")
+            c = m.Command(action=a, altitude=vals[0], timeout_s=args.timeout)
+        elif a == "goto":
+            if len(vals) not in (2, 3):
+                raise ValueError("goto needs X Y [Z] (ENU metres)")
+            z = vals[2] if len(vals) == 3 else DEFAULT_GOTO_ALT_M
+            c = m.Command(action=a, target=(vals[0], vals[1], z), timeout_s=args.timeout)
+        else:
+            if vals:
+                raise ValueError(f"{a} takes no values")
+            c = m.Command(action=a, timeout_s=args.timeout)
+        c.encode()
+    except (ValueError, m.MessageError) as exc:
+        print(f"zenav cmd: {exc}", file=sys.stderr)
+        return 2
+    with _tool_bus(cfg) as bus:
+        replies = bus.query(keys.Keys(cfg.vehicle).fc_command, c, m.CommandReply,
+                            timeout_s=args.timeout + 2.0)
+    if not replies:
+        print(f"zenav cmd {a}: no reply from fc_bridge within {args.timeout + 2.0:.0f} s "
+              f"(is fc_bridge running for vehicle {cfg.vehicle!r}?)", file=sys.stderr)
+        return 2
+    r = replies[0]
+    print(f"{a}: {'ok' if r.success else 'REFUSED'}" + (f" ({r.reason})" if r.reason else ""))
+    return 0 if r.success else 1
+
+
+# ----------------------------------------------------------------------------- bench / sim
+
+def cmd_bench(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy import registry
+    try:
+        fn = registry.load(registry.BENCHES, args.name)
+    except registry.Missing as exc:
+        print(f"zenav bench: {exc}", file=sys.stderr)
+        return 3
+    return int(fn(rest) or 0)
+
+
+def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy.simcmd import run_sim
+    return run_sim(args)
+
+
+# ----------------------------------------------------------------------------- main
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="zenav", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("up", help="start a host profile (onboard, ground, sim or a file)")
+    s.add_argument("profile")
+    s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    s.add_argument("--log-dir", default=None, help="write each child's output to DIR/<name>.log")
+    _common(s)
+    s.set_defaults(fn=cmd_up)
+
+    s = sub.add_parser("run", help="run one service in the foreground", add_help=True)
+    s.add_argument("service")
+    _common(s)
+    s.set_defaults(fn=cmd_run, passthrough=True)
+
+    s = sub.add_parser("router", help="run this host's Zenoh router")
+    s.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
+    s.add_argument("--router-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="another router to connect to (the inter-host link)")
+    _common(s)
+    s.set_defaults(fn=cmd_router)
+
+    s = sub.add_parser("status", help="which services are alive on which host")
+    s.add_argument("--watch", action="store_true", help="print services appearing / disappearing")
+    s.add_argument("--duration", type=float, default=None, help="with --watch: stop after S seconds")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--all", action="store_true", help="every vehicle on the network")
+    s.add_argument("--listen", type=float, default=1.2, help="seconds to gather heartbeats")
+    _common(s)
+    s.set_defaults(fn=cmd_status)
+
+    s = sub.add_parser("echo", help="decode and print live messages on a key")
+    s.add_argument("key", help="e.g. fc/state or zenav/uav1/fc/state (wildcards allowed)")
+    s.add_argument("--count", type=int, default=None)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--timeout", type=float, default=None, help="give up after S seconds without a message")
+    _common(s)
+    s.set_defaults(fn=cmd_echo)
+
+    s = sub.add_parser("cmd", help="operator command to the flight controller bridge")
+    s.add_argument("action", choices=["arm", "disarm", "takeoff", "land", "hold", "goto"])
+    s.add_argument("values", nargs="*")
+    s.add_argument("--timeout", type=float, default=15.0)
+    _common(s)
+    s.set_defaults(fn=cmd_cmd)
+
+    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim, bus")
+    s.add_argument("name")
+    s.set_defaults(fn=cmd_bench, passthrough=True)
+
+    s = sub.add_parser("sim", help="the all-in-one simulated mission")
+    s.add_argument("--scenario", default="paper-truck")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--out", default="out/sim")
+    s.add_argument("--ui", action="store_true")
+    s.add_argument("--chaos", default=None)
+    s.add_argument("--duration", type=float, default=15.0,
+                   help="how long to run the parts that exist while the mission is incomplete")
+    _common(s)
+    s.set_defaults(fn=cmd_sim)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = build_parser()
+    args, rest = p.parse_known_args(argv)
+    if rest and not getattr(args, "passthrough", False):
+        p.error(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        return int(args.fn(args, rest) or 0)
+    except zconfig.ConfigError as exc:
+        print(f"zenav: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""What `zenav run NAME` and `zenav bench NAME` can start, and where the code lives.
+
+Modules are imported lazily so that `zenav status` does not pay for pybullet or numba, and
+so that a service whose shell has not landed yet is reported as missing (with the issue that
+brings it) instead of breaking the command."""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Entry:
+    module: str
+    attr: str
+    issue: int
+    doc: str
+
+
+SERVICES: dict[str, Entry] = {
+    "lidar": Entry("services.lidar.service", "LidarService", 5, "RPLidar / sim / replay -> lidar/scan"),
+    "fc_bridge": Entry("services.fc_bridge.service", "FcBridgeService", 4, "MAVLink bridge to the autopilot"),
+    "local_planner": Entry("services.local_planner.service", "LocalPlannerService", 6, "VFH + path follower -> setpoints"),
+    "mapper": Entry("services.mapper.service", "MapperService", 8, "Hector-style SLAM -> slam/pose, map/grid"),
+    "global_planner": Entry("services.global_planner.service", "GlobalPlannerService", 7, "RRT*-Smart family -> path/global"),
+    "sim": Entry("sim.service", "SimService", 3, "pybullet vehicle, lidar, emulated autopilot"),
+    "ground_station": Entry("services.ground_station.service", "GroundStationService", 11, "web page for the operator"),
+    "recorder": Entry("services.recorder.service", "RecorderService", 11, "records every key to MCAP"),
+}
+
+BENCHES: dict[str, Entry] = {
+    "vfh": Entry("services.local_planner.bench", "main", 6, "VFH decision time at 360/720/1600 beams"),
+    "planners": Entry("services.global_planner.bench", "main", 7, "the seed's Table 1 protocol + OMPL"),
+    "slam": Entry("services.mapper.bench", "main", 8, "SLAM scans/s and relations error on CARMEN logs"),
+    "lidar": Entry("services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
+    "sim": Entry("sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
+    "bus": Entry("zenav.bench", "main", 2, "message encode/decode and bus latency"),
+}
+
+
+class Missing(RuntimeError):
+    pass
+
+
+def available(entry: Entry) -> bool:
+    return importlib.util.find_spec(entry.module) is not None
+
+
+def load(table: dict[str, Entry], name: str) -> Any:
+    if name not in table:
+        raise Missing(f"unknown name {name!r}; known: {', '.join(sorted(table))}")
+    e = table[name]
+    if not available(e):
+        raise Missing(f"{name} is not implemented yet (module {e.module}, issue {e.issue})")
+    return getattr(importlib.import_module(e.module), e.attr)

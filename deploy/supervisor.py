@@ -1,0 +1,288 @@
+"""The supervisor behind `zenav up PROFILE`: starts a host profile's routers and services,
+restarts a crashed service with exponential back-off, prints one line per state change,
+and stops everything cleanly (services first, routers last) on Ctrl-C / SIGTERM.
+
+A profile (``deploy/profiles/<name>.toml``) lists hosts; each host has a host config file
+(relative to the profile) and the services to run there:
+
+    description = "onboard computer (NUC)"
+    [[host]]
+    name = "onboard"
+    config = "../hosts/onboard.toml"
+    router = true
+    services = ["lidar", "local_planner", "fc_bridge"]
+
+Every child is its own process (``python -m deploy.cli run NAME --config FILE``), in its own
+process group, with PR_SET_PDEATHSIG so that it dies with the supervisor even after a kill -9.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from deploy import registry
+from zenav import config as zconfig
+
+PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
+
+BACKOFF_INITIAL_S = 0.5
+BACKOFF_MAX_S = 10.0
+HEALTHY_RESET_S = 30.0      # a child up this long gets its back-off reset
+STOP_GRACE_S = 5.0
+
+
+class ProfileError(ValueError):
+    pass
+
+
+@dataclass
+class ChildSpec:
+    name: str              # unique in the profile: "<host>/<service>" or "<host>/router"
+    host: str
+    argv: list[str]
+    config: Path
+    is_router: bool = False
+    missing: str = ""      # why it cannot start (service not implemented yet)
+    listen: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Profile:
+    name: str
+    description: str
+    children: list[ChildSpec]
+
+    @property
+    def missing(self) -> list[ChildSpec]:
+        return [c for c in self.children if c.missing]
+
+
+def profile_path(name_or_file: str) -> Path:
+    p = Path(name_or_file)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    cand = PROFILES_DIR / f"{name_or_file}.toml"
+    if not cand.exists():
+        known = ", ".join(sorted(x.stem for x in PROFILES_DIR.glob("*.toml")))
+        raise ProfileError(f"no profile {name_or_file!r} (known: {known}, or a path to a .toml)")
+    return cand
+
+
+def load_profile(name_or_file: str, config_override: str | None = None,
+                 extra_args: dict[str, list[str]] | None = None) -> Profile:
+    """Read a profile.  ``config_override`` replaces the host config of a one-host profile."""
+    path = profile_path(name_or_file)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{path}: {exc}") from None
+    hosts = data.get("host", [])
+    if not hosts:
+        raise ProfileError(f"{path}: no [[host]] tables")
+    if config_override and len(hosts) != 1:
+        raise ProfileError(f"--config applies to one-host profiles; {path.stem} has {len(hosts)} hosts")
+    py = [sys.executable, "-m", "deploy.cli"]
+    children: list[ChildSpec] = []
+    for h in hosts:
+        hname = h["name"]
+        cfg_path = Path(config_override) if config_override else (path.parent / h["config"]).resolve()
+        cfg = zconfig.load(cfg_path)
+        if h.get("router", True):
+            children.append(ChildSpec(f"{hname}/router", hname, py + ["router", "--config", str(cfg_path)],
+                                      cfg_path, is_router=True, listen=list(cfg.router.get("listen", []))))
+        for svc in h.get("services", []):
+            entry = registry.SERVICES.get(svc)
+            if entry is None:
+                raise ProfileError(f"{path}: host {hname}: unknown service {svc!r}")
+            missing = "" if registry.available(entry) else f"not implemented yet (issue {entry.issue})"
+            argv = py + ["run", svc, "--config", str(cfg_path)] + (extra_args or {}).get(svc, [])
+            children.append(ChildSpec(f"{hname}/{svc}", hname, argv, cfg_path, missing=missing))
+    return Profile(path.stem, data.get("description", ""), children)
+
+
+def _pdeathsig() -> None:
+    """Runs in the child before exec: die with the supervisor; own process group."""
+    os.setpgrp()
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _endpoint_ready(ep: str, timeout_s: float) -> bool:
+    """Wait until a tcp/HOST:PORT listen endpoint accepts connections."""
+    if not ep.startswith(("tcp/", "tls/")):
+        return True
+    hostport = ep.split("/", 1)[1].split("?")[0].split("#")[0]
+    host, _, port = hostport.rpartition(":")
+    host = host.strip("[]")
+    if host in ("0.0.0.0", "::", ""):
+        host = "127.0.0.1"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+@dataclass
+class Child:
+    spec: ChildSpec
+    proc: subprocess.Popen | None = None
+    state: str = "pending"      # pending | running | backoff | stopped | failed | missing
+    restarts: int = 0
+    started_at: float = 0.0
+    next_start: float = 0.0
+    backoff: float = BACKOFF_INITIAL_S
+    last_exit: int | None = None
+
+
+class Supervisor:
+    def __init__(self, profile: Profile, *, out: TextIO | None = None,
+                 log_dir: Path | None = None, env: dict[str, str] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.profile = profile
+        self.out = out or sys.stdout
+        self.log_dir = log_dir
+        self.env = dict(os.environ if env is None else env)
+        self.clock = clock
+        self.children = [Child(s) for s in profile.children]
+        self.stopping = threading.Event()
+        self._lock = threading.Lock()
+        self._logs: list[TextIO] = []
+
+    # ---------------------------------------------------------------- output
+    def _say(self, child: Child, state: str, detail: str = "") -> None:
+        child.state = state
+        pid = child.proc.pid if child.proc and state == "running" else "-"
+        line = (f"{time.strftime('%H:%M:%S')} {child.spec.name:<24} {state:<8} pid={pid} "
+                f"restarts={child.restarts}" + (f"  {detail}" if detail else ""))
+        print(line, file=self.out, flush=True)
+
+    def status_lines(self) -> list[str]:
+        return [f"{c.spec.name:<24} {c.state:<8} restarts={c.restarts}" for c in self.children]
+
+    # ---------------------------------------------------------------- start/stop
+    def _spawn(self, child: Child) -> None:
+        stdout: int | TextIO = subprocess.DEVNULL
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            f = open(self.log_dir / (child.spec.name.replace("/", "_") + ".log"), "a")
+            self._logs.append(f)
+            stdout = f
+        child.proc = subprocess.Popen(child.spec.argv, stdin=subprocess.DEVNULL, stdout=stdout,
+                                      stderr=subprocess.STDOUT, env=self.env,
+                                      preexec_fn=_pdeathsig)
+        child.started_at = self.clock()
+        self._say(child, "running")
+
+    def start(self) -> None:
+        """Routers first (waiting until they listen), then services."""
+        for c in self.children:
+            if c.spec.missing:
+                self._say(c, "missing", c.spec.missing)
+        for c in (c for c in self.children if c.spec.is_router):
+            self._spawn(c)
+            for ep in c.spec.listen:
+                if not _endpoint_ready(ep, 10.0):
+                    self._say(c, "failed", f"not listening on {ep} after 10 s")
+        for c in self.children:
+            if not c.spec.is_router and not c.spec.missing:
+                self._spawn(c)
+
+    def poll(self) -> None:
+        """One supervision step: notice exits, restart with back-off."""
+        now = self.clock()
+        for c in self.children:
+            if c.state == "running" and c.proc is not None:
+                rc = c.proc.poll()
+                if rc is None:
+                    if now - c.started_at > HEALTHY_RESET_S:
+                        c.backoff = BACKOFF_INITIAL_S
+                    continue
+                c.last_exit = rc
+                if self.stopping.is_set():
+                    continue
+                c.next_start = now + c.backoff
+                self._say(c, "backoff", f"exited with {rc}; restart in {c.backoff:.1f} s")
+                c.backoff = min(c.backoff * 2, BACKOFF_MAX_S)
+            elif c.state == "backoff" and now >= c.next_start and not self.stopping.is_set():
+                c.restarts += 1
+                self._spawn(c)
+
+    def run(self, duration_s: float | None = None, period_s: float = 0.1) -> None:
+        self.start()
+        t_end = None if duration_s is None else self.clock() + duration_s
+        try:
+            while not self.stopping.is_set():
+                self.poll()
+                if t_end is not None and self.clock() >= t_end:
+                    break
+                self.stopping.wait(period_s)
+        finally:
+            self.stop()
+
+    def stop(self) -> None:
+        """Services in reverse start order, then routers: SIGTERM, then SIGKILL after a grace."""
+        self.stopping.set()
+        order = [c for c in reversed(self.children) if not c.spec.is_router] + \
+                [c for c in reversed(self.children) if c.spec.is_router]
+        for c in order:
+            self._terminate(c)
+        for f in self._logs:
+            f.close()
+        self._logs.clear()
+
+    def _terminate(self, c: Child) -> None:
+        p = c.proc
+        if p is None or p.poll() is not None:
+            if c.state in ("running", "backoff"):
+                self._say(c, "stopped")
+            return
+        try:
+            os.killpg(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(timeout=5)
+        self._say(c, "stopped", f"exit={p.returncode}")
+
+    def pids(self) -> dict[str, int]:
+        return {c.spec.name: c.proc.pid for c in self.children
+                if c.proc is not None and c.proc.poll() is None}
+
+
+def run_profile(name: str, config: str | None = None, duration_s: float | None = None,
+                log_dir: str | None = None, extra_args: dict[str, list[str]] | None = None) -> int:
+    profile = load_profile(name, config, extra_args)
+    sup = Supervisor(profile, log_dir=Path(log_dir) if log_dir else None)
+    print(f"zenav up {profile.name}: {profile.description}", flush=True)
+
+    def on_signal(signum: int, _f: object) -> None:
+        sup.stopping.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    sup.run(duration_s)
+    return 0

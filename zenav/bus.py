@@ -1,0 +1,286 @@
+"""The bus: a Zenoh session opened from configuration, with typed, validating helpers.
+
+- :func:`zenoh_config` builds a ``zenoh.Config`` (mode, endpoints, scouting off, lease,
+  shared memory) -- the single place zenav touches Zenoh configuration keys.
+- :class:`Bus` wraps one session: typed publishers (control or bulk priority), subscribers
+  that decode and validate every sample and count and log (rate-limited) what they reject,
+  queries and queryables (served on a worker thread, so a slow handler never blocks Zenoh's
+  callback thread), liveliness tokens and liveliness subscriptions.
+
+Exceptions raised in Zenoh callbacks are swallowed by Zenoh (see notes/zenoh): every callback
+zenav installs catches, counts and logs its own errors.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable, Generic, Iterable, Sequence, TypeVar
+
+import zenoh
+
+from zenav import messages as m
+from zenav.log import RateLimited
+
+M = TypeVar("M", bound=m.Message)
+
+# Control (state, setpoints, commands, goals, paths) and bulk (scans, maps) use priorities on
+# either side of the split that the router link config makes (prio=1-5 / prio=6-7).
+CONTROL = zenoh.Priority.INTERACTIVE_HIGH
+BULK = zenoh.Priority.DATA_LOW
+
+
+@dataclass
+class BusConfig:
+    mode: str = "client"                       # client | peer | router
+    connect: Sequence[str] = ("tcp/127.0.0.1:7447",)
+    listen: Sequence[str] = ()
+    lease_ms: int = 1000
+    shared_memory: bool = False
+    connect_timeout_ms: int = -1               # -1: wait for the router forever
+    retry_period_ms: tuple[int, int] = (100, 500)
+    extra: dict[str, Any] = field(default_factory=dict)   # raw "path": value json5 inserts
+
+    @classmethod
+    def from_section(cls, sect: dict[str, Any], **kw: Any) -> "BusConfig":
+        args = {k: sect[k] for k in ("mode", "connect", "listen", "lease_ms", "shared_memory",
+                                     "connect_timeout_ms") if k in sect}
+        if "extra" in sect:
+            args["extra"] = dict(sect["extra"])
+        args.update(kw)
+        return cls(**args)
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    if cfg.mode not in ("client", "peer", "router"):
+        raise ValueError(f"bus mode {cfg.mode!r} is not client, peer or router")
+    c = zenoh.Config()
+    ins = lambda k, v: c.insert_json5(k, json.dumps(v))  # noqa: E731
+    ins("mode", cfg.mode)
+    ins("connect/endpoints", list(cfg.connect))
+    # Never the default listen-on-all-interfaces: only what the config names.
+    ins("listen/endpoints", list(cfg.listen))
+    ins("scouting/multicast/enabled", False)
+    ins("transport/shared_memory/enabled", bool(cfg.shared_memory))
+    ins("transport/link/tx/lease", int(cfg.lease_ms))
+    ins("transport/link/tx/keep_alive", 4)
+    if cfg.mode == "client":
+        ins("connect/timeout_ms", int(cfg.connect_timeout_ms))
+    lo, hi = cfg.retry_period_ms
+    ins("connect/retry", {"period_init_ms": lo, "period_max_ms": hi, "period_increase_factor": 2})
+    for k, v in cfg.extra.items():
+        ins(k, v)
+    return c
+
+
+class Bus:
+    """One Zenoh session with typed helpers.  Use as a context manager or call close()."""
+
+    def __init__(self, cfg: BusConfig, log: logging.Logger | None = None):
+        self.cfg = cfg
+        self.log = log or logging.getLogger("zenav.bus")
+        self.rlog = RateLimited(self.log)
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._entities: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self.session = zenoh.open(zenoh_config(cfg))
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._closing.is_set():
+            return
+        self._closing.set()
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self.session.close()
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
+
+    # ------------------------------------------------------------------ publish
+    def publisher(self, key: str, msg_type: type[M], *, bulk: bool = False,
+                  express: bool | None = None) -> "Publisher[M]":
+        pub = self.session.declare_publisher(
+            key, priority=BULK if bulk else CONTROL,
+            congestion_control=zenoh.CongestionControl.DROP,
+            express=(not bulk) if express is None else express)
+        self._entities.append(pub)
+        return Publisher(self, pub, key, msg_type)
+
+    def put(self, key: str, msg: m.Message, *, bulk: bool = False) -> None:
+        self.session.put(key, msg.encode(), priority=BULK if bulk else CONTROL)
+
+    # ------------------------------------------------------------------ subscribe
+    def subscribe(self, key: str, types: type[M] | Iterable[type[m.Message]],
+                  callback: Callable[[M, str], None], *, name: str | None = None) -> Any:
+        """Call ``callback(msg, key)`` for every valid sample on ``key`` (a key expression).
+        Invalid payloads are counted as ``rx_invalid.<name>`` and logged, rate-limited."""
+        label = name or key.rsplit("/", 2)[-2] + "/" + key.rsplit("/", 1)[-1]
+        kinds = (types,) if isinstance(types, type) else tuple(types)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            k = str(sample.key_expr)
+            try:
+                msg = m.decode(sample.payload.to_bytes(), kinds)
+            except m.MessageError as exc:
+                self.count(f"rx_invalid.{label}")
+                self.rlog(logging.WARNING, f"invalid.{label}", "rejected message", key=k, reason=str(exc))
+                return
+            self.count(f"rx.{label}")
+            self._call(callback, label, msg, k)
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._entities.append(sub)
+        return sub
+
+    def _call(self, fn: Callable[..., Any], label: str, *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except Exception as exc:  # a handler bug must not kill the subscription silently
+            self.count(f"handler_error.{label}")
+            self.rlog(logging.ERROR, f"handler.{label}", "handler failed", error=repr(exc))
+            self.log.debug("handler traceback", exc_info=True)
+            return None
+
+    # ------------------------------------------------------------------ query
+    def query(self, key: str, request: m.Message | None, reply_types: type[M] | Iterable[type[m.Message]],
+              timeout_s: float = 5.0) -> list[M]:
+        """Send a query, return the valid decoded replies (invalid ones are counted and logged)."""
+        kinds = (reply_types,) if isinstance(reply_types, type) else tuple(reply_types)
+        kw: dict[str, Any] = {"timeout": timeout_s, "priority": CONTROL}
+        if request is not None:
+            kw["payload"] = request.encode()
+        out: list[M] = []
+        for reply in self.session.get(key, **kw):
+            if reply.ok is None:
+                self.count("query_error")
+                self.log.warning("query error reply key=%s err=%s", key,
+                                 _err_text(reply.err))
+                continue
+            try:
+                out.append(m.decode(reply.ok.payload.to_bytes(), kinds))
+            except m.MessageError as exc:
+                self.count("rx_invalid.reply")
+                self.rlog(logging.WARNING, "invalid.reply", "rejected reply", key=key, reason=str(exc))
+        return out
+
+    def queryable(self, key: str, request_types: type[M] | Iterable[type[m.Message]] | None,
+                  handler: Callable[[M | None], m.Message | None], *, name: str = "query") -> Any:
+        """Serve ``key``: ``handler(request)`` returns the reply message (None: no reply).
+        Requests are decoded and validated; invalid ones get an error reply with the reason.
+        Handlers run one at a time on a worker thread, never on Zenoh's callback thread."""
+        kinds = None if request_types is None else (
+            (request_types,) if isinstance(request_types, type) else tuple(request_types))
+        qable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+        self._entities.append(qable)
+
+        def worker() -> None:
+            while not self._closing.is_set():
+                try:
+                    q = qable.recv()      # raises once the queryable is undeclared
+                except Exception:
+                    return
+                self._serve(q, key, kinds, handler, name)
+
+        t = threading.Thread(target=worker, name=f"queryable:{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+        return qable
+
+    def _serve(self, q: Any, key: str, kinds: tuple | None, handler: Callable, name: str) -> None:
+        request = None
+        try:
+            if kinds is not None:
+                if q.payload is None:
+                    raise m.MessageError("query carries no payload")
+                request = m.decode(q.payload.to_bytes(), kinds)
+        except m.MessageError as exc:
+            self.count(f"rx_invalid.{name}")
+            self.rlog(logging.WARNING, f"invalid.{name}", "rejected query", key=key, reason=str(exc))
+            q.reply_err(f"invalid request: {exc}".encode())
+            q.drop()
+            return
+        reply = self._call(handler, name, request)
+        try:
+            if reply is not None:
+                q.reply(key, reply.encode())
+        except m.MessageError as exc:
+            self.count(f"handler_error.{name}")
+            self.log.error("reply does not encode: %s", exc)
+            q.reply_err(f"internal error: {exc}".encode())
+        finally:
+            q.drop()
+
+    # ------------------------------------------------------------------ liveliness
+    def token(self, key: str) -> Any:
+        tok = self.session.liveliness().declare_token(key)
+        self._entities.append(tok)
+        return tok
+
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens currently alive under ``key_expr``."""
+        return sorted({str(r.ok.key_expr) for r in
+                       self.session.liveliness().get(key_expr, timeout=timeout_s) if r.ok is not None})
+
+    def watch_alive(self, key_expr: str, on_change: Callable[[str, bool], None],
+                    history: bool = True) -> Any:
+        """``on_change(key, alive)`` on every token appearing (True) or vanishing (False)."""
+        def cb(sample: zenoh.Sample) -> None:
+            self._call(on_change, "liveliness", str(sample.key_expr),
+                       sample.kind == zenoh.SampleKind.PUT)
+        sub = self.session.liveliness().declare_subscriber(key_expr, cb, history=history)
+        self._entities.append(sub)
+        return sub
+
+
+def _err_text(err: Any) -> str:
+    try:
+        return err.payload.to_bytes().decode(errors="replace")
+    except Exception:
+        return repr(err)
+
+
+class Publisher(Generic[M]):
+    """A declared publisher bound to one message type."""
+
+    def __init__(self, bus: Bus, pub: Any, key: str, msg_type: type[m.Message]):
+        self.bus, self._pub, self.key, self.type = bus, pub, key, msg_type
+        self.label = key.rsplit("/", 2)[-2] + "/" + key.rsplit("/", 1)[-1]
+
+    def put(self, msg: m.Message) -> bool:
+        """Encode and publish.  A message that fails validation is not sent: counted, logged,
+        False returned (the producer has a bug; the consumers are protected)."""
+        if not isinstance(msg, self.type):
+            raise TypeError(f"{self.key} carries {self.type.__name__}, not {type(msg).__name__}")
+        try:
+            data = msg.encode()
+        except m.MessageError as exc:
+            self.bus.count(f"tx_invalid.{self.label}")
+            self.bus.rlog(logging.ERROR, f"txinvalid.{self.label}", "refused to publish", key=self.key,
+                          reason=str(exc))
+            return False
+        self._pub.put(data)
+        self.bus.count(f"tx.{self.label}")
+        return True
+

@@ -1,0 +1,168 @@
+"""Service base: lifecycle, signals, health token and heartbeat.
+
+A service is a thin shell around pure cores.  It subclasses :class:`Service`, lists its keys
+at the top of ``configure()``, and is run by ``zenav run NAME`` (see deploy/registry.py):
+
+    class LidarService(Service):
+        name = "lidar"
+
+        def configure(self) -> None:          # declare publishers / subscribers
+            self.pub = self.bus.publisher(self.keys.scan, msg.Scan, bulk=True)
+
+        def run(self) -> None:                # main loop; return when self.stopping is set
+            while not self.stopping.is_set():
+                ...
+
+Lifecycle: configure -> token + heartbeat -> run -> (SIGTERM/SIGINT sets ``stopping``) ->
+shutdown() -> bus closed.  The liveliness token ``zenav/<vehicle>/health/<name>`` exists
+while the process is up (Zenoh removes it within milliseconds of a crash or kill -9); a
+``Health`` heartbeat on the same key every second carries state and counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+from typing import Any, ClassVar
+
+from zenav import config as zconfig
+from zenav import log as zlog
+from zenav import messages as msg
+from zenav.bus import Bus, BusConfig
+from zenav.keys import Keys
+
+
+class Service:
+    """Base class of every zenav service."""
+
+    name: ClassVar[str] = ""
+    heartbeat_period_s: ClassVar[float] = 1.0
+
+    def __init__(self, cfg: zconfig.HostConfig, bus: Bus, log: logging.Logger):
+        self.host_cfg = cfg
+        self.cfg: dict[str, Any] = cfg.service(self.name)     # [services.<name>]
+        self.bus = bus
+        self.keys = Keys(cfg.vehicle)
+        self.log = log
+        self.rlog = zlog.RateLimited(log)
+        self.counters: Counter[str] = Counter()
+        self.stopping = threading.Event()
+        self.state = "starting"
+        self.detail = ""
+        self.started = time.monotonic()
+
+    # ---------------------------------------------------------------- overridable
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
+        """Service-specific CLI options for ``zenav run NAME``."""
+
+    @classmethod
+    def config_overrides(cls, args: argparse.Namespace) -> list[str]:
+        """Turn those options into ``services.<name>.key=value`` overrides."""
+        return []
+
+    def configure(self) -> None:
+        """Declare publishers, subscribers, queryables.  Raise to refuse to start."""
+
+    def run(self) -> None:
+        """The main loop.  Default: event-driven services just wait for stop."""
+        self.stopping.wait()
+
+    def shutdown(self) -> None:
+        """Release what configure() acquired beyond the bus (devices, threads, files)."""
+
+    def health_counters(self) -> dict[str, int]:
+        """Counters for the heartbeat: the service's own plus the bus's."""
+        out = dict(self.bus.counters)
+        out.update(self.counters)
+        return out
+
+    # ---------------------------------------------------------------- helpers
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] += n
+
+    def reject(self, what: str, reason: str) -> None:
+        """Count and log (rate-limited) an input the service refuses."""
+        self.count(f"rejected.{what}")
+        self.rlog(logging.WARNING, f"reject.{what}", f"rejected {what}", reason=reason)
+
+    def sleep(self, seconds: float) -> bool:
+        """Sleep unless stopping; True when the service should go on."""
+        return not self.stopping.wait(seconds)
+
+    # ---------------------------------------------------------------- heartbeat
+    def _heartbeat_loop(self) -> None:
+        pub = self.bus.publisher(self.keys.health(self.name), msg.Health)
+        host, pid = self.host_cfg.host, os.getpid()
+        while not self.stopping.is_set():
+            try:
+                pub.put(msg.Health(service=self.name, host=host, pid=pid,
+                                   state=self.state if not self.stopping.is_set() else "stopping",
+                                   uptime_s=time.monotonic() - self.started,
+                                   counters={k: int(v) for k, v in list(self.health_counters().items())[:128]},
+                                   detail=self.detail[:512]))
+            except Exception as exc:  # the heartbeat must never take the service down
+                self.rlog(logging.ERROR, "heartbeat", "heartbeat failed", error=repr(exc))
+            self.stopping.wait(self.heartbeat_period_s)
+
+
+def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
+    """Run one service in this process until SIGTERM/SIGINT.  Returns the exit status."""
+    log = zlog.setup(cls.name)
+    bus_cfg = BusConfig.from_section(cfg.bus)
+    log.info(zlog.kv("starting", service=cls.name, vehicle=cfg.vehicle, host=cfg.host,
+                     connect=",".join(bus_cfg.connect), pid=os.getpid()))
+    stop_requested = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info(zlog.kv("signal received, stopping", signal=signal.Signals(signum).name))
+        stop_requested.set()
+        if svc is not None:
+            svc.stopping.set()
+
+    svc: Service | None = None
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        bus = Bus(bus_cfg, log)
+    except Exception as exc:
+        log.error(zlog.kv("cannot open the bus", error=str(exc)))
+        return 2
+    status = 0
+    hb: threading.Thread | None = None
+    try:
+        svc = cls(cfg, bus, log)
+        if stop_requested.is_set():
+            svc.stopping.set()
+        svc.configure()
+        bus.token(svc.keys.health(cls.name))
+        svc.state = "running"
+        hb = threading.Thread(target=svc._heartbeat_loop, name="heartbeat", daemon=True)
+        hb.start()
+        log.info(zlog.kv("running", service=cls.name, health=svc.keys.health(cls.name)))
+        svc.run()
+    except Exception as exc:
+        log.exception(zlog.kv("service failed", service=cls.name, error=repr(exc)))
+        status = 1
+    finally:
+        if svc is not None:
+            svc.stopping.set()
+            try:
+                svc.shutdown()
+            except Exception:
+                log.exception("shutdown failed")
+        if hb is not None:
+            hb.join(timeout=2.0)
+        bus.close()
+        log.info(zlog.kv("stopped", service=cls.name, status=status))
+    return status
+
+
+def hostname() -> str:
+    return socket.gethostname()

@@ -1,0 +1,109 @@
+"""Test helpers shared by the suite (and usable by benchmarks): free ports, real routers,
+real zenav processes, polling.
+
+Everything started through :class:`Procs` is stopped by PID (its process group) in
+``stop_all()``; children also get PR_SET_PDEATHSIG so a killed pytest leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"   # ../shared next to the checkout (data, notes)
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _child_setup() -> None:
+    os.setpgrp()
+    try:
+        ctypes.CDLL("libc.so.6").prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def wait_port(port: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
+
+
+def stop_process(p: subprocess.Popen, grace_s: float = 5.0) -> None:
+    if p.poll() is not None:
+        return
+    try:
+        os.killpg(p.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    try:
+        p.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait(timeout=5)
+
+
+class Procs:
+    """Starts zenav subprocesses (``python -m deploy.cli ...``) and stops them all."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+        self.n = 0
+
+    def start(self, *args: str, env: dict | None = None, name: str | None = None) -> subprocess.Popen:
+        self.n += 1
+        log = open(self.tmp / f"{name or args[0]}-{self.n}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *args], cwd=REPO,
+                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                             env={**os.environ, **(env or {})}, preexec_fn=_child_setup)
+        p.log_path = Path(log.name)  # type: ignore[attr-defined]
+        log.close()
+        self.procs.append(p)
+        return p
+
+    def router(self, port: int, connect: list[int] = (), host: str = "test") -> subprocess.Popen:
+        args = ["router", "--listen", f"tcp/127.0.0.1:{port}", "--set", f'host.name="{host}"']
+        for c in connect:
+            args += ["--router-connect", f"tcp/127.0.0.1:{c}"]
+        p = self.start(*args, name=f"router-{host}")
+        wait_port(port)
+        return p
+
+    def output(self, p: subprocess.Popen) -> str:
+        return Path(p.log_path).read_text()  # type: ignore[attr-defined]
+
+    def stop_all(self) -> None:
+        for p in reversed(self.procs):
+            stop_process(p)
+
+
+
+def wait_for(pred: Callable[[], object], timeout_s: float, period_s: float = 0.02) -> object:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(period_s)
+    return pred()
