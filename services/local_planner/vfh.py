@@ -386,7 +386,7 @@ class VectorFieldHistogram:
         ratio = np.minimum(cfg.enlarge_radius / d, 1.0)
         gamma = np.where(ratio < 1.0, np.arcsin(ratio), math.pi / 2.0)
         # A sector is hit when any part of it overlaps any part of the enlarged bin.
-        reach = gamma + geo.bin_half_width + cfg.alpha / 2.0
+        reach = gamma + geo.bin_half_width
         hit = geo.bin_to_sector[occupied] <= reach[:, None]
         enlarged = np.where(hit, magnitude[:, None], 0.0).max(axis=0)
         return np.maximum(enlarged, self._smooth(enlarged))

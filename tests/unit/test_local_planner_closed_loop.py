@@ -1,0 +1,126 @@
+"""Closed-loop tests of the local planner in the kinematic 2-D harness
+(services/local_planner/sim2d.py): a point vehicle with acceleration limits, a ray-cast lidar
+at 10 Hz, circles and boxes.
+
+Clearance here is *surface clearance*: distance from the vehicle centre to the nearest obstacle
+surface minus the vehicle radius (0.55 m), i.e. the gap between the props' circle and the
+obstacle.  The issue asks for >= 0.5 m.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.local_planner.planner import LocalPlanner, LocalPlannerConfig
+from services.local_planner.policy import PolicyConfig
+from services.local_planner.sim2d import (
+    Box,
+    Circle,
+    ClosedLoopResult,
+    Lidar2D,
+    PointVehicle,
+    World2D,
+    run_closed_loop,
+)
+
+ALTITUDE = 2.0
+MIN_CLEARANCE = 0.5
+
+
+def fly(
+    world: World2D,
+    path: list[list[float]],
+    *,
+    n_beams: int = 720,
+    noise: float = 0.02,
+    duration_s: float = 60.0,
+    policy: PolicyConfig | None = None,
+    link_up=None,
+    stop_on_goal: bool = True,
+) -> ClosedLoopResult:
+    planner = LocalPlanner(LocalPlannerConfig(policy=policy or PolicyConfig()))
+    assert planner.set_path(np.array(path, dtype=float), seq=1, stamp=1.0, altitude=ALTITUDE).accepted
+    start = np.array([path[0][0], path[0][1], ALTITUDE])
+    return run_closed_loop(
+        planner, world, PointVehicle(position=start),
+        lidar=Lidar2D(n_beams=n_beams, noise_std=noise, seed=11),
+        duration_s=duration_s, link_up=link_up, stop_on_goal=stop_on_goal,
+    )
+
+
+def cross_track_after(result: ClosedLoopResult, x_min: float) -> float:
+    """Largest distance from the x axis once the vehicle is beyond ``x_min``."""
+    beyond = result.positions[:, 0] > x_min
+    return float(np.abs(result.positions[beyond, 1]).max())
+
+
+@pytest.mark.parametrize("n_beams", [360, 1600])
+@pytest.mark.parametrize("offset", [0.0, 0.25, -0.4])
+def test_pole_on_straight_path_passed_with_clearance_and_return(n_beams: int, offset: float) -> None:
+    world = World2D((Circle(10.0, offset, 0.5),))
+    r = fly(world, [[0.0, 0.0], [20.0, 0.0]], n_beams=n_beams)
+    assert r.goal_reached
+    assert r.min_clearance >= MIN_CLEARANCE
+    assert np.abs(r.positions[:, 1]).max() > 1.0, "it did go round"
+    assert cross_track_after(r, 16.0) < 0.15, "back on the path after the obstacle"
+    assert np.all(np.abs(r.positions[:, 2] - ALTITUDE) < 0.05), "altitude held"
+
+
+def test_wall_across_path_passed_round_its_nearer_end() -> None:
+    world = World2D((Box(9.5, -5.0, 10.0, 1.5),))  # its nearer end is to the north
+    r = fly(world, [[0.0, 0.0], [20.0, 0.0]])
+    assert r.goal_reached and r.min_clearance >= MIN_CLEARANCE
+    assert r.positions[:, 1].max() > 1.5 and r.positions[:, 1].min() > -0.5
+    assert cross_track_after(r, 16.0) < 0.15
+
+
+def test_slalom_between_poles() -> None:
+    poles = (Circle(6.0, 0.3, 0.4), Circle(11.0, -0.3, 0.4), Circle(16.0, 0.3, 0.4))
+    r = fly(World2D(poles), [[0.0, 0.0], [22.0, 0.0]])
+    assert r.goal_reached and r.min_clearance >= MIN_CLEARANCE
+
+
+@pytest.mark.parametrize("half_width", [1.6, 2.0])
+def test_straight_corridor_is_traversed(half_width: float) -> None:
+    walls = (Box(2.0, half_width, 20.0, half_width + 0.5), Box(2.0, -half_width - 0.5, 20.0, -half_width))
+    r = fly(World2D(walls), [[0.0, 0.0], [22.0, 0.0]])
+    assert r.goal_reached and r.min_clearance >= MIN_CLEARANCE
+    assert np.abs(r.positions[:, 1]).max() < half_width - 0.55, "through it, not round it"
+
+
+def test_l_shaped_corridor_is_traversed() -> None:
+    walls = (Box(-1.0, -2.5, 12.0, -2.0), Box(-1.0, 2.0, 8.0, 2.5),
+             Box(12.0, -2.5, 12.5, 20.0), Box(7.5, 2.0, 8.0, 20.0))
+    r = fly(World2D(walls), [[0.0, 0.0], [10.0, 0.0], [10.0, 18.0]])
+    assert r.goal_reached and r.min_clearance >= MIN_CLEARANCE
+    assert r.positions[-1, 1] > 17.0
+
+
+def test_link_loss_continue_then_hold_at_end_then_land() -> None:
+    """Link lost at t = 5 s: the vehicle keeps flying the last path round the obstacle, holds
+    at its end, and lands link_lost_land_after_s = 30 s after the loss."""
+    world = World2D((Circle(10.0, 0.2, 0.5),))
+    r = fly(world, [[0.0, 0.0], [20.0, 0.0]], duration_s=40.0, link_up=lambda t: t < 5.0,
+            policy=PolicyConfig(on_link_lost="continue", link_lost_land_after_s=30.0),
+            stop_on_goal=False)
+    modes = np.array(r.modes)
+    t_hold = r.times[np.argmax(modes == "hold")]
+    t_land = r.times[np.argmax(modes == "land")]
+    assert np.all(modes[r.times < t_hold] == "follow")
+    assert 15.0 < t_hold < 35.0
+    assert np.all(modes[(r.times >= t_hold) & (r.times < t_land)] == "hold")
+    assert t_land == pytest.approx(35.0, abs=0.11)
+    assert np.all(modes[r.times >= t_land] == "land")
+    assert r.min_clearance >= MIN_CLEARANCE
+    assert math.hypot(*(r.positions[-1, :2] - [20.0, 0.0])) < 0.6, "held at the path's end"
+    assert r.positions[-1, 2] < ALTITUDE - 1.0, "descending"
+
+
+def test_link_loss_hold_stops_where_it_is() -> None:
+    r = fly(World2D(()), [[0.0, 0.0], [20.0, 0.0]], duration_s=12.0, link_up=lambda t: t < 3.0,
+            policy=PolicyConfig(on_link_lost="hold", link_lost_land_after_s=30.0), stop_on_goal=False)
+    assert set(r.modes[r.times.tolist().index(3.0):]) == {"hold"}
+    assert r.positions[-1, 0] < 8.0 and r.speeds[-1] < 0.05

@@ -1,0 +1,123 @@
+"""Unit tests of LocalPlanner.step (services/local_planner/planner.py): the combination of
+VFH, follower and safety policy the Zenoh shell drives."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
+from services.local_planner.policy import Mode, PolicyConfig
+from services.local_planner.sim2d import Circle, Lidar2D, World2D
+from services.local_planner.vfh import VfhStatus
+
+PATH = np.array([[0.0, 0.0], [20.0, 0.0]])
+LIDAR = Lidar2D(n_beams=360)
+
+
+def scan(world: World2D, t: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> ScanData:
+    angles, ranges = LIDAR.scan(world, x, y, yaw)
+    return ScanData(angles, ranges, t)
+
+
+def state(t: float, x: float = 0.0, y: float = 0.0, z: float = 3.0, yaw: float = 0.0) -> VehicleState:
+    return VehicleState(np.array([x, y, z]), np.zeros(3), yaw, t)
+
+
+def planner_with_path(**policy) -> LocalPlanner:
+    p = LocalPlanner(LocalPlannerConfig(policy=PolicyConfig(**policy)))
+    p.update_link(True, 0.0)
+    assert p.set_path(PATH, seq=1, stamp=1.0, altitude=3.0).accepted
+    return p
+
+
+def test_follow_in_open_space() -> None:
+    p = planner_with_path()
+    out = p.step(scan(World2D(()), 1.0), state(1.0, z=2.5), 1.0)
+    assert out.mode is Mode.FOLLOW and out.vfh_status is VfhStatus.CLEAR
+    assert out.vx > 1.0 and out.vy == pytest.approx(0.0, abs=1e-9)
+    assert out.vz == pytest.approx(0.5), "climbs to the mission altitude"
+    assert out.ttl_s == p.config.setpoint_ttl_s
+    assert out.histogram.shape == (p.config.vfh.n_sectors,) and out.sector_deg == 5.0
+    assert out.progress == pytest.approx(0.0)
+
+
+def test_hold_without_path_and_no_motion() -> None:
+    p = LocalPlanner()
+    p.update_link(True, 0.0)
+    out = p.step(scan(World2D(()), 1.0), state(1.0), 1.0)
+    assert out.mode is Mode.HOLD and "no path" in out.reason
+    assert (out.vx, out.vy, out.vz, out.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+    assert out.vfh_status is VfhStatus.HOLD, "the histogram is still computed for display"
+
+
+def test_obstacle_ahead_is_avoided() -> None:
+    p = planner_with_path()
+    world = World2D((Circle(3.0, 0.2, 0.5),))
+    out = p.step(scan(world, 1.0), state(1.0), 1.0)
+    assert out.mode is Mode.FOLLOW and out.vfh_status is VfhStatus.AVOIDING
+    assert out.vy < 0.0, "the pole is left of the path: pass it on the right"
+    assert not out.blocked[int((out.direction % (2 * math.pi)) / math.radians(5.0))]
+
+
+def test_all_blocked_brakes_with_zero_velocity() -> None:
+    p = planner_with_path()
+    ring = World2D(tuple(Circle(1.4 * math.cos(a), 1.4 * math.sin(a), 0.25)
+                         for a in np.linspace(0.0, 2 * math.pi, 20, endpoint=False)))
+    out = p.step(scan(ring, 1.0), state(1.0, z=3.0), 1.0)
+    assert out.mode is Mode.BRAKE and out.vfh_status is VfhStatus.BLOCKED
+    assert (out.vx, out.vy, out.yaw_rate) == (0.0, 0.0, 0.0)
+    assert out.vz == pytest.approx(0.0)
+
+
+def test_stale_scan_brakes_and_timer_ticks_keep_last_decision() -> None:
+    p = planner_with_path(scan_timeout_s=0.5)
+    world = World2D(())
+    first = p.step(scan(world, 1.0), state(1.0), 1.0)
+    tick = p.step(None, state(1.2), 1.2)
+    assert tick.mode is Mode.FOLLOW and "last avoidance decision" in tick.reason
+    assert (tick.vx, tick.vy) == (first.vx, first.vy)
+    late = p.step(None, state(1.6), 1.6)
+    assert late.mode is Mode.BRAKE and "scan stale" in late.reason
+    assert (late.vx, late.vy, late.vz) == (0.0, 0.0, 0.0)
+
+
+def test_malformed_inputs_are_counted_not_raised() -> None:
+    p = planner_with_path()
+    good = p.step(scan(World2D(()), 1.0), state(1.0), 1.0)
+    assert good.mode is Mode.FOLLOW
+    bad_scan = ScanData(np.zeros(3), np.zeros(4), 1.1)
+    bad_state = VehicleState(np.array([np.nan, 0.0, 0.0]), np.zeros(3), 0.0, 1.1)
+    out = p.step(bad_scan, bad_state, 1.1)
+    assert p.stats.rejected_scans == 1 and p.stats.rejected_states == 1
+    assert out.mode is Mode.FOLLOW, "the last good inputs are still fresh"
+    out = p.step(bad_scan, bad_state, 2.0)
+    assert out.mode is Mode.BRAKE, "then they go stale"
+    with pytest.raises(ValueError):
+        p.step(None, None, math.nan)
+
+
+def test_path_accepted_only_if_newer_and_valid() -> None:
+    p = planner_with_path()
+    other = np.array([[0.0, 0.0], [0.0, 20.0]])
+    assert not p.set_path(other, seq=1, stamp=1.0, altitude=3.0).accepted
+    assert not p.set_path(other, seq=0, stamp=0.5, altitude=3.0).accepted
+    verdict = p.set_path(np.array([[0.0, np.nan]]), seq=9, stamp=9.0, altitude=3.0)
+    assert not verdict.accepted and "invalid" in verdict.reason
+    assert p.stats.rejected_paths == 3
+    np.testing.assert_array_equal(p.follower.path, PATH)
+    assert p.set_path(other, seq=2, stamp=2.0, altitude=4.0).accepted
+    np.testing.assert_array_equal(p.follower.path, other)
+    out = p.step(scan(World2D(()), 3.0), state(3.0), 3.0)
+    assert out.vy > 1.0 and out.vz == pytest.approx(1.0)
+
+
+def test_link_loss_land_output() -> None:
+    p = planner_with_path(on_link_lost="land")
+    p.update_link(False, 1.0)
+    out = p.step(scan(World2D(()), 1.5), state(1.5), 1.5)
+    assert out.mode is Mode.LAND
+    assert (out.vx, out.vy) == (0.0, 0.0) and out.vz == -p.config.land_descent_speed
+    assert out.vfh_status is None
