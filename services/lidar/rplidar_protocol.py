@@ -362,10 +362,19 @@ def encode_nodes(angle_deg: np.ndarray, dist_mm: np.ndarray, quality: np.ndarray
     return out.tobytes()
 
 
+def _node_angle_q6(b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    return (b1 >> 1).astype(np.int32) | (b2.astype(np.int32) << 7)
+
+
 def _node_ok(b0: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
     """Structural check of nodes: S != !S, check bit set, angle below 360 degrees."""
-    angle_q6 = (b1 >> 1).astype(np.uint16) | (b2.astype(np.uint16) << 7)
-    return (((b0 ^ (b0 >> 1)) & 1) == 1) & ((b1 & 1) == 1) & (angle_q6 < _Q6_FULL_TURN)
+    return (((b0 ^ (b0 >> 1)) & 1) == 1) & ((b1 & 1) == 1) & (_node_angle_q6(b1, b2) < _Q6_FULL_TURN)
+
+
+def _continuous(a_prev: np.ndarray, a_next: np.ndarray, max_step_q6: int) -> np.ndarray:
+    """Consecutive sweep angles (q6) no further apart than ``max_step_q6`` (mod 360)."""
+    d = np.mod(a_next - a_prev, _Q6_FULL_TURN)
+    return np.minimum(d, _Q6_FULL_TURN - d) <= max_step_q6
 
 
 def decode_nodes(raw: bytes | np.ndarray) -> NodeBatch:
@@ -402,19 +411,42 @@ class NodeStreamDecoder:
     < 360 deg).  While in sync, whole blocks are decoded at once (vectorised); at the first
     node that fails, the decoder drops sync and searches for ``lock_nodes`` consecutive
     well-formed nodes before trusting the framing again.
+
+    A cut or inserted byte usually yields one or two well-formed but wrong nodes before
+    the first malformed one, so the last ``holdback`` nodes of every read are only
+    released once the bytes after them check out, and are dropped (counted as garbage)
+    when the framing breaks right behind them.
     """
 
-    def __init__(self, lock_nodes: int = 4) -> None:
-        if lock_nodes < 1:
-            raise ValueError("lock_nodes must be >= 1")
+    def __init__(self, lock_nodes: int = 4, holdback: int = 2,
+                 max_step_deg: float = 30.0) -> None:
+        if lock_nodes < 1 or holdback < 0 or not 0 < max_step_deg <= 180:
+            raise ValueError("need lock_nodes >= 1, holdback >= 0, 0 < max_step_deg <= 180")
         self.lock_nodes = lock_nodes
+        self.holdback = holdback
+        self.max_step_q6 = int(max_step_deg * 64)
         self.stats = DecoderStats()
         self._pending = np.empty(0, np.uint8)
         self._synced = False
+        self._last_q6 = -1        # angle of the last node released, -1 = none
 
     def reset(self) -> None:
         self._pending = np.empty(0, np.uint8)
         self._synced = False
+        self._last_q6 = -1
+
+    def _block_ok(self, blk: np.ndarray) -> np.ndarray:
+        """Per node: well formed and continuous with the node before it."""
+        ok = _node_ok(blk[:, 0], blk[:, 1], blk[:, 2])
+        a = _node_angle_q6(blk[:, 1], blk[:, 2])
+        ok[1:] &= _continuous(a[:-1], a[1:], self.max_step_q6)
+        if self._last_q6 >= 0:
+            ok[0] &= bool(_continuous(np.int32(self._last_q6), a[0], self.max_step_q6))
+        return ok
+
+    def _release(self, blk: np.ndarray, out: list[NodeBatch]) -> None:
+        out.append(_decode_node_block(blk))
+        self._last_q6 = int(_node_angle_q6(blk[-1, 1], blk[-1, 2]))
 
     def feed(self, data: bytes) -> NodeBatch:
         self.stats.bytes_in += len(data)
@@ -427,14 +459,22 @@ class NodeStreamDecoder:
             if self._synced:
                 m = (n - pos) // NODE_LEN
                 blk = buf[pos:pos + m * NODE_LEN].reshape(m, NODE_LEN)
-                ok = _node_ok(blk[:, 0], blk[:, 1], blk[:, 2])
-                k = m if ok.all() else int(np.argmin(ok))
-                if k:
-                    out.append(_decode_node_block(blk[:k]))
-                    pos += k * NODE_LEN
-                if k < m:
-                    self._synced = False
-                    self.stats.resyncs += 1
+                ok = self._block_ok(blk)
+                if ok.all():
+                    emit = m - self.holdback
+                    if emit > 0:
+                        self._release(blk[:emit], out)
+                        pos += emit * NODE_LEN
+                    break                 # the held-back nodes are checked with the next bytes
+                k = int(np.argmin(ok))
+                emit = max(0, k - self.holdback)
+                if emit:
+                    self._release(blk[:emit], out)
+                self.stats.garbage_bytes += (k - emit) * NODE_LEN   # suspects before the break
+                pos += k * NODE_LEN
+                self._synced = False
+                self._last_q6 = -1
+                self.stats.resyncs += 1
                 continue
             pos = self._search(buf, pos)
             if not self._synced:
@@ -451,11 +491,18 @@ class NodeStreamDecoder:
         if n - pos < span:
             return pos
         tail = buf[pos:]
-        ok = np.zeros(tail.shape[0], dtype=bool)
+        t = tail.shape[0]
+        ok = np.zeros(t, dtype=bool)
         ok[:-2] = _node_ok(tail[:-2], tail[1:-1], tail[2:])
-        cand = ok[: tail.shape[0] - span + 1].copy()
+        ang = np.zeros(t, dtype=np.int32)
+        ang[:-2] = _node_angle_q6(tail[1:-1], tail[2:])
+        cont = np.zeros(t, dtype=bool)         # node at i continues into node at i + 5
+        cont[:-NODE_LEN] = _continuous(ang[:-NODE_LEN], ang[NODE_LEN:], self.max_step_q6)
+        width = t - span + 1
+        cand = ok[:width].copy()
         for j in range(1, self.lock_nodes):
-            cand &= ok[j * NODE_LEN: j * NODE_LEN + cand.shape[0]]
+            cand &= ok[j * NODE_LEN: j * NODE_LEN + width]
+            cand &= cont[(j - 1) * NODE_LEN: (j - 1) * NODE_LEN + width]
         hits = np.flatnonzero(cand)
         if hits.size == 0:
             drop = cand.shape[0]     # keep the tail that may still start a run

@@ -1,0 +1,226 @@
+"""The RPLidar driver against the emulated device on a real pty.
+
+Covers geometry (analytic square room, standard and express scan), injected garbage and
+truncated frames, an unplugged/replugged device, health errors, mounting config, and
+the pybullet lidar of a one-wall world behind the emulator.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from contextlib import closing
+from typing import Iterator
+
+import numpy as np
+import pytest
+
+from services.lidar.driver import LidarHealthError, RPLidarConfig, RPLidarDriver
+from services.lidar.scan import Scan, ScanSource
+from sim.rplidar_emu import EmulatedRPLidar
+
+pytestmark = pytest.mark.timeout(60)
+
+HALF = 4.0          # square room 8 m x 8 m around the sensor
+BEAMS = 720
+
+
+def square_room(beams: int = BEAMS, yaw: float = 0.0):
+    """Analytic source: ranges from the centre of a square room, rotated by ``yaw``."""
+    def source() -> tuple[np.ndarray, np.ndarray]:
+        a = np.arange(beams) * (2 * math.pi / beams)
+        return a, room_range(a + yaw)
+    return source
+
+
+def room_range(a: np.ndarray) -> np.ndarray:
+    return HALF / np.maximum(np.abs(np.cos(a)), np.abs(np.sin(a)))
+
+
+@pytest.fixture
+def emulator(request: pytest.FixtureRequest) -> Iterator[EmulatedRPLidar]:
+    kwargs = getattr(request, "param", {})
+    emu = EmulatedRPLidar(kwargs.pop("source", square_room()), **kwargs)
+    emu.start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+def make_driver(emu: EmulatedRPLidar, **kw) -> RPLidarDriver:
+    return RPLidarDriver(RPLidarConfig(port=str(emu.device_path), **kw))
+
+
+def take(driver: RPLidarDriver, n: int, on_scan=None) -> list[Scan]:
+    """First ``n`` scans, always releasing the driver."""
+    out: list[Scan] = []
+    try:
+        with closing(driver.scans()) as it:
+            for scan in it:
+                out.append(scan)
+                if on_scan is not None:
+                    on_scan(len(out), scan)
+                if len(out) >= n:
+                    break
+    finally:
+        driver.close()
+    return out
+
+
+def geometry_error(scan: Scan) -> np.ndarray:
+    return np.abs(scan.ranges - room_range(scan.angles.astype(np.float64)))
+
+
+@pytest.mark.parametrize("mode", ["standard", "express"])
+def test_driver_reproduces_the_square_room(emulator: EmulatedRPLidar, mode: str) -> None:
+    driver = make_driver(emulator, scan_mode=mode)
+    assert isinstance(driver, ScanSource)
+    scans = take(driver, 4)
+    assert driver.mode == mode and driver.info is not None and driver.info.model_family == "A2"
+    for s in scans:
+        assert len(s) == BEAMS
+        assert geometry_error(s).max() < 0.002            # q2 mm / 1 mm quantisation
+        assert ((s.angles >= 0) & (s.angles < 2 * math.pi)).all()
+        assert s.duration == pytest.approx(0.1, abs=0.03)  # one turn at 10 Hz
+        assert (s.intensities == 47).all()
+    periods = np.diff([s.stamp for s in scans])
+    assert np.all(np.abs(periods - 0.1) < 0.05)
+    assert [s.seq for s in scans] == [0, 1, 2, 3]
+    assert not emulator.motor_running                      # close() stopped the motor
+
+
+def test_auto_mode_picks_express_on_recent_firmware(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator)
+    take(driver, 1)
+    assert driver.mode == "express"
+
+
+@pytest.mark.parametrize("emulator", [{"express": False}], indirect=True)
+def test_express_falls_back_to_standard_when_unsupported(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator, scan_mode="express")
+    scans = take(driver, 2)
+    assert driver.mode == "standard" and geometry_error(scans[-1]).max() < 0.002
+
+
+@pytest.mark.parametrize("mode", ["standard", "express"])
+def test_driver_survives_garbage_and_truncated_frames(emulator: EmulatedRPLidar, mode: str) -> None:
+    def corrupt(k: int, _scan: Scan) -> None:
+        if k in (2, 4, 6):
+            emulator.inject_garbage(61, seed=k)
+        if k in (3, 5):
+            emulator.truncate_next_frames(3)
+
+    driver = make_driver(emulator, scan_mode=mode)
+    scans = take(driver, 12, corrupt)
+    d = driver.decoder_stats()
+    assert d.resyncs >= 3 and d.garbage_bytes > 0
+    good = [s for s in scans if len(s) == BEAMS]
+    assert len(good) >= 6                                  # undisturbed turns are whole
+    for s in scans:                                         # no bogus geometry leaks out
+        assert np.mean(geometry_error(s) < 0.01) > 0.99
+    assert driver.stats.sessions == 1                      # resync, not reconnect
+
+
+def test_driver_reconnects_after_unplug(emulator: EmulatedRPLidar) -> None:
+    timer: list[threading.Timer] = []
+
+    def yank(k: int, _scan: Scan) -> None:
+        if k == 3:
+            emulator.unplug()
+            t = threading.Timer(0.4, emulator.replug)
+            timer.append(t)
+            t.start()
+
+    driver = make_driver(emulator, scan_mode="standard", reconnect_min=0.05)
+    try:
+        scans = take(driver, 8, yank)
+    finally:
+        for t in timer:
+            t.cancel()
+    assert driver.stats.reconnects >= 1 and driver.stats.sessions == 2
+    assert emulator.stats.plugs == 2
+    gap = max(np.diff([s.stamp for s in scans]))
+    assert gap >= 0.4                                      # the outage is visible in stamps
+    assert geometry_error(scans[-1]).max() < 0.002
+    assert driver.health()["reconnects"] >= 1
+
+
+@pytest.mark.parametrize("emulator", [{"health_status": 2, "health_error_code": 0x8022}],
+                         indirect=True)
+def test_health_error_is_reported_and_refused(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator)
+    with pytest.raises(LidarHealthError, match="ERROR.*0x8022.*refusing"):
+        take(driver, 1)
+    assert driver.health_status is not None and driver.health_status.status == 2
+    assert driver.stats.resets == 1                        # one RESET was tried first
+    assert emulator.scanning == "" and not emulator.motor_running
+
+
+@pytest.mark.parametrize("emulator", [{"health_status": 2, "error_clears_on_reset": True}],
+                         indirect=True)
+def test_health_error_cleared_by_reset_lets_scanning_start(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator)
+    scans = take(driver, 2)
+    assert driver.stats.resets == 1 and driver.health_status.status == 0 and len(scans) == 2
+
+
+@pytest.mark.parametrize("emulator", [{"health_status": 1, "health_error_code": 3}], indirect=True)
+def test_health_warning_is_counted_but_scans(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator)
+    take(driver, 1)
+    assert driver.stats.health_warnings == 1 and driver.health()["device_health"] == "WARNING"
+
+
+def test_error_during_streaming_stalls_then_refuses(emulator: EmulatedRPLidar) -> None:
+    def fail(k: int, _scan: Scan) -> None:
+        if k == 2:
+            emulator.set_health(2, 0x0042)         # protection stop: the stream goes silent
+
+    driver = make_driver(emulator, stall_timeout=0.3)
+    with pytest.raises(LidarHealthError):
+        take(driver, 50, fail)
+    assert driver.stats.stalls == 1
+
+
+def test_mounting_offset_and_inversion() -> None:
+    yaw = math.radians(30)
+    with EmulatedRPLidar(square_room(yaw=0.0)) as emu:
+        shifted = take(make_driver(emu, angle_offset=yaw, origin=(0.1, 0.0, 0.2)), 2)[-1]
+        inverted = take(make_driver(emu, inverted=True), 2)[-1]
+    # a beam the sensor sees at angle a points at a + yaw in the vehicle frame
+    assert np.abs(shifted.ranges - room_range(shifted.angles.astype(float) - yaw)).max() < 0.002
+    assert shifted.origin == (0.1, 0.0, 0.2)
+    # upside down the sweep mirrors: angle a becomes -a; the room is symmetric, so check
+    # the acquisition order instead (angles increase with time when inverted)
+    steps = np.mod(np.diff(inverted.angles.astype(float)), 2 * math.pi)
+    assert np.median(steps) == pytest.approx(2 * math.pi / BEAMS, rel=1e-3)
+
+
+def test_close_from_another_thread_ends_scans(emulator: EmulatedRPLidar) -> None:
+    driver = make_driver(emulator)
+    got: list[Scan] = []
+    t = threading.Thread(target=lambda: got.extend(driver.scans()), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 5
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.02)
+    driver.close()
+    t.join(timeout=3)
+    assert not t.is_alive() and got
+    assert emulator.scanning == ""                        # STOP was sent on the way out
+
+
+def test_driver_waits_for_a_missing_device_then_finds_it(tmp_path) -> None:
+    path = tmp_path / "rplidar"
+    emu = EmulatedRPLidar(square_room(), device_path=path)
+    driver = RPLidarDriver(RPLidarConfig(port=str(path), reconnect_min=0.05, reconnect_max=0.1))
+    starter = threading.Timer(0.3, emu.start)
+    starter.start()
+    try:
+        scans = take(driver, 1)
+    finally:
+        starter.cancel()
+        emu.stop()
+    assert scans and driver.stats.reconnects >= 1
