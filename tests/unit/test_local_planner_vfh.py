@@ -186,13 +186,22 @@ def test_speed_drops_near_obstacles_and_in_turns() -> None:
     assert turning < straight
 
 
-def test_braking_limit_when_too_close() -> None:
-    """Hemmed in by a wall on the path direction's side with only a free sector aimed at a
-    nearby pole... simpler: a wall 1.3 m ahead leaves no free travel straight on."""
-    vfh = VectorFieldHistogram()
-    wall = World2D((Box(1.3, -0.3, 1.5, 0.3),))
-    angles, ranges = scan_of(wall)
+def test_braking_distance_limits_speed_when_a_return_is_in_the_way() -> None:
+    """Safety net behind the thresholds: with a permissive threshold a wall 1.8 m ahead is
+    not blocked, yet the speed is cut to what can stop in the free travel left."""
+    cfg = VfhConfig(threshold_low=0.85, threshold_high=0.9, v_min_factor=1.0)  # isolate the limit
+    vfh = VectorFieldHistogram(cfg)
+    angles, ranges = scan_of(World2D((Box(1.8, -3.0, 2.0, 3.0),)))
     d = vfh.decide(angles, ranges, (0, 0, 0), (0, 0), 0.0, 1.5)
+    assert d.status is VfhStatus.CLEAR and d.direction == pytest.approx(0.0)
+    assert d.free_travel == pytest.approx(1.8 - cfg.enlarge_radius, abs=0.02)
+    expected = math.sqrt(2 * cfg.brake_decel * (d.free_travel - cfg.stop_margin))
+    assert d.speed == pytest.approx(expected, rel=1e-6)
+    assert d.speed < 1.5 * 0.8
+
+
+def test_wall_close_ahead_turns_away_sharply() -> None:
+    d = decide(World2D((Box(1.3, -0.3, 1.5, 0.3),)), target=0.0)
     assert d.status is VfhStatus.AVOIDING
     assert angle_diff(d.direction, 0.0) > math.radians(30)
 

@@ -1,0 +1,139 @@
+"""``zenav bench vfh``: time per VFH+ decision at 360, 720 and 1600 beams.
+
+Scans come from the 2-D harness (a cluttered yard of poles and walls, 2 cm range noise) taken
+along a flight line, so every decision sees a different scan, as in flight.  Each run times
+``--decisions`` calls of :meth:`VectorFieldHistogram.decide` after a warm-up; the numbers quoted
+are the medians over ``--runs`` runs of each run's median and 99th percentile.  The target is
+<= 0.5 ms median at 1600 beams (issue 6).
+
+    zenav bench vfh [--json OUT] [--runs 5] [--decisions 500] [--beams 360 720 1600] [--plot PNG]
+
+JSON output: a list of ``{"beams", "median_ms", "p99_ms"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .sim2d import Box, Circle, Lidar2D, World2D
+from .vfh import VectorFieldHistogram, VfhConfig
+
+DEFAULT_BEAMS = (360, 720, 1600)
+N_POSES = 64
+
+
+def yard() -> World2D:
+    """Poles and walls around a 30 m flight line along y = 0."""
+    rng = np.random.default_rng(42)
+    poles = tuple(
+        Circle(float(x), float(y), float(r))
+        for x, y, r in zip(rng.uniform(0, 30, 25), rng.uniform(-8, 8, 25), rng.uniform(0.15, 0.6, 25))
+        if abs(y) > 1.0
+    )
+    walls = (Box(-5.0, 9.0, 35.0, 9.5), Box(-5.0, -9.5, 35.0, -9.0), Box(12.0, 3.0, 14.0, 6.0))
+    return World2D(poles + walls)
+
+
+def scans(n_beams: int, world: World2D) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """``N_POSES`` scans ``(angles, ranges, yaw)`` along the flight line."""
+    lidar = Lidar2D(n_beams=n_beams, noise_std=0.02, seed=n_beams)
+    out = []
+    for i in range(N_POSES):
+        x, yaw = 30.0 * i / N_POSES, 0.3 * math.sin(i / 5.0)
+        angles, ranges = lidar.scan(world, x, 0.0, yaw)
+        out.append((angles, ranges, yaw))
+    return out
+
+
+def time_run(vfh: VectorFieldHistogram, data: list, decisions: int, warmup: int = 50) -> np.ndarray:
+    """Milliseconds per decision for ``decisions`` calls (after ``warmup`` untimed ones)."""
+    times = np.empty(decisions)
+    velocity = np.array([1.5, 0.0])
+    for i in range(warmup + decisions):
+        angles, ranges, yaw = data[i % len(data)]
+        t0 = time.perf_counter_ns()
+        vfh.decide(angles, ranges, (0.0, 0.0, yaw), velocity, 0.0, 1.5)
+        dt = time.perf_counter_ns() - t0
+        if i >= warmup:
+            times[i - warmup] = dt * 1e-6
+    return times
+
+
+def benchmark(beams: list[int], runs: int, decisions: int, config: VfhConfig) -> tuple[list[dict], dict]:
+    """Returns the summary rows and the raw times per beam count (last run)."""
+    world = yard()
+    rows, raw = [], {}
+    progress = tqdm(total=len(beams) * runs, desc="vfh bench", unit="run", file=sys.stderr)
+    for n in beams:
+        data = scans(n, world)
+        medians, p99s = [], []
+        for _ in range(runs):
+            times = time_run(VectorFieldHistogram(config), data, decisions)
+            medians.append(float(np.median(times)))
+            p99s.append(float(np.percentile(times, 99)))
+            raw[n] = times
+            progress.update()
+        rows.append({"beams": n, "median_ms": round(float(np.median(medians)), 4),
+                     "p99_ms": round(float(np.median(p99s)), 4)})
+    progress.close()
+    return rows, raw
+
+
+def plot(raw: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for n, times in raw.items():
+        ax.hist(times, bins=60, histtype="step", label=f"{n} beams")
+    ax.axvline(0.5, color="k", linestyle="--", label="0.5 ms target")
+    ax.set_xlabel("time per decision (ms)")
+    ax.set_ylabel("decisions")
+    ax.set_title("VFH+ decision time")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="zenav bench vfh", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the results as JSON")
+    parser.add_argument("--runs", type=int, default=5, help="runs per beam count (median of runs)")
+    parser.add_argument("--decisions", type=int, default=500, help="timed decisions per run")
+    parser.add_argument("--beams", type=int, nargs="+", default=list(DEFAULT_BEAMS))
+    parser.add_argument("--plot", type=Path, metavar="PNG", help="histogram of decision times")
+    args = parser.parse_args(argv)
+    if args.runs < 1 or args.decisions < 1 or min(args.beams) < 3:
+        parser.error("--runs and --decisions must be >= 1 and --beams >= 3")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    rows, raw = benchmark(args.beams, args.runs, args.decisions, VfhConfig())
+    print(f"{'beams':>6} {'median_ms':>10} {'p99_ms':>8}")
+    for row in rows:
+        print(f"{row['beams']:>6} {row['median_ms']:>10.3f} {row['p99_ms']:>8.3f}")
+    print(f"(median over {args.runs} runs of {args.decisions} decisions each)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    if args.plot:
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        plot(raw, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,22 @@
+"""The VFH benchmark entry point runs and writes the documented JSON (numbers not judged)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from services.local_planner import bench
+
+
+def test_bench_main_writes_json_list(tmp_path: Path) -> None:
+    out = tmp_path / "vfh.json"
+    png = tmp_path / "vfh.png"
+    rc = bench.main(["--runs", "1", "--decisions", "5", "--beams", "360", "1600",
+                     "--json", str(out), "--plot", str(png)])
+    assert rc == 0
+    rows = json.loads(out.read_text())
+    assert [r["beams"] for r in rows] == [360, 1600]
+    for row in rows:
+        assert set(row) == {"beams", "median_ms", "p99_ms"}
+        assert 0.0 < row["median_ms"] <= row["p99_ms"]
+    assert png.stat().st_size > 0
