@@ -1,0 +1,129 @@
+"""lidar service shell: a scan source -> shared filtering -> ``lidar/scan``.
+
+Keys: publishes ``lidar/scan`` (bulk), ``health/lidar`` (heartbeat with source and filter counters).
+
+Config ``[services.lidar]`` (defaults in brackets):
+    source = "rplidar" | "sim" | "replay"          ["rplidar"]
+    port = "/dev/ttyUSB0"   baudrate = 115200      (rplidar; "sim" reads the simulator's
+                                                    emulated RPLidar, default device below)
+    scan_mode = "auto"      angle_offset = 0.0      inverted = false   origin = [0, 0, 0]
+    file = "log.clf"        speed = 1.0             loop = false        (replay)
+    min_range = 0.15        max_range = 25.0        angular_resolution = 0.0   (filter, m / rad)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+from typing import Any
+
+from services.lidar.filters import FilterConfig, ScanFilter
+from services.lidar.scan import Scan, ScanSource
+from zenav import messages as msg
+from zenav.service import Service
+
+SOURCES = ("rplidar", "sim", "replay")
+
+
+def sim_device_path(vehicle: str) -> str:
+    """Where the simulator's emulated RPLidar appears (a symlink to its pty)."""
+    return f"/tmp/zenav-{vehicle}-rplidar"
+
+
+def to_message(scan: Scan, flt: FilterConfig) -> msg.Scan:
+    return msg.Scan(stamp=scan.stamp, seq=scan.seq, frame=scan.frame, angles=scan.angles,
+                    ranges=scan.ranges, intensities=scan.intensities,
+                    range_min=flt.min_range, range_max=flt.max_range,
+                    scan_time=min(max(scan.duration, 0.0), 10.0))
+
+
+class LidarService(Service):
+    name = "lidar"
+
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        p.add_argument("--source", choices=SOURCES)
+        p.add_argument("--port", help="serial device of the RPLidar")
+        p.add_argument("--file", help="CARMEN log to replay (source=replay)")
+        p.add_argument("--speed", type=float, help="replay speed factor (0: as fast as possible)")
+
+    @classmethod
+    def config_overrides(cls, a: argparse.Namespace) -> list[str]:
+        out = []
+        for k in ("source", "port", "file"):
+            if getattr(a, k):
+                out.append(f"services.lidar.{k}={json.dumps(getattr(a, k))}")
+        if a.speed is not None:
+            out.append(f"services.lidar.speed={a.speed}")
+        return out
+
+    def configure(self) -> None:
+        self.pub = self.bus.publisher(self.keys.scan, msg.Scan, bulk=True)
+        c = self.cfg
+        self.source_kind = c.get("source", "rplidar")
+        if self.source_kind not in SOURCES:
+            raise ValueError(f"services.lidar.source {self.source_kind!r} is not one of {SOURCES}")
+        self.flt_cfg = FilterConfig(min_range=float(c.get("min_range", 0.15)),
+                                    max_range=float(c.get("max_range", 25.0)),
+                                    angular_resolution=float(c.get("angular_resolution", 0.0)))
+        self.filter = ScanFilter(self.flt_cfg)
+        self.source = self._make_source(c)
+        self.published = 0
+        self.detail = f"source {self.source_kind}"
+
+    def _make_source(self, c: dict[str, Any]) -> ScanSource:
+        if self.source_kind == "replay":
+            from services.lidar.replay import CarmenReplay
+            if "file" not in c:
+                raise ValueError("services.lidar.file is required for source = replay")
+            return CarmenReplay(self.host_cfg.resolve(c["file"]), speed=float(c.get("speed", 1.0)),
+                                loop=bool(c.get("loop", False)), restamp=True)
+        from services.lidar.driver import RPLidarConfig, RPLidarDriver
+        default_port = sim_device_path(self.keys.vehicle) if self.source_kind == "sim" else "/dev/ttyUSB0"
+        return RPLidarDriver(RPLidarConfig(
+            port=str(c.get("port", default_port)), baudrate=int(c.get("baudrate", 115200)),
+            scan_mode=c.get("scan_mode", "auto"), angle_offset=float(c.get("angle_offset", 0.0)),
+            inverted=bool(c.get("inverted", False)),
+            origin=tuple(float(v) for v in c.get("origin", (0.0, 0.0, 0.0)))))
+
+    def run(self) -> None:
+        # close() from another thread makes scans() return: wire it to the stop request.
+        threading.Thread(target=lambda: (self.stopping.wait(), self.source.close()),
+                         name="lidar-stop", daemon=True).start()
+        for scan in self.source.scans():
+            if self.stopping.is_set():
+                break
+            self._publish(scan)
+        if not self.stopping.is_set():
+            self.detail = f"source {self.source_kind} ended after {self.published} scans"
+            self.log.info(self.detail)
+            self.stopping.wait()
+
+    def _publish(self, scan: Scan) -> None:
+        try:
+            out = self.filter.apply(scan)
+        except ValueError as exc:
+            self.reject("scan", str(exc))
+            return
+        if len(out) == 0:
+            self.count("empty_scans")
+            return
+        if self.pub.put(to_message(out, self.flt_cfg)):
+            self.published += 1
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        for src in (self.source.health(), self.filter.health()):
+            for k, v in src.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    continue
+                if isinstance(v, float):
+                    out[f"{k}_milli"] = int(round(v * 1000))   # counters are integers
+                else:
+                    out[k] = v
+        out["published"] = self.published
+        return out
+
+    def shutdown(self) -> None:
+        self.source.close()

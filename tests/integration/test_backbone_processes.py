@@ -1,0 +1,149 @@
+"""Real zenav processes: status from liveliness, echo, clean shutdown, the supervisor."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from zenav.testing import REPO, SHARED, free_port, wait_for
+
+CSAIL = SHARED / "data/slam/mit-csail.clf"
+
+
+def replay_service(procs, port: int, *extra: str):
+    return procs.start("run", "lidar", "--source", "replay", "--file", str(CSAIL),
+                       "--connect", f"tcp/127.0.0.1:{port}", *extra, name="lidar")
+
+
+def zenav(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "deploy.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def status(port: int) -> list[dict]:
+    r = zenav("status", "--json", "--connect", f"tcp/127.0.0.1:{port}")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+class Watch:
+    """`zenav status --watch --json` running in the background; lines with arrival times."""
+
+    def __init__(self, procs, port: int):
+        self.p = procs.start("status", "--watch", "--json", "--connect", f"tcp/127.0.0.1:{port}",
+                             name="watch")
+        self.procs = procs
+
+    def events(self) -> list[dict]:
+        out = []
+        for line in self.procs.output(self.p).splitlines():
+            if line.startswith("{"):
+                out.append(json.loads(line))
+        return out
+
+    def wait(self, service: str, alive: bool, timeout_s: float) -> dict | None:
+        def find():
+            return next((e for e in self.events() if e["service"] == service and e["alive"] == alive), None)
+        return wait_for(find, timeout_s, 0.02)
+
+
+def test_status_sees_a_service_appear_and_disappear_within_2s(procs, router_port):
+    watch = Watch(procs, router_port)
+    assert watch.wait("router-test", True, 15.0), procs.output(watch.p)
+    svc = replay_service(procs, router_port)
+    up = watch.wait("lidar", True, 20.0)
+    assert up, procs.output(svc)
+    rows = {r["service"]: r for r in status(router_port)}
+    assert rows["lidar"]["pid"] == svc.pid and rows["lidar"]["state"] == "running"
+    assert rows["lidar"]["host"] == "local"
+    t_kill = time.time()
+    os.kill(svc.pid, signal.SIGKILL)
+    down = watch.wait("lidar", False, 5.0)
+    assert down, "no DOWN event within 5 s of kill -9"
+    assert down["t"] - t_kill < 2.0
+    assert "lidar" not in {r["service"] for r in status(router_port)}
+
+
+def test_echo_prints_a_live_message_and_sigterm_is_clean(procs, router_port):
+    svc = replay_service(procs, router_port)
+    r = zenav("echo", "lidar/scan", "--count", "2", "--json", "--timeout", "20",
+              "--connect", f"tcp/127.0.0.1:{router_port}")
+    assert r.returncode == 0, r.stderr
+    msgs = [json.loads(x) for x in r.stdout.splitlines()]
+    assert len(msgs) == 2
+    assert msgs[0]["type"] == "scan" and msgs[0]["key"] == "zenav/uav1/lidar/scan"
+    assert 0 < len(msgs[0]["ranges"]) <= 361 and len(msgs[0]["angles"]) == len(msgs[0]["ranges"])
+    r = zenav("echo", "health/lidar", "--count", "1", "--timeout", "10",
+              "--connect", f"tcp/127.0.0.1:{router_port}")
+    assert r.returncode == 0 and "published" in r.stdout and "counters" in r.stdout
+    svc.send_signal(signal.SIGTERM)
+    assert svc.wait(timeout=10) == 0
+    assert "stopped service=lidar status=0" in procs.output(svc)
+
+
+def test_echo_without_router_fails_fast_with_a_hint():
+    r = zenav("echo", "fc/state", "--connect", f"tcp/127.0.0.1:{free_port()}", timeout=20)
+    assert r.returncode != 0 and "cannot reach a router" in r.stderr
+
+
+def test_unknown_or_missing_service_is_refused():
+    r = zenav("run", "warp_drive")
+    assert r.returncode == 3 and "unknown name" in r.stderr
+
+
+def _profile(tmp: Path, port: int) -> Path:
+    host = tmp / "host.toml"
+    host.write_text(f'[host]\nname = "box"\nvehicle = "uav1"\n'
+                    f'[router]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+                    f'[bus]\nconnect = ["tcp/127.0.0.1:{port}"]\n'
+                    f'[services.lidar]\nsource = "replay"\nfile = "{CSAIL}"\nloop = true\n')
+    prof = tmp / "box.toml"
+    prof.write_text('description = "test box"\n[[host]]\nname = "box"\nconfig = "host.toml"\n'
+                    'services = ["lidar"]\n')
+    return prof
+
+
+@pytest.mark.slow
+def test_supervisor_restarts_a_killed_service_and_stops_everything(procs, tmp_path):
+    port = free_port()
+    sup = procs.start("up", str(_profile(tmp_path, port)), "--log-dir", str(tmp_path / "logs"), name="up")
+
+    def lidar_pid() -> int | None:
+        try:
+            rows = {r["service"]: r for r in status(port)}
+        except (AssertionError, json.JSONDecodeError):
+            return None
+        return rows.get("lidar", {}).get("pid")
+
+    pid1 = wait_for(lidar_pid, 30.0, 0.2)
+    assert pid1, procs.output(sup)
+    os.kill(pid1, signal.SIGKILL)
+    pid2 = wait_for(lambda: (p := lidar_pid()) and p != pid1 and p, 30.0, 0.2)
+    assert pid2 and pid2 != pid1, procs.output(sup)
+    out = procs.output(sup)
+    assert "box/lidar" in out and "backoff" in out and "restarts=1" in out
+    router_pid = next(r["pid"] for r in status(port) if r["service"] == "router-box")
+    sup.send_signal(signal.SIGINT)
+    assert sup.wait(timeout=20) == 0
+    for pid in (pid2, router_pid):
+        assert wait_for(lambda: not _alive(pid), 5.0), f"pid {pid} survived the supervisor"
+    assert "box/router" in procs.output(sup) and "stopped" in procs.output(sup)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purposes
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

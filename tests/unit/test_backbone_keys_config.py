@@ -1,0 +1,127 @@
+"""Key expressions, the one-place rule for key strings, and host configuration."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from zenav import config as zconfig
+from zenav import keys
+from zenav import messages as m
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_keys_follow_the_design_layout():
+    k = keys.Keys("uav1")
+    assert k.scan == "zenav/uav1/lidar/scan"
+    assert k.fc_state == "zenav/uav1/fc/state"
+    assert k.setpoint == "zenav/uav1/local/setpoint"
+    assert k.histogram == "zenav/uav1/local/histogram"
+    assert k.slam_pose == "zenav/uav1/slam/pose"
+    assert k.map_grid == "zenav/uav1/map/grid"
+    assert k.goal == "zenav/uav1/mission/goal"
+    assert k.path == "zenav/uav1/path/global"
+    assert k.fc_command == "zenav/uav1/fc/command"
+    assert k.health("lidar") == "zenav/uav1/health/lidar"
+    assert k.sim_truth == "zenav/uav1/sim/truth"
+    assert keys.Keys("uav7").expand("fc/state") == "zenav/uav7/fc/state"
+    assert keys.parse("zenav/uav2/map/grid") == ("uav2", "map", "grid")
+
+
+def test_every_table_entry_has_a_property_and_known_types():
+    k = keys.Keys()
+    built = {getattr(k, p) for p in dir(type(k)) if isinstance(getattr(type(k), p), property)}
+    for e in keys.TABLE:
+        if "*" in e.suffix:
+            continue
+        assert f"zenav/uav1/{e.suffix}" in built, e.suffix
+        assert all(t.TYPE in m.REGISTRY for t in e.types)
+    assert keys.info("zenav/uav1/health/mapper").types == (m.Health,)
+
+
+@pytest.mark.parametrize("bad", ["", "uav 1", "uav/1", "uav*", "a" * 65, "$x"])
+def test_names_with_key_syntax_are_refused(bad):
+    with pytest.raises(keys.KeyNameError):
+        keys.Keys(bad)
+
+
+def test_no_other_source_file_spells_a_key_string():
+    """DESIGN: one module defines every key expression.  Flags string literals (not docstrings)
+    that look like zenav keys anywhere in the shipped packages."""
+    suffixes = {e.suffix for e in keys.TABLE if "*" not in e.suffix}
+    offenders = []
+    for pkg in ("zenav", "services", "sim", "deploy"):
+        for path in (REPO / pkg).rglob("*.py"):
+            if path.name == "keys.py" and path.parent.name == "zenav":
+                continue
+            tree = ast.parse(path.read_text(), str(path))
+            docstrings = {id(n.body[0].value) for n in ast.walk(tree)
+                          if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                          and n.body and isinstance(n.body[0], ast.Expr)
+                          and isinstance(n.body[0].value, ast.Constant)}
+            for node in ast.walk(tree):
+                if (isinstance(node, ast.Constant) and isinstance(node.value, str)
+                        and id(node) not in docstrings):
+                    s = node.value
+                    if s.startswith("zenav/") or s in suffixes:
+                        offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: {s!r}")
+    assert not offenders, "key strings outside zenav/keys.py:\n" + "\n".join(offenders)
+
+
+def test_readme_key_table_is_the_generated_one():
+    readme = (REPO / "README.md").read_text()
+    assert keys.markdown_table() in readme
+
+
+def test_config_defaults_file_and_overrides(tmp_path):
+    d = zconfig.load()
+    assert d.vehicle == "uav1" and d.bus["connect"] == ["tcp/127.0.0.1:7447"]
+    f = tmp_path / "host.toml"
+    f.write_text('[host]\nname = "onboard"\nvehicle = "uav3"\n'
+                 '[services.lidar]\nsource = "replay"\nfile = "logs/a.clf"\n')
+    c = zconfig.load(f, ["services.lidar.speed=2.5", "services.lidar.loop=true",
+                         'router.connect=["tcp/10.0.0.2:7447"]', "services.x.name=plain words"])
+    assert c.host == "onboard" and c.vehicle == "uav3"
+    lid = c.service("lidar")
+    assert lid == {"source": "replay", "file": "logs/a.clf", "speed": 2.5, "loop": True}
+    assert c.router["connect"] == ["tcp/10.0.0.2:7447"]
+    assert c.service("x")["name"] == "plain words"
+    assert c.resolve(lid["file"]) == tmp_path / "logs/a.clf"
+    assert zconfig.load(f, vehicle="uav9").vehicle == "uav9"
+
+
+def test_config_errors_are_clear(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[hots]\nname = 1\n")
+    with pytest.raises(zconfig.ConfigError, match="unknown table.*hots"):
+        zconfig.load(f)
+    f.write_text("[host\n")
+    with pytest.raises(zconfig.ConfigError, match="bad.toml"):
+        zconfig.load(f)
+    with pytest.raises(zconfig.ConfigError, match="not found"):
+        zconfig.load(tmp_path / "missing.toml")
+    with pytest.raises(zconfig.ConfigError, match="KEY=VALUE"):
+        zconfig.load(None, ["novalue"])
+    with pytest.raises(zconfig.ConfigError, match="endpoint"):
+        zconfig.load(None, ["bus.connect=7447"])
+    with pytest.raises(keys.KeyNameError):
+        zconfig.load(None, vehicle="bad/name")
+
+
+def test_shipped_host_configs_and_profiles_load():
+    from deploy.supervisor import load_profile
+    for name in ("onboard", "ground", "sim"):
+        prof = load_profile(name)
+        routers = [c for c in prof.children if c.is_router]
+        assert routers, name
+    sim = load_profile("sim")
+    hosts = {c.host for c in sim.children}
+    assert hosts == {"onboard", "ground"}
+    ob = zconfig.load(REPO / "deploy/hosts/sim-onboard.toml")
+    gr = zconfig.load(REPO / "deploy/hosts/sim-ground.toml")
+    # the onboard router's link goes to the ground router; each host's services use their own
+    assert ob.router["connect"] == gr.router["listen"]
+    assert ob.bus["connect"] == ob.router["listen"] and gr.bus["connect"] == gr.router["listen"]
