@@ -222,10 +222,16 @@ class LocalPlanner:
         if scan is None:
             return False
         try:
-            self._scan = _clean_scan(scan)
+            cleaned = _clean_scan(scan)
         except (TypeError, ValueError):
             self.stats.rejected_scans += 1
             return False
+        previous = self._scan
+        if previous is not None and cleaned.stamp - previous.stamp > self.config.policy.scan_timeout_s:
+            # After a gap the hysteresis memory and the previous choice describe another place.
+            self.vfh.reset()
+            self._last_vfh = None
+        self._scan = cleaned
         return True
 
     def _run_vfh(self, target: float, speed: float) -> VfhDecision:

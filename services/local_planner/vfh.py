@@ -280,16 +280,20 @@ class VectorFieldHistogram:
 
         ``angles``/``ranges``: beams in the vehicle frame (rad CCW from forward, m), same shape.
         ``pose``: ``(x, y, yaw)`` ENU (only yaw is used: the histogram is vehicle-centred).
-        ``velocity``: current ``(vx, vy)`` ENU (m/s), defines the heading when moving.
+        ``velocity``: current ``(vx, vy)`` (or ``(vx, vy, vz)``) ENU (m/s); its direction is
+        the heading when moving faster than ``heading_speed_min``, else the yaw is.
         ``target_direction``: global-path direction (rad, ENU).
         ``desired_speed``: speed the path follower asks for (m/s, >= 0; 0 means hold).
         Raises ValueError on malformed input (shapes, NaN pose/target/speed).
         """
         ang, rng = self._validate_scan(angles, ranges)
-        yaw = self._finite("pose yaw", np.asarray(pose, dtype=np.float64).reshape(-1)[2])
+        pose_arr = np.asarray(pose, dtype=np.float64).reshape(-1)
+        if pose_arr.shape != (3,):
+            raise ValueError(f"pose must be (x, y, yaw), got {pose!r}")
+        yaw = self._finite("pose yaw", pose_arr[2])
         vel = np.asarray(velocity, dtype=np.float64).reshape(-1)[:2]
         if vel.shape != (2,) or not np.all(np.isfinite(vel)):
-            raise ValueError(f"velocity must be 2 finite numbers, got {velocity!r}")
+            raise ValueError(f"velocity must be (vx, vy[, vz]) finite, got {velocity!r}")
         target = self._finite("target_direction", target_direction)
         want = self._finite("desired_speed", desired_speed)
         if want < 0.0:

@@ -121,3 +121,17 @@ def test_link_loss_land_output() -> None:
     assert out.mode is Mode.LAND
     assert (out.vx, out.vy) == (0.0, 0.0) and out.vz == -p.config.land_descent_speed
     assert out.vfh_status is None
+
+
+def test_scan_gap_resets_the_avoidance_memory() -> None:
+    """Hysteresis memory from before a gap describes another place: it is dropped."""
+    def blocked_ahead(p: LocalPlanner, pole_x: float, t: float) -> bool:
+        out = p.step(scan(World2D((Circle(pole_x, 0.0, 0.05),)), t), state(t), t)
+        return bool(out.blocked[0])
+
+    # magnitude 1 - d / 6: 3 m -> 0.5 blocked; 4.2 m -> 0.3, between the thresholds
+    steady = planner_with_path()
+    assert blocked_ahead(steady, 3.0, 1.0) and blocked_ahead(steady, 4.2, 1.1), "memory holds"
+    gap = planner_with_path()
+    assert blocked_ahead(gap, 3.0, 1.0)
+    assert not blocked_ahead(gap, 4.2, 3.0), "after a 2 s gap the memory is gone"
