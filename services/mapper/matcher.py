@@ -43,6 +43,12 @@ class MatcherConfig:
         rejected as a jump to a wrong local minimum.
     min_hessian_eig: smallest eigenvalue of H / n_points below this means the scan does
         not constrain the pose (reported; rejected only when ``reject_degenerate``).
+    search_*: when the Gauss-Newton result from the prior scores below
+        ``search_below_score`` (or fails), a correlative search on the coarsest level over
+        +-half_xy m and +-half_yaw rad (with at most ``search_max_points`` end points)
+        seeds a second Gauss-Newton run, and the better result wins.  Gauss-Newton alone
+        converges only within about 0.1 rad, too little for a fast turn with poor
+        odometry.  ``search_below_score = 0`` disables it.
     """
 
     iterations_coarse: int = 4
@@ -55,9 +61,15 @@ class MatcherConfig:
     min_points: int = 20
     min_score: float = 0.3
     max_correction_xy: float = 0.5
-    max_correction_yaw: float = 0.5
+    max_correction_yaw: float = 0.7
     min_hessian_eig: float = 1e-3
     reject_degenerate: bool = False
+    search_below_score: float = 0.6
+    search_half_xy: float = 0.3
+    search_step_xy: float = 0.1
+    search_half_yaw: float = 0.6
+    search_step_yaw: float = 0.03
+    search_max_points: int = 180
 
     def __post_init__(self) -> None:
         if self.iterations_coarse < 0 or self.iterations_fine < 1:
@@ -147,6 +159,44 @@ def accumulate_kernel(lo: np.ndarray, ox: float, oy: float, res: float,
     return n_in, sum_m, sum_r2
 
 
+@nb.njit(cache=True)
+def search_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndarray,
+                  x: float, y: float, th: float, half_xy: float, step_xy: float,
+                  half_yaw: float, step_yaw: float) -> tuple[float, float, float, float]:
+    """Exhaustive (correlative) search of the mean occupancy probability at the end
+    points over a window around (x, y, th); returns the best pose and its score.  Ties
+    go to the candidate nearest the centre (visited first), so a flat map keeps the
+    prior."""
+    inv = 1.0 / res
+    nyaw = int(half_yaw / step_yaw + 0.5)
+    nxy = int(half_xy / step_xy + 0.5)
+    n = pts.shape[0]
+    best = (-1.0, x, y, th)
+    # visit yaw offsets 0, +1, -1, +2, -2, ... so ties keep the smallest correction
+    for a in range(2 * nyaw + 1):
+        k = (a + 1) // 2 * (1 if a % 2 == 1 else -1)
+        t = th + k * step_yaw
+        c = math.cos(t)
+        s = math.sin(t)
+        rx = np.empty(n)
+        ry = np.empty(n)
+        for q in range(n):
+            rx[q] = c * pts[q, 0] - s * pts[q, 1]
+            ry[q] = s * pts[q, 0] + c * pts[q, 1]
+        for bi in range(2 * nxy + 1):
+            dx = ((bi + 1) // 2 * (1 if bi % 2 == 1 else -1)) * step_xy
+            for bj in range(2 * nxy + 1):
+                dy = ((bj + 1) // 2 * (1 if bj % 2 == 1 else -1)) * step_xy
+                tot = 0.0
+                for q in range(n):
+                    m, _, _, _ = interp_point(lo, ox, oy, inv, rx[q] + x + dx, ry[q] + y + dy)
+                    tot += m
+                sc = tot / n
+                if sc > best[0] + 1e-9:
+                    best = (sc, x + dx, y + dy, t)
+    return best[1], best[2], best[3], best[0]
+
+
 class ScanMatcher:
     """Coarse-to-fine Gauss-Newton matcher over a :class:`MultiResGrid`."""
 
@@ -194,12 +244,36 @@ class ScanMatcher:
         prior = np.asarray(prior, dtype=np.float64).reshape(3).copy()
         if not np.all(np.isfinite(prior)):
             raise ValueError("match: non-finite prior pose")
-        xi = prior.copy()
+        res = self._assess(grids.finest, pts, self._coarse_to_fine(grids, pts, prior, prior),
+                           prior)
+        if cfg.search_below_score > 0 and (not res.ok or res.score < cfg.search_below_score):
+            seed = self._search(grids.levels[-1], pts, prior)
+            alt = self._assess(grids.finest, pts,
+                               self._coarse_to_fine(grids, pts, seed, prior), prior)
+            if alt.ok and (not res.ok or alt.score > res.score):
+                return alt
+        return res
+
+    def _coarse_to_fine(self, grids: MultiResGrid, pts: np.ndarray, start: np.ndarray,
+                        prior: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        xi = start.copy()
         for level in range(len(grids) - 1, -1, -1):
             iters = cfg.iterations_fine if level == 0 else cfg.iterations_coarse
             if iters:
                 xi = self._gn_level(grids.levels[level], pts, xi, prior, iters)
-        return self._assess(grids.finest, pts, xi, prior)
+        return xi
+
+    def _search(self, grid: OccupancyGrid, pts: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        step = max(1, -(-len(pts) // cfg.search_max_points))
+        sub = np.ascontiguousarray(pts[::step])
+        ox, oy = grid.origin
+        x, y, th, _ = search_kernel(grid.logodds, ox, oy, grid.resolution, sub,
+                                    float(prior[0]), float(prior[1]), float(prior[2]),
+                                    cfg.search_half_xy, cfg.search_step_xy,
+                                    cfg.search_half_yaw, cfg.search_step_yaw)
+        return np.array([x, y, th])
 
     def _assess(self, grid: OccupancyGrid, pts: np.ndarray, xi: np.ndarray,
                 prior: np.ndarray) -> MatchResult:

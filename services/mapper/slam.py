@@ -44,6 +44,10 @@ class SlamConfig:
     laser_offset: (x, y, yaw) of the laser in the robot frame.
     max_consecutive_rejects: after this many bad matches in a row the match is accepted
         anyway (a robot that drove into unmapped space must be able to map it).
+    retry_below_score: when the match from the odometry prediction is rejected or scores
+        below this, the scan is matched again from the last pose (zero motion) and the
+        better good match wins: logged odometry can stall and then jump (MIT CSAIL
+        scans 1579-1584 turn by 1.5 rad in one step).
     """
 
     levels: int = 3
@@ -61,6 +65,7 @@ class SlamConfig:
     expected_beams: int | None = None
     laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_consecutive_rejects: int = 5
+    retry_below_score: float = 0.55
 
     def __post_init__(self) -> None:
         if self.levels < 1 or not self.finest_resolution > 0:
@@ -221,7 +226,7 @@ class HectorSlam:
             self.pose = prior
             self._update_map(pts, free)
             return self.pose.copy(), ScanQuality(True, "", 1.0, len(pts)), True
-        m = self.matcher.match(self.maps, pts, prior)
+        m = self._match(pts, prior, odom is not None)
         self.last_match = m
         forced = False
         if not m.ok:
@@ -242,6 +247,15 @@ class HectorSlam:
             self._update_map(pts, free)
             updated = True
         return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
+
+    def _match(self, pts: np.ndarray, prior: np.ndarray, have_odom: bool) -> MatchResult:
+        m = self.matcher.match(self.maps, pts, prior)
+        if have_odom and (not m.ok or m.score < self.config.retry_below_score):
+            alt = self.matcher.match(self.maps, pts, self.pose)
+            if alt.ok and (not m.ok or alt.score > m.score):
+                self.rejected["odometry_overruled"] += 1
+                return alt
+        return m
 
     @staticmethod
     def _quality(m: MatchResult, ok: bool, reason: str) -> ScanQuality:
