@@ -17,27 +17,11 @@ import numpy as np
 
 from .problem import PlanningProblem, ValidityChecker, path_length, prepare
 
-_NUDGE = 1e-4  # cells
 
 
 def convex_corners(checker: ValidityChecker) -> np.ndarray:
     """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space."""
-    blocked = ~checker.free
-    padded = np.pad(blocked, 1, constant_values=False)
-    # Element (r, c) of these (H+1, W+1) views is grid vertex (x = c, y = r) in cell units: the
-    # corner shared by grid cells (r-1, c-1) sw, (r-1, c) se, (r, c-1) nw and (r, c) ne.
-    sw, se = padded[:-1, :-1], padded[:-1, 1:]
-    nw, ne = padded[1:, :-1], padded[1:, 1:]
-    count = sw.astype(np.int8) + se + nw + ne
-    pts = []
-    for cell, sx, sy in ((sw, 1, 1), (se, -1, 1), (nw, 1, -1), (ne, -1, -1)):
-        r, c = np.nonzero((count == 1) & cell)  # convex corner; nudge away from the blocked cell
-        pts.append(np.stack([c + sx * _NUDGE, r + sy * _NUDGE], axis=1).astype(float))
-    v = np.concatenate(pts)
-    xy = checker.origin + v * checker.resolution
-    ok = checker.points_valid(xy)
-    return xy[ok]
-
+    return checker.convex_corners()
 
 def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = None) -> tuple[float, np.ndarray]:
     """Shortest collision-free path (cost m, (N, 2) path); ``(inf, empty)`` when none exists."""
@@ -48,7 +32,17 @@ def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = Non
     goal = np.asarray(problem.goal, dtype=float)
     if checker.segment_valid(start, goal):
         return float(np.hypot(*(goal - start))), np.stack([start, goal])
-    nodes = np.vstack([start, goal, convex_corners(checker)])
+    nodes = np.vstack([start, goal, checker.convex_corners()])
+    return visibility_astar(nodes, checker)
+
+
+def visibility_astar(nodes: np.ndarray, checker: ValidityChecker) -> tuple[float, np.ndarray]:
+    """A* from ``nodes[0]`` to ``nodes[1]`` over the visibility graph of ``nodes``.
+
+    Edges are tested lazily: expanding a node checks line of sight to every unclosed node that
+    it would improve, in one vectorised call.  Returns ``(inf, empty)`` if no path exists.
+    """
+    start, goal = nodes[0], nodes[1]
     n = len(nodes)
     h = np.hypot(*(nodes - goal).T)
     g = np.full(n, math.inf)
@@ -80,5 +74,4 @@ def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = Non
     while idx[-1] != 0:
         idx.append(int(parent[idx[-1]]))
     path = nodes[idx[::-1]]
-    path[0], path[-1] = start, goal
     return path_length(path), path

@@ -14,8 +14,9 @@ One tree-growing loop (:class:`RRTStarPlanner`) whose options switch on each pap
   toward the goal (Eq. 4, read as ``u = unit(unit(x_rand - x_near) + w unit(x_goal - x_near))``);
   and the step is random, ``eta * U[1, 5]`` (Eq. 5).  Distance cost, Eq. 6, is the path length.
 
-Termination: the problem's budget (time and/or iterations), ``iterations_after_solution``
-iterations past the first solution, or a cost within ``1 + 1e-9`` of the straight-line lower
+Termination (the same rule for every planner): the problem's budget (time and/or iterations),
+``iterations_after_solution`` iterations past the first solution (optionally ``patience``
+iterations without a ``min_improvement`` gain), or a cost within ``1 + 1e-9`` of the straight-line lower
 bound (nothing shorter exists).  A final smoothing pass (:func:`smoothing.smooth`) is optional.
 Deterministic for ``problem.seed`` (all randomness from one ``numpy.random.Generator``).
 """
@@ -51,7 +52,10 @@ class RRTConfig:
         step_range: Modified Eq. 5, step multiplier drawn from U[lo, hi] (None = fixed step).
         smoothing: run the final shortcut/pull smoothing pass.
         iterations_after_solution: stop this many iterations after the first solution
-            (None = use the whole budget).
+            (None = no such limit).
+        patience: after the first solution, stop once this many iterations passed without
+            the best cost improving by more than ``min_improvement`` (None = whole budget).
+        min_improvement: relative cost decrease that counts as an improvement.
         max_nodes: hard cap on the tree size.
     """
 
@@ -66,7 +70,9 @@ class RRTConfig:
     goal_steering: float = 0.0
     step_range: tuple[float, float] | None = None
     smoothing: bool = False
-    iterations_after_solution: int | None = 300
+    iterations_after_solution: int | None = 100
+    patience: int | None = None
+    min_improvement: float = 1e-3
     max_nodes: int = 50_000
 
     def __post_init__(self) -> None:
@@ -169,6 +175,7 @@ class _Search:
         self.tree_goal_cost = math.inf
         self.beacons: np.ndarray | None = None
         self.first_solution = -1
+        self.last_improvement = -1
 
     # -- sampling and steering ------------------------------------------------------------
     def _sample(self, it: int) -> np.ndarray:
@@ -217,6 +224,9 @@ class _Search:
                 return True
             after = self.cfg.iterations_after_solution
             if after is not None and it - self.first_solution >= after:
+                return True
+            patience = self.cfg.patience
+            if patience is not None and it - self.last_improvement >= patience:
                 return True
         return False
 
@@ -289,6 +299,8 @@ class _Search:
             path = shortcut(path, self.checker)
             self.beacons = path[1:-1] if len(path) > 2 else path
         cost = path_length(path)
+        if cost < self.best_cost * (1.0 - self.cfg.min_improvement):
+            self.last_improvement = it
         if cost < self.best_cost:
             self.best_path, self.best_cost = path, cost
         if self.first_solution < 0:

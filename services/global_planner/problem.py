@@ -43,6 +43,7 @@ REASON_UNREACHABLE = "goal_unreachable"
 REASON_BUDGET = "budget_exhausted"
 
 _ZERO_ONE = np.array([0.0, 1.0])
+_CORNER_NUDGE = 1e-4  # cells: corners sit this far inside free space
 
 
 @dataclass(frozen=True)
@@ -369,6 +370,27 @@ class ValidityChecker:
         ok = self.segments_valid(p[:-1], p[1:])
         bad = np.flatnonzero(~ok)
         return int(bad[0]) if len(bad) else -1
+
+    def convex_corners(self) -> np.ndarray:
+        """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space.
+
+        A shortest free path among blocked square cells bends only at such corners (grid
+        vertices with exactly one of their four cells blocked).  Cached per checker.
+        """
+        if not hasattr(self, "_corners"):
+            padded = np.pad(~self.free, 1, constant_values=False)
+            # Element (r, c) of these (H+1, W+1) views is grid vertex (x = c, y = r) in cell
+            # units: the corner of cells (r-1, c-1) sw, (r-1, c) se, (r, c-1) nw and (r, c) ne.
+            sw, se = padded[:-1, :-1], padded[:-1, 1:]
+            nw, ne = padded[1:, :-1], padded[1:, 1:]
+            count = sw.astype(np.int8) + se + nw + ne
+            pts = []
+            for cell, sx, sy in ((sw, 1, 1), (se, -1, 1), (nw, 1, -1), (ne, -1, -1)):
+                r, c = np.nonzero((count == 1) & cell)  # nudge away from the blocked cell
+                pts.append(np.stack([c + sx * _CORNER_NUDGE, r + sy * _CORNER_NUDGE], axis=1))
+            xy = self.origin + np.concatenate(pts).astype(float) * self.resolution
+            self._corners = xy[self.points_valid(xy)]
+        return self._corners
 
     # -- connectivity ------------------------------------------------------------------
     def components(self) -> np.ndarray:
