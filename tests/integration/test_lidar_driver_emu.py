@@ -1,6 +1,6 @@
 """The RPLidar driver against the emulated device on a real pty.
 
-Covers geometry (analytic square room, standard and express scan), injected garbage and
+Covers geometry (analytic off-centre rectangular room, standard and express scan), injected garbage and
 truncated frames, an unplugged/replugged device, health errors, mounting config, and
 the pybullet lidar of a one-wall world behind the emulator.
 """
@@ -22,26 +22,34 @@ from sim.rplidar_emu import EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
 
-HALF = 4.0          # square room 8 m x 8 m around the sensor
 BEAMS = 720
-
-
-def square_room(beams: int = BEAMS, yaw: float = 0.0):
-    """Analytic source: ranges from the centre of a square room, rotated by ``yaw``."""
-    def source() -> tuple[np.ndarray, np.ndarray]:
-        a = np.arange(beams) * (2 * math.pi / beams)
-        return a, room_range(a + yaw)
-    return source
+#: an 8 m x 4 m room with the sensor off-centre: no rotational or mirror symmetry, so a
+#: wrong sweep direction or angle offset shows up as range errors of metres
+ROOM_MIN = (-3.0, -1.5)
+ROOM_MAX = (5.0, 2.5)
 
 
 def room_range(a: np.ndarray) -> np.ndarray:
-    return HALF / np.maximum(np.abs(np.cos(a)), np.abs(np.sin(a)))
+    """Range from the sensor to the room's walls along CCW angle ``a`` (rad)."""
+    c, s = np.cos(a), np.sin(a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(c > 0, ROOM_MAX[0] / c, np.where(c < 0, ROOM_MIN[0] / c, np.inf))
+        ty = np.where(s > 0, ROOM_MAX[1] / s, np.where(s < 0, ROOM_MIN[1] / s, np.inf))
+    return np.minimum(tx, ty)
+
+
+def room_source(beams: int = BEAMS):
+    """Analytic source (sim.lidar's signature): CCW angles in [0, 2 pi), ranges in m."""
+    def source() -> tuple[np.ndarray, np.ndarray]:
+        a = np.arange(beams) * (2 * math.pi / beams)
+        return a, room_range(a)
+    return source
 
 
 @pytest.fixture
 def emulator(request: pytest.FixtureRequest) -> Iterator[EmulatedRPLidar]:
     kwargs = getattr(request, "param", {})
-    emu = EmulatedRPLidar(kwargs.pop("source", square_room()), **kwargs)
+    emu = EmulatedRPLidar(kwargs.pop("source", room_source()), **kwargs)
     emu.start()
     try:
         yield emu
@@ -69,12 +77,22 @@ def take(driver: RPLidarDriver, n: int, on_scan=None) -> list[Scan]:
     return out
 
 
+def eventually(predicate, timeout: float = 2.0) -> bool:
+    """Poll ``predicate`` (the emulator handles requests on its own thread)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
 def geometry_error(scan: Scan) -> np.ndarray:
     return np.abs(scan.ranges - room_range(scan.angles.astype(np.float64)))
 
 
 @pytest.mark.parametrize("mode", ["standard", "express"])
-def test_driver_reproduces_the_square_room(emulator: EmulatedRPLidar, mode: str) -> None:
+def test_driver_reproduces_the_room(emulator: EmulatedRPLidar, mode: str) -> None:
     driver = make_driver(emulator, scan_mode=mode)
     assert isinstance(driver, ScanSource)
     scans = take(driver, 4)
@@ -88,7 +106,7 @@ def test_driver_reproduces_the_square_room(emulator: EmulatedRPLidar, mode: str)
     periods = np.diff([s.stamp for s in scans])
     assert np.all(np.abs(periods - 0.1) < 0.05)
     assert [s.seq for s in scans] == [0, 1, 2, 3]
-    assert not emulator.motor_running                      # close() stopped the motor
+    assert eventually(lambda: not emulator.motor_running)  # close() stopped the motor
 
 
 def test_auto_mode_picks_express_on_recent_firmware(emulator: EmulatedRPLidar) -> None:
@@ -155,7 +173,7 @@ def test_health_error_is_reported_and_refused(emulator: EmulatedRPLidar) -> None
         take(driver, 1)
     assert driver.health_status is not None and driver.health_status.status == 2
     assert driver.stats.resets == 1                        # one RESET was tried first
-    assert emulator.scanning == "" and not emulator.motor_running
+    assert eventually(lambda: emulator.scanning == "" and not emulator.motor_running)
 
 
 @pytest.mark.parametrize("emulator", [{"health_status": 2, "error_clears_on_reset": True}],
@@ -186,16 +204,14 @@ def test_error_during_streaming_stalls_then_refuses(emulator: EmulatedRPLidar) -
 
 def test_mounting_offset_and_inversion() -> None:
     yaw = math.radians(30)
-    with EmulatedRPLidar(square_room(yaw=0.0)) as emu:
+    with EmulatedRPLidar(room_source()) as emu:
         shifted = take(make_driver(emu, angle_offset=yaw, origin=(0.1, 0.0, 0.2)), 2)[-1]
         inverted = take(make_driver(emu, inverted=True), 2)[-1]
     # a beam the sensor sees at angle a points at a + yaw in the vehicle frame
     assert np.abs(shifted.ranges - room_range(shifted.angles.astype(float) - yaw)).max() < 0.002
     assert shifted.origin == (0.1, 0.0, 0.2)
-    # upside down the sweep mirrors: angle a becomes -a; the room is symmetric, so check
-    # the acquisition order instead (angles increase with time when inverted)
-    steps = np.mod(np.diff(inverted.angles.astype(float)), 2 * math.pi)
-    assert np.median(steps) == pytest.approx(2 * math.pi / BEAMS, rel=1e-3)
+    # upside down, the sensor's angle a is the vehicle's -a
+    assert np.abs(inverted.ranges - room_range(-inverted.angles.astype(float))).max() < 0.002
 
 
 def test_close_from_another_thread_ends_scans(emulator: EmulatedRPLidar) -> None:
@@ -209,12 +225,12 @@ def test_close_from_another_thread_ends_scans(emulator: EmulatedRPLidar) -> None
     driver.close()
     t.join(timeout=3)
     assert not t.is_alive() and got
-    assert emulator.scanning == ""                        # STOP was sent on the way out
+    assert eventually(lambda: emulator.scanning == "")   # STOP was sent on the way out
 
 
 def test_driver_waits_for_a_missing_device_then_finds_it(tmp_path) -> None:
     path = tmp_path / "rplidar"
-    emu = EmulatedRPLidar(square_room(), device_path=path)
+    emu = EmulatedRPLidar(room_source(), device_path=path)
     driver = RPLidarDriver(RPLidarConfig(port=str(path), reconnect_min=0.05, reconnect_max=0.1))
     starter = threading.Timer(0.3, emu.start)
     starter.start()
