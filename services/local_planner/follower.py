@@ -7,6 +7,7 @@ VFH then decides how much of that wish is safe.
 - Progress is the arc length ``s`` of the vehicle's projection on the path.  It is searched only
   in ``[s, s + progress_window]`` and never decreases, so a detour round an obstacle, or a path
   that loops back near itself, cannot make the vehicle jump back (or far ahead) along the path.
+  The first step on a new path searches the whole path (the vehicle joins it where it is).
 - The carrot is the path point ``lookahead`` metres of arc beyond the progress (the end point
   near the end).  Heading for it brings the vehicle back to the path after a detour.
 - The speed is the cruise speed, reduced near the end so the vehicle can stop there
@@ -100,6 +101,7 @@ class PathFollower:
         self._cum: FloatArray = np.zeros(1)
         self._altitude = 0.0
         self._progress = 0.0
+        self._fresh = True
         self._goal_reached = False
 
     # ------------------------------------------------------------------ path
@@ -114,6 +116,7 @@ class PathFollower:
         self._cum = np.concatenate(([0.0], np.cumsum(seg)))
         self._altitude = alt
         self._progress = 0.0
+        self._fresh = True
         self._goal_reached = False
 
     def clear(self) -> None:
@@ -182,6 +185,10 @@ class PathFollower:
         if len(path) == 1:
             return float(np.hypot(*(path[0] - xy)))
         lo, hi = self._progress, self._progress + self.config.progress_window
+        if self._fresh:
+            # First step on a new path: search all of it, so a replanned or re-sent path that
+            # does not start at the vehicle is joined where the vehicle is, not at its start.
+            hi, self._fresh = math.inf, False
         a, b = path[:-1], path[1:]
         ab = b - a
         seg_len = cum[1:] - cum[:-1]

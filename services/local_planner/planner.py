@@ -17,7 +17,8 @@ It does raise on a non-finite ``now`` (a programming error of the caller).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,6 +70,35 @@ class LocalPlannerConfig:
         if not self.land_descent_speed > 0.0:
             raise ValueError("land_descent_speed must be > 0")
 
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any], ignore: Iterable[str] = ()) -> LocalPlannerConfig:
+        """Build from a ``[services.local_planner]`` TOML table: top-level keys are this
+        class's scalars (``setpoint_ttl_s``, ``land_descent_speed``), sub-tables ``vfh``,
+        ``follower`` and ``policy`` the fields of those parts.  TOML has no null:
+        ``policy.link_lost_land_after_s = false`` (or ``"never"``) disables landing.  Top-level
+        keys named in ``ignore`` belong to the shell; any other unknown key is an error (a typo
+        must not fall back to a default silently)."""
+        skip = set(ignore)
+        parts: dict[str, Any] = {}
+        for name, part_cls in (("vfh", VfhConfig), ("follower", FollowerConfig),
+                               ("policy", PolicyConfig)):
+            sub = dict(table.get(name, {}))
+            if name == "policy" and sub.get("link_lost_land_after_s") in (False, "never"):
+                sub["link_lost_land_after_s"] = None
+            _check_fields(part_cls, sub, f"local_planner.{name}")
+            parts[name] = part_cls(**sub)
+        scalars = {k: v for k, v in table.items() if k not in parts and k not in skip}
+        _check_fields(cls, scalars, "local_planner", exclude=tuple(parts))
+        return cls(**parts, **scalars)
+
+
+def _check_fields(klass: type, values: Mapping[str, Any], where: str,
+                  exclude: tuple[str, ...] = ()) -> None:
+    known = {f.name for f in fields(klass)} - set(exclude)
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {where} setting(s) {unknown}; known: {sorted(known)}")
+
 
 @dataclass(frozen=True)
 class LocalSetpoint:
@@ -96,9 +126,20 @@ class LocalSetpoint:
     """Arc length along the path (m), NaN without a path."""
     goal_reached: bool
 
+    target_direction: float
+    """The global-path (carrot) direction asked for (rad, ENU), NaN without one."""
+
     @property
     def velocity(self) -> FloatArray:
         return np.array([self.vx, self.vy, self.vz])
+
+    @property
+    def wire_mode(self) -> str:
+        """Mode name for the ``local/setpoint`` message: ``avoid`` while following round an
+        obstacle (the path direction is blocked), else the mode's own name."""
+        if self.mode is Mode.FOLLOW and self.vfh_status is VfhStatus.AVOIDING:
+            return "avoid"
+        return self.mode.value
 
 
 @dataclass
@@ -287,4 +328,23 @@ class LocalPlanner:
             direction=vfh.direction if moving and vfh is not None else math.nan,
             progress=math.nan if follow is None else follow.progress,
             goal_reached=follow is not None and follow.goal_reached,
+            target_direction=math.nan if follow is None else follow.target_direction,
         )
+
+    def histogram_fields(self, out: LocalSetpoint) -> dict[str, Any]:
+        """The fields of a ``local/histogram`` message for ``out`` (alpha in rad, magnitudes,
+        blocked as 0/1, chosen / target directions or None, the two thresholds)."""
+        cfg = self.config.vfh
+
+        def angle_or_none(a: float) -> float | None:
+            return None if math.isnan(a) else math.remainder(a, 2.0 * math.pi)
+
+        return {
+            "alpha": cfg.alpha,
+            "magnitudes": out.histogram.astype(np.float32),
+            "blocked": out.blocked.astype(np.uint8),
+            "chosen": angle_or_none(out.direction),
+            "target": angle_or_none(out.target_direction),
+            "threshold_low": cfg.threshold_low,
+            "threshold_high": cfg.threshold_high,
+        }

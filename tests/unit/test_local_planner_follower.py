@@ -49,6 +49,7 @@ def test_progress_window_ignores_a_later_part_of_a_looping_path() -> None:
     the first leg instead of jumping to the return leg."""
     u_path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 1.0], [0.0, 1.0]])
     f = follower_on(u_path, progress_window=5.0)
+    f.step(np.array([0.0, 0.0, 3.0]))
     cmd = f.step(np.array([1.0, 0.9, 3.0]))  # nearer to the return leg
     assert cmd.progress == pytest.approx(1.0)
     assert cmd.cross_track == pytest.approx(0.9)
@@ -68,8 +69,19 @@ def test_goal_reached_within_tolerance_latches_hold() -> None:
 
 def test_progress_window_limits_a_jump_per_step() -> None:
     f = follower_on(STRAIGHT, progress_window=5.0)
+    f.step(np.array([0.0, 0.0, 3.0]))
     assert f.step(np.array([9.0, 0.0, 3.0])).progress == pytest.approx(5.0)
     assert f.step(np.array([9.0, 0.0, 3.0])).progress == pytest.approx(9.0)
+
+
+def test_new_path_is_joined_where_the_vehicle_is() -> None:
+    """A path re-sent (or replanned) while the vehicle is 7 m along it: no carrot behind."""
+    f = follower_on(STRAIGHT)
+    walk_to(f, 7.0)
+    f.set_path(STRAIGHT, 3.0)
+    cmd = f.step(np.array([7.0, 0.2, 3.0]))
+    assert cmd.progress == pytest.approx(7.0)
+    assert abs(cmd.target_direction) < 0.2
 
 
 def test_end_of_loop_path_is_not_reached_at_the_start() -> None:

@@ -135,3 +135,36 @@ def test_scan_gap_resets_the_avoidance_memory() -> None:
     gap = planner_with_path()
     assert blocked_ahead(gap, 3.0, 1.0)
     assert not blocked_ahead(gap, 4.2, 3.0), "after a 2 s gap the memory is gone"
+
+
+def test_config_from_toml_table() -> None:
+    table = {
+        "setpoint_ttl_s": 0.4,
+        "rate_hz": 10,  # the shell's own key
+        "vfh": {"safety_margin": 0.7},
+        "follower": {"cruise_speed": 1.0},
+        "policy": {"on_link_lost": "hold", "link_lost_land_after_s": False},
+    }
+    cfg = LocalPlannerConfig.from_mapping(table, ignore=["rate_hz"])
+    assert cfg.setpoint_ttl_s == 0.4 and cfg.vfh.safety_margin == 0.7
+    assert cfg.follower.cruise_speed == 1.0
+    assert cfg.policy.on_link_lost.value == "hold" and cfg.policy.link_lost_land_after_s is None
+    assert LocalPlannerConfig.from_mapping({}) == LocalPlannerConfig()
+    with pytest.raises(ValueError, match="safety_marign"):
+        LocalPlannerConfig.from_mapping({"vfh": {"safety_marign": 0.7}})
+    with pytest.raises(ValueError, match="rate_hz"):
+        LocalPlannerConfig.from_mapping({"rate_hz": 10})
+
+
+def test_wire_mode_and_histogram_fields() -> None:
+    p = planner_with_path()
+    out = p.step(scan(World2D((Circle(3.0, 0.2, 0.5),)), 1.0), state(1.0), 1.0)
+    assert out.wire_mode == "avoid"
+    fields = p.histogram_fields(out)
+    assert fields["alpha"] == pytest.approx(math.radians(5.0))
+    assert fields["magnitudes"].dtype == np.float32 and fields["blocked"].dtype == np.uint8
+    assert fields["chosen"] == pytest.approx(out.direction) and fields["target"] == pytest.approx(0.0)
+    clear = planner_with_path().step(scan(World2D(()), 1.0), state(1.0), 1.0)
+    assert clear.wire_mode == "follow"
+    held = LocalPlanner().step(scan(World2D(()), 1.0), state(1.0), 1.0)
+    assert held.wire_mode == "hold" and p.histogram_fields(held)["chosen"] is None
