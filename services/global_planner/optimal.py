@@ -36,11 +36,14 @@ def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = Non
     return visibility_astar(nodes, checker)
 
 
-def visibility_astar(nodes: np.ndarray, checker: ValidityChecker) -> tuple[float, np.ndarray]:
+def visibility_astar(nodes: np.ndarray, checker: ValidityChecker,
+                     bound: float = math.inf) -> tuple[float, np.ndarray]:
     """A* from ``nodes[0]`` to ``nodes[1]`` over the visibility graph of ``nodes``.
 
     Edges are tested lazily: expanding a node checks line of sight to every unclosed node that
-    it would improve, in one vectorised call.  Returns ``(inf, empty)`` if no path exists.
+    it would improve, in one vectorised call.  Nodes that cannot lie on a path shorter than
+    ``bound`` (``g + d + h >= bound``) are never tested.  Returns ``(inf, empty)`` if no path
+    (shorter than ``bound``) exists.
     """
     start, goal = nodes[0], nodes[1]
     n = len(nodes)
@@ -59,7 +62,7 @@ def visibility_astar(nodes: np.ndarray, checker: ValidityChecker) -> tuple[float
             break
         cand = np.flatnonzero(~closed)
         d = np.hypot(*(nodes[cand] - nodes[u]).T)
-        better = g[u] + d < g[cand] - 1e-12
+        better = (g[u] + d < g[cand] - 1e-12) & (g[u] + d + h[cand] < bound)
         cand, d = cand[better], d[better]
         if len(cand) == 0:
             continue

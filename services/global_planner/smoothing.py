@@ -73,7 +73,8 @@ def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.
     if len(corners):
         corners = corners[point_polyline_distance(corners, p) <= tube_m]
     nodes = np.vstack([p[0], p[-1], p[1:-1], corners])
-    cost, best = visibility_astar(nodes, checker)
-    if not np.isfinite(cost) or cost >= path_length(p):
+    length = path_length(p)
+    cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9))
+    if not np.isfinite(cost) or cost >= length:
         return p.copy()
     return best

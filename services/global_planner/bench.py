@@ -1,0 +1,236 @@
+"""``zenav bench planners``: the seed's Table 1 protocol on the default (or given) cases.
+
+For every case (a map_server map with start, goal and inflation) and every planner, run
+``--trials`` seeded trials and report success rate, time (mean, median), nodes (mean) and
+distance cost (Eq. 6, mean over successful trials), next to the case's optimal cost (A* over the
+visibility graph of the inflated obstacles' convex corners, :mod:`.optimal`).  OMPL's RRTstar,
+InformedRRTstar and BITstar run with the same validity checker at an equal time budget: by
+default the median time Modified RRT*-Smart took on that case (``--ompl-time-s match``).
+
+Outputs: progress bar (stderr), markdown table (stdout), ``--json`` with the contract layout
+``{"cases": [{"case", "optimal_cost_m", "planners": {NAME: {"success_rate", "time_s_mean",
+"time_s_median", "nodes_mean", "cost_m_mean"}}}]}`` and ``--plot`` with one path per planner
+per case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .maps import load_map
+from .optimal import optimal_path
+from .planners import make_planner, planner_names
+from .problem import Budget, PlanningProblem, PlanResult, ValidityChecker
+
+DEFAULT_CASES = Path(__file__).resolve().parent / "cases" / "cases.json"
+OMPL_NAMES = ["ompl_rrtstar", "ompl_informed_rrtstar", "ompl_bitstar"]
+ALL_PLANNERS = planner_names() + OMPL_NAMES
+MATCH_PLANNER = "modified_rrt_star_smart"
+
+
+@dataclass
+class Case:
+    """One benchmark case loaded from a cases file."""
+
+    name: str
+    problem: PlanningProblem
+    checker: ValidityChecker
+
+
+@dataclass
+class PlannerStats:
+    """Trials of one planner on one case."""
+
+    results: list[PlanResult] = field(default_factory=list)
+    time_budget_s: float = math.nan
+
+    def summary(self) -> dict[str, float | None]:
+        ok = [r for r in self.results if r.success]
+        times = [r.time_s for r in self.results]
+
+        def mean(values: list[float]) -> float | None:
+            return float(statistics.fmean(values)) if values else None
+
+        return {
+            "success_rate": len(ok) / len(self.results) if self.results else 0.0,
+            "time_s_mean": mean(times),
+            "time_s_median": float(statistics.median(times)) if times else None,
+            "nodes_mean": mean([float(r.nodes) for r in self.results]),
+            "cost_m_mean": mean([r.cost for r in ok]),
+        }
+
+
+def load_cases(path: Path, budget_s: float) -> list[Case]:
+    """Read a cases JSON list of {"map_yaml", "start", "goal", "inflate_m"[, "name"]}."""
+    entries = json.loads(path.read_text())
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"{path}: expected a non-empty JSON list of cases")
+    cases = []
+    for i, e in enumerate(entries):
+        try:
+            yaml_path = path.parent / e["map_yaml"]
+            start, goal, inflate = e["start"], e["goal"], float(e["inflate_m"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: case {i} needs map_yaml, start, goal, inflate_m ({exc})") from exc
+        grid_map = load_map(yaml_path)
+        problem = PlanningProblem(grid_map.grid, grid_map.resolution, grid_map.origin,
+                                  (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
+                                  inflation_radius_m=inflate, budget=Budget(max_time_s=budget_s))
+        checker = ValidityChecker(problem)
+        checker.convex_corners()  # per-map preprocessing, not charged to any planner
+        cases.append(Case(str(e.get("name", Path(e["map_yaml"]).stem)), problem, checker))
+    return cases
+
+
+def make_any_planner(name: str):
+    """zenav planner by registry name, or an OMPL adapter for the ``ompl_*`` names."""
+    if name in OMPL_NAMES:
+        from .ompl_adapter import OmplPlanner
+
+        return OmplPlanner(name)
+    return make_planner(name)
+
+
+def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress) -> dict[str, PlannerStats]:
+    """All trials of all planners on one case; OMPL planners last (their budget may be matched)."""
+    stats: dict[str, PlannerStats] = {}
+    ours = [p for p in planners if p not in OMPL_NAMES]
+    theirs = [p for p in planners if p in OMPL_NAMES]
+    for name in ours:
+        planner, st = make_any_planner(name), PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
+        for seed in range(trials):
+            st.results.append(planner.plan(case.problem.with_seed(seed), case.checker))
+            progress.update(1)
+        stats[name] = st
+    if theirs:
+        if ompl_time == "match":
+            ref = stats.get(MATCH_PLANNER)
+            budget = (statistics.median(r.time_s for r in ref.results) if ref and ref.results
+                      else case.problem.budget.max_time_s)
+        else:
+            budget = float(ompl_time)
+        budget = max(float(budget or 0.0), 1e-3)
+        problem = PlanningProblem(**{**case.problem.__dict__, "budget": Budget(max_time_s=budget)})
+        for name in theirs:
+            planner, st = make_any_planner(name), PlannerStats(time_budget_s=budget)
+            for seed in range(trials):
+                st.results.append(planner.plan(problem.with_seed(seed), case.checker))
+                progress.update(1)
+            stats[name] = st
+    return stats
+
+
+def markdown_table(report: list[dict], budgets: list[dict[str, float]]) -> str:
+    """The Table 1 layout, one row per case and planner."""
+    lines = ["| case | planner | success | time mean (ms) | time median (ms) | nodes mean | cost mean (m) | cost / optimum | budget (ms) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
+        return "-" if v is None else f"{v * scale:.{digits}f}"
+
+    for case, bud in zip(report, budgets):
+        opt = case["optimal_cost_m"]
+        for name, s in case["planners"].items():
+            ratio = None if s["cost_m_mean"] is None or not opt else s["cost_m_mean"] / opt
+            lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
+                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(s['nodes_mean'], digits=0)} | "
+                         f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(bud[name], 1e3)} |")
+    return "\n".join(lines)
+
+
+def plot_paths(out: Path, cases: list[Case], all_stats: list[dict[str, PlannerStats]], optimal: list[np.ndarray]) -> None:
+    """One panel per case and planner: inflated map, optimal path (dashed), first successful path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(all_stats[0]) if all_stats else []
+    fig, axes = plt.subplots(len(cases), len(names), figsize=(3.2 * len(names), 3.0 * len(cases)), squeeze=False)
+    for row, (case, stats, opt) in enumerate(zip(cases, all_stats, optimal)):
+        chk = case.checker
+        extent = (chk.bounds_min[0], chk.bounds_max[0], chk.bounds_min[1], chk.bounds_max[1])
+        img = np.where(chk.obstacle, 0.0, np.where(chk.free, 1.0, 0.6))
+        for col, name in enumerate(names):
+            ax = axes[row][col]
+            ax.imshow(img, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+            if len(opt):
+                ax.plot(opt[:, 0], opt[:, 1], "--", color="tab:green", lw=1.0)
+            ok = [r for r in stats[name].results if r.success]
+            if ok:
+                p = ok[0].path
+                ax.plot(p[:, 0], p[:, 1], "-", color="tab:red", lw=1.4)
+                ax.set_title(f"{case.name}\n{name}: {ok[0].cost:.2f} m", fontsize=7)
+            else:
+                ax.set_title(f"{case.name}\n{name}: no path", fontsize=7)
+            ax.plot(*case.problem.start, "bo", ms=3)
+            ax.plot(*case.problem.goal, "g*", ms=5)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="zenav bench planners", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--trials", type=int, default=50, help="seeded trials per case and planner (default 50)")
+    ap.add_argument("--cases", type=Path, default=DEFAULT_CASES, help="cases JSON (default: shipped cases)")
+    ap.add_argument("--json", type=Path, help="write the results JSON here")
+    ap.add_argument("--plot", type=Path, help="write a PNG of one path per planner per case")
+    ap.add_argument("--budget-s", type=float, default=1.0, help="time budget of the zenav planners (s)")
+    ap.add_argument("--ompl-time-s", default="match",
+                    help="OMPL time budget in s, or 'match' = median time of modified_rrt_star_smart")
+    ap.add_argument("--planners", default=",".join(ALL_PLANNERS), help="comma-separated planner names")
+    ap.add_argument("--only", default="", help="comma-separated case names to run (default all)")
+    args = ap.parse_args(argv)
+    planners = [p for p in args.planners.split(",") if p]
+    unknown = [p for p in planners if p not in ALL_PLANNERS]
+    if unknown or args.trials < 1:
+        ap.error(f"unknown planners {unknown}" if unknown else "--trials must be >= 1")
+    if any(p in OMPL_NAMES for p in planners):
+        from .ompl_adapter import ompl_available
+
+        if not ompl_available():
+            print("ompl is not installed: skipping the OMPL planners (pip install ompl)", file=sys.stderr)
+            planners = [p for p in planners if p not in OMPL_NAMES]
+    if args.ompl_time_s == "match" and MATCH_PLANNER not in planners:
+        args.ompl_time_s = str(args.budget_s)
+
+    from tqdm import tqdm
+
+    cases = load_cases(args.cases, args.budget_s)
+    if args.only:
+        keep = set(args.only.split(","))
+        cases = [c for c in cases if c.name in keep]
+    report, budgets, all_stats, optimal = [], [], [], []
+    with tqdm(total=len(cases) * len(planners) * args.trials, desc="planners", unit="plan", file=sys.stderr) as bar:
+        for case in cases:
+            bar.set_postfix_str(case.name)
+            opt_cost, opt_path = optimal_path(case.problem, case.checker)
+            stats = run_case(case, planners, args.trials, args.ompl_time_s, bar)
+            all_stats.append(stats)
+            optimal.append(opt_path)
+            budgets.append({n: s.time_budget_s for n, s in stats.items()})
+            report.append({"case": case.name,
+                           "optimal_cost_m": opt_cost if math.isfinite(opt_cost) else None,
+                           "planners": {n: s.summary() for n, s in stats.items()}})
+    print(markdown_table(report, budgets))
+    if args.json:
+        args.json.write_text(json.dumps({"cases": report}, indent=2) + "\n")
+    if args.plot:
+        plot_paths(args.plot, cases, all_stats, optimal)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
