@@ -49,6 +49,9 @@ class MatcherConfig:
         seeds a second Gauss-Newton run, and the better result wins.  Gauss-Newton alone
         converges only within about 0.1 rad, too little for a fast turn with poor
         odometry.  ``search_below_score = 0`` disables it.
+    wide_search_*: when even that scores below ``wide_search_below_score``, a search
+        over all headings (+-pi) and +-wide_search_half_xy m follows (a robot that turned
+        during a gap in the data).
     """
 
     iterations_coarse: int = 4
@@ -70,6 +73,8 @@ class MatcherConfig:
     search_half_yaw: float = 0.6
     search_step_yaw: float = 0.03
     search_max_points: int = 180
+    wide_search_below_score: float = 0.5
+    wide_search_half_xy: float = 0.4
 
     def __post_init__(self) -> None:
         if self.iterations_coarse < 0 or self.iterations_fine < 1:
@@ -251,7 +256,15 @@ class ScanMatcher:
             alt = self._assess(grids.finest, pts,
                                self._coarse_to_fine(grids, pts, seed, prior), prior)
             if alt.ok and (not res.ok or alt.score > res.score):
-                return alt
+                res = alt
+        if cfg.wide_search_below_score > 0 and (not res.ok
+                                                or res.score < cfg.wide_search_below_score):
+            seed = self._search(grids.levels[-1], pts, prior, cfg.wide_search_half_xy, math.pi)
+            alt = self._assess(grids.finest, pts,
+                               self._coarse_to_fine(grids, pts, seed, prior), prior,
+                               check_jump=False)
+            if alt.ok and (not res.ok or alt.score > res.score):
+                res = alt
         return res
 
     def _coarse_to_fine(self, grids: MultiResGrid, pts: np.ndarray, start: np.ndarray,
@@ -264,19 +277,22 @@ class ScanMatcher:
                 xi = self._gn_level(grids.levels[level], pts, xi, prior, iters)
         return xi
 
-    def _search(self, grid: OccupancyGrid, pts: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    def _search(self, grid: OccupancyGrid, pts: np.ndarray, prior: np.ndarray,
+                half_xy: float | None = None, half_yaw: float | None = None) -> np.ndarray:
         cfg = self.config
+        half_xy = cfg.search_half_xy if half_xy is None else half_xy
+        half_yaw = cfg.search_half_yaw if half_yaw is None else half_yaw
         step = max(1, -(-len(pts) // cfg.search_max_points))
         sub = np.ascontiguousarray(pts[::step])
         ox, oy = grid.origin
         x, y, th, _ = search_kernel(grid.logodds, ox, oy, grid.resolution, sub,
                                     float(prior[0]), float(prior[1]), float(prior[2]),
-                                    cfg.search_half_xy, cfg.search_step_xy,
-                                    cfg.search_half_yaw, cfg.search_step_yaw)
+                                    half_xy, cfg.search_step_xy,
+                                    half_yaw, cfg.search_step_yaw)
         return np.array([x, y, th])
 
     def _assess(self, grid: OccupancyGrid, pts: np.ndarray, xi: np.ndarray,
-                prior: np.ndarray) -> MatchResult:
+                prior: np.ndarray, check_jump: bool = True) -> MatchResult:
         cfg = self.config
         ox, oy = grid.origin
         n, sum_m, sum_r2 = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
@@ -299,9 +315,9 @@ class ScanMatcher:
             reason = "diverged"
         elif score < cfg.min_score:
             reason = "low_score"
-        elif math.hypot(corr[0], corr[1]) > cfg.max_correction_xy:
+        elif check_jump and math.hypot(corr[0], corr[1]) > cfg.max_correction_xy:
             reason = "translation_jump"
-        elif abs(corr[2]) > cfg.max_correction_yaw:
+        elif check_jump and abs(corr[2]) > cfg.max_correction_yaw:
             reason = "rotation_jump"
         elif cfg.reject_degenerate and min_eig < cfg.min_hessian_eig:
             reason = "degenerate"

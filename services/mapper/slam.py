@@ -44,10 +44,12 @@ class SlamConfig:
     laser_offset: (x, y, yaw) of the laser in the robot frame.
     max_consecutive_rejects: after this many bad matches in a row the match is accepted
         anyway (a robot that drove into unmapped space must be able to map it).
-    retry_below_score: when the match from the odometry prediction is rejected or scores
-        below this, the scan is matched again from the last pose (zero motion) and the
-        better good match wins: logged odometry can stall and then jump (MIT CSAIL
-        scans 1579-1584 turn by 1.5 rad in one step).
+    odom_max_speed / odom_max_yaw_rate: an odometry increment faster than this (m/s,
+        rad/s over the scan interval) is implausible: the scan is matched from the last
+        pose (zero motion) and, when that match is rejected or scores below
+        ``retry_below_score``, again from the odometry prediction; the better good match
+        wins (counted as "odometry_implausible").  Logged odometry can stall and then jump
+        (MIT CSAIL scans 1579-1584 turn by 1.5 rad in 0.2 s).
     """
 
     levels: int = 3
@@ -65,7 +67,9 @@ class SlamConfig:
     expected_beams: int | None = None
     laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_consecutive_rejects: int = 5
-    retry_below_score: float = 0.55
+    retry_below_score: float = 0.6
+    odom_max_speed: float = 3.0
+    odom_max_yaw_rate: float = 3.0
 
     def __post_init__(self) -> None:
         if self.levels < 1 or not self.finest_resolution > 0:
@@ -210,14 +214,24 @@ class HectorSlam:
             return self.pose.copy(), ScanQuality(False, f"bad_input: {exc}", 0.0), False
         return self._step(pts, free, st, odom)
 
-    def _predict(self, odom: np.ndarray | None) -> np.ndarray:
-        if odom is None or self._last_odom is None:
-            return self.pose.copy()
-        return compose(self.pose, relative(self._last_odom, odom))
+    def _predict(self, odom: np.ndarray | None, stamp: float
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Prior pose, and an alternative prior when the odometry looks implausible."""
+        if odom is None or self._last_odom is None or self.last_stamp is None:
+            return self.pose.copy(), None
+        inc = relative(self._last_odom, odom)
+        dt = stamp - self.last_stamp
+        c = self.config
+        predicted = compose(self.pose, inc)
+        if (math.hypot(inc[0], inc[1]) > c.odom_max_speed * dt
+                or abs(inc[2]) > c.odom_max_yaw_rate * dt):
+            self.rejected["odometry_implausible"] += 1
+            return self.pose.copy(), predicted
+        return predicted, None
 
     def _step(self, pts: np.ndarray, free: np.ndarray, stamp: float,
               odom: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
-        prior = self._predict(odom)
+        prior, alternative = self._predict(odom, stamp)
         self.last_stamp = stamp
         if odom is not None:
             self._last_odom = odom.copy()
@@ -226,7 +240,7 @@ class HectorSlam:
             self.pose = prior
             self._update_map(pts, free)
             return self.pose.copy(), ScanQuality(True, "", 1.0, len(pts)), True
-        m = self._match(pts, prior, odom is not None)
+        m = self._match(pts, prior, alternative)
         self.last_match = m
         forced = False
         if not m.ok:
@@ -248,12 +262,12 @@ class HectorSlam:
             updated = True
         return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
 
-    def _match(self, pts: np.ndarray, prior: np.ndarray, have_odom: bool) -> MatchResult:
+    def _match(self, pts: np.ndarray, prior: np.ndarray,
+               alternative: np.ndarray | None) -> MatchResult:
         m = self.matcher.match(self.maps, pts, prior)
-        if have_odom and (not m.ok or m.score < self.config.retry_below_score):
-            alt = self.matcher.match(self.maps, pts, self.pose)
+        if alternative is not None and (not m.ok or m.score < self.config.retry_below_score):
+            alt = self.matcher.match(self.maps, pts, alternative)
             if alt.ok and (not m.ok or alt.score > m.score):
-                self.rejected["odometry_overruled"] += 1
                 return alt
         return m
 
