@@ -1,0 +1,229 @@
+"""When to replan: a pure decision core, so the global planner's Zenoh shell stays thin.
+
+:func:`decide` looks at the current path, the goal, the vehicle position, the (possibly changed)
+map and the link events, and returns a :class:`Decision`: replan or not, and why.  Triggers, in
+priority order (DESIGN.md "Ground"): a new goal, no path yet, the link to the vehicle returned,
+a map change blocks the remaining path, the vehicle strayed more than ``deviation_m`` from the
+path.  A goal already reached never triggers.  :class:`ReplanMonitor` adds the little state a
+shell needs: the path it published, and a minimum interval between replans for the
+"strayed"/"blocked" triggers (the vehicle keeps reporting while the new plan is computed).
+All times are caller-supplied stamps (seconds), so the logic is deterministic and testable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from .problem import ValidityChecker
+
+Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (ENU metres)
+
+
+class Reason(str, Enum):
+    """Why a replan is (or is not) needed."""
+
+    NONE = "none"
+    NO_GOAL = "no_goal"
+    GOAL_REACHED = "goal_reached"
+    NEW_GOAL = "new_goal"
+    NO_PATH = "no_path"
+    LINK_RETURNED = "link_returned"
+    PATH_BLOCKED = "path_blocked"
+    STRAYED = "strayed"
+    RATE_LIMITED = "rate_limited"
+
+
+@dataclass(frozen=True)
+class ReplanConfig:
+    """Thresholds of the replanning policy.
+
+    Attributes:
+        deviation_m: replan when the vehicle is farther than this from the path.
+        goal_tolerance_m: within this distance of the goal, nothing triggers a replan.
+        same_goal_m: goals closer than this to the path's goal are "the same goal".
+        min_interval_s: minimum time between two replans caused by map or deviation.
+    """
+
+    deviation_m: float = 2.0
+    goal_tolerance_m: float = 0.5
+    same_goal_m: float = 0.05
+    min_interval_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Outcome of :func:`decide`: ``replan`` and a ``reason`` with a human-readable ``detail``."""
+
+    replan: bool
+    reason: Reason
+    detail: str = ""
+
+
+def project_on_path(path: np.ndarray, xy: np.ndarray) -> tuple[float, int, np.ndarray]:
+    """Closest point of a polyline to ``xy``: (distance m, segment index, point)."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    q = np.asarray(xy, dtype=float).reshape(2)
+    if len(p) == 1:
+        return float(np.hypot(*(q - p[0]))), 0, p[0].copy()
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", q - a, ab) / denom, 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    d = np.hypot(*(closest - q).T)
+    i = int(np.argmin(d))
+    return float(d[i]), i, closest[i]
+
+
+def remaining_path(path: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The part of ``path`` still ahead of the vehicle: its projection, then later vertices."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    _, i, point = project_on_path(p, xy)
+    return np.vstack([point, p[i + 1:]])
+
+
+def _touches(a: np.ndarray, b: np.ndarray, region: Bounds, margin: float) -> np.ndarray:
+    """Segments whose bounding box (grown by ``margin``) overlaps ``region``."""
+    lo = np.minimum(a, b) - margin
+    hi = np.maximum(a, b) + margin
+    return (hi[:, 0] >= region[0]) & (lo[:, 0] <= region[2]) & (hi[:, 1] >= region[1]) & (lo[:, 1] <= region[3])
+
+
+def path_blocked(path: np.ndarray, checker: ValidityChecker, region: Bounds | None = None) -> int:
+    """Index of the first blocked segment of ``path`` (-1 if free).
+
+    With ``region`` (the bounding box of a map delta) only segments near it are checked: a
+    segment that was free and lies away from every changed cell is still free.  The margin is
+    the inflation radius, since a changed cell blocks everything within it.
+    """
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(p) < 2:
+        return -1
+    a, b = p[:-1], p[1:]
+    idx = np.arange(len(a))
+    if region is not None:
+        idx = idx[_touches(a, b, region, checker.inflation_radius_m + checker.resolution)]
+    if len(idx) == 0:
+        return -1
+    ok = checker.segments_valid(a[idx], b[idx])
+    bad = idx[~ok]
+    return int(bad[0]) if len(bad) else -1
+
+
+def decide(*, goal: np.ndarray | None, path: np.ndarray | None, path_goal: np.ndarray | None,
+           vehicle_xy: np.ndarray | None, checker: ValidityChecker | None = None,
+           changed_region: Bounds | None = None, link_returned: bool = False,
+           config: ReplanConfig = ReplanConfig()) -> Decision:
+    """Whether to replan now (see the module docstring for the triggers and their order).
+
+    Args:
+        goal: the operator's current goal (x, y), or None.
+        path: the path last published (N, 2), or None.
+        path_goal: the goal that path was planned to.
+        vehicle_xy: latest vehicle position (x, y), or None if unknown.
+        checker: validity checker of the *current* map; None skips the blocked test.
+        changed_region: bounding box of the map cells changed since the last check (None: the
+            whole map may have changed).
+        link_returned: the link to the vehicle came back since the last decision.
+        config: thresholds.
+    """
+    if goal is None:
+        return Decision(False, Reason.NO_GOAL, "no goal set")
+    goal = np.asarray(goal, dtype=float).reshape(2)
+    pos = None if vehicle_xy is None else np.asarray(vehicle_xy, dtype=float).reshape(2)
+    if pos is not None and not np.isfinite(pos).all():
+        pos = None  # a bad pose is ignored, never a crash
+    if pos is not None and float(np.hypot(*(goal - pos))) <= config.goal_tolerance_m:
+        return Decision(False, Reason.GOAL_REACHED, "vehicle is at the goal")
+    if path_goal is None or float(np.hypot(*(goal - np.asarray(path_goal, dtype=float)))) > config.same_goal_m:
+        return Decision(True, Reason.NEW_GOAL, f"goal ({goal[0]:.2f}, {goal[1]:.2f})")
+    if path is None or len(path) == 0:
+        return Decision(True, Reason.NO_PATH, "no path for the current goal")
+    if link_returned:
+        return Decision(True, Reason.LINK_RETURNED, "link to the vehicle returned")
+    ahead = remaining_path(path, pos) if pos is not None else np.asarray(path, dtype=float)
+    if checker is not None:
+        bad = path_blocked(ahead, checker, changed_region)
+        if bad >= 0:
+            return Decision(True, Reason.PATH_BLOCKED, f"segment {bad} of the remaining path is blocked")
+    if pos is not None:
+        dist, _, _ = project_on_path(path, pos)
+        if dist > config.deviation_m:
+            return Decision(True, Reason.STRAYED, f"vehicle {dist:.2f} m from the path (> {config.deviation_m} m)")
+    return Decision(False, Reason.NONE, "path still valid")
+
+
+class ReplanMonitor:
+    """Stateful wrapper for a service shell: remembers the published path and rate-limits.
+
+    Call :meth:`set_goal`, :meth:`path_published`, and the event methods; each event returns a
+    :class:`Decision`.  New goals and link returns are never rate-limited; map and deviation
+    triggers wait ``config.min_interval_s`` after the previous replan.
+    """
+
+    def __init__(self, config: ReplanConfig = ReplanConfig()) -> None:
+        self.config = config
+        self.goal: np.ndarray | None = None
+        self.path: np.ndarray | None = None
+        self.path_goal: np.ndarray | None = None
+        self.vehicle_xy: np.ndarray | None = None
+        self.last_replan_stamp = -math.inf
+
+    def set_goal(self, goal: tuple[float, float], stamp: float) -> Decision:
+        self.goal = np.asarray(goal, dtype=float).reshape(2)
+        return self._decide(stamp)
+
+    def path_published(self, path: np.ndarray, goal: tuple[float, float]) -> None:
+        """Record the path the shell published (planned to ``goal``)."""
+        self.path = np.asarray(path, dtype=float).reshape(-1, 2)
+        self.path_goal = np.asarray(goal, dtype=float).reshape(2)
+
+    def plan_failed(self, goal: tuple[float, float]) -> None:
+        """A refusal was published for ``goal``: do not retry it until something changes."""
+        self.path = np.zeros((0, 2))
+        self.path_goal = np.asarray(goal, dtype=float).reshape(2)
+
+    def on_pose(self, xy: tuple[float, float], stamp: float, checker: ValidityChecker | None = None) -> Decision:
+        self.vehicle_xy = np.asarray(xy, dtype=float).reshape(2)
+        return self._decide(stamp, checker=checker, check_map=False)
+
+    def on_map(self, checker: ValidityChecker, stamp: float, changed_region: Bounds | None = None) -> Decision:
+        return self._decide(stamp, checker=checker, changed_region=changed_region)
+
+    def on_link_returned(self, stamp: float) -> Decision:
+        return self._decide(stamp, link_returned=True)
+
+    def _decide(self, stamp: float, checker: ValidityChecker | None = None, changed_region: Bounds | None = None,
+                link_returned: bool = False, check_map: bool = True) -> Decision:
+        path = self.path
+        refused = path is not None and len(path) == 0
+        if refused:
+            same_goal = self.goal is not None and self.path_goal is not None and float(
+                np.hypot(*(self.goal - self.path_goal))) <= self.config.same_goal_m
+            if same_goal and not link_returned:
+                if not (check_map and checker is not None):
+                    return Decision(False, Reason.NONE, "goal was refused; waiting for a map change or a new goal")
+                if stamp - self.last_replan_stamp < self.config.min_interval_s:
+                    return Decision(False, Reason.RATE_LIMITED, "refused goal: map changed too soon after the last try")
+                self.last_replan_stamp = stamp
+                return Decision(True, Reason.NO_PATH, "map changed: retry the refused goal")
+            path = None
+        d = decide(goal=self.goal, path=path, path_goal=self.path_goal, vehicle_xy=self.vehicle_xy,
+                   checker=checker if check_map else None, changed_region=changed_region,
+                   link_returned=link_returned, config=self.config)
+        if d.replan and d.reason in (Reason.PATH_BLOCKED, Reason.STRAYED) and \
+                stamp - self.last_replan_stamp < self.config.min_interval_s:
+            return Decision(False, Reason.RATE_LIMITED, f"{d.reason.value} within {self.config.min_interval_s} s of the last replan")
+        if d.replan:
+            self.last_replan_stamp = stamp
+        return d
