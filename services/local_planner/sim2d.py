@@ -200,7 +200,7 @@ class ClosedLoopResult:
 
 def run_closed_loop(
     planner: LocalPlanner,
-    world: World2D,
+    world: World2D | Callable[[float, FloatArray], World2D],
     vehicle: PointVehicle,
     *,
     lidar: Lidar2D | None = None,
@@ -210,7 +210,8 @@ def run_closed_loop(
     stop_on_goal: bool = True,
 ) -> ClosedLoopResult:
     """Fly ``vehicle`` under ``planner`` in ``world``: one scan, state and step every ``dt``
-    (a 10 Hz lidar by default).  ``link_up(t)`` drives the link state (always up if None).
+    (a 10 Hz lidar by default).  ``world`` may be a function ``(t, position) -> World2D`` for
+    obstacles that appear or move.  ``link_up(t)`` drives the link state (always up if None).
     The planner's path must already be set.  Stops at ``duration_s`` or when the goal is held."""
     from .planner import ScanData, VehicleState  # local: the harness is optional for the core
 
@@ -222,13 +223,14 @@ def run_closed_loop(
         t = i * dt
         planner.update_link(True if link_up is None else link_up(t), t)
         x, y = float(vehicle.position[0]), float(vehicle.position[1])
-        angles, ranges = lidar.scan(world, x, y, vehicle.yaw)
+        now_world = world(t, vehicle.position.copy()) if callable(world) else world
+        angles, ranges = lidar.scan(now_world, x, y, vehicle.yaw)
         state = VehicleState(vehicle.position.copy(), vehicle.velocity.copy(), vehicle.yaw, t)
         out = planner.step(ScanData(angles, ranges, t), state, t)
         times.append(t)
         positions.append(vehicle.position.copy())
         speeds.append(float(np.hypot(vehicle.velocity[0], vehicle.velocity[1])))
-        clearances.append(world.surface_distance(x, y) - radius)
+        clearances.append(now_world.surface_distance(x, y) - radius)
         modes.append(out.mode.value)
         goal = out.goal_reached
         if stop_on_goal and goal and speeds[-1] < 0.05:

@@ -499,10 +499,12 @@ class VectorFieldHistogram:
         rel = bearing - direction
         forward = dist * np.cos(rel)
         lateral = np.abs(dist * np.sin(rel))
-        inside = (lateral < r) & (forward > -r)
-        if not np.any(inside):
+        # Moving along `direction` only brings the vehicle closer to returns ahead of it; one
+        # behind (even inside the enlarged disc) recedes and does not limit the travel.
+        ahead = (lateral < r) & (forward > 0.0)
+        if not np.any(ahead):
             return math.inf
-        along = forward[inside] - np.sqrt(r * r - lateral[inside] ** 2)
+        along = forward[ahead] - np.sqrt(r * r - lateral[ahead] ** 2)
         return float(max(along.min(), 0.0))
 
     def _speed(

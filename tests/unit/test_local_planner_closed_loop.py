@@ -124,3 +124,34 @@ def test_link_loss_hold_stops_where_it_is() -> None:
             policy=PolicyConfig(on_link_lost="hold", link_lost_land_after_s=30.0), stop_on_goal=False)
     assert set(r.modes[r.times.tolist().index(3.0):]) == {"hold"}
     assert r.positions[-1, 0] < 8.0 and r.speeds[-1] < 0.05
+
+
+class PopUp:
+    """A pole that appears ``ahead`` metres in front of the vehicle once it passes x = 8 m."""
+
+    def __init__(self, ahead: float) -> None:
+        self.ahead = ahead
+        self.world: World2D | None = None
+
+    def __call__(self, t: float, position: np.ndarray) -> World2D:
+        if self.world is None and position[0] >= 8.0:
+            self.world = World2D((Circle(float(position[0]) + self.ahead, 0.1, 0.4),))
+        return self.world or World2D(())
+
+
+def test_pop_up_obstacle_in_braking_range_is_avoided() -> None:
+    popup = PopUp(ahead=2.6)  # surface 2.2 m ahead of the centre at 1.5 m/s
+    r = fly(popup, [[0.0, 0.0], [25.0, 0.0]])  # type: ignore[arg-type]
+    assert popup.world is not None and r.goal_reached
+    assert r.min_clearance >= MIN_CLEARANCE
+
+
+def test_start_inside_the_safety_radius_backs_off_and_goes_on() -> None:
+    """Hovering with a pole 0.39 m from the vehicle's surface, ahead on the path: no deadlock;
+    it never gets closer, works its way round and reaches the goal."""
+    pole = Circle(1.2, 0.3, 0.3)
+    start_gap = pole.distance(0.0, 0.0) - 0.55
+    r = fly(World2D((pole,)), [[0.0, 0.0], [15.0, 0.0]])
+    assert r.goal_reached
+    assert r.min_clearance >= start_gap - 0.02
+    assert r.clearances[-1] > MIN_CLEARANCE

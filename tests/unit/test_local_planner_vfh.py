@@ -200,6 +200,13 @@ def test_braking_distance_limits_speed_when_a_return_is_in_the_way() -> None:
     assert d.speed < 1.5 * 0.8
 
 
+def test_return_inside_the_safety_radius_behind_does_not_stop_the_vehicle() -> None:
+    """Backing away from a close obstacle: it is inside the enlarged disc but behind the
+    chosen direction, so it must not zero the free travel (that deadlocked the vehicle)."""
+    d = decide(World2D((Circle(-0.9, 0.0, 0.1),)), target=0.0)
+    assert d.status is VfhStatus.CLEAR and d.free_travel == math.inf and d.speed > 0.5
+
+
 def test_wall_close_ahead_turns_away_sharply() -> None:
     d = decide(World2D((Box(1.3, -0.3, 1.5, 0.3),)), target=0.0)
     assert d.status is VfhStatus.AVOIDING
