@@ -7,8 +7,14 @@ are the medians over ``--runs`` runs of each run's median and 99th percentile.  
 <= 0.5 ms median at 1600 beams (issue 6).
 
     zenav bench vfh [--json OUT] [--runs 5] [--decisions 500] [--beams 360 720 1600] [--plot PNG]
+                    [--scenarios] [--scenario-plot PNG]
 
 JSON output: a list of ``{"beams", "median_ms", "p99_ms"}``.
+
+``--scenarios`` also flies the closed-loop harness scenarios (pole on the path, wall across it,
+slalom, 3.2 m corridor, L-shaped corridor) and prints, per scenario, the minimum surface
+clearance (centre-to-surface minus vehicle radius), the time to the goal and the flown length
+over the path length; ``--scenario-plot`` draws the trajectories.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .sim2d import Box, Circle, Lidar2D, World2D
+from .planner import LocalPlanner
+from .sim2d import Box, Circle, ClosedLoopResult, Lidar2D, PointVehicle, World2D, run_closed_loop
 from .vfh import VectorFieldHistogram, VfhConfig
 
 DEFAULT_BEAMS = (360, 720, 1600)
@@ -106,6 +113,72 @@ def plot(raw: dict, path: Path) -> None:
     plt.close(fig)
 
 
+SCENARIOS: dict[str, tuple[World2D, list[list[float]]]] = {
+    "pole": (World2D((Circle(10.0, 0.1, 0.5),)), [[0.0, 0.0], [20.0, 0.0]]),
+    "wall": (World2D((Box(9.5, -5.0, 10.0, 1.5),)), [[0.0, 0.0], [20.0, 0.0]]),
+    "slalom": (World2D((Circle(6.0, 0.3, 0.4), Circle(11.0, -0.3, 0.4), Circle(16.0, 0.3, 0.4))),
+               [[0.0, 0.0], [22.0, 0.0]]),
+    "corridor_3.2m": (World2D((Box(2.0, 1.6, 20.0, 2.1), Box(2.0, -2.1, 20.0, -1.6))),
+                      [[0.0, 0.0], [22.0, 0.0]]),
+    "l_corridor": (World2D((Box(-1.0, -2.5, 12.0, -2.0), Box(-1.0, 2.0, 8.0, 2.5),
+                            Box(12.0, -2.5, 12.5, 20.0), Box(7.5, 2.0, 8.0, 20.0))),
+                   [[0.0, 0.0], [10.0, 0.0], [10.0, 18.0]]),
+}
+
+
+def fly_scenarios() -> dict[str, ClosedLoopResult]:
+    results = {}
+    for name, (world, path) in tqdm(SCENARIOS.items(), desc="scenarios", file=sys.stderr):
+        planner = LocalPlanner()
+        planner.set_path(np.array(path), seq=1, stamp=1.0, altitude=2.0)
+        vehicle = PointVehicle(position=np.array([path[0][0], path[0][1], 2.0]))
+        results[name] = run_closed_loop(planner, world, vehicle,
+                                        lidar=Lidar2D(n_beams=720, noise_std=0.02, seed=5))
+    return results
+
+
+def report_scenarios(results: dict[str, ClosedLoopResult]) -> None:
+    print(f"{'scenario':>14} {'goal':>5} {'min_clear_m':>11} {'time_s':>7} {'length_ratio':>12}")
+    for name, r in results.items():
+        path = np.array(SCENARIOS[name][1])
+        planned = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
+        flown = float(np.sum(np.hypot(*np.diff(r.positions[:, :2], axis=0).T)))
+        print(f"{name:>14} {str(r.goal_reached):>5} {r.min_clearance:>11.2f} {r.times[-1]:>7.1f}"
+              f" {flown / planned:>12.3f}")
+
+
+def plot_scenarios(results: dict[str, ClosedLoopResult], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.patches as patches
+    import matplotlib.pyplot as plt
+
+    cols = 3
+    rows = -(-len(results) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.5 * rows), squeeze=False)
+    for ax in axes.flat[len(results):]:
+        ax.set_visible(False)
+    for ax, (name, r) in zip(axes.flat, results.items()):
+        world, waypoints = SCENARIOS[name]
+        for o in world.obstacles:
+            if isinstance(o, Circle):
+                ax.add_patch(patches.Circle((o.cx, o.cy), o.radius, color="0.4"))
+            else:
+                ax.add_patch(patches.Rectangle((o.xmin, o.ymin), o.xmax - o.xmin, o.ymax - o.ymin,
+                                               color="0.4"))
+        wp = np.array(waypoints)
+        ax.plot(wp[:, 0], wp[:, 1], "k--", lw=1, label="global path")
+        ax.plot(r.positions[:, 0], r.positions[:, 1], "b-", lw=1.5, label="flown")
+        ax.set_title(f"{name}: min clearance {r.min_clearance:.2f} m")
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+    axes.flat[0].legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="zenav bench vfh", description=__doc__.split("\n")[0])
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the results as JSON")
@@ -113,6 +186,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--decisions", type=int, default=500, help="timed decisions per run")
     parser.add_argument("--beams", type=int, nargs="+", default=list(DEFAULT_BEAMS))
     parser.add_argument("--plot", type=Path, metavar="PNG", help="histogram of decision times")
+    parser.add_argument("--scenarios", action="store_true",
+                        help="also fly the closed-loop harness scenarios and print their numbers")
+    parser.add_argument("--scenario-plot", type=Path, metavar="PNG",
+                        help="draw the scenario trajectories (implies --scenarios)")
     args = parser.parse_args(argv)
     if args.runs < 1 or args.decisions < 1 or min(args.beams) < 3:
         parser.error("--runs and --decisions must be >= 1 and --beams >= 3")
@@ -132,6 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot(raw, args.plot)
+    if args.scenarios or args.scenario_plot:
+        results = fly_scenarios()
+        report_scenarios(results)
+        if args.scenario_plot:
+            args.scenario_plot.parent.mkdir(parents=True, exist_ok=True)
+            plot_scenarios(results, args.scenario_plot)
     return 0
 
 

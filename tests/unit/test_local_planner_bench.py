@@ -20,3 +20,13 @@ def test_bench_main_writes_json_list(tmp_path: Path) -> None:
         assert set(row) == {"beams", "median_ms", "p99_ms"}
         assert 0.0 < row["median_ms"] <= row["p99_ms"]
     assert png.stat().st_size > 0
+
+
+def test_bench_scenarios_print_and_plot(tmp_path: Path, capsys) -> None:
+    png = tmp_path / "scenarios.png"
+    assert bench.main(["--runs", "1", "--decisions", "2", "--beams", "360",
+                       "--scenario-plot", str(png)]) == 0
+    printed = capsys.readouterr().out
+    for name in bench.SCENARIOS:
+        assert name in printed
+    assert png.stat().st_size > 0
