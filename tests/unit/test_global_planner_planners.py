@@ -1,0 +1,112 @@
+"""RRT*, RRT*-Smart and Modified RRT*-Smart behind the planner protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.global_planner.optimal import optimal_path
+from services.global_planner.planners import RRTConfig, make_planner, planner_names
+from services.global_planner.problem import (REASON_BUDGET, REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE,
+                                             REASON_UNREACHABLE, Budget, Planner, PlanningProblem,
+                                             ValidityChecker, path_length)
+
+RES = 0.05
+NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart"]
+
+
+def field_problem(seed: int = 0, budget: Budget = Budget(max_time_s=2.0)) -> PlanningProblem:
+    """12 m x 10 m field with three blocks between start and goal."""
+    g = np.zeros((200, 240), np.int8)
+    g[40:140, 70:90] = 100    # x 3.5..4.5, y 2..7
+    g[80:200, 130:145] = 100  # x 6.5..7.25, y 4..10
+    g[0:90, 180:190] = 100    # x 9..9.5, y 0..4.5
+    return PlanningProblem(g, RES, (0.0, 0.0), (1.0, 5.0), (11.0, 6.0), inflation_radius_m=0.4,
+                           budget=budget, seed=seed)
+
+
+def test_registry():
+    assert planner_names() == NAMES
+    for name in NAMES:
+        p = make_planner(name)
+        assert isinstance(p, Planner) and p.name == name
+    with pytest.raises(ValueError, match="unknown planner"):
+        make_planner("dijkstra")
+    with pytest.raises(ValueError):
+        RRTConfig(step_range=(5.0, 1.0))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_paths_are_collision_free_and_join_start_to_goal(name):
+    prob = field_problem()
+    chk = ValidityChecker(prob)
+    for seed in range(3):
+        r = make_planner(name).plan(prob.with_seed(seed), chk)
+        assert r.success, r.reason
+        assert r.path[0] == pytest.approx(prob.start) and r.path[-1] == pytest.approx(prob.goal)
+        assert chk.path_valid(r.path)
+        assert r.cost == pytest.approx(path_length(r.path))
+        assert r.nodes >= 1 and r.iterations >= 1 and r.time_s > 0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_deterministic_for_a_seed(name):
+    prob = field_problem(seed=7, budget=Budget(max_time_s=None, max_iterations=400))
+    a = make_planner(name).plan(prob)
+    b = make_planner(name).plan(prob)
+    assert a.success and np.array_equal(a.path, b.path) and a.nodes == b.nodes
+
+
+def test_modified_finds_open_corridor_path_with_very_few_nodes():
+    g = np.zeros((60, 600), np.int8)
+    g[:5, :] = 100
+    g[-5:, :] = 100  # a straight 30 m x 3 m corridor
+    prob = PlanningProblem(g, RES, (0.0, 0.0), (1.0, 1.5), (29.0, 1.5), inflation_radius_m=0.5)
+    r = make_planner("modified_rrt_star_smart").plan(prob)
+    assert r.success and r.nodes <= 3 and r.first_solution_iteration == 0
+    assert r.cost == pytest.approx(28.0)
+    plain = make_planner("rrt_star").plan(prob)
+    assert plain.success and plain.nodes > 10 * r.nodes
+
+
+def test_modified_beats_rrt_star_smart_on_cost_and_nodes():
+    prob = field_problem()
+    chk = ValidityChecker(prob)
+    opt, _ = optimal_path(prob, chk)
+    res = {n: [make_planner(n).plan(prob.with_seed(s), chk) for s in range(6)] for n in NAMES[1:]}
+    cost = {n: np.median([r.cost for r in rs]) for n, rs in res.items()}
+    nodes = {n: np.mean([r.nodes for r in rs]) for n, rs in res.items()}
+    assert cost["modified_rrt_star_smart"] < cost["rrt_star_smart"]
+    assert nodes["modified_rrt_star_smart"] < nodes["rrt_star_smart"]
+    assert cost["modified_rrt_star_smart"] <= 1.02 * opt
+    assert all(r.cost >= opt - 1e-6 for rs in res.values() for r in rs)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_unreachable_goal_fails_cleanly_within_budget(name):
+    prob = field_problem()
+    g = prob.grid.copy()
+    g[100:, 200:205] = 100
+    g[100:105, 200:] = 100  # seal the goal's corner
+    sealed = PlanningProblem(g, RES, (0.0, 0.0), (1.0, 5.0), (11.0, 8.0), inflation_radius_m=0.4,
+                             budget=Budget(max_time_s=0.5))
+    r = make_planner(name).plan(sealed)
+    assert not r.success and r.reason_code == REASON_UNREACHABLE
+    assert r.path.shape == (0, 2) and r.cost == np.inf and r.time_s < 0.5
+    outside = make_planner(name).plan(prob.with_goal((20.0, 3.0)))
+    assert outside.reason_code == REASON_GOAL_OUTSIDE
+    inside = make_planner(name).plan(prob.with_goal((4.0, 4.0)))
+    assert inside.reason_code == REASON_GOAL_BLOCKED
+
+
+def test_budget_exhausted_reason():
+    prob = field_problem(budget=Budget(max_time_s=None, max_iterations=3))
+    r = make_planner("rrt_star").plan(prob)
+    assert not r.success and r.reason_code == REASON_BUDGET and r.iterations == 3
+
+
+def test_time_budget_is_honoured():
+    prob = field_problem(budget=Budget(max_time_s=0.05))
+    r = make_planner("rrt_star", iterations_after_solution=None).plan(prob)
+    assert r.success  # anytime: keeps improving until the budget, then returns the best
+    assert r.time_s < 1.0  # stops at the budget (generous bound for a busy machine)
