@@ -1,0 +1,187 @@
+"""``zenav bench slam``: run the mapper on a CARMEN log, report speed and accuracy.
+
+    zenav bench slam --log FILE.clf [--relations FILE] [--json OUT] [--png OUT]
+
+Prints scans per second (time spent in ``HectorSlam.process`` only, one core: the
+kernels are single-threaded numba) and, with a relations file, the Kuemmerle et al.
+2009 errors; writes the JSON contract keys ``scans, scans_per_s, relations_used,
+trans_error_m_mean, trans_error_m_std, rot_error_deg_mean, rot_error_deg_std`` (plus a
+few extra, documented keys) and the map as PNG.  The log's wheel odometry is the prior
+(``--no-odometry`` to run on scans alone).  Afterwards it times 1600-beam scans of the
+synthetic office world (``--synthetic-beams 0`` to skip), median of ``--runs`` runs,
+against the >= 40 scans/s target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from services.lidar.carmen import LaserRecord, read_lasers, read_relations
+from services.mapper.evaluate import relation_errors
+from services.mapper.persist import export_png
+from services.mapper.slam import HectorSlam, SlamConfig
+from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
+                                       loop_trajectory, office_world, transform_poses)
+
+TARGET_1600_BEAMS = 40.0
+
+
+def fix_flaser_angles(lasers: list[LaserRecord]) -> tuple[list[LaserRecord], bool]:
+    """180-beam FLASER scans are 1 deg apart from -90 deg (../shared/data/slam/README.md:
+    ACES), not 180/179 deg as a 181/361-beam reading would be; the reader spaces every
+    FLASER scan over exactly 180 deg, so re-space those.  Returns (records, changed)."""
+    if not lasers or lasers[0].ranges.size != 180:
+        return lasers, False
+    n = 180
+    flaser = (-math.pi / 2 + np.arange(n) * (math.pi / (n - 1))).astype(np.float32)
+    if not np.allclose(lasers[0].angles, flaser, atol=1e-6):
+        return lasers, False                       # ROBOTLASER1 carries its own angles
+    one_deg = (-math.pi / 2 + np.arange(n) * (math.pi / 180.0)).astype(np.float32)
+    return [replace(r, angles=one_deg) if r.ranges.size == n else r for r in lasers], True
+
+
+def _warm_up() -> None:
+    """Compile (or load from cache) the numba kernels outside the timed loop."""
+    world = office_world()
+    ang = beam_angles(90)
+    slam = HectorSlam(SlamConfig(initial_size_m=20.0))
+    for i, p in enumerate(loop_trajectory(4)):
+        slam.process(cast_scan(world, p, ang), ang, float(i), odom_prior=p, max_range=30.0)
+    slam.matcher._search(slam.maps.levels[-1], np.zeros((4, 2)), np.zeros(3))
+
+
+def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
+            progress: bool = True) -> tuple[np.ndarray, np.ndarray, float, HectorSlam]:
+    """Replay ``lasers``; returns (stamps, poses, seconds in process(), slam)."""
+    slam = HectorSlam(config)
+    stamps = np.empty(len(lasers))
+    poses = np.empty((len(lasers), 3))
+    spent = 0.0
+    for i, rec in enumerate(tqdm(lasers, desc="slam", unit="scan", disable=not progress,
+                                 mininterval=0.5)):
+        t0 = time.perf_counter()
+        pose, _, _ = slam.process(rec.ranges, rec.angles, rec.stamp,
+                                  odom_prior=rec.odom if use_odometry else None,
+                                  max_range=rec.max_range)
+        spent += time.perf_counter() - t0
+        stamps[i] = rec.stamp
+        poses[i] = pose
+    return stamps, poses, spent, slam
+
+
+def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True
+                   ) -> tuple[float, list[float], float]:
+    """Median scans/s of ``scans`` 360-deg scans with ``beams`` beams each around the
+    synthetic office (odometry prior with noise); also the worst pose error (m)."""
+    world = office_world().transformed(OFFICE_PLACEMENT)
+    ang = beam_angles(beams)
+    truth = transform_poses(OFFICE_PLACEMENT, loop_trajectory(scans))
+    rng = np.random.default_rng(7)
+    ranges = [cast_scan(world, p, ang, noise_std=0.01, rng=rng) for p in truth]
+    odom = truth + np.column_stack([np.cumsum(rng.normal(0, 0.01, (scans, 2)), axis=0),
+                                    np.cumsum(rng.normal(0, 0.005, scans))])
+    rates: list[float] = []
+    worst = 0.0
+    for _ in tqdm(range(runs), desc=f"{beams}-beam runs", disable=not progress):
+        slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
+        spent = 0.0
+        for i in range(scans):
+            t0 = time.perf_counter()
+            pose, _, _ = slam.process(ranges[i], ang, float(i) * 0.1, odom_prior=odom[i],
+                                      max_range=30.0)
+            spent += time.perf_counter() - t0
+            worst = max(worst, float(np.hypot(*(pose[:2] - truth[i, :2]))))
+        rates.append(scans / spent)
+    return statistics.median(rates), rates, worst
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="zenav bench slam", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--log", required=True, type=Path, help="CARMEN log (FLASER / ROBOTLASER1)")
+    ap.add_argument("--relations", type=Path, help="ground-truth relations file")
+    ap.add_argument("--json", type=Path, help="write the results as JSON here")
+    ap.add_argument("--png", type=Path, help="write the final map (finest level) as PNG")
+    ap.add_argument("--no-odometry", action="store_true",
+                    help="ignore the log's wheel odometry (scan matching alone)")
+    ap.add_argument("--max-scans", type=int, default=0, help="use only the first N scans")
+    ap.add_argument("--synthetic-beams", type=int, default=1600,
+                    help="also time synthetic scans with this many beams (0: skip)")
+    ap.add_argument("--synthetic-scans", type=int, default=200)
+    ap.add_argument("--runs", type=int, default=3, help="runs of the synthetic timing")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    progress = not args.quiet
+    lasers = read_lasers(args.log)
+    if args.max_scans > 0:
+        lasers = lasers[:args.max_scans]
+    if not lasers:
+        print(f"{args.log}: no laser scans", file=sys.stderr)
+        return 2
+    lasers, respaced = fix_flaser_angles(lasers)
+    config = SlamConfig()
+    _warm_up()
+    stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress)
+    n = len(lasers)
+    out: dict[str, object] = {
+        "scans": n,
+        "scans_per_s": n / spent if spent > 0 else math.inf,
+        "relations_used": 0,
+        "trans_error_m_mean": math.nan, "trans_error_m_std": math.nan,
+        "rot_error_deg_mean": math.nan, "rot_error_deg_std": math.nan,
+        "log": str(args.log),
+        "beams": int(lasers[0].ranges.size),
+        "odometry_prior": not args.no_odometry,
+        "flaser_180_respaced_1deg": respaced,
+        "map_updates": slam.map_updates,
+        "rejected": dict(slam.rejected),
+    }
+    print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
+          f"{out['scans_per_s']:.0f} scans/s (one core), prior: "
+          f"{'wheel odometry from the log' if out['odometry_prior'] else 'none'}"
+          f"{', 180-beam FLASER re-spaced to 1 deg' if respaced else ''}")
+    print(f"  map updates {slam.map_updates}, rejected/flagged {dict(slam.rejected)}")
+    if args.relations:
+        errs = relation_errors(stamps, poses, read_relations(args.relations))
+        out.update(errs.summary())
+        out["relations_unmatched"] = errs.unmatched
+        print(f"  relations used {errs.used} (unmatched {errs.unmatched}): translational "
+              f"{out['trans_error_m_mean']:.4f} +- {out['trans_error_m_std']:.4f} m, rotational "
+              f"{out['rot_error_deg_mean']:.3f} +- {out['rot_error_deg_std']:.3f} deg")
+    if args.png:
+        export_png(slam.maps.finest, args.png, trajectory=poses)
+        print(f"  map written to {args.png}")
+    if args.synthetic_beams > 0:
+        med, rates, worst = synthetic_rate(args.synthetic_beams, args.synthetic_scans,
+                                           max(1, args.runs), progress)
+        out.update({"synthetic_beams": args.synthetic_beams,
+                    "synthetic_scans_per_s": med,
+                    "synthetic_scans_per_s_runs": rates,
+                    "synthetic_max_pose_error_m": worst,
+                    "synthetic_target_met": med >= TARGET_1600_BEAMS})
+        print(f"  synthetic {args.synthetic_beams}-beam scans: median {med:.0f} scans/s over "
+              f"{len(rates)} runs (target >= {TARGET_1600_BEAMS:.0f}: "
+              f"{'met' if med >= TARGET_1600_BEAMS else 'NOT met'}), worst pose error "
+              f"{worst:.3f} m")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

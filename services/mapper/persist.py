@@ -1,0 +1,196 @@
+"""Save / resume the mapper's full state and export maps (pure core, no Zenoh).
+
+* :func:`save_state` / :func:`load_state`: every level's log-odds grid, origin and
+  resolution, the pose, the odometry reference and the counters in one ``.npz``, written
+  atomically (temporary file in the same directory, fsync, rename), so a crash mid-write
+  leaves the previous file intact.
+* :func:`export_map_server`: ROS ``map_server`` YAML + binary PGM (P5) of a grid.
+* :func:`export_png`: a PNG of a grid (optionally with a trajectory).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from services.mapper.grid import OccupancyGrid
+from services.mapper.slam import HectorSlam, SlamConfig
+
+STATE_VERSION = 1
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:                                   # make the rename durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+def save_state(slam: HectorSlam, path: str | Path) -> None:
+    """Write the full SLAM state to ``path`` (.npz) atomically."""
+    st = slam.state()
+    arrays: dict[str, np.ndarray] = {}
+    for k, g in enumerate(slam.maps.levels):
+        arrays[f"level{k}_logodds"] = g.logodds
+        arrays[f"level{k}_origin_cells"] = np.array(g.origin_cells, dtype=np.int64)
+        arrays[f"level{k}_resolution"] = np.array(g.resolution)
+    meta = {
+        "version": STATE_VERSION,
+        "levels": len(slam.maps),
+        "last_stamp": st["last_stamp"],
+        "scans_processed": st["scans_processed"],
+        "map_updates": st["map_updates"],
+        "rejected": st["rejected"],
+    }
+    arrays["pose"] = st["pose"]
+    arrays["has_last_update_pose"] = np.array(st["last_update_pose"] is not None)
+    arrays["last_update_pose"] = (st["last_update_pose"] if st["last_update_pose"] is not None
+                                  else np.zeros(3))
+    arrays["has_last_odom"] = np.array(st["last_odom"] is not None)
+    arrays["last_odom"] = st["last_odom"] if st["last_odom"] is not None else np.zeros(3)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    _atomic_write(Path(path), lambda fh: np.savez_compressed(fh, **arrays))
+
+
+def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam:
+    """A :class:`HectorSlam` resumed from :func:`save_state` output.
+
+    Raises ValueError when the file does not match ``config`` (levels, resolutions) or
+    is not a mapper state file; OSError when it cannot be read.
+    """
+    cfg = config or SlamConfig()
+    with np.load(Path(path), allow_pickle=False) as z:
+        try:
+            meta = json.loads(bytes(z["meta"]).decode())
+        except KeyError as exc:
+            raise ValueError(f"{path}: not a mapper state file") from exc
+        if meta.get("version") != STATE_VERSION:
+            raise ValueError(f"{path}: state version {meta.get('version')}, "
+                             f"expected {STATE_VERSION}")
+        if meta["levels"] != cfg.levels:
+            raise ValueError(f"{path}: {meta['levels']} levels, config has {cfg.levels}")
+        slam = HectorSlam(cfg, initial_pose=tuple(float(v) for v in z["pose"]))
+        for k in range(cfg.levels):
+            res = float(z[f"level{k}_resolution"])
+            want = cfg.finest_resolution * 2 ** k
+            if abs(res - want) > 1e-9:
+                raise ValueError(f"{path}: level {k} resolution {res}, config {want}")
+            oc = z[f"level{k}_origin_cells"]
+            slam.maps.levels[k] = OccupancyGrid.from_array(
+                z[f"level{k}_logodds"], res, (int(oc[0]), int(oc[1])), cfg.grid,
+                cfg.grow_chunk)
+        if bool(z["has_last_update_pose"]):
+            slam._last_update_pose = np.array(z["last_update_pose"], dtype=np.float64)
+        if bool(z["has_last_odom"]):
+            slam._last_odom = np.array(z["last_odom"], dtype=np.float64)
+    slam.last_stamp = meta["last_stamp"]
+    slam.scans_processed = int(meta["scans_processed"])
+    slam.map_updates = int(meta["map_updates"])
+    slam.rejected.update(meta["rejected"])
+    return slam
+
+
+def _image_rows(grid: OccupancyGrid) -> np.ndarray:
+    """int8 cells with row 0 = north (image order)."""
+    return grid.to_int8()[::-1]
+
+
+def export_map_server(grid: OccupancyGrid, yaml_path: str | Path,
+                      occupied_thresh: float = 0.65, free_thresh: float = 0.196) -> Path:
+    """Write ``<name>.yaml`` + ``<name>.pgm`` (ROS map_server, trinary: 0 occupied,
+    254 free, 205 unknown; origin is the lower-left corner).  Returns the PGM path."""
+    yaml_path = Path(yaml_path)
+    pgm_path = yaml_path.with_suffix(".pgm")
+    cells = _image_rows(grid)
+    img = np.full(cells.shape, 205, dtype=np.uint8)
+    known = cells >= 0
+    p = cells.astype(np.float32) / 100.0
+    img[known & (p >= occupied_thresh)] = 0
+    img[known & (p <= free_thresh)] = 254
+    ny, nx = img.shape
+    header = f"P5\n# zenav mapper, resolution {grid.resolution} m\n{nx} {ny}\n255\n".encode()
+    _atomic_write(pgm_path, lambda fh: (fh.write(header), fh.write(img.tobytes())))
+    ox, oy = grid.origin
+    text = (f"image: {pgm_path.name}\nresolution: {grid.resolution:.6f}\n"
+            f"origin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
+            f"occupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n"
+            f"mode: trinary\n")
+    _atomic_write(yaml_path, lambda fh: fh.write(text.encode()))
+    return pgm_path
+
+
+def read_pgm(path: str | Path) -> np.ndarray:
+    """Read a binary PGM (P5, 8-bit) as written by :func:`export_map_server`."""
+    data = Path(path).read_bytes()
+    fields: list[bytes] = []
+    i = 0
+    while len(fields) < 4:
+        while data[i:i + 1].isspace():
+            i += 1
+        if data[i:i + 1] == b"#":
+            i = data.index(b"\n", i) + 1
+            continue
+        j = i
+        while not data[j:j + 1].isspace():
+            j += 1
+        fields.append(data[i:j])
+        i = j
+    if fields[0] != b"P5" or int(fields[3]) != 255:
+        raise ValueError(f"{path}: not an 8-bit P5 PGM")
+    nx, ny = int(fields[1]), int(fields[2])
+    return np.frombuffer(data[i + 1:i + 1 + nx * ny], dtype=np.uint8).reshape(ny, nx)
+
+
+def export_png(grid: OccupancyGrid, path: str | Path,
+               trajectory: np.ndarray | None = None, dpi: int = 100) -> Path:
+    """PNG of the grid (white free, black occupied, grey unknown), north up, with an
+    optional trajectory (N, 2+) in red."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = grid.to_int8().astype(np.float32)
+    img = np.where(cells < 0, 0.5, 1.0 - cells / 100.0)
+    ny, nx = img.shape
+    ox, oy = grid.origin
+    ext = (ox, ox + nx * grid.resolution, oy, oy + ny * grid.resolution)
+    w = 10.0
+    fig, ax = plt.subplots(figsize=(w, max(2.0, w * ny / max(nx, 1))))
+    try:
+        ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=ext,
+                  interpolation="nearest")
+        if trajectory is not None and len(trajectory):
+            t = np.asarray(trajectory)
+            ax.plot(t[:, 0], t[:, 1], "r-", lw=0.6)
+        ax.set_xlabel("x east [m]")
+        ax.set_ylabel("y north [m]")
+        ax.set_aspect("equal")
+        fig.tight_layout()
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=dpi)
+    finally:
+        plt.close(fig)
+    return out
