@@ -1,0 +1,126 @@
+"""Replanning decisions: new goal, blocked path, strayed vehicle, link returned."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.global_planner.planners import make_planner
+from services.global_planner.problem import PlanningProblem, ValidityChecker
+from services.global_planner.replan import (Decision, Reason, ReplanConfig, ReplanMonitor, decide,
+                                            path_blocked, project_on_path, remaining_path)
+
+RES = 0.1
+GOAL = np.array([18.0, 5.0])
+PATH = np.array([[1.0, 5.0], [10.0, 5.0], [18.0, 5.0]])
+
+
+def checker(grid: np.ndarray) -> ValidityChecker:
+    return ValidityChecker(PlanningProblem(grid, RES, (0.0, 0.0), (1.0, 5.0), tuple(GOAL), inflation_radius_m=0.3))
+
+
+def empty() -> np.ndarray:
+    return np.zeros((100, 200), np.int8)
+
+
+def with_block(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    g = empty()
+    g[int(y0 / RES):int(y1 / RES), int(x0 / RES):int(x1 / RES)] = 100
+    return g
+
+
+def test_projection_and_remaining_path():
+    d, i, p = project_on_path(PATH, np.array([12.0, 6.0]))
+    assert d == pytest.approx(1.0) and i == 1 and p == pytest.approx([12.0, 5.0])
+    rem = remaining_path(PATH, np.array([12.0, 6.0]))
+    assert rem.tolist() == [[12.0, 5.0], [18.0, 5.0]]
+
+
+def test_new_goal_and_no_path():
+    assert decide(goal=None, path=None, path_goal=None, vehicle_xy=None).reason == Reason.NO_GOAL
+    d = decide(goal=GOAL, path=PATH, path_goal=np.array([18.0, 8.0]), vehicle_xy=np.array([1.0, 5.0]))
+    assert d.replan and d.reason == Reason.NEW_GOAL
+    d = decide(goal=GOAL, path=None, path_goal=GOAL, vehicle_xy=None)
+    assert d.replan and d.reason == Reason.NO_PATH
+
+
+def test_map_update_that_blocks_the_path_triggers_a_replan():
+    kw = dict(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([2.0, 5.0]))
+    assert decide(checker=checker(empty()), **kw) == Decision(False, Reason.NONE, "path still valid")
+    d = decide(checker=checker(with_block(14.0, 15.0, 3.0, 7.0)), **kw)
+    assert d.replan and d.reason == Reason.PATH_BLOCKED
+
+
+def test_obstacle_behind_the_vehicle_or_off_the_path_does_not_trigger():
+    kw = dict(goal=GOAL, path=PATH, path_goal=GOAL)
+    behind = checker(with_block(3.0, 4.0, 3.0, 7.0))
+    assert not decide(vehicle_xy=np.array([12.0, 5.0]), checker=behind, **kw).replan
+    aside = checker(with_block(5.0, 6.0, 7.0, 9.0))
+    assert not decide(vehicle_xy=np.array([2.0, 5.0]), checker=aside, **kw).replan
+
+
+def test_changed_region_limits_the_check():
+    chk = checker(with_block(14.0, 15.0, 3.0, 7.0))
+    assert path_blocked(PATH, chk, region=(13.5, 2.5, 15.5, 7.5)) == 1
+    assert path_blocked(PATH, chk, region=(0.0, 8.0, 2.0, 9.5)) == -1  # delta far from the path
+    assert path_blocked(PATH, chk) == 1
+
+
+def test_strayed_vehicle_and_goal_reached():
+    cfg = ReplanConfig(deviation_m=1.5)
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([6.0, 7.0]), config=cfg)
+    assert d.replan and d.reason == Reason.STRAYED
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([6.0, 6.0]), config=cfg)
+    assert not d.replan
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([17.8, 5.1]), link_returned=True)
+    assert not d.replan and d.reason == Reason.GOAL_REACHED
+
+
+def test_link_returned_and_bad_pose():
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([math.nan, 1.0]), link_returned=True)
+    assert d.replan and d.reason == Reason.LINK_RETURNED
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([math.nan, 1.0]))
+    assert not d.replan
+
+
+def test_monitor_end_to_end_with_a_planner():
+    """Plan, fly, a map update blocks the path: the monitor asks for a replan, the new path is free."""
+    cfg = ReplanConfig(min_interval_s=1.0)
+    mon = ReplanMonitor(cfg)
+    grid = empty()
+    prob = PlanningProblem(grid, RES, (0.0, 0.0), (1.0, 5.0), tuple(GOAL), inflation_radius_m=0.3)
+    assert mon.set_goal(tuple(GOAL), stamp=0.0).reason == Reason.NEW_GOAL
+    first = make_planner("modified_rrt_star_smart").plan(prob)
+    assert first.success
+    mon.path_published(first.path, tuple(GOAL))
+    assert not mon.on_pose((3.0, 5.0), stamp=0.5).replan
+    blocked_grid = with_block(9.0, 10.0, 2.0, 8.0)
+    chk = checker(blocked_grid)
+    d = mon.on_map(chk, stamp=2.0, changed_region=(9.0, 2.0, 10.0, 8.0))
+    assert d.replan and d.reason == Reason.PATH_BLOCKED
+    assert mon.on_map(chk, stamp=2.2).reason == Reason.RATE_LIMITED
+    replanned = make_planner("modified_rrt_star_smart").plan(
+        PlanningProblem(blocked_grid, RES, (0.0, 0.0), (3.0, 5.0), tuple(GOAL), inflation_radius_m=0.3))
+    assert replanned.success and chk.path_valid(replanned.path)
+    mon.path_published(replanned.path, tuple(GOAL))
+    assert not mon.on_map(chk, stamp=4.0).replan
+    assert mon.on_link_returned(stamp=4.1).reason == Reason.LINK_RETURNED  # never rate-limited
+
+
+def test_monitor_refused_goal_waits_for_change():
+    mon = ReplanMonitor(ReplanConfig(min_interval_s=1.0))
+    mon.set_goal(tuple(GOAL), stamp=0.0)
+    mon.plan_failed(tuple(GOAL))
+    assert not mon.on_pose((1.0, 5.0), stamp=0.5).replan
+    d = mon.on_map(checker(empty()), stamp=3.0)
+    assert d.replan and d.reason == Reason.NO_PATH
+    assert mon.set_goal((15.0, 2.0), stamp=3.1).reason == Reason.NEW_GOAL
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        ReplanConfig(deviation_m=-1.0)
+    with pytest.raises(ValueError):
+        ReplanConfig(min_interval_s=math.inf)
