@@ -76,7 +76,9 @@ class RPLidarConfig:
     #: sensor origin in the body frame (x fwd, y left, z up), m; carried in every Scan
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame: str = "lidar"
-    read_chunk: int = 1024                  # bytes per read call
+    #: bytes per read call; a read returns earlier at read_timeout.  Large reads keep the
+    #: per-call numpy overhead low, and a turn is only complete at its end anyway
+    read_chunk: int = 4096
     read_timeout: float = 0.05              # s, upper bound on one read
     reply_timeout: float = 0.5              # s, for descriptor + payload of a request
     stall_timeout: float = 1.5              # s without a measurement -> restart the scan
@@ -489,6 +491,7 @@ class RPLidarDriver:
         decoder = self._decoder
         assert decoder is not None
         dt = self._sample_dt()
+        lag = proto.CAPSULE_SAMPLES * dt if self.mode == "express" else 0.0
         last_data = time.monotonic()
         chunk = self.config.read_chunk
         while not self._stop.is_set():
@@ -497,7 +500,9 @@ class RPLidarDriver:
                 if time.monotonic() - last_data > self.config.stall_timeout:
                     raise _Stall()
                 continue
-            t_last = self._clock()
+            # the newest decoded sample: the last one read (standard), or the last of the
+            # previous capsule, since a capsule is decoded when its successor arrives
+            t_last = self._clock() - lag
             batch = decoder.feed(data)
             if len(batch):
                 last_data = time.monotonic()

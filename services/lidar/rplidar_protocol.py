@@ -388,11 +388,21 @@ def decode_nodes(raw: bytes | np.ndarray) -> NodeBatch:
     return _decode_node_block(blk)
 
 
+#: one standard node as a packed record: sync/quality byte, angle word, distance word
+_NODE_DT = np.dtype([("q", "u1"), ("a", "<u2"), ("d", "<u2")])
+
+
 def _decode_node_block(blk: np.ndarray) -> NodeBatch:
-    b = blk.astype(np.uint16)
-    angle = ((b[:, 1] >> 1) | (b[:, 2] << 7)).astype(np.float32) * np.float32(1 / 64)
-    dist = (b[:, 3] | (b[:, 4] << 8)).astype(np.float32) * np.float32(0.25)
-    return NodeBatch(angle, dist, (blk[:, 0] >> 2).astype(np.uint8), (blk[:, 0] & 1) == 1)
+    rec = np.ascontiguousarray(blk).reshape(-1).view(_NODE_DT)
+    return _decode_fields(rec["q"], rec["a"], rec["d"])
+
+
+def _decode_fields(q: np.ndarray, aw: np.ndarray, dw: np.ndarray) -> NodeBatch:
+    angle = (aw >> 1).astype(np.float32)
+    angle *= np.float32(1 / 64)
+    dist = dw.astype(np.float32)
+    dist *= np.float32(0.25)
+    return NodeBatch(angle, dist, q >> 2, (q & 1).astype(bool))
 
 
 @dataclass
@@ -435,18 +445,23 @@ class NodeStreamDecoder:
         self._synced = False
         self._last_q6 = -1
 
-    def _block_ok(self, blk: np.ndarray) -> np.ndarray:
+    def _block_ok(self, q: np.ndarray, aw: np.ndarray) -> np.ndarray:
         """Per node: well formed and continuous with the node before it."""
-        ok = _node_ok(blk[:, 0], blk[:, 1], blk[:, 2])
-        a = _node_angle_q6(blk[:, 1], blk[:, 2])
-        ok[1:] &= _continuous(a[:-1], a[1:], self.max_step_q6)
-        if self._last_q6 >= 0:
-            ok[0] &= bool(_continuous(np.int32(self._last_q6), a[0], self.max_step_q6))
+        ok = ((q ^ (q >> 1)) & aw & 1).astype(bool)          # S != !S and check bit
+        a = aw >> 1
+        ok &= a < _Q6_FULL_TURN
+        step, turn = self.max_step_q6, _Q6_FULL_TURN
+        da = np.abs(np.subtract(a[1:], a[:-1], dtype=np.int32))
+        ok[1:] &= (da <= step) | (da >= turn - step)          # |delta| mod 360 <= step
+        if self._last_q6 >= 0 and a.size:
+            d0 = abs(int(a[0]) - self._last_q6)
+            ok[0] &= d0 <= step or d0 >= turn - step
         return ok
 
-    def _release(self, blk: np.ndarray, out: list[NodeBatch]) -> None:
-        out.append(_decode_node_block(blk))
-        self._last_q6 = int(_node_angle_q6(blk[-1, 1], blk[-1, 2]))
+    def _release(self, q: np.ndarray, aw: np.ndarray, dw: np.ndarray,
+                 out: list[NodeBatch]) -> None:
+        out.append(_decode_fields(q, aw, dw))
+        self._last_q6 = int(aw[-1]) >> 1
 
     def feed(self, data: bytes) -> NodeBatch:
         self.stats.bytes_in += len(data)
@@ -458,18 +473,19 @@ class NodeStreamDecoder:
         while n - pos >= NODE_LEN:
             if self._synced:
                 m = (n - pos) // NODE_LEN
-                blk = buf[pos:pos + m * NODE_LEN].reshape(m, NODE_LEN)
-                ok = self._block_ok(blk)
+                rec = buf[pos:pos + m * NODE_LEN].view(_NODE_DT)
+                q, aw, dw = rec["q"], rec["a"], rec["d"]
+                ok = self._block_ok(q, aw)
                 if ok.all():
                     emit = m - self.holdback
                     if emit > 0:
-                        self._release(blk[:emit], out)
+                        self._release(q[:emit], aw[:emit], dw[:emit], out)
                         pos += emit * NODE_LEN
                     break                 # the held-back nodes are checked with the next bytes
                 k = int(np.argmin(ok))
                 emit = max(0, k - self.holdback)
                 if emit:
-                    self._release(blk[:emit], out)
+                    self._release(q[:emit], aw[:emit], dw[:emit], out)
                 self.stats.garbage_bytes += (k - emit) * NODE_LEN   # suspects before the break
                 pos += k * NODE_LEN
                 self._synced = False
@@ -567,27 +583,35 @@ def decode_capsule_pairs(caps: np.ndarray) -> NodeBatch:
     """
     if caps.shape[0] < 2:
         return NodeBatch.empty()
-    w = caps[:, 2].astype(np.int64) | (caps[:, 3].astype(np.int64) << 8)
-    start_q8 = (w & 0x7FFF) << 2
+    rec = np.ascontiguousarray(caps).reshape(-1).view(_CAPSULE_DT)
+    start_q8 = (rec["start"] & 0x7FFF).astype(np.int64) << 2
     diff_q8 = np.mod(start_q8[1:] - start_q8[:-1], 360 << 8)
     inc_q16 = (diff_q8 << 3)[:, None]                            # (m-1, 1)
-    k = np.arange(CAPSULE_SAMPLES, dtype=np.int64)[None, :]
-    raw_q16 = (start_q8[:-1] << 8)[:, None] + k * inc_q16        # (m-1, 32), unwrapped
-    cab = caps[:-1, 4:].reshape(-1, 16, 5).astype(np.int64)
-    da = np.empty((caps.shape[0] - 1, CAPSULE_SAMPLES), dtype=np.int64)
-    da[:, 0::2] = cab[:, :, 0] | (cab[:, :, 1] << 8)
-    da[:, 1::2] = cab[:, :, 2] | (cab[:, :, 3] << 8)
-    nib = np.empty_like(da)
-    nib[:, 0::2] = cab[:, :, 4] & 0xF
-    nib[:, 1::2] = cab[:, :, 4] >> 4
+    raw_q16 = (start_q8[:-1] << 8)[:, None] + _SAMPLE_INDEX * inc_q16   # (m-1, 32), unwrapped
+    cab = rec["cab"][:-1]
+    m1 = caps.shape[0] - 1
+    da = np.empty((m1, CAPSULE_SAMPLES), dtype=np.int64)
+    da[:, 0::2] = cab["d1"]
+    da[:, 1::2] = cab["d2"]
+    off = cab["off"]
+    nib = np.empty((m1, CAPSULE_SAMPLES), dtype=np.int64)
+    nib[:, 0::2] = off & 0xF
+    nib[:, 1::2] = off >> 4
     off_q3 = nib | ((da & 0x3) << 4)
     angle_q6 = np.mod((raw_q16 - (off_q3 << 13)) >> 10, _Q6_FULL_TURN)
     turn = 360 << 16
     start = (raw_q16 // turn) > ((raw_q16 - inc_q16) // turn)
-    dist = ((da & 0xFFFC) >> 2).astype(np.float32)
-    quality = np.where(dist > 0, 47, 0).astype(np.uint8)
-    return NodeBatch((angle_q6.astype(np.float32) * np.float32(1 / 64)).ravel(),
-                     dist.ravel(), quality.ravel(), start.ravel())
+    dist = (da >> 2).astype(np.float32).ravel()
+    quality = np.where(dist > 0, np.uint8(47), np.uint8(0))
+    angle = angle_q6.astype(np.float32).ravel()
+    angle *= np.float32(1 / 64)
+    return NodeBatch(angle, dist, quality, start.ravel())
+
+
+_CAPSULE_DT = np.dtype([("s1", "u1"), ("s2", "u1"), ("start", "<u2"),
+                        ("cab", np.dtype([("d1", "<u2"), ("d2", "<u2"), ("off", "u1")]), (16,))])
+_SAMPLE_INDEX = np.arange(CAPSULE_SAMPLES, dtype=np.int64)[None, :]
+assert _CAPSULE_DT.itemsize == CAPSULE_LEN and _NODE_DT.itemsize == NODE_LEN
 
 
 class CapsuleStreamDecoder:

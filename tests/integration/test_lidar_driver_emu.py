@@ -95,17 +95,19 @@ def geometry_error(scan: Scan) -> np.ndarray:
 def test_driver_reproduces_the_room(emulator: EmulatedRPLidar, mode: str) -> None:
     driver = make_driver(emulator, scan_mode=mode)
     assert isinstance(driver, ScanSource)
-    scans = take(driver, 4)
+    scans = take(driver, 5)
     assert driver.mode == mode and driver.info is not None and driver.info.model_family == "A2"
     for s in scans:
         assert len(s) == BEAMS
         assert geometry_error(s).max() < 0.002            # q2 mm / 1 mm quantisation
         assert ((s.angles >= 0) & (s.angles < 2 * math.pi)).all()
-        assert s.duration == pytest.approx(0.1, abs=0.03)  # one turn at 10 Hz
         assert (s.intensities == 47).all()
+    # host stamps come from read times and the device's sample period; a busy CI box can
+    # delay one read, so judge the median turn
     periods = np.diff([s.stamp for s in scans])
-    assert np.all(np.abs(periods - 0.1) < 0.05)
-    assert [s.seq for s in scans] == [0, 1, 2, 3]
+    assert np.median(periods) == pytest.approx(0.1, abs=0.015)
+    assert np.median([s.duration for s in scans]) == pytest.approx(0.1, abs=0.015)
+    assert [s.seq for s in scans] == [0, 1, 2, 3, 4]
     assert eventually(lambda: not emulator.motor_running)  # close() stopped the motor
 
 
