@@ -9,9 +9,16 @@
 and publishes what ``step`` returns: a :class:`LocalSetpoint` (ENU ``vx, vy, vz, yaw_rate``,
 ``ttl_s``, ``mode``) on ``local/setpoint`` and its histogram on ``local/histogram``.
 
-``step`` never raises on bad *data*: a malformed scan or state is counted in
-:attr:`LocalPlanner.stats` and ignored, so the safety policy brakes once it goes stale.
-It does raise on a non-finite ``now`` (a programming error of the caller).
+Modes (see policy.py for when): ``follow`` = VFH+ velocity towards the carrot (``wire_mode``
+``avoid`` while the path direction is blocked), ``hold`` = stay where the hold began (the path's
+end at the goal) with a gentle pull back against drift, ``brake`` = zero velocity (stale inputs,
+or every direction blocked), ``land`` = zero horizontal velocity and a descent.  ``vz`` holds the
+mission altitude in follow / hold.
+
+``step`` never raises on bad *data*: a malformed, repeated or out-of-order scan or state is
+counted in :attr:`LocalPlanner.stats` and ignored, so the safety policy brakes once the inputs
+go stale.  It does raise on a non-finite ``now`` (a programming error of the caller).
+All times (scan / state stamps, ``now``) must come from one clock.
 """
 
 from __future__ import annotations
@@ -63,12 +70,19 @@ class LocalPlannerConfig:
     """A setpoint older than this is void: fc_bridge brakes (DESIGN: onboard safety)."""
     land_descent_speed: float = 0.5
     """Vertical speed (m/s, downwards) sent in ``land`` mode, for a bridge without a LAND mode."""
+    hold_gain: float = 0.5
+    """P gain (1/s) pulling the vehicle back to where ``hold`` began (the path's end once the
+    goal is reached), so a velocity-only setpoint does not let wind drift it away."""
+    hold_speed_max: float = 0.5
+    """Speed cap (m/s) of that pull."""
 
     def __post_init__(self) -> None:
         if not self.setpoint_ttl_s > 0.0:
             raise ValueError("setpoint_ttl_s must be > 0")
         if not self.land_descent_speed > 0.0:
             raise ValueError("land_descent_speed must be > 0")
+        if not (self.hold_gain >= 0.0 and self.hold_speed_max >= 0.0):
+            raise ValueError("hold_gain and hold_speed_max must be >= 0")
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any], ignore: Iterable[str] = ()) -> LocalPlannerConfig:
@@ -191,6 +205,7 @@ class LocalPlanner:
         self._histogram: FloatArray = np.zeros(n)
         self._blocked: BoolArray = np.zeros(n, dtype=bool)
         self._last_vfh: VfhDecision | None = None
+        self._hold_point: FloatArray | None = None
 
     # ------------------------------------------------------------------ inputs
     def set_path(
@@ -242,6 +257,8 @@ class LocalPlanner:
             has_path=self.follower.has_path,
             goal_reached=follow is not None and follow.goal_reached,
         )
+        if decision.mode is not Mode.HOLD:
+            self._hold_point = None
         if decision.mode is Mode.FOLLOW and follow is not None:
             return self._follow(now, follow, decision.reason, fresh_scan)
         if decision.mode is Mode.HOLD:
@@ -268,6 +285,9 @@ class LocalPlanner:
             self.stats.rejected_scans += 1
             return False
         previous = self._scan
+        if previous is not None and cleaned.stamp <= previous.stamp:
+            self.stats.rejected_scans += 1  # out of order or repeated: the newer one stands
+            return False
         if previous is not None and cleaned.stamp - previous.stamp > self.config.policy.scan_timeout_s:
             # After a gap the hysteresis memory and the previous choice describe another place.
             self.vfh.reset()
@@ -303,10 +323,23 @@ class LocalPlanner:
 
     def _hold(self, now: float, follow: FollowerCommand | None, reason: str,
               vfh: VfhDecision | None) -> LocalSetpoint:
-        vz = 0.0
-        if self.follower.has_path and self._state is not None:
-            vz = self.follower.vertical_speed(float(self._state.position[2]))
-        return self._output(now, (0.0, 0.0, vz), 0.0, Mode.HOLD, reason, vfh, follow)
+        """Hold where the hold began (at the path's end once the goal is reached), with a gentle
+        P pull back against drift, and at the mission altitude when there is a path."""
+        state = self._state
+        if state is None:
+            return self._output(now, (0.0, 0.0, 0.0), 0.0, Mode.HOLD, reason, vfh, follow)
+        here = state.position[:2]
+        if self._hold_point is None:
+            path = self.follower.path
+            at_goal = follow is not None and follow.goal_reached and path is not None
+            self._hold_point = path[-1].copy() if at_goal else here.copy()
+        pull = self.config.hold_gain * (self._hold_point - here)
+        norm = float(np.hypot(pull[0], pull[1]))
+        if norm > self.config.hold_speed_max:
+            pull *= self.config.hold_speed_max / norm
+        vz = self.follower.vertical_speed(float(state.position[2])) if self.follower.has_path else 0.0
+        return self._output(now, (float(pull[0]), float(pull[1]), vz), 0.0, Mode.HOLD, reason,
+                            vfh, follow)
 
     def _output(self, now: float, velocity: tuple[float, float, float], yaw_rate: float,
                 mode: Mode, reason: str, vfh: VfhDecision | None,

@@ -168,3 +168,31 @@ def test_wire_mode_and_histogram_fields() -> None:
     assert clear.wire_mode == "follow"
     held = LocalPlanner().step(scan(World2D(()), 1.0), state(1.0), 1.0)
     assert held.wire_mode == "hold" and p.histogram_fields(held)["chosen"] is None
+
+
+def test_hold_pulls_back_against_drift() -> None:
+    p = LocalPlanner()
+    p.update_link(True, 0.0)
+    world = World2D(())
+    first = p.step(scan(world, 1.0), state(1.0, x=1.0, y=1.0), 1.0)
+    assert first.mode is Mode.HOLD and (first.vx, first.vy) == (0.0, 0.0)
+    drifted = p.step(scan(world, 1.1), state(1.1, x=1.4, y=1.0), 1.1)
+    assert drifted.vx == pytest.approx(-0.5 * 0.4) and drifted.vy == pytest.approx(0.0)
+    far = p.step(scan(world, 1.2), state(1.2, x=9.0, y=1.0), 1.2)
+    assert math.hypot(far.vx, far.vy) == pytest.approx(p.config.hold_speed_max)
+
+
+def test_goal_hold_settles_on_the_path_end() -> None:
+    p = planner_with_path()
+    out = p.step(scan(World2D(()), 1.0), state(1.0, x=19.7, y=0.2), 1.0)
+    assert out.mode is Mode.HOLD and out.goal_reached
+    assert out.vx > 0.0 and out.vy < 0.0, "towards (20, 0)"
+
+
+def test_out_of_order_scan_is_ignored() -> None:
+    p = planner_with_path()
+    world = World2D(())
+    p.step(scan(world, 2.0), state(2.0), 2.0)
+    p.step(scan(World2D((Circle(2.0, 0.0, 0.5),)), 1.9), state(2.05), 2.05)
+    assert p.stats.rejected_scans == 1
+    assert not p.step(None, state(2.1), 2.1).blocked.any(), "the late scan's pole never counted"
