@@ -1,0 +1,56 @@
+"""The planners benchmark: contract JSON layout, table, plot, shipped cases."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.global_planner.bench import ALL_PLANNERS, DEFAULT_CASES, load_cases, main
+from services.global_planner.maps import GridMap, save_map
+from services.global_planner.problem import check_query
+
+CONTRACT_NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart", "ompl_rrtstar",
+                  "ompl_informed_rrtstar", "ompl_bitstar"]
+STAT_KEYS = {"success_rate", "time_s_mean", "time_s_median", "nodes_mean", "cost_m_mean"}
+
+
+def test_planner_names_are_the_contract():
+    assert ALL_PLANNERS == CONTRACT_NAMES
+
+
+def test_shipped_cases_load_and_are_solvable():
+    cases = load_cases(DEFAULT_CASES, budget_s=1.0)
+    names = [c.name for c in cases]
+    assert {"paper-like", "paper-truck", "corridor", "forest", "paper-room"} <= set(names)
+    for c in cases:
+        assert check_query(c.problem, c.checker) == "", c.name
+    paper = cases[names.index("paper-like")].problem
+    assert 14.0 <= np.hypot(*np.subtract(paper.goal, paper.start)) <= 16.0
+
+
+@pytest.mark.timeout(120)
+def test_bench_end_to_end_json_table_plot(tmp_path, capsys):
+    g = np.zeros((60, 100), np.int8)
+    g[10:50, 45:55] = 100
+    save_map(tmp_path / "tiny.yaml", GridMap(g, 0.1, (0.0, 0.0)))
+    (tmp_path / "cases.json").write_text(json.dumps(
+        [{"map_yaml": "tiny.yaml", "start": [1.0, 3.0], "goal": [9.0, 3.0], "inflate_m": 0.2}]))
+    out_json, out_png = tmp_path / "r.json", tmp_path / "r.png"
+    rc = main(["--trials", "2", "--cases", str(tmp_path / "cases.json"), "--json", str(out_json),
+               "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02"])
+    assert rc == 0
+    data = json.loads(out_json.read_text())
+    assert list(data) == ["cases"] and len(data["cases"]) == 1
+    case = data["cases"][0]
+    assert set(case) == {"case", "optimal_cost_m", "planners"} and case["case"] == "tiny"
+    assert list(case["planners"]) == CONTRACT_NAMES
+    for name, s in case["planners"].items():
+        assert set(s) == STAT_KEYS, name
+        assert s["success_rate"] == 1.0, name
+        assert s["cost_m_mean"] >= case["optimal_cost_m"] - 1e-6, name
+    table = capsys.readouterr().out
+    assert table.startswith("| case | planner |") and "modified_rrt_star_smart" in table
+    assert out_png.stat().st_size > 1000 and out_png.read_bytes()[:4] == b"\x89PNG"
