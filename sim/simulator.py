@@ -45,6 +45,7 @@ class VehicleCommand:
 
     motors: MotorState = MotorState.OFF
     setpoint: Setpoint = field(default_factory=Setpoint.hold)
+    limits: ControlLimits | None = None  # speed/acceleration limits from the autopilot's parameters
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,8 @@ class Simulator:
         self._vehicle_id = self._create_vehicle()
         self.rest_height = self.vehicle.height / 2.0
         self._inertia = np.array(pb.getDynamicsInfo(self._vehicle_id, -1, physicsClientId=self._cid)[2])
-        self._lidar = Lidar(self._cid, lidar or LidarConfig(), np.random.default_rng(seeds[1]), GROUP_WORLD)
+        self.lidar_config = lidar or LidarConfig()
+        self._lidar = Lidar(self._cid, self.lidar_config, np.random.default_rng(seeds[1]), GROUP_WORLD)
         self._state = self._read_state()
 
     # ------------------------------------------------------------------ scene building
@@ -183,6 +185,8 @@ class Simulator:
             if cmd.motors is MotorState.ACTIVE and self._command.motors is not MotorState.ACTIVE:
                 s = self._state
                 self._ctrl.reset(s.position, s.yaw)
+            if cmd.limits is not None:
+                self._ctrl.limits = cmd.limits
             self._command = cmd
 
     def step(self, dt: float) -> Truth:
@@ -318,10 +322,11 @@ class Simulator:
             tq = attitude_torque(rot, level, s.angular_velocity, self._inertia, v.gains, v.limits.yaw_rate_max)
             return rot[:, 2] * (v.idle_thrust * weight), tq if not s.on_ground else np.zeros(3)
         accel = self._ctrl.update(cmd.setpoint, s.position, s.velocity, self._dt)
-        f_des = thrust_vector(accel, v.mass, v.limits)
+        limits = self._ctrl.limits
+        f_des = thrust_vector(accel, v.mass, limits)
         r_des = desired_rotation(f_des, self._ctrl.yaw_target)
         thrust = max(0.0, float(f_des @ rot[:, 2]))
-        tq = attitude_torque(rot, r_des, s.angular_velocity, self._inertia, v.gains, v.limits.yaw_rate_max)
+        tq = attitude_torque(rot, r_des, s.angular_velocity, self._inertia, v.gains, limits.yaw_rate_max)
         return rot[:, 2] * thrust, tq
 
     def _update_contacts(self, speed: float, vz: float) -> None:
