@@ -20,7 +20,8 @@ Pipeline (numbers refer to the seed paper, VFH+ is Ulrich & Borenstein 1998):
    takes the magnitude of its *closest* obstacle (max, not sum), so the histogram does not
    depend on the beam density (360 and 1600 beams give the same picture).
 4. Enlargement (VFH+): an obstacle at distance ``d`` is grown by ``r = vehicle_radius +
-   safety_margin`` and blocks every sector that overlaps ``beta +- asin(r / d)``; an obstacle
+   safety_margin`` and blocks every sector whose centre lies within ``beta +- asin(r / d)``
+   (``beta`` known to a sub-bin, whose half-width is added so the test stays conservative); an obstacle
    closer than ``r`` blocks the whole half plane towards it (the vehicle may still back off).
 5. Smoothing (VFH, triangular window of half-width ``smoothing_l``).  The decision uses the
    element-wise maximum of the enlarged and the smoothed histograms, so smoothing spreads an
@@ -134,7 +135,8 @@ class VfhConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "sector_deg must divide 360": (360.0 / self.sector_deg) % 1.0 < 1e-9,
+            "sector_deg must divide 360": self.sector_deg > 0.0
+            and abs(360.0 / self.sector_deg - round(360.0 / self.sector_deg)) < 1e-9,
             "sub_bins >= 1": self.sub_bins >= 1,
             "d_max > 0": self.d_max > 0.0,
             "a > 0": self.a > 0.0,
@@ -389,7 +391,8 @@ class VectorFieldHistogram:
         magnitude = cfg.certainty**2 * (cfg.a - cfg.b * d)
         ratio = np.minimum(cfg.enlarge_radius / d, 1.0)
         gamma = np.where(ratio < 1.0, np.arcsin(ratio), math.pi / 2.0)
-        # A sector is hit when any part of it overlaps any part of the enlarged bin.
+        # A sector is hit when its centre lies within the enlarged arc of any part of the bin
+        # (VFH+'s sector-centre rule; the safety margin absorbs the half-sector in between).
         reach = gamma + geo.bin_half_width
         hit = geo.bin_to_sector[occupied] <= reach[:, None]
         enlarged = np.where(hit, magnitude[:, None], 0.0).max(axis=0)
