@@ -21,8 +21,9 @@ Pipeline (numbers refer to the seed paper, VFH+ is Ulrich & Borenstein 1998):
    depend on the beam density (360 and 1600 beams give the same picture).
 4. Enlargement (VFH+): an obstacle at distance ``d`` is grown by ``r = vehicle_radius +
    safety_margin`` and blocks every sector whose centre lies within ``beta +- asin(r / d)``
-   (``beta`` known to a sub-bin, whose half-width is added so the test stays conservative); an obstacle
-   closer than ``r`` blocks the whole half plane towards it (the vehicle may still back off).
+   (``beta`` known to a sub-bin, whose half-width is added so the test stays conservative);
+   an obstacle closer than ``r`` blocks the whole half plane towards it (the vehicle may still
+   back off).
 5. Smoothing (VFH, triangular window of half-width ``smoothing_l``).  The decision uses the
    element-wise maximum of the enlarged and the smoothed histograms, so smoothing spreads an
    obstacle into its neighbours but never weakens a peak (a thin pole stays blocked).
@@ -132,6 +133,10 @@ class VfhConfig:
     """Shorter returns are invalid (m)."""
     range_max: float = 25.0
     """Longer returns are invalid (m)."""
+    blind_sectors_deg: tuple[tuple[float, float], ...] = ()
+    """Vehicle-frame bearing intervals ``(from, to)`` in degrees (CCW, from forward; may wrap
+    past 180) whose returns are dropped, e.g. where the lidar sees the vehicle's own arms or
+    legs.  Returns there are counted as invalid; nothing is seen in them."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -154,6 +159,9 @@ class VfhConfig:
             "brake_decel > 0": self.brake_decel > 0.0,
             "0 <= range_min < range_max": 0.0 <= self.range_min < self.range_max,
         }
+        for interval in self.blind_sectors_deg:
+            if len(interval) != 2 or not all(math.isfinite(float(v)) for v in interval):
+                checks["blind_sectors_deg are (from, to) pairs of finite degrees"] = False
         failed = [name for name, ok in checks.items() if not ok]
         if failed:
             raise ValueError(f"invalid VfhConfig: {', '.join(failed)}")
@@ -303,6 +311,8 @@ class VectorFieldHistogram:
 
         cfg = self.config
         valid = np.isfinite(rng) & (rng >= cfg.range_min) & (rng <= cfg.range_max)
+        if cfg.blind_sectors_deg:
+            valid &= ~self._blind(ang)
         n_invalid = int(rng.size - np.count_nonzero(valid))
         dist = rng[valid]
         clearance = float(dist.min() - cfg.vehicle_radius) if dist.size else math.inf
@@ -375,6 +385,15 @@ class VectorFieldHistogram:
         if not np.all(np.isfinite(ang)):
             raise ValueError("scan angles must be finite")
         return ang, rng
+
+    def _blind(self, angles: FloatArray) -> BoolArray:
+        """Beams inside a configured blind interval (vehicle frame)."""
+        blind = np.zeros(angles.shape, dtype=bool)
+        for start, end in self.config.blind_sectors_deg:
+            lo = math.radians(start) % TWO_PI
+            width = (math.radians(end) - math.radians(start)) % TWO_PI
+            blind |= np.mod(angles - lo, TWO_PI) <= width
+        return blind
 
     # ------------------------------------------------------------------ histogram
     def _histogram(self, bearing: FloatArray, dist: FloatArray) -> FloatArray:

@@ -263,3 +263,27 @@ def test_beam_density_does_not_change_the_picture() -> None:
     d1600 = decide(world, n_beams=1600)
     assert np.count_nonzero(d360.blocked != d1600.blocked) <= 2
     assert angle_diff(d360.direction, d1600.direction) <= 2 * CFG.alpha
+
+
+def test_blind_sectors_drop_self_returns() -> None:
+    """Returns from the vehicle's own arms at 0.4 m in four directions would block every
+    half plane; masked as blind sectors they are dropped and counted."""
+    arms = tuple(Circle(0.4 * math.cos(a), 0.4 * math.sin(a), 0.03)
+                 for a in (math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4))
+    world = World2D(arms)
+    assert decide(world, target=0.0).blocked.all()
+    cfg = VfhConfig(blind_sectors_deg=((40, 50), (130, 140), (-140, -130), (-50, -40)))
+    d = decide(world, target=0.0, vfh=VectorFieldHistogram(cfg))
+    assert not d.blocked.any() and d.status is VfhStatus.CLEAR
+    assert d.n_invalid > 0
+    with pytest.raises(ValueError, match="blind"):
+        VfhConfig(blind_sectors_deg=((10.0,),))  # type: ignore[arg-type]
+
+
+def test_blind_sector_may_wrap_past_180() -> None:
+    """A blind interval from 170 to -170 deg covers the tail (a camera mast behind)."""
+    mast = World2D((Circle(-0.45, 0.0, 0.05),))
+    side = World2D((Circle(0.45 * math.cos(2.8), 0.45 * math.sin(2.8), 0.05),))  # 160 deg
+    cfg = VfhConfig(blind_sectors_deg=((170, -170),))
+    assert not decide(mast, vfh=VectorFieldHistogram(cfg)).blocked.any()
+    assert decide(side, vfh=VectorFieldHistogram(cfg)).blocked.any()
