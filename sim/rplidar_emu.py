@@ -56,6 +56,8 @@ _ids = itertools.count()
 #: A2M8-like identity: model 0x28, firmware 1.29, hardware 7
 DEFAULT_INFO = DeviceInfo(model=0x28, firmware_major=1, firmware_minor=29, hardware=7,
                           serial=bytes.fromhex("5AEBF2A4C5E392D4A5E59DF5413D4B1A"))
+#: an incomplete request older than this is given up (firmware request timeout)
+_REQUEST_TIMEOUT_S = 0.02
 BOOT_BANNER = b"RP LIDAR System.\r\nFirmware Ver 1.29 - rc4, HW Ver 7\r\nModel: 28\r\n"
 
 
@@ -115,6 +117,7 @@ class EmulatedRPLidar:
         self._exp_buf: list[np.ndarray] = []  # pending express samples (angle, dist) rows
         self._exp_first = True
         self._beams: int | None = None        # samples per revolution, once known
+        self._last_rx = 0.0                   # when the host last sent bytes
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "EmulatedRPLidar":
@@ -269,6 +272,10 @@ class EmulatedRPLidar:
                     continue
                 if self._master in ready:
                     self._read_requests()
+                elif self._parser.pending and time.monotonic() - self._last_rx > _REQUEST_TIMEOUT_S:
+                    for req in self._parser.expire():  # a partial request timed out
+                        self.stats.requests += 1
+                        self._handle(req)
                 self._service()
 
     def _read_requests(self) -> None:
@@ -278,6 +285,7 @@ class EmulatedRPLidar:
             return
         except OSError:
             return                             # EIO: no host has the slave open
+        self._last_rx = time.monotonic()
         for req in self._parser.feed(data):
             self.stats.requests += 1
             self._handle(req)

@@ -195,6 +195,22 @@ class RequestParser:
             del buf[:4 + size]
         return out
 
+    @property
+    def pending(self) -> int:
+        """Bytes of an incomplete request waiting for more input."""
+        return len(self._buf)
+
+    def expire(self) -> list[Request]:
+        """Give up on the incomplete request (its sync byte was probably noise, and its
+        claimed size swallowed real requests): drop one byte and parse the rest again.
+        A device calls this when the line has been idle with bytes pending."""
+        if not self._buf:
+            return []
+        self.skipped_bytes += 1
+        rest = bytes(self._buf[1:])
+        self._buf.clear()
+        return self.feed(rest)
+
 
 # --------------------------------------------------------------------------- responses
 

@@ -165,3 +165,43 @@ def test_angle_conversions_are_inverse_and_clockwise() -> None:
     assert np.allclose(ccw, [0, 1.5 * np.pi, np.pi, 0.5 * np.pi], atol=1e-6)
     assert np.allclose(p.angle_ccw_rad_to_cw_deg(ccw), cw, atol=1e-4)
     assert ((ccw >= 0) & (ccw < 2 * np.pi)).all()
+
+
+def test_request_parser_expires_a_request_swallowed_by_noise() -> None:
+    parser = p.RequestParser()
+    # noise "A5 F0 40" claims a 64-byte payload and swallows the real GET_HEALTH after it
+    assert parser.feed(b"\xa5\xf0\x40" + p.encode_request(p.Cmd.GET_HEALTH)) == []
+    assert parser.pending > 0
+    assert [r.cmd for r in parser.expire()] == [p.Cmd.GET_HEALTH]
+    assert parser.pending == 0 and parser.expire() == []
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.binary(min_size=0, max_size=3000), st.integers(1, 700), st.booleans())
+def test_decoders_never_raise_on_arbitrary_bytes(data: bytes, chunk: int, express: bool) -> None:
+    dec = p.CapsuleStreamDecoder() if express else p.NodeStreamDecoder()
+    total = 0
+    for i in range(0, len(data), chunk):
+        out = dec.feed(data[i:i + chunk])
+        total += len(out)
+        assert ((out.angle_deg >= 0) & (out.angle_deg < 360)).all()
+        assert (out.dist_mm >= 0).all() and (out.dist_mm <= 16384).all()
+    assert dec.stats.bytes_in == len(data) and dec.stats.measurements == total
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 7999), st.binary(min_size=1, max_size=12)),
+                max_size=4), st.integers(50, 2000))
+def test_node_stream_keeps_real_nodes_through_random_insertions(
+        cuts: list[tuple[int, bytes]], chunk: int) -> None:
+    a, d = _revolution(1600)
+    raw = bytearray(p.encode_nodes(a, d, np.full(a.size, 20), np.zeros(a.size, bool)))
+    for pos, junk in sorted(cuts, reverse=True):
+        raw[pos:pos] = junk
+    dec = p.NodeStreamDecoder()
+    parts = [dec.feed(bytes(raw[i:i + chunk])) for i in range(0, len(raw), chunk)]
+    out = p.NodeBatch(*(np.concatenate(c) for c in zip(*parts)))
+    # every insertion costs at most a few nodes, and nothing decoded is far off the truth
+    assert len(out) >= 1600 - 2 - 8 * len(cuts)
+    idx = np.clip(np.round(out.angle_deg / (360 / 1600)).astype(int), 0, 1599)
+    assert np.mean(np.abs(out.dist_mm - d[idx]) < 1.0) >= 1 - 2 * len(cuts) / 1600
