@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, Iterable, Sequence, TypeVar
 
 import zenoh
+import zenoh.ext as zext
 
 from zenav import messages as m
 from zenav.log import RateLimited
@@ -33,6 +34,7 @@ M = TypeVar("M", bound=m.Message)
 # either side of the split that the router link config makes (prio=1-5 / prio=6-7).
 CONTROL = zenoh.Priority.INTERACTIVE_HIGH
 BULK = zenoh.Priority.DATA_LOW
+RECOVERY_HEARTBEAT_S = 0.2     # advanced publishers announce their last sequence number this often
 
 
 @dataclass
@@ -118,11 +120,24 @@ class Bus:
 
     # ------------------------------------------------------------------ publish
     def publisher(self, key: str, msg_type: type[M], *, bulk: bool = False,
-                  express: bool | None = None) -> "Publisher[M]":
-        pub = self.session.declare_publisher(
-            key, priority=BULK if bulk else CONTROL,
-            congestion_control=zenoh.CongestionControl.DROP,
-            express=(not bulk) if express is None else express)
+                  express: bool | None = None, cache: int = 0) -> "Publisher[M]":
+        """A typed publisher.  ``cache > 0`` makes it a Zenoh advanced publisher that keeps the
+        last ``cache`` samples and announces its sequence numbers (heartbeat), so a subscriber
+        with ``recover=True`` gets every sample published while the link was down, in order,
+        once it returns (telemetry that must not be lost: fc/state, slam/pose, events)."""
+        prio = BULK if bulk else CONTROL
+        exp = (not bulk) if express is None else express
+        if cache > 0:
+            pub = zext.declare_advanced_publisher(
+                self.session, key, priority=prio, express=exp,
+                congestion_control=zenoh.CongestionControl.DROP,
+                cache=zext.CacheConfig(max_samples=cache),
+                sample_miss_detection=zext.MissDetectionConfig(heartbeat=RECOVERY_HEARTBEAT_S,
+                                                               sporadic_heartbeat=None),
+                publisher_detection=True)
+        else:
+            pub = self.session.declare_publisher(
+                key, priority=prio, congestion_control=zenoh.CongestionControl.DROP, express=exp)
         self._entities.append(pub)
         return Publisher(self, pub, key, msg_type)
 
@@ -131,9 +146,13 @@ class Bus:
 
     # ------------------------------------------------------------------ subscribe
     def subscribe(self, key: str, types: type[M] | Iterable[type[m.Message]],
-                  callback: Callable[[M, str], None], *, name: str | None = None) -> Any:
+                  callback: Callable[[M, str], None], *, name: str | None = None,
+                  recover: bool = False) -> Any:
         """Call ``callback(msg, key)`` for every valid sample on ``key`` (a key expression).
-        Invalid payloads are counted as ``rx_invalid.<name>`` and logged, rate-limited."""
+        Invalid payloads are counted as ``rx_invalid.<name>`` and logged, rate-limited.
+        ``recover=True``: an advanced subscriber that fetches, from publishers declared with
+        ``cache``, the samples it missed (late join, link outage); samples that could not be
+        recovered (cache too small) are counted as ``rx_missed.<name>``."""
         label = name or key.rsplit("/", 2)[-2] + "/" + key.rsplit("/", 1)[-1]
         kinds = (types,) if isinstance(types, type) else tuple(types)
 
@@ -150,8 +169,23 @@ class Bus:
             self.count(f"rx.{label}")
             self._call(callback, label, msg, k)
 
-        sub = self.session.declare_subscriber(key, on_sample)
-        self._entities.append(sub)
+        if recover:
+            sub = zext.declare_advanced_subscriber(
+                self.session, key, on_sample,
+                history=zext.HistoryConfig(detect_late_publishers=True),
+                recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+                subscriber_detection=True)
+            self._entities.append(sub)
+
+            def on_miss(miss: Any) -> None:
+                self.count(f"rx_missed.{label}", int(miss.nb))
+                self.rlog(logging.WARNING, f"miss.{label}", "samples lost for good", key=key,
+                          count=int(miss.nb))
+
+            self._entities.append(sub.sample_miss_listener(on_miss))
+        else:
+            sub = self.session.declare_subscriber(key, on_sample)
+            self._entities.append(sub)
         return sub
 
     def _call(self, fn: Callable[..., Any], label: str, *args: Any) -> Any:

@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Callable
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"   # ../shared next to the checkout (data, notes)
+# ../shared next to the checkout (data, notes), or wherever ZENAV_SHARED points.
+SHARED = Path(os.environ.get("ZENAV_SHARED", REPO.parent / "shared"))
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:

@@ -126,4 +126,6 @@ class LidarService(Service):
         return out
 
     def shutdown(self) -> None:
-        self.source.close()
+        source = getattr(self, "source", None)     # absent when configure() refused to start
+        if source is not None:
+            source.close()

@@ -1,0 +1,180 @@
+"""The fault proxy on a real router-to-router link, and telemetry that survives an outage."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from deploy.faultproxy import Fault, FaultProxy, load_schedule, parse_schedule
+from zenav import messages as m
+from zenav.keys import Keys
+from zenav.testing import free_port, wait_for
+
+pytestmark = pytest.mark.chaos
+K = Keys("uav1")
+
+
+@pytest.fixture
+def link(procs, bus_factory):
+    """ground router <- proxy <- onboard router, a bus client on each side."""
+    ground, onboard = free_port(), free_port()
+    procs.router(ground, host="ground")
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground)).start()
+    procs.router(onboard, connect=[proxy.port], host="onboard")
+    ob, gr = bus_factory(onboard), bus_factory(ground)
+    seen: dict[str, list[tuple[float, bool]]] = {}
+    ob.watch_alive(K.health_all, lambda k, a: seen.setdefault(k.rsplit("/", 1)[1], []).append((time.monotonic(), a)))
+    assert wait_for(lambda: seen.get("router-ground"), 10.0), "link never came up"
+    try:
+        yield proxy, ob, gr, seen
+    finally:
+        proxy.close()
+
+
+def _first(seen, name, alive, after):
+    return next((t - after for t, a in seen.get(name, []) if a == alive and t >= after), None)
+
+
+def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
+    proxy, ob, gr, seen = link
+    got: list[int] = []
+    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: got.append(s.seq), recover=True)
+    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
+    seq = 0
+
+    def publish(n: int) -> None:
+        nonlocal seq
+        for _ in range(n):
+            pub.put(m.VehicleState(seq=seq, mode="GUIDED"))
+            seq += 1
+            time.sleep(0.02)
+
+    publish(25)
+    assert wait_for(lambda: len(got) == 25, 5.0), got
+    t_cut = time.monotonic()
+    proxy.set("blackhole")
+    publish(150)                                   # 3 s of 50 Hz telemetry into the void
+    lost = _first(seen, "router-ground", False, t_cut)
+    assert lost is not None and lost < 1.5, f"link loss seen after {lost} s"
+    t_back = time.monotonic()
+    proxy.set("pass")
+    publish(25)
+    assert wait_for(lambda: _first(seen, "router-ground", True, t_back) is not None, 5.0)
+    assert wait_for(lambda: len(got) >= seq, 10.0), f"{len(got)} of {seq}"
+    assert got == list(range(seq)), "samples missing or out of order"
+    assert gr.counters.get("rx_missed.fc/state", 0) == 0
+
+
+def test_too_small_a_cache_reports_the_loss(link):
+    proxy, ob, gr, seen = link
+    got: list[int] = []
+    gr.subscribe(K.slam_pose, m.Pose, lambda s, k: got.append(s.seq), recover=True)
+    pub = ob.publisher(K.slam_pose, m.Pose, cache=10)
+    for i in range(5):
+        pub.put(m.Pose(seq=i, x=0.0, y=0.0, yaw=0.0))
+        time.sleep(0.02)
+    assert wait_for(lambda: len(got) == 5, 5.0)
+    t_cut = time.monotonic()
+    proxy.set("blackhole")
+    for i in range(5, 105):
+        pub.put(m.Pose(seq=i, x=0.0, y=0.0, yaw=0.0))
+        time.sleep(0.02)
+    assert wait_for(lambda: _first(seen, "router-ground", False, t_cut) is not None, 3.0)
+    proxy.set("pass")
+    for i in range(105, 110):
+        pub.put(m.Pose(seq=i, x=0.0, y=0.0, yaw=0.0))
+        time.sleep(0.05)
+    assert wait_for(lambda: gr.counters.get("rx_missed.slam/pose", 0) > 0, 10.0)
+    assert wait_for(lambda: got and got[-1] == 109, 5.0)
+    assert len(got) + gr.counters["rx_missed.slam/pose"] == 110   # every sample: received or counted
+
+
+def test_reset_drops_the_link_at_once_and_refuses_until_pass(link):
+    proxy, ob, gr, seen = link
+    t_cut = time.monotonic()
+    proxy.set("reset")
+    assert wait_for(lambda: _first(seen, "router-ground", False, t_cut) is not None, 2.0)
+    assert _first(seen, "router-ground", False, t_cut) < 0.5
+    time.sleep(1.0)                                # the onboard router retries, and is refused
+    assert _first(seen, "router-ground", True, t_cut) is None
+    assert proxy.stats["reset"] >= 2
+    t_back = time.monotonic()
+    proxy.set("pass")
+    assert wait_for(lambda: _first(seen, "router-ground", True, t_back) is not None, 5.0)
+
+
+def test_delay_adds_latency_to_queries(link):
+    proxy, ob, gr, seen = link
+    ob.queryable(K.fc_command, m.Command, lambda c: m.CommandReply(action=c.action, success=True))
+
+    def rtt() -> float:
+        t = time.monotonic()
+        r = gr.query(K.fc_command, m.Command(action="hold"), m.CommandReply, 5.0)
+        assert r and r[0].success
+        return time.monotonic() - t
+
+    assert wait_for(lambda: gr.query(K.fc_command, m.Command(action="hold"), m.CommandReply, 1.0), 10.0)
+    base = min(rtt() for _ in range(3))
+    proxy.set(Fault("delay", delay_ms=150, jitter_ms=20))
+    delayed = min(rtt() for _ in range(3))
+    # one query crosses the proxy twice (request up, reply down)
+    assert delayed >= base + 0.28, (base, delayed)
+    assert delayed < base + 1.0
+    proxy.set("pass")
+
+
+def test_bandwidth_cap_limits_bulk_throughput(link):
+    import numpy as np
+    proxy, ob, gr, seen = link
+    got: list[int] = []
+    gr.subscribe(K.scan, m.Scan, lambda s, k: got.append(len(s.ranges)))
+    pub = ob.publisher(K.scan, m.Scan, bulk=True)
+    scan = m.Scan(angles=np.zeros(2000, np.float32), ranges=np.ones(2000, np.float32))  # ~16 kB
+    assert wait_for(lambda: pub.put(scan) and got, 10.0, 0.1)
+    proxy.set(Fault("bandwidth", rate_bps=50_000))
+    time.sleep(0.3)
+    got.clear()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        pub.put(scan)
+        time.sleep(0.02)                            # offered: 50 x 16 kB/s = 800 kB/s
+    time.sleep(0.5)
+    received_bytes = len(got) * 16_000
+    assert received_bytes <= 50_000 * 3.5 * 1.3, f"{received_bytes} B through a 50 kB/s cap"
+    assert len(got) >= 3, "the cap must pass data, not block it"
+    proxy.set("pass")
+
+
+def test_schedules_parse_and_expand(tmp_path):
+    steps = parse_schedule([{"mode": "pass", "duration_s": 20},
+                            {"mode": "blackhole", "duration_s": 5},
+                            {"mode": "flap", "count": 3, "down_s": 1, "up_s": 2},
+                            {"mode": "degraded", "delay_ms": 300, "rate_bps": 50000}])
+    assert [s.fault.mode for s in steps] == ["pass", "blackhole"] + ["blackhole", "pass"] * 3 + ["degraded"]
+    assert steps[-1].duration_s is None and steps[3].duration_s == 2
+    f = tmp_path / "s.toml"
+    f.write_text('[[schedule]]\nmode = "pass"\nduration_s = 1\n[[schedule]]\nmode = "reset"\n')
+    assert [s.fault.mode for s in load_schedule(f)] == ["pass", "reset"]
+    with pytest.raises(ValueError, match="needs duration_s"):
+        parse_schedule([{"mode": "pass"}, {"mode": "reset"}])
+    with pytest.raises(ValueError, match="not one of"):
+        parse_schedule([{"mode": "warp", "duration_s": 1}])
+    with pytest.raises(ValueError, match="rate_bps"):
+        Fault("bandwidth")
+
+
+def test_schedule_runs_in_order_and_logs_transitions():
+    target = socket.socket()
+    target.bind(("127.0.0.1", 0))
+    target.listen()
+    with FaultProxy(("127.0.0.1", 0), target.getsockname()) as proxy:
+        proxy.run_schedule(parse_schedule([{"mode": "blackhole", "duration_s": 0.2},
+                                           {"mode": "flap", "count": 2, "down_s": 0.1, "up_s": 0.1}]),
+                           block=True)
+        modes = [t["mode"] for t in proxy.transitions]
+        assert modes == ["pass", "blackhole", "blackhole", "pass", "blackhole", "pass", "pass"]
+        ts = [t["t"] for t in proxy.transitions]
+        assert ts == sorted(ts) and ts[-1] - ts[1] >= 0.55
+    target.close()
