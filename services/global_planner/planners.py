@@ -50,7 +50,8 @@ class RRTConfig:
         straight_to_goal: Modified: line-of-sight check from every new node to the goal.
         goal_steering: Modified Eq. 4 weight w of the goal direction (0 = plain steering).
         step_range: Modified Eq. 5, step multiplier drawn from U[lo, hi] (None = fixed step).
-        smoothing: run the final shortcut/pull smoothing pass.
+        smoothing: run the final smoothing pass (:func:`smoothing.smooth`).
+        smoothing_tube_m: width of the tube around the path the smoothing pass may use.
         iterations_after_solution: stop this many iterations after the first solution
             (None = no such limit).
         patience: after the first solution, stop once this many iterations passed without
@@ -70,6 +71,7 @@ class RRTConfig:
     goal_steering: float = 0.0
     step_range: tuple[float, float] | None = None
     smoothing: bool = False
+    smoothing_tube_m: float = 0.6
     iterations_after_solution: int | None = 100
     patience: int | None = None
     min_improvement: float = 1e-3
@@ -268,14 +270,19 @@ class _Search:
         self._try_goal(k, it)
 
     def _rewire(self, k: int, near: np.ndarray, dn: np.ndarray, parent: int) -> None:
+        """Re-parent neighbours that get cheaper through the new node k (one batched check)."""
         tree, chk = self.tree, self.checker
         ck = tree.cost[k]
-        for j in near:
+        cand = near[(near != parent) & (near != 0)]
+        cand = cand[ck + dn[cand] < tree.cost[cand] - 1e-12]
+        if len(cand) == 0:
+            return
+        free = chk.segments_valid(tree.xy[k], tree.xy[cand]) if len(cand) > 1 else np.array(
+            [chk.segment_valid(tree.xy[k], tree.xy[cand[0]])])
+        for j in cand[free]:
             j = int(j)
-            if j == parent or j == 0:
-                continue
             c = ck + dn[j]
-            if c < tree.cost[j] - 1e-12 and chk.segment_valid(tree.xy[k], tree.xy[j]):
+            if c < tree.cost[j] - 1e-12:  # an earlier re-parent in this loop may have lowered it
                 tree.reparent(j, k, c)
 
     def _try_goal(self, k: int, it: int) -> None:
@@ -314,7 +321,7 @@ class _Search:
                 f"({self.tree.n} nodes)", nodes=self.tree.n, iterations=it, time_s=elapsed)
         path = self.best_path
         if self.cfg.smoothing:
-            path = smooth(path, self.checker)
+            path = smooth(path, self.checker, self.cfg.smoothing_tube_m)
         elapsed = time.perf_counter() - self.t0
         return PlanResult(True, path, path_length(path), self.tree.n, it, elapsed, "",
                           self.first_solution)
