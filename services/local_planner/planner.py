@@ -75,6 +75,8 @@ class LocalPlannerConfig:
     goal is reached), so a velocity-only setpoint does not let wind drift it away."""
     hold_speed_max: float = 0.5
     """Speed cap (m/s) of that pull."""
+    stall_distance: float = 0.5
+    """Progress along the path (m) that counts as "moving on" for :attr:`LocalSetpoint.stalled_s`."""
 
     def __post_init__(self) -> None:
         if not self.setpoint_ttl_s > 0.0:
@@ -83,6 +85,8 @@ class LocalPlannerConfig:
             raise ValueError("land_descent_speed must be > 0")
         if not (self.hold_gain >= 0.0 and self.hold_speed_max >= 0.0):
             raise ValueError("hold_gain and hold_speed_max must be >= 0")
+        if not self.stall_distance > 0.0:
+            raise ValueError("stall_distance must be > 0")
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any], ignore: Iterable[str] = ()) -> LocalPlannerConfig:
@@ -142,6 +146,10 @@ class LocalSetpoint:
 
     target_direction: float
     """The global-path (carrot) direction asked for (rad, ENU), NaN without one."""
+    stalled_s: float
+    """Seconds of ``follow`` without ``stall_distance`` of progress along the path (0 when not
+    following).  A growing value means VFH is stuck in a local minimum (a U-shaped obstacle):
+    the ground should replan; the planner itself keeps the vehicle safe meanwhile."""
 
     @property
     def velocity(self) -> FloatArray:
@@ -206,6 +214,8 @@ class LocalPlanner:
         self._blocked: BoolArray = np.zeros(n, dtype=bool)
         self._last_vfh: VfhDecision | None = None
         self._hold_point: FloatArray | None = None
+        self._progress_mark: tuple[float, float] | None = None  # (progress m, time s)
+        self._stalled_s = 0.0
 
     # ------------------------------------------------------------------ inputs
     def set_path(
@@ -226,6 +236,7 @@ class LocalPlanner:
         verdict = self.policy.offer_path(int(seq), float(stamp))
         if verdict.accepted:
             self.follower.set_path(path, alt)
+            self._progress_mark = None
         else:
             self.stats.rejected_paths += 1
         return verdict
@@ -259,6 +270,7 @@ class LocalPlanner:
         )
         if decision.mode is not Mode.HOLD:
             self._hold_point = None
+        self._stalled_s = self._stall_clock(now, follow if decision.mode is Mode.FOLLOW else None)
         if decision.mode is Mode.FOLLOW and follow is not None:
             return self._follow(now, follow, decision.reason, fresh_scan)
         if decision.mode is Mode.HOLD:
@@ -346,6 +358,7 @@ class LocalPlanner:
                 follow: FollowerCommand | None) -> LocalSetpoint:
         moving = vfh is not None and vfh.speed > 0.0 and mode is Mode.FOLLOW
         return LocalSetpoint(
+            stalled_s=self._stalled_s,
             stamp=now,
             vx=float(velocity[0]),
             vy=float(velocity[1]),
@@ -363,6 +376,17 @@ class LocalPlanner:
             goal_reached=follow is not None and follow.goal_reached,
             target_direction=math.nan if follow is None else follow.target_direction,
         )
+
+    def _stall_clock(self, now: float, follow: FollowerCommand | None) -> float:
+        """Seconds since the progress last advanced by ``stall_distance`` while following;
+        ``follow`` is None when not following (the clock resets)."""
+        if follow is None:
+            self._progress_mark = None
+            return 0.0
+        mark = self._progress_mark
+        if mark is None or follow.progress >= mark[0] + self.config.stall_distance:
+            self._progress_mark = mark = (follow.progress, now)
+        return max(now - mark[1], 0.0)
 
     def histogram_fields(self, out: LocalSetpoint) -> dict[str, Any]:
         """The fields of a ``local/histogram`` message for ``out`` (alpha in rad, magnitudes,

@@ -155,3 +155,28 @@ def test_start_inside_the_safety_radius_backs_off_and_goes_on() -> None:
     assert r.goal_reached
     assert r.min_clearance >= start_gap - 0.02
     assert r.clearances[-1] > MIN_CLEARANCE
+
+
+def test_u_trap_reports_a_stall_and_stays_safe() -> None:
+    """A U-shaped obstacle open towards the vehicle is VFH's classic local minimum: the
+    planner must stay clear of it and say it is stalled (the ground then replans)."""
+    trap = (Box(8.0, -3.0, 8.5, 3.0), Box(4.0, 3.0, 8.5, 3.5), Box(4.0, -3.5, 8.5, -3.0))
+    planner = LocalPlanner()
+    planner.set_path(np.array([[0.0, 0.0], [16.0, 0.0]]), seq=1, stamp=1.0, altitude=ALTITUDE)
+    vehicle = PointVehicle(position=np.array([0.0, 0.0, ALTITUDE]))
+    stalls = []
+    world = World2D(trap)
+    lidar = Lidar2D(n_beams=720)
+
+    from services.local_planner.planner import ScanData, VehicleState
+
+    for i in range(400):
+        t = i * 0.1
+        planner.update_link(True, t)
+        angles, ranges = lidar.scan(world, vehicle.position[0], vehicle.position[1], vehicle.yaw)
+        out = planner.step(ScanData(angles, ranges, t),
+                           VehicleState(vehicle.position.copy(), vehicle.velocity.copy(), vehicle.yaw, t), t)
+        stalls.append(out.stalled_s)
+        assert world.surface_distance(vehicle.position[0], vehicle.position[1]) - 0.55 >= MIN_CLEARANCE
+        vehicle.step(out.velocity, out.yaw_rate, 0.1)
+    assert max(stalls) > 10.0
