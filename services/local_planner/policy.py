@@ -16,6 +16,8 @@ Modes, by priority (the first that applies wins):
    ``"hold"``: hold where it is;  ``"land"``: land at once.
    With ``continue`` and ``hold``, after ``link_lost_land_after_s`` (default 30 s) of continuous
    loss the vehicle lands (``None`` disables landing).
+   A link that was never up (not reported yet, or down since start) is not a loss: there is
+   nothing to lose, and the vehicle may still be on the pad.
 4. ``hold``   -- no path yet, or its goal is reached.
 5. ``follow`` -- follow the path with VFH avoidance.
 
