@@ -263,7 +263,8 @@ def make_runner(scenario: str, seed: int = 0, *, density: float | None = None,
     return SimRunner(sim, ap, runner)
 
 
-def _host_port(text: str) -> tuple[str, int]:
+def parse_host_port(text: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` -> (host, port); an empty host means 127.0.0.1."""
     host, _, port = text.rpartition(":")
     try:
         value = int(port)
@@ -280,9 +281,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--density", type=float, default=None, help="forest density override (trees per m^2)")
     p.add_argument("--personality", choices=[x.value for x in Personality], default="arducopter")
-    p.add_argument("--mavlink-target", type=_host_port, default=("127.0.0.1", 14550),
+    p.add_argument("--mavlink-target", type=parse_host_port, default=("127.0.0.1", 14550),
                    help="where the autopilot sends (SITL udpclient); connect with udpin:HOST:PORT")
-    p.add_argument("--mavlink-bind", type=_host_port, default=("127.0.0.1", 0),
+    p.add_argument("--mavlink-bind", type=parse_host_port, default=("127.0.0.1", 0),
                    help="local address of the autopilot's socket (port 0: ephemeral)")
     p.add_argument("--signing-key", default=None, help="file with the MAVLink 2 signing key (requires signing)")
     p.add_argument("--ekf-ready", type=float, default=8.0, help="seconds after start before arming is allowed")

@@ -113,6 +113,7 @@ class Simulator:
         self._contacts: set[int] = set()
         self._ground_contact = False
         self._popup_body: int | None = None
+        self._spawned: list[Obstacle] = []
         self._command = VehicleCommand()
         self._ctrl = PositionController(self.vehicle.limits, self.vehicle.gains)
         seeds = np.random.SeedSequence(seed).spawn(2)
@@ -222,6 +223,12 @@ class Simulator:
             return self._lidar.scan(s.position, rot)
 
     @property
+    def spawned_obstacles(self) -> tuple[Obstacle, ...]:
+        """Obstacles added during the run (the pop-up), as placed."""
+        with self._lock:
+            return tuple(self._spawned)
+
+    @property
     def popup_spawned(self) -> bool:
         return self._popup_body is not None
 
@@ -243,6 +250,7 @@ class Simulator:
                 xy, heading = self._point_along_path(np.asarray(path, dtype=float), self.world.popup.ahead)
                 obs = moved_obstacle(obs, xy, yaw=heading)
             self._popup_body = self._add_obstacle(obs)
+            self._spawned.append(obs)
             center = obs.center if isinstance(obs, Box) else (*obs.center, obs.height / 2.0)
             ev = SimEvent(self._time, "popup", obs.name, tuple(float(c) for c in center), 0.0)  # type: ignore[arg-type]
             self._events.append(ev)

@@ -463,3 +463,18 @@ def moved_obstacle(obs: Obstacle, xy: Sequence[float], yaw: float | None = None)
     if isinstance(obs, Cylinder):
         return replace(obs, center=(float(xy[0]), float(xy[1])))
     return replace(obs, center=(float(xy[0]), float(xy[1]), obs.center[2]), yaw=obs.yaw if yaw is None else yaw)
+
+
+def clearance(world: World, position: Sequence[float], extra: Iterable[Obstacle] = ()) -> float:
+    """Horizontal distance (m) from ``position`` (x, y, z) to the nearest obstacle footprint
+    whose vertical extent covers z (0 inside one; ``inf`` with no such obstacle)."""
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be a finite (3,) point, got {position!r}")
+    best = math.inf
+    pt = p[:2].reshape(1, 2)
+    for obs in (*world.obstacles, *extra):
+        z0, z1 = obs.z_range
+        if z0 <= p[2] <= z1:
+            best = min(best, float(_footprint_distance(obs, pt)[0]))
+    return best
