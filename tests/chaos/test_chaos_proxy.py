@@ -178,3 +178,21 @@ def test_schedule_runs_in_order_and_logs_transitions():
         ts = [t["t"] for t in proxy.transitions]
         assert ts == sorted(ts) and ts[-1] - ts[1] >= 0.55
     target.close()
+
+
+def test_link_monitor_reports_loss_and_return(link):
+    from zenav.link import LinkMonitor
+    proxy, ob, gr, seen = link
+    changes: list[tuple[bool, float]] = []
+    mon = LinkMonitor(ob, K, "ground", on_change=lambda up, t: changes.append((up, t)))
+    try:
+        assert wait_for(lambda: mon.up is True, 5.0)
+        t_cut = time.monotonic()
+        proxy.set("blackhole")
+        assert wait_for(lambda: mon.up is False, 3.0)
+        assert changes[-1][1] - t_cut < 1.5
+        proxy.set("pass")
+        assert wait_for(lambda: mon.up is True, 5.0)
+        assert [c[0] for c in changes] == [True, False, True]
+    finally:
+        mon.close()
