@@ -37,8 +37,10 @@ class MatcherConfig:
     prior_weight_xy / prior_weight_yaw: diagonal of ``W`` relative to the number of
         points (``W = weight * n_points``), 0 disables the prior term.
     min_points: fewer end points inside the map than this is a bad match.
-    min_score: mean occupancy probability at the end points (finest level) below this is
-        a bad match (a well matched scan scores 0.6..0.9, a random one ~0.1..0.3).
+    min_score: mean occupancy probability at the end points on observed cells (finest
+        level) below this is a bad match (a well matched scan scores 0.6..0.9).
+    min_known_fraction: fewer end points than this share on observed cells is a bad match
+        (a scan thrown into unexplored space).
     max_correction_xy / max_correction_yaw: a match moving this far from the prior is
         rejected as a jump to a wrong local minimum.
     min_hessian_eig: smallest eigenvalue of H / n_points below this means the scan does
@@ -51,7 +53,8 @@ class MatcherConfig:
         odometry.  ``search_below_score = 0`` disables it.
     wide_search_*: when even that scores below ``wide_search_below_score``, a search
         over all headings (+-pi) and +-wide_search_half_xy m follows (a robot that turned
-        during a gap in the data).
+        during a gap in the data); its heading may differ from the prior's by any amount,
+        its position by at most ``max_correction_xy``.
     """
 
     iterations_coarse: int = 4
@@ -62,7 +65,8 @@ class MatcherConfig:
     prior_weight_xy: float = 0.0
     prior_weight_yaw: float = 0.0
     min_points: int = 20
-    min_score: float = 0.3
+    min_score: float = 0.4
+    min_known_fraction: float = 0.2
     max_correction_xy: float = 0.5
     max_correction_yaw: float = 0.7
     min_hessian_eig: float = 1e-3
@@ -93,7 +97,9 @@ class MatchResult:
     pose: estimated (x, y, yaw); equals the prior when ``ok`` is False.
     estimate: the Gauss-Newton estimate whatever the verdict.
     ok / reason: verdict, reason is "" when ok.
-    score: mean occupancy probability at the end points at the finest level.
+    score: mean occupancy probability at the end points at the finest level, over the
+        points on observed cells (see :func:`score_kernel`).
+    known_fraction: share of the end points that fell on observed cells.
     residual: mean squared residual ``(1 - M)^2`` at the finest level.
     n_points: end points that fell inside the finest map.
     min_eig / condition: of ``H / n_points`` at the finest level (information per point).
@@ -106,6 +112,7 @@ class MatchResult:
     ok: bool
     reason: str
     score: float
+    known_fraction: float
     residual: float
     n_points: int
     min_eig: float
@@ -202,6 +209,46 @@ def search_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndar
     return best[1], best[2], best[3], best[0]
 
 
+@nb.njit(cache=True)
+def score_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndarray,
+                 x: float, y: float, th: float) -> tuple[int, float]:
+    """Match quality over *observed* cells: for each end point, the bilinear occupancy
+    probability renormalised over the corners that were ever observed (log-odds != 0);
+    a point whose observed corners weigh less than half is unknown.  Returns (known
+    points, mean probability over them).  Unlike the matching value (unknown = 0.5),
+    a scan thrown into unexplored space or onto free space scores low here."""
+    ny, nx = lo.shape
+    inv = 1.0 / res
+    c = math.cos(th)
+    s = math.sin(th)
+    n_known = 0
+    total = 0.0
+    for k in range(pts.shape[0]):
+        wx = c * pts[k, 0] - s * pts[k, 1] + x
+        wy = s * pts[k, 0] + c * pts[k, 1] + y
+        u = (wx - ox) * inv - 0.5
+        v = (wy - oy) * inv - 0.5
+        if not (u >= 0.0 and v >= 0.0 and u < nx - 1 and v < ny - 1):
+            continue
+        i = int(u)
+        j = int(v)
+        fu = u - i
+        fv = v - j
+        wsum = 0.0
+        psum = 0.0
+        for dj in range(2):
+            for di in range(2):
+                w = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv)
+                l = lo[j + dj, i + di]
+                if l != 0.0:
+                    wsum += w
+                    psum += w * (1.0 - 1.0 / (1.0 + math.exp(l)))
+        if wsum >= 0.5:
+            n_known += 1
+            total += psum / wsum
+    return n_known, (total / n_known if n_known else 0.0)
+
+
 class ScanMatcher:
     """Coarse-to-fine Gauss-Newton matcher over a :class:`MultiResGrid`."""
 
@@ -262,7 +309,7 @@ class ScanMatcher:
             seed = self._search(grids.levels[-1], pts, prior, cfg.wide_search_half_xy, math.pi)
             alt = self._assess(grids.finest, pts,
                                self._coarse_to_fine(grids, pts, seed, prior), prior,
-                               check_jump=False)
+                               check_yaw_jump=False)
             if alt.ok and (not res.ok or alt.score > res.score):
                 res = alt
         return res
@@ -292,13 +339,15 @@ class ScanMatcher:
         return np.array([x, y, th])
 
     def _assess(self, grid: OccupancyGrid, pts: np.ndarray, xi: np.ndarray,
-                prior: np.ndarray, check_jump: bool = True) -> MatchResult:
+                prior: np.ndarray, check_yaw_jump: bool = True) -> MatchResult:
         cfg = self.config
         ox, oy = grid.origin
         n, sum_m, sum_r2 = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
                                              xi[0], xi[1], xi[2], self._H, self._g)
         H = self._H.copy()
-        score = sum_m / n if n else 0.0
+        n_known, score = score_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+                                      xi[0], xi[1], xi[2])
+        known_fraction = n_known / len(pts) if len(pts) else 0.0
         residual = sum_r2 / n if n else 1.0
         if n:
             eig = np.linalg.eigvalsh(H / n)
@@ -309,21 +358,24 @@ class ScanMatcher:
         corr = xi - prior
         corr[2] = wrap_angle(float(corr[2]))
         reason = ""
-        if n < cfg.min_points:
+        if n < cfg.min_points or n_known < cfg.min_points:
             reason = "too_few_points_on_map"
         elif not np.all(np.isfinite(xi)):
             reason = "diverged"
         elif score < cfg.min_score:
             reason = "low_score"
-        elif check_jump and math.hypot(corr[0], corr[1]) > cfg.max_correction_xy:
+        elif known_fraction < cfg.min_known_fraction:
+            reason = "mostly_unknown"
+        elif math.hypot(corr[0], corr[1]) > cfg.max_correction_xy:
             reason = "translation_jump"
-        elif check_jump and abs(corr[2]) > cfg.max_correction_yaw:
+        elif check_yaw_jump and abs(corr[2]) > cfg.max_correction_yaw:
             reason = "rotation_jump"
         elif cfg.reject_degenerate and min_eig < cfg.min_hessian_eig:
             reason = "degenerate"
         ok = reason == ""
         return MatchResult(pose=xi.copy() if ok else prior.copy(),
                            estimate=xi.copy(), ok=ok, reason=reason,
-                           score=float(score), residual=float(residual), n_points=int(n),
+                           score=float(score), known_fraction=float(known_fraction),
+                           residual=float(residual), n_points=int(n),
                            min_eig=min_eig, condition=condition, correction=corr,
                            hessian=H)

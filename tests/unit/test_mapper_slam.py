@@ -1,0 +1,184 @@
+"""Scan matcher and SLAM front end on the synthetic office world."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.mapper.matcher import MatcherConfig, ScanMatcher
+from services.mapper.slam import HectorSlam, SlamConfig, compose, inverse, relative
+from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
+                                       loop_trajectory, office_world, transform_poses)
+
+pytestmark = pytest.mark.timeout(90)
+
+WORLD = office_world().transformed(OFFICE_PLACEMENT)
+ANGLES = beam_angles(360)
+
+
+def _truth(n: int) -> np.ndarray:
+    return transform_poses(OFFICE_PLACEMENT, loop_trajectory(n))
+
+
+def _scan(pose: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+    return cast_scan(WORLD, pose, ANGLES, max_range=30.0, noise_std=0.01 if rng else 0.0,
+                     rng=rng)
+
+
+def _mapped_slam(pose: np.ndarray) -> HectorSlam:
+    slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(pose))
+    slam.process(_scan(pose), ANGLES, 0.0, max_range=30.0)
+    return slam
+
+
+def _well_mapped_slam(n: int = 15) -> tuple[HectorSlam, np.ndarray]:
+    truth = _truth(100)
+    slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
+    for i in range(n):
+        slam.process(_scan(truth[i]), ANGLES, 0.1 * i, odom_prior=truth[i], max_range=30.0)
+    return slam, truth[n - 1]
+
+
+def test_se2_helpers_are_consistent() -> None:
+    a = np.array([1.0, -2.0, 0.7])
+    b = np.array([0.3, 0.4, -2.9])
+    assert np.allclose(compose(a, inverse(a)), 0.0, atol=1e-12)
+    assert np.allclose(compose(a, relative(a, b)), b)
+
+
+def test_matcher_recovers_a_perturbed_pose() -> None:
+    p = _truth(100)[0]
+    slam = _mapped_slam(p)
+    pts = np.column_stack([_scan(p) * np.cos(ANGLES), _scan(p) * np.sin(ANGLES)])
+    m = ScanMatcher(MatcherConfig()).match(slam.maps, pts, p + (0.12, -0.08, 0.06))
+    assert m.ok, m.reason
+    assert math.hypot(*(m.pose[:2] - p[:2])) < 0.02
+    assert abs(m.pose[2] - p[2]) < 0.01
+    assert m.score > 0.6
+
+
+def test_correlative_search_recovers_a_large_heading_error() -> None:
+    p = _truth(100)[0]
+    slam = _mapped_slam(p)
+    r = _scan(p)
+    pts = np.column_stack([r * np.cos(ANGLES), r * np.sin(ANGLES)])
+    gn_only = ScanMatcher(MatcherConfig(search_below_score=0.0, wide_search_below_score=0.0))
+    with_search = ScanMatcher(MatcherConfig())
+    prior = p + (0.05, 0.05, 0.4)
+    assert abs(gn_only.match(slam.maps, pts, prior).estimate[2] - p[2]) > 0.05
+    m = with_search.match(slam.maps, pts, prior)
+    assert m.ok and abs(m.pose[2] - p[2]) < 0.01
+
+
+def test_bad_match_is_flagged_and_falls_back_to_the_prior() -> None:
+    slam, p = _well_mapped_slam()
+    rng = np.random.default_rng(3)
+    junk = rng.uniform(-4.0, 4.0, size=(300, 2))          # points matching nothing
+    m = ScanMatcher(MatcherConfig()).match(slam.maps, junk, p)
+    assert not m.ok and m.reason in ("low_score", "translation_jump", "rotation_jump")
+    assert np.array_equal(m.pose, p)
+
+
+@pytest.mark.parametrize("use_odometry", [False, True])
+def test_pose_error_stays_below_5cm_along_a_loop(use_odometry: bool) -> None:
+    truth = _truth(120)
+    rng = np.random.default_rng(11)
+    # odometry with a random-walk drift (about 10 cm and 3 deg over the loop)
+    drift = np.column_stack([np.cumsum(rng.normal(0, 0.01, (120, 2)), axis=0),
+                             np.cumsum(rng.normal(0, 0.005, 120))])
+    odom = truth + drift
+    slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
+    errors = []
+    for i, p in enumerate(truth):
+        pose, q, _ = slam.process(_scan(p, rng), ANGLES, 0.1 * i,
+                                  odom_prior=odom[i] if use_odometry else None,
+                                  max_range=30.0)
+        assert q.ok, (i, q.reason)
+        errors.append(math.hypot(pose[0] - p[0], pose[1] - p[1]))
+        assert abs(math.remainder(pose[2] - p[2], 2 * math.pi)) < 0.02
+    assert max(errors) < 0.05
+    assert slam.map_updates > 10
+    assert not slam.rejected
+
+
+def test_map_is_updated_only_after_moving_past_the_thresholds() -> None:
+    p = _truth(100)[0]
+    cfg = SlamConfig(initial_size_m=20.0, map_update_distance=0.3, map_update_angle=0.2)
+    slam = HectorSlam(cfg, initial_pose=tuple(p))
+    _, _, updated = slam.process(_scan(p), ANGLES, 0.0, max_range=30.0)
+    assert updated
+    small = compose(p, np.array([0.1, 0.0, 0.05]))
+    _, q, updated = slam.process(_scan(small), ANGLES, 1.0, odom_prior=None, max_range=30.0)
+    assert q.ok and not updated
+    far = compose(p, np.array([0.4, 0.0, 0.0]))
+    _, q, updated = slam.process(_scan(far), ANGLES, 2.0, max_range=30.0)
+    assert q.ok and updated
+    assert slam.map_updates == 2
+
+
+@pytest.mark.parametrize("ranges, angles, reason", [
+    (np.full(360, np.nan, dtype=np.float32), ANGLES, "nan_range"),
+    (np.where(np.arange(360) == 7, -1.0, 3.0).astype(np.float32), ANGLES, "negative_range"),
+    (np.zeros(360, dtype=np.float32), ANGLES, "all_zero"),
+    (np.full(200, 3.0, dtype=np.float32), ANGLES, "wrong_length"),
+    (np.full(360, 30.0, dtype=np.float32), ANGLES, "too_few_valid_beams"),
+    (np.full((2, 180), 3.0, dtype=np.float32), ANGLES.reshape(2, 180), "bad_shape"),
+])
+def test_corrupted_scans_are_rejected_counted_and_leave_state_untouched(
+        ranges: np.ndarray, angles: np.ndarray, reason: str) -> None:
+    truth = _truth(100)
+    slam = _mapped_slam(truth[0])
+    slam.process(_scan(truth[1]), ANGLES, 1.0, odom_prior=truth[1], max_range=30.0)
+    levels = [g.logodds.copy() for g in slam.maps.levels]
+    pose_before = slam.pose.copy()
+    pose, q, updated = slam.process(ranges, angles, 2.0, odom_prior=truth[2], max_range=30.0)
+    assert not q.ok and q.reason == reason and not updated
+    assert slam.rejected[reason] == 1
+    assert np.array_equal(pose, pose_before)
+    for before, g in zip(levels, slam.maps.levels):
+        assert np.array_equal(before, g.logodds)
+    # the next good scan is still tracked (odometry reference was not advanced)
+    pose, q, _ = slam.process(_scan(truth[3]), ANGLES, 3.0, odom_prior=truth[3],
+                              max_range=30.0)
+    assert q.ok and math.hypot(*(pose[:2] - truth[3][:2])) < 0.03
+
+
+def test_bad_stamp_and_odometry_are_rejected() -> None:
+    truth = _truth(100)
+    slam = _mapped_slam(truth[0])
+    _, q, _ = slam.process(_scan(truth[1]), ANGLES, 0.0, max_range=30.0)
+    assert q.reason == "stale_stamp"
+    _, q, _ = slam.process(_scan(truth[1]), ANGLES, float("nan"), max_range=30.0)
+    assert q.reason == "bad_stamp"
+    _, q, _ = slam.process(_scan(truth[1]), ANGLES, 1.0, odom_prior=(0.0, np.inf, 0.0),
+                           max_range=30.0)
+    assert q.reason == "bad_odometry"
+    _, q, _ = slam.process("garbage", ANGLES, 1.0)   # type: ignore[arg-type]
+    assert not q.ok
+    assert sum(slam.rejected.values()) == 4
+
+
+def test_a_scan_from_elsewhere_does_not_corrupt_the_map() -> None:
+    slam, p = _well_mapped_slam()
+    other = office_world().transformed((5.0, 3.0, 1.9))   # a different building
+    ranges = cast_scan(other, p, ANGLES, max_range=30.0)
+    levels = [g.logodds.copy() for g in slam.maps.levels]
+    _, q, updated = slam.process(ranges, ANGLES, 10.0, odom_prior=p, max_range=30.0)
+    assert not q.ok and not updated
+    assert any(k.startswith("match_") for k in slam.rejected)
+    for before, g in zip(levels, slam.maps.levels):
+        assert np.array_equal(before, g.logodds)
+
+
+def test_implausible_odometry_jump_is_survived() -> None:
+    truth = _truth(100)
+    slam = _mapped_slam(truth[0])
+    slam.process(_scan(truth[1]), ANGLES, 0.1, odom_prior=(0.0, 0.0, 0.0), max_range=30.0)
+    # odometry claims a 1.5 rad turn in 0.1 s; the vehicle really moved one step
+    pose, q, _ = slam.process(_scan(truth[2]), ANGLES, 0.2, odom_prior=(0.0, 0.0, 1.5),
+                              max_range=30.0)
+    assert q.ok
+    assert slam.rejected["odometry_implausible"] == 1
+    assert math.hypot(*(pose[:2] - truth[2][:2])) < 0.03
