@@ -19,6 +19,8 @@ Device behaviour modelled:
 * ERROR health (protection stop) answers GET_HEALTH but streams no measurements;
   RESET clears it only when ``error_clears_on_reset``;
 * bytes the host does not read are lost when the pty buffer is full (like a UART FIFO);
+  a pty has no baud rate, so a stream a real ``baudrate`` UART could not carry is only
+  warned about (e.g. 1600 samples at 10 Hz in standard scan needs 80 kB/s);
 * the device path is a stable symlink (``/tmp/zenav-rplidar-<id>``) to the current pty
   slave; :meth:`unplug` closes the pty and removes the link (as udev does for a USB
   device), :meth:`replug` opens a fresh pty behind the same link;
@@ -80,7 +82,8 @@ class EmulatedRPLidar:
                  device_path: str | Path | None = None, info: DeviceInfo = DEFAULT_INFO,
                  express: bool = True, spinup_s: float = 0.05, quality: int = 47,
                  max_range_m: float = proto.MAX_DISTANCE_MM / 1000.0,
-                 error_clears_on_reset: bool = False, write_period_s: float = 0.005) -> None:
+                 error_clears_on_reset: bool = False, write_period_s: float = 0.005,
+                 baudrate: int = 115200) -> None:
         if not (math.isfinite(rate_hz) and 0.5 <= rate_hz <= 50.0):
             raise ValueError(f"rate_hz must be in [0.5, 50], got {rate_hz}")
         if health_status not in (0, 1, 2):
@@ -94,6 +97,7 @@ class EmulatedRPLidar:
         self.max_range_m = max_range_m
         self.error_clears_on_reset = error_clears_on_reset
         self.write_period_s = write_period_s
+        self.baudrate = baudrate
         self.device_path = Path(device_path or f"/tmp/zenav-rplidar-{os.getpid()}-{next(_ids)}")
         self.stats = EmulatorStats()
         self._health = DeviceHealth(int(health_status), int(health_error_code))
@@ -345,10 +349,21 @@ class EmulatedRPLidar:
         return 1.0 / (self.rate_hz * max(self._beams or 360, 1))
 
     def _start_stream(self, mode: str) -> None:
+        self._warn_if_over_link_budget(mode)
         self._mode = mode
         self._rev = None
         self._exp_buf.clear()
         self._exp_first = True
+
+    def _warn_if_over_link_budget(self, mode: str) -> None:
+        """A pty has no baud rate; say so when a real UART could not carry this stream."""
+        bytes_per_sample = proto.NODE_LEN if mode == "standard" else proto.CAPSULE_LEN / 32
+        need = self.rate_hz * (self._beams or 360) * bytes_per_sample
+        budget = self.baudrate / 10.0                     # 8N1: 10 bits per byte
+        if need > budget:
+            log.warning("%s scan of %d samples at %.1f Hz needs %.0f B/s, more than %d baud "
+                        "carries (%.0f B/s); a real unit would not keep up", mode,
+                        self._beams or 360, self.rate_hz, need, self.baudrate, budget)
 
     def _service(self) -> None:
         now = time.monotonic()
