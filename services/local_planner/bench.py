@@ -13,8 +13,8 @@ JSON output: a list of ``{"beams", "median_ms", "p99_ms"}``.
 
 ``--scenarios`` also flies the closed-loop harness scenarios (pole on the path, wall across it,
 slalom, 3.2 m corridor, L-shaped corridor) and prints, per scenario, the minimum surface
-clearance (centre-to-surface minus vehicle radius), the time to the goal and the flown length
-over the path length; ``--scenario-plot`` draws the trajectories.
+clearance (centre-to-surface minus vehicle radius), the time until the goal is reached and the
+flown length over the path length; ``--scenario-plot`` draws the trajectories.
 """
 
 from __future__ import annotations
@@ -138,12 +138,12 @@ def fly_scenarios() -> dict[str, ClosedLoopResult]:
 
 
 def report_scenarios(results: dict[str, ClosedLoopResult]) -> None:
-    print(f"{'scenario':>14} {'goal':>5} {'min_clear_m':>11} {'time_s':>7} {'length_ratio':>12}")
+    print(f"{'scenario':>14} {'goal':>5} {'min_clear_m':>11} {'goal_s':>7} {'length_ratio':>12}")
     for name, r in results.items():
         path = np.array(SCENARIOS[name][1])
         planned = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
         flown = float(np.sum(np.hypot(*np.diff(r.positions[:, :2], axis=0).T)))
-        print(f"{name:>14} {str(r.goal_reached):>5} {r.min_clearance:>11.2f} {r.times[-1]:>7.1f}"
+        print(f"{name:>14} {str(r.goal_reached):>5} {r.min_clearance:>11.2f} {r.goal_time:>7.1f}"
               f" {flown / planned:>12.3f}")
 
 

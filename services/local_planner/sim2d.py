@@ -192,6 +192,8 @@ class ClosedLoopResult:
     """Surface clearance (m): centre-to-surface distance minus the vehicle radius."""
     modes: list[str]
     goal_reached: bool
+    goal_time: float = math.nan
+    """When the goal was first reached (s), NaN if never."""
 
     @property
     def min_clearance(self) -> float:
@@ -218,7 +220,7 @@ def run_closed_loop(
     lidar = lidar or Lidar2D()
     radius = planner.config.vfh.vehicle_radius
     times, positions, speeds, clearances, modes = [], [], [], [], []
-    goal = False
+    goal, goal_time = False, math.nan
     for i in range(int(round(duration_s / dt)) + 1):
         t = i * dt
         planner.update_link(True if link_up is None else link_up(t), t)
@@ -233,8 +235,10 @@ def run_closed_loop(
         clearances.append(now_world.surface_distance(x, y) - radius)
         modes.append(out.mode.value)
         goal = out.goal_reached
+        if goal and math.isnan(goal_time):
+            goal_time = t
         if stop_on_goal and goal and speeds[-1] < 0.05:
             break
         vehicle.step((out.vx, out.vy, out.vz), out.yaw_rate, dt)
     return ClosedLoopResult(np.array(times), np.array(positions), np.array(speeds),
-                            np.array(clearances), modes, goal)
+                            np.array(clearances), modes, goal, goal_time)
