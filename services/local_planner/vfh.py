@@ -90,7 +90,8 @@ class VfhConfig:
     smoothing_l: int = 2
     """Half-width ``l`` of the VFH triangular smoothing window, in sectors (0 disables)."""
     threshold_high: float = 0.4
-    """Sector becomes blocked above this magnitude (obstacle closer than d_max (1 - 0.4) = 3.6 m)."""
+    """Sector becomes blocked above this magnitude, in the units of ``a`` (with the defaults:
+    an obstacle closer than d_max (1 - 0.4 / a) = 3.6 m)."""
     threshold_low: float = 0.25
     """Sector becomes free again below this magnitude (obstacle farther than 4.5 m)."""
     wide_valley: int = 6
@@ -408,7 +409,7 @@ class VectorFieldHistogram:
         occupied = np.flatnonzero(np.isfinite(closest))
         d = closest[occupied]
         magnitude = cfg.certainty**2 * (cfg.a - cfg.b * d)
-        ratio = np.minimum(cfg.enlarge_radius / d, 1.0)
+        ratio = np.minimum(cfg.enlarge_radius / np.maximum(d, 1e-6), 1.0)  # range_min may be 0
         gamma = np.where(ratio < 1.0, np.arcsin(ratio), math.pi / 2.0)
         # A sector is hit when its centre lies within the enlarged arc of any part of the bin
         # (VFH+'s sector-centre rule; the safety margin absorbs the half-sector in between).
