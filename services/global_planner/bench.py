@@ -53,6 +53,11 @@ class PlannerStats:
     results: list[PlanResult] = field(default_factory=list)
     time_budget_s: float = math.nan
 
+    def cost_median(self) -> float | None:
+        """Median distance cost of the successful trials (None if none succeeded)."""
+        costs = [r.cost for r in self.results if r.success]
+        return float(statistics.median(costs)) if costs else None
+
     def summary(self) -> dict[str, float | None]:
         ok = [r for r in self.results if r.success]
         times = [r.time_s for r in self.results]
@@ -129,21 +134,25 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
     return stats
 
 
-def markdown_table(report: list[dict], budgets: list[dict[str, float]]) -> str:
+def markdown_table(report: list[dict], budgets: list[dict[str, float]],
+                   medians: list[dict[str, float | None]]) -> str:
     """The Table 1 layout, one row per case and planner."""
-    lines = ["| case | planner | success | time mean (ms) | time median (ms) | nodes mean | cost mean (m) | cost / optimum | budget (ms) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| case | planner | success | time mean (ms) | time median (ms) | nodes mean | cost mean (m) | "
+             "cost mean / opt | cost median / opt | budget (ms) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-" if v is None else f"{v * scale:.{digits}f}"
 
-    for case, bud in zip(report, budgets):
+    for case, bud, med in zip(report, budgets, medians):
         opt = case["optimal_cost_m"]
         for name, s in case["planners"].items():
             ratio = None if s["cost_m_mean"] is None or not opt else s["cost_m_mean"] / opt
+            mratio = None if med[name] is None or not opt else med[name] / opt
             lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
                          f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(s['nodes_mean'], digits=0)} | "
-                         f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(bud[name], 1e3)} |")
+                         f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(mratio, digits=3)} | "
+                         f"{fmt(bud[name], 1e3)} |")
     return "\n".join(lines)
 
 
@@ -212,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         keep = set(args.only.split(","))
         cases = [c for c in cases if c.name in keep]
-    report, budgets, all_stats, optimal = [], [], [], []
+    report, budgets, medians, all_stats, optimal = [], [], [], [], []
     with tqdm(total=len(cases) * len(planners) * args.trials, desc="planners", unit="plan", file=sys.stderr) as bar:
         for case in cases:
             bar.set_postfix_str(case.name)
@@ -221,10 +230,11 @@ def main(argv: list[str] | None = None) -> int:
             all_stats.append(stats)
             optimal.append(opt_path)
             budgets.append({n: s.time_budget_s for n, s in stats.items()})
+            medians.append({n: s.cost_median() for n, s in stats.items()})
             report.append({"case": case.name,
                            "optimal_cost_m": opt_cost if math.isfinite(opt_cost) else None,
                            "planners": {n: s.summary() for n, s in stats.items()}})
-    print(markdown_table(report, budgets))
+    print(markdown_table(report, budgets, medians))
     if args.json:
         args.json.write_text(json.dumps({"cases": report}, indent=2) + "\n")
     if args.plot:
