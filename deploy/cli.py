@@ -2,7 +2,8 @@
 
     zenav up PROFILE [--config FILE]        start a host profile under the supervisor
     zenav run SERVICE [--config FILE]       run one service in the foreground
-    zenav router [--config FILE]            this host's Zenoh router
+    zenav router [--config FILE]            this host's Zenoh router (--print-config: its JSON5)
+    zenav certs [--out DIR] [--days N]      CA + onboard/ground certificates for the TLS link
     zenav status [--watch] [--json]         which services are alive, on which host
     zenav echo KEY [--count N] [--json]     decode and print live messages
     zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]
@@ -79,7 +80,16 @@ def cmd_run(args: argparse.Namespace, rest: list[str]) -> int:
 def cmd_router(args: argparse.Namespace, rest: list[str]) -> int:
     from deploy.router import run_router
     cfg = _load_cfg(args)
+    if args.print_config:
+        from deploy.routercfg import router_json5
+        print(router_json5(cfg, args.listen, args.router_connect), end="")
+        return 0
     return run_router(cfg, args.listen, args.router_connect)
+
+
+def cmd_certs(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy import certs
+    return certs.run(args)
 
 
 def cmd_up(args: argparse.Namespace, rest: list[str]) -> int:
@@ -312,8 +322,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     s.add_argument("--router-connect", action="append", default=None, metavar="ENDPOINT",
                    help="another router to connect to (the inter-host link)")
+    s.add_argument("--print-config", action="store_true",
+                   help="print the generated Zenoh router configuration (JSON5) and exit")
     _common(s)
     s.set_defaults(fn=cmd_router)
+
+    s = sub.add_parser("certs", help="create a CA and the onboard/ground certificates for TLS")
+    from deploy.certs import add_arguments as _certs_arguments
+    _certs_arguments(s)
+    s.set_defaults(fn=cmd_certs)
 
     s = sub.add_parser("status", help="which services are alive on which host")
     s.add_argument("--watch", action="store_true", help="print services appearing / disappearing")

@@ -1,0 +1,453 @@
+"""Router configuration generated from the host config: endpoints, link tuning, TLS, access control.
+
+One host runs one Zenoh router.  Its services are plain-TCP clients of it on 127.0.0.1; the only
+traffic between the hosts is the router-to-router *link*, configured here from the host TOML:
+
+    [router]
+    listen = ["tcp/127.0.0.1:7447"]      # services of this host (loopback, plain TCP); the ground
+                                         # router also listens for the link, e.g. "tls/10.42.0.1:7447"
+    connect = []                         # onboard: the ground router's link endpoint(s)
+    lease_ms = 1000                      # a silent link is declared lost after ~lease
+    priority_links = true                # control (prio 1-5) and bulk (6-7) on separate connections
+
+    [router.tls]                         # mutual TLS on the link (paths relative to this file)
+    ca = "certs/ca.pem"
+    cert = "certs/onboard.pem"
+    key = "certs/onboard.key"
+
+    [router.access]                      # Zenoh access control, needs [router.tls]
+    enabled = true
+    role = "onboard"                     # this host's identity (default: host.name)
+    peer = "ground"                      # certificate common name of the other host
+
+What the generated configuration does:
+
+- connect endpoints retry forever (``connect/timeout_ms = -1``, never exit on failure), with a
+  back-off capped at ``retry_max_ms`` (default 1 s), so the onboard router finds the ground
+  router whenever the radio comes back; the vehicle never waits for the link.
+- multicast scouting is off and gossip is off: only the configured endpoints are ever used.
+- ``lease_ms`` with 4 keep-alives per lease: a silent link is detected in about one lease.
+- ``priority_links``: each connect endpoint becomes two, ``?prio=1-5`` (control: state,
+  setpoints, goals, paths, commands at ``INTERACTIVE_HIGH``) and ``?prio=6-7`` (bulk: scans and
+  maps at ``DATA_LOW``), and ``transport/unicast/max_links = 2``, so a map burst never queues a
+  command behind it (notes/zenoh: 150-265 ms -> 0.36 ms median).
+- ``[router.tls]``: the router presents its host certificate both as a server (listeners) and as a
+  client (connects), requires the peer's certificate (mTLS) and validates it against the CA.
+- ``[router.access]``: ``default_permission = deny``.  Each face of the router gets a role: the
+  link peer (TLS, certificate common name ``peer``) has the other host's role; this host's own
+  services (plain TCP on the loopback interface) have this host's role.  A role may *send* only
+  what :data:`zenav.keys.TABLE` says its host produces (put/delete, queryables and replies,
+  liveliness tokens); everybody may subscribe, query non-command queryables and watch
+  liveliness.  Explicit deny rules pin the safety-relevant cases whatever the table says:
+  only the ground identity may put ``mission/goal`` and query ``fc/command``; only the onboard
+  identity may publish ``fc/state``.  Everything else is denied; denials are logged by the router
+  (see :data:`ACL_LOG_FILTER`).
+
+Key expressions come only from :mod:`zenav.keys`.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import logging
+import os
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from zenav import config as zconfig
+from zenav import keys as zkeys
+from zenav.bus import BusConfig, zenoh_config
+
+ROLES = ("onboard", "ground")
+# Which TABLE ``host`` values each role produces.  The simulator plays the vehicle: its keys are
+# onboard traffic.
+ROLE_PRODUCES: dict[str, frozenset[str]] = {
+    "onboard": frozenset({"onboard", "sim", "both"}),
+    "ground": frozenset({"ground", "both"}),
+}
+CONTROL_PRIO = "1-5"
+BULK_PRIO = "6-7"
+DEFAULT_RETRY_MAX_MS = 1000
+# RUST_LOG-style filter that makes the router log every access-control denial (Zenoh logs them
+# at TRACE in its ACL interceptor); everything else stays at WARN.
+ACL_LOG_FILTER = "warn,zenoh::net::routing::interceptor::access_control=trace"
+
+SEND_KINDS = ("put", "delete")
+SERVE_KINDS = ("declare_queryable", "reply")
+OBSERVE_KINDS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+ALL_KINDS = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+             "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+
+
+class RouterConfigError(zconfig.ConfigError):
+    """The [router] table cannot make a working, safe router."""
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """PEM files of this host: the CA that signs both hosts, this host's certificate and key."""
+    ca: Path
+    cert: Path
+    key: Path
+
+
+@dataclass(frozen=True)
+class AccessSpec:
+    """Access control of one router."""
+    role: str                       # this host's identity: "onboard" or "ground"
+    peer: str                       # the other host's certificate common name
+    vehicles: tuple[str, ...]       # vehicles whose keys the rules cover
+    local_interfaces: tuple[str, ...] = ("lo",)
+
+    @property
+    def peer_role(self) -> str:
+        return ROLES[1 - ROLES.index(self.role)]
+
+
+# ----------------------------------------------------------------------------- config tables
+
+def tls_files(cfg: zconfig.HostConfig) -> TlsFiles | None:
+    """The ``[router.tls]`` table resolved against the config file's folder (None: no TLS)."""
+    t = cfg.router.get("tls")
+    if not t:
+        return None
+    if not isinstance(t, dict):
+        raise RouterConfigError("[router.tls] must be a table with ca, cert and key")
+    missing = [k for k in ("ca", "cert", "key") if not t.get(k)]
+    if missing:
+        raise RouterConfigError(f"[router.tls] lacks {', '.join(missing)} (run `zenav certs`)")
+    files = TlsFiles(*(cfg.resolve(str(t[k])) for k in ("ca", "cert", "key")))
+    for name, p in zip(("ca", "cert", "key"), (files.ca, files.cert, files.key)):
+        if not p.is_file():
+            raise RouterConfigError(f"[router.tls] {name} = {p}: no such file (run `zenav certs`)")
+    return files
+
+
+def access_spec(cfg: zconfig.HostConfig) -> AccessSpec | None:
+    """The ``[router.access]`` table (None: access control off)."""
+    a = cfg.router.get("access")
+    if not a or not a.get("enabled", True):
+        return None
+    if not isinstance(a, dict):
+        raise RouterConfigError("[router.access] must be a table")
+    role = str(a.get("role", cfg.host))
+    if role not in ROLES:
+        raise RouterConfigError(f"[router.access] role {role!r} is not one of {', '.join(ROLES)} "
+                                f"(set role, or name the host onboard/ground)")
+    peer = str(a.get("peer", ROLES[1 - ROLES.index(role)]))
+    vehicles = a.get("vehicles", [cfg.vehicle])
+    if not isinstance(vehicles, list) or not vehicles:
+        raise RouterConfigError("[router.access] vehicles must be a non-empty list of names")
+    ifaces = a.get("local_interfaces", ["lo"])
+    if not isinstance(ifaces, list) or not all(isinstance(i, str) and i for i in ifaces):
+        raise RouterConfigError("[router.access] local_interfaces must be a list of interface names")
+    return AccessSpec(role, peer, tuple(zkeys.check_name(v, "vehicle name") for v in vehicles),
+                      tuple(ifaces))
+
+
+# ----------------------------------------------------------------------------- endpoints
+
+def endpoint_parts(ep: str) -> tuple[str, str, str]:
+    """``tls/10.0.0.1:7447?prio=1-5`` -> ``("tls", "10.0.0.1:7447", "?prio=1-5")``."""
+    if "/" not in ep:
+        raise RouterConfigError(f"endpoint {ep!r} is not PROTO/ADDRESS (e.g. tcp/127.0.0.1:7447)")
+    proto, rest = ep.split("/", 1)
+    cut = min([i for i in (rest.find("?"), rest.find("#")) if i >= 0], default=len(rest))
+    return proto, rest[:cut], rest[cut:]
+
+
+def is_loopback(address: str) -> bool:
+    host = address.rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def link_endpoints(endpoints: list[str], split: bool) -> list[str]:
+    """Connect endpoints of the link; with ``split`` each becomes a control and a bulk link.
+    An endpoint that already carries metadata (``?...``) is the user's choice and kept."""
+    out: list[str] = []
+    for ep in endpoints:
+        _, _, meta = endpoint_parts(ep)
+        if not split or meta:
+            out.append(ep)
+        else:
+            out += [f"{ep}?prio={CONTROL_PRIO}", f"{ep}?prio={BULK_PRIO}"]
+    return out
+
+
+def check_endpoints(listen: list[str], connect: list[str], tls: TlsFiles | None) -> None:
+    """Refuse configurations that would bypass TLS or cannot work."""
+    for ep in listen + connect:
+        proto, addr, _ = endpoint_parts(ep)
+        if proto not in ("tcp", "tls"):
+            raise RouterConfigError(f"endpoint {ep!r}: zenav routers use tcp/ or tls/")
+        if proto == "tls" and tls is None:
+            raise RouterConfigError(f"endpoint {ep!r} is TLS but [router.tls] is not configured")
+    if tls is None:
+        return
+    for ep in listen:
+        proto, addr, _ = endpoint_parts(ep)
+        if proto == "tcp" and not is_loopback(addr):
+            raise RouterConfigError(
+                f"listen endpoint {ep!r}: with [router.tls], plain TCP is for this host's services "
+                f"on the loopback only; the link must listen on tls/")
+    for ep in connect:
+        if endpoint_parts(ep)[0] != "tls":
+            raise RouterConfigError(f"connect endpoint {ep!r}: with [router.tls] the link is tls/")
+
+
+# ----------------------------------------------------------------------------- TLS + ACL sections
+
+def tls_section(files: TlsFiles) -> dict[str, Any]:
+    """``transport/link/tls``: present the host certificate as server and as client, require and
+    verify the peer's (mTLS), and drop a link whose certificate expires."""
+    return {"root_ca_certificate": str(files.ca),
+            "listen_certificate": str(files.cert), "listen_private_key": str(files.key),
+            "connect_certificate": str(files.cert), "connect_private_key": str(files.key),
+            "enable_mtls": True, "verify_name_on_connect": True,
+            "close_link_on_expiration": True}
+
+
+def role_grants(role: str, vehicles: tuple[str, ...]) -> dict[str, list[str]]:
+    """Message kind -> key expressions this role may send into a router, from keys.TABLE."""
+    grants: dict[str, list[str]] = {k: [] for k in ALL_KINDS}
+    for vehicle in vehicles:
+        k = zkeys.Keys(vehicle)
+        for e in zkeys.TABLE:
+            key = k.expand(e.suffix)       # health/* stays a wildcard: every service's key
+            produces = e.host in ROLE_PRODUCES[role]
+            if produces and "pub" in e.kind:
+                for kind in SEND_KINDS:
+                    grants[kind].append(key)
+            if produces and "liveliness" in e.kind:
+                grants["liveliness_token"].append(key)
+            if "queryable" in e.kind:
+                if produces:
+                    for kind in SERVE_KINDS:
+                        grants[kind].append(key)
+                if key != k.fc_command or role == "ground":
+                    grants["query"].append(key)
+    return {kind: sorted(set(v)) for kind, v in grants.items() if v}
+
+
+def role_denials(role: str, vehicles: tuple[str, ...]) -> dict[str, list[str]]:
+    """Explicit denials (they win over any allow): the safety-relevant keys of the other role."""
+    out: dict[str, list[str]] = {}
+    for vehicle in vehicles:
+        k = zkeys.Keys(vehicle)
+        if role == "onboard":           # the vehicle never commands or re-targets itself
+            for kind in SEND_KINDS:
+                out.setdefault(kind, []).append(k.goal)
+            out.setdefault("query", []).append(k.fc_command)
+        else:                           # the ground never speaks for the autopilot
+            for kind in SEND_KINDS:
+                out.setdefault(kind, []).append(k.fc_state)
+    return out
+
+
+def _rules_for(role: str, vehicles: tuple[str, ...]) -> list[dict[str, Any]]:
+    rules = []
+    for kind, exprs in role_grants(role, vehicles).items():
+        rules.append({"id": f"{role}-may-{kind}", "permission": "allow", "flows": ["ingress"],
+                      "messages": [kind], "key_exprs": exprs})
+    for kind, exprs in role_denials(role, vehicles).items():
+        rules.append({"id": f"{role}-never-{kind}", "permission": "deny", "flows": ["ingress"],
+                      "messages": [kind], "key_exprs": exprs})
+    return rules
+
+
+def access_control_section(spec: AccessSpec) -> dict[str, Any]:
+    """The ``access_control`` object of one router."""
+    everything = f"{zkeys.ROOT}/**"
+    local_role, peer_role = spec.role, spec.peer_role
+    rules = _rules_for(local_role, spec.vehicles) + _rules_for(peer_role, spec.vehicles)
+    rules += [
+        # Anybody this router admits may watch: subscribe, liveliness subscriptions and queries.
+        {"id": "anyone-may-observe", "permission": "allow", "flows": ["ingress"],
+         "messages": list(OBSERVE_KINDS), "key_exprs": [everything]},
+        # What came in through the ingress rules is delivered onwards.
+        {"id": "deliver", "permission": "allow", "flows": ["egress"],
+         "messages": list(ALL_KINDS), "key_exprs": [everything]},
+    ]
+    subjects = [
+        {"id": "local-services", "interfaces": list(spec.local_interfaces), "link_protocols": ["tcp"]},
+        {"id": "link-peer", "cert_common_names": [spec.peer], "link_protocols": ["tls"]},
+        {"id": "anyone"},
+    ]
+    role_subject = {local_role: "local-services", peer_role: "link-peer"}
+    policies = [
+        {"id": f"as-{role}", "subjects": [role_subject[role]],
+         "rules": [r["id"] for r in rules if r["id"].startswith(f"{role}-")]}
+        for role in (local_role, peer_role)
+    ]
+    policies.append({"id": "everyone", "subjects": ["anyone"],
+                     "rules": ["anyone-may-observe", "deliver"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+# ----------------------------------------------------------------------------- the router's config
+
+def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
+                      connect: list[str] | None = None) -> BusConfig:
+    """The router's :class:`BusConfig` from the host config (``listen``/``connect`` override
+    ``[router]``); raises :class:`RouterConfigError` for an unsafe or unworkable table."""
+    r = cfg.router
+    listen = list(listen if listen is not None else r.get("listen", []))
+    connect = list(connect if connect is not None else r.get("connect", []))
+    tls = tls_files(cfg)
+    access = access_spec(cfg)
+    if access is not None and tls is None:
+        raise RouterConfigError("[router.access] identifies the hosts by certificate: "
+                                "configure [router.tls] too")
+    check_endpoints(listen, connect, tls)
+    lease_ms = int(r.get("lease_ms", 1000))
+    if not 100 <= lease_ms <= 60_000:
+        raise RouterConfigError(f"router.lease_ms = {lease_ms}: use 100..60000 (1000 detects a "
+                                f"silent link in ~1 s)")
+    retry_max = int(r.get("retry_max_ms", DEFAULT_RETRY_MAX_MS))
+    split = bool(r.get("priority_links", True))
+    extra: dict[str, Any] = {
+        "connect/timeout_ms": -1,                 # keep trying at start-up, in the background
+        "connect/exit_on_failure": False,         # and never give up on the link
+        "scouting/gossip/enabled": False,         # only configured endpoints, no discovery
+        "transport/unicast/max_links": 2 if split else 1,
+    }
+    if tls is not None:
+        extra["transport/link/tls"] = tls_section(tls)
+    if access is not None:
+        extra["access_control"] = access_control_section(access)
+    extra.update(dict(r.get("extra", {})))        # the user's raw inserts win
+    return BusConfig(mode="router", listen=listen, connect=link_endpoints(connect, split),
+                     lease_ms=lease_ms, shared_memory=False,
+                     retry_period_ms=(100, retry_max), extra=extra)
+
+
+def zenoh_router_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
+                        connect: list[str] | None = None) -> zenoh.Config:
+    """The ``zenoh.Config`` the router opens (Zenoh validates every key here)."""
+    try:
+        return zenoh_config(router_bus_config(cfg, listen, connect))
+    except RouterConfigError:
+        raise
+    except Exception as exc:  # zenoh rejects a key or value: say which table made it
+        raise RouterConfigError(f"zenoh refused the router configuration: {exc}") from None
+
+
+_SECTIONS = ("mode", "connect", "listen", "scouting", "transport", "access_control")
+
+
+def router_json5(cfg: zconfig.HostConfig, listen: list[str] | None = None,
+                 connect: list[str] | None = None) -> str:
+    """The router's configuration as a JSON5 document (`zenav router --print-config`), as Zenoh
+    holds it: usable with ``zenohd -c FILE`` or ``zenoh.Config.from_file``."""
+    c = zenoh_router_config(cfg, listen, connect)
+    doc = {k: json.loads(c.get_json(k)) for k in _SECTIONS}
+    head = (f"// zenav router configuration for host {cfg.host!r}, vehicle {cfg.vehicle!r}\n"
+            f"// generated from {cfg.path or 'built-in defaults'} by deploy/routercfg.py\n")
+    return head + json.dumps(doc, indent=2) + "\n"
+
+
+# ----------------------------------------------------------------------------- denial log
+
+@dataclass(frozen=True)
+class Denial:
+    """One access-control denial as Zenoh's ACL interceptor reports it."""
+    subject: str        # e.g. "Interface(veth0)+CertCommonName(onboard)+Transport(Tls)"
+    action: str         # e.g. "Put", "Query", "Declare/Undeclare Queryable"
+    flow: str           # "ingress" | "egress"
+    key: str
+
+
+_DENIAL_RE = re.compile(r"on (?P<subject>\S+?)\+?[0-9a-f]{16,32} is unauthorized to "
+                        r"(?P<action>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)")
+_ANSI_RE = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def parse_denial(line: str) -> Denial | None:
+    """A Zenoh ACL trace line -> :class:`Denial`, or None for anything else.
+
+    Zenoh also evaluates rules against key *prefixes* while it sets up routes (``... on zenav``,
+    ``... on zenav/uav1/health``); those are not messages and are skipped: a zenav message key
+    always has four segments (``zenav/<vehicle>/<area>/<name>``)."""
+    m_ = _DENIAL_RE.search(_ANSI_RE.sub("", line))
+    if m_ is None:
+        return None
+    key = m_["key"]
+    if key.startswith(zkeys.ROOT + "/") and key.count("/") < 3:
+        return None
+    subject = re.sub(r"\+?[0-9a-f]{32}$", "", m_["subject"]).rstrip("+")
+    return Denial(subject, m_["action"], m_["flow"], key)
+
+
+class DenialLog:
+    """Turns Zenoh's stderr into zenav log records of access-control denials.
+
+    Zenoh reports ACL decisions only as TRACE records of its Rust logger.  :meth:`start`
+    redirects file descriptor 2 into a pipe; a thread keeps Zenoh's WARN/ERROR lines (written
+    through unchanged), turns denial lines into one rate-limited ``access denied`` record per
+    (subject, action, key) and drops the per-message TRACE chatter."""
+
+    def __init__(self, log: logging.Logger, interval_s: float = 5.0):
+        self.log = log
+        self.interval_s = interval_s
+        self.counts: dict[tuple[str, str, str, str], int] = {}
+        self._last: dict[tuple[str, str, str, str], float] = {}
+        self._thread: threading.Thread | None = None
+        self._out_fd: int | None = None
+
+    def handle(self, line: str, now: float) -> bool:
+        """Account one line; True when it produced a log record (or was passed through)."""
+        d = parse_denial(line)
+        if d is None:
+            clean = _ANSI_RE.sub("", line)
+            if " WARN " in clean or " ERROR " in clean:
+                self._write(clean)
+                return True
+            return False
+        k = (d.subject, d.action, d.flow, d.key)
+        self.counts[k] = self.counts.get(k, 0) + 1
+        if now - self._last.get(k, -1e9) < self.interval_s:
+            return False
+        self._last[k] = now
+        self.log.warning("access denied subject=%s action=%r flow=%s key=%s reports=%d",
+                         d.subject, d.action, d.flow, d.key, self.counts[k])
+        return True
+
+    def _write(self, text: str) -> None:
+        if self._out_fd is not None:
+            os.write(self._out_fd, text.encode(errors="replace"))
+
+    def start(self) -> None:
+        """Redirect fd 2 (Zenoh's log output) through this filter; the Python logger keeps
+        writing to the original stderr."""
+        self._out_fd = os.dup(2)
+        r, w = os.pipe()
+        os.dup2(w, 2)
+        os.close(w)
+        sys.stderr = os.fdopen(os.dup(self._out_fd), "w", buffering=1)   # Python bypasses it
+        for h in logging.getLogger().handlers:
+            if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
+                h.setStream(sys.stderr)
+        self._thread = threading.Thread(target=self._pump, args=(r,), name="acl-log", daemon=True)
+        self._thread.start()
+
+    def _pump(self, fd: int) -> None:
+        with os.fdopen(fd, "r", errors="replace") as f:
+            for line in f:
+                try:
+                    self.handle(line, time.monotonic())
+                except Exception:   # the filter must never take the router down
+                    pass
