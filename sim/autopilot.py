@@ -411,6 +411,37 @@ class EmulatedAutopilot:
     def close(self) -> None:
         self.link.close()
 
+    # Scripted control, equivalent to the MAVLink commands (benchmarks, scripted scenarios).
+    # Call from the thread that runs process(); each returns the MAV_RESULT it would ACK.
+
+    def set_mode(self, name: str) -> int:
+        """Like MAV_CMD_DO_SET_MODE with the personality's mode ``name``."""
+        if self.px4:
+            if name not in PX4_MODES:
+                return DENIED
+            return self._request_mode(1, *PX4_MODES[name])
+        if name not in ARDUCOPTER_MODES:
+            return UNSUPPORTED
+        return self._request_mode(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_MODES[name])
+
+    def arm(self, force: bool = False) -> int:
+        """Like MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (param2 = 21196 when ``force``)."""
+        return self._arm(force)
+
+    def takeoff(self, altitude: float) -> int:
+        """Like MAV_CMD_NAV_TAKEOFF with param7 = ``altitude`` (m above home; PX4: AMSL)."""
+        return self._cmd_takeoff(altitude)
+
+    def guide(self, setpoint: Setpoint) -> bool:
+        """Like SET_POSITION_TARGET_LOCAL_NED, but with an ENU world-frame ``setpoint``.
+        Velocity/yaw-rate targets expire after GUID_TIMEOUT as over MAVLink.  Returns False
+        (and does nothing) unless in GUIDED/OFFBOARD and airborne."""
+        if _BEHAVIOUR[self.mode] is not Behaviour.GUIDED or self.landed:
+            return False
+        self._takeoff_z = None
+        self._guided = _Guided(setpoint, self._now, expires=not all(math.isfinite(v) for v in setpoint.position))
+        return True
+
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         log.info("STATUSTEXT %s", text)
         self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
