@@ -159,9 +159,12 @@ def main(argv: list[str] | None = None) -> int:
         errs = relation_errors(stamps, poses, read_relations(args.relations))
         out.update(errs.summary())
         out["relations_unmatched"] = errs.unmatched
+        out["trans_error_m_mean_other_order"] = (float(np.mean(errs.trans_in_t2))
+                                                 if errs.used else math.nan)
         print(f"  relations used {errs.used} (unmatched {errs.unmatched}): translational "
               f"{out['trans_error_m_mean']:.4f} +- {out['trans_error_m_std']:.4f} m, rotational "
-              f"{out['rot_error_deg_mean']:.3f} +- {out['rot_error_deg_std']:.3f} deg")
+              f"{out['rot_error_deg_mean']:.3f} +- {out['rot_error_deg_std']:.3f} deg "
+              f"(inverse(rel)∘est order: {out['trans_error_m_mean_other_order']:.4f} m)")
     if args.png:
         export_png(slam.maps.finest, args.png, trajectory=poses)
         print(f"  map written to {args.png}")

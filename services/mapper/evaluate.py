@@ -2,7 +2,10 @@
 
 For each ground-truth relation ``(t1, t2, rel)`` the estimated relative pose
 ``est = inverse(pose(t1)) ∘ pose(t2)`` is compared as ``err = est ∘ inverse(rel)``:
-translational error ``|(err.x, err.y)|`` (m), rotational ``|err.yaw|`` (deg); the metric is
+translational error ``|(err.x, err.y)|`` (m), rotational ``|err.yaw|`` (deg), as
+../shared/data/slam/README.md states it (the other order, ``inverse(rel) ∘ est``, is kept
+as ``trans_in_t2`` for comparison: it does not charge a heading error at t2 as
+translation); the metric is
 the mean and standard deviation over all relations whose two stamps match a scan
 (within ``tol`` seconds, see ../shared/data/slam/README.md).
 """
@@ -22,9 +25,10 @@ from services.mapper.slam import compose, inverse, relative
 class RelationErrors:
     """Per-relation errors and their summary."""
 
-    trans: np.ndarray       # m, one per used relation
+    trans: np.ndarray       # m, one per used relation (README: est ∘ inverse(rel))
     rot_deg: np.ndarray     # deg
     unmatched: int          # relations with a stamp that matched no scan
+    trans_in_t2: np.ndarray  # m, the other order inverse(rel) ∘ est (for comparison)
 
     @property
     def used(self) -> int:
@@ -65,6 +69,7 @@ def relation_errors(stamps: Sequence[float], poses: np.ndarray,
     if st.size > 1 and np.any(np.diff(st) <= 0):
         raise ValueError("stamps must increase")
     trans: list[float] = []
+    trans2: list[float] = []
     rot: list[float] = []
     unmatched = 0
     for rel in relations:
@@ -73,7 +78,10 @@ def relation_errors(stamps: Sequence[float], poses: np.ndarray,
             unmatched += 1
             continue
         est = relative(P[i], P[j])
-        err = compose(est, inverse(np.array([rel.x, rel.y, rel.yaw])))
+        ref = np.array([rel.x, rel.y, rel.yaw])
+        err = compose(est, inverse(ref))
         trans.append(math.hypot(err[0], err[1]))
+        err2 = compose(inverse(ref), est)
+        trans2.append(math.hypot(err2[0], err2[1]))
         rot.append(math.degrees(abs(err[2])))
-    return RelationErrors(np.array(trans), np.array(rot), unmatched)
+    return RelationErrors(np.array(trans), np.array(rot), unmatched, np.array(trans2))

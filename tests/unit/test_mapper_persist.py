@@ -1,0 +1,109 @@
+"""Save / restart / resume of the full mapper state, and map exports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.mapper import persist
+from services.mapper.persist import (export_map_server, export_png, load_state, read_pgm,
+                                     save_state)
+from services.mapper.slam import HectorSlam, SlamConfig
+from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
+                                       loop_trajectory, office_world, transform_poses)
+
+pytestmark = pytest.mark.timeout(90)
+
+WORLD = office_world().transformed(OFFICE_PLACEMENT)
+ANGLES = beam_angles(360)
+TRUTH = transform_poses(OFFICE_PLACEMENT, loop_trajectory(60))
+SCANS = [cast_scan(WORLD, p, ANGLES, max_range=30.0) for p in TRUTH]
+CFG = SlamConfig(initial_size_m=12.0)
+
+
+def _feed(slam: HectorSlam, lo: int, hi: int) -> list[np.ndarray]:
+    return [slam.process(SCANS[i], ANGLES, 0.1 * i, odom_prior=TRUTH[i], max_range=30.0)[0]
+            for i in range(lo, hi)]
+
+
+def test_resumed_mapper_continues_exactly_like_an_uninterrupted_one(tmp_path: Path) -> None:
+    straight = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    poses_straight = _feed(straight, 0, 60)
+
+    first = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    _feed(first, 0, 30)
+    f = tmp_path / "state" / "mapper.npz"
+    save_state(first, f)
+    del first                                             # "restart"
+    resumed = load_state(f, CFG)
+    assert resumed.scans_processed == 30
+    poses_resumed = _feed(resumed, 30, 60)
+    for a, b in zip(poses_straight[30:], poses_resumed):
+        assert np.allclose(a, b, atol=1e-9)
+    for ga, gb in zip(straight.maps.levels, resumed.maps.levels):
+        assert ga.origin_cells == gb.origin_cells
+        assert np.array_equal(ga.logodds, gb.logodds)
+    assert resumed.map_updates == straight.map_updates
+    assert list(tmp_path.joinpath("state").iterdir()) == [f]   # no temporary left
+
+
+def test_a_failed_save_leaves_the_previous_file_intact(tmp_path: Path) -> None:
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    _feed(slam, 0, 5)
+    f = tmp_path / "mapper.npz"
+    save_state(slam, f)
+    before = f.read_bytes()
+
+    def broken(fh) -> None:
+        fh.write(b"half a file")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        persist._atomic_write(f, broken)
+    assert f.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["mapper.npz"]
+    assert load_state(f, CFG).scans_processed == 5
+
+
+def test_resume_refuses_a_state_that_does_not_fit_the_config(tmp_path: Path) -> None:
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    _feed(slam, 0, 2)
+    f = tmp_path / "m.npz"
+    save_state(slam, f)
+    with pytest.raises(ValueError):
+        load_state(f, SlamConfig(levels=2))
+    with pytest.raises(ValueError):
+        load_state(f, SlamConfig(finest_resolution=0.1))
+    junk = tmp_path / "junk.npz"
+    np.savez(junk, a=np.zeros(3))
+    with pytest.raises(ValueError):
+        load_state(junk, CFG)
+
+
+def test_map_server_export_roundtrip(tmp_path: Path) -> None:
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    _feed(slam, 0, 10)
+    g = slam.maps.finest
+    pgm = export_map_server(g, tmp_path / "map.yaml")
+    text = (tmp_path / "map.yaml").read_text()
+    assert "image: map.pgm" in text and f"resolution: {g.resolution:.6f}" in text
+    ox, oy = g.origin
+    assert f"origin: [{ox:.6f}, {oy:.6f}, 0.0]" in text
+    img = read_pgm(pgm)
+    cells = g.to_int8()[::-1]                              # image rows run north to south
+    assert img.shape == cells.shape
+    assert np.all(img[cells < 0] == 205)
+    assert np.all(img[cells >= 65] == 0)
+    assert np.all(img[(cells >= 0) & (cells <= 19)] == 254)
+
+
+def test_png_export_writes_an_image(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    poses = _feed(slam, 0, 10)
+    out = export_png(slam.maps.finest, tmp_path / "map.png", trajectory=np.array(poses))
+    img = mpimg.imread(out)
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
