@@ -489,6 +489,7 @@ class Setpoint(Message):
     ttl_s: float = spec(Float(0.01, 5.0), default=0.5)
     mode: str = spec(Str(16, SETPOINT_MODES), default="hold")
     reason: str = spec(REASON, default="")
+    stalled_s: float = spec(Float(0.0, 1e6), default=0.0)   # following without progress (VFH trap)
 
 
 @register

@@ -1,0 +1,106 @@
+"""local_planner service shell: scans + vehicle state + global path -> setpoints.
+
+Keys: subscribes ``lidar/scan``, ``fc/state``, ``path/global``; watches the ground link
+(``health/router-ground``); publishes ``local/setpoint`` (control, with a TTL) once per scan
+and on a timer, and ``local/histogram`` (bulk) once per scan.
+
+Config ``[services.local_planner]``: the core's settings (see services/local_planner/planner.py,
+sub-tables ``vfh``, ``follower``, ``policy``), plus for the shell:
+    tick_hz = 10          setpoints keep flowing at this rate when scans stop (then: brake)
+    peer = "ground"       whose router token is the ground link
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
+from zenav import messages as msg
+from zenav.link import LinkMonitor, peer_of
+from zenav.service import Service
+
+SHELL_KEYS = ("tick_hz", "peer")
+
+
+class LocalPlannerService(Service):
+    name = "local_planner"
+
+    def configure(self) -> None:
+        self.setpoint_pub = self.bus.publisher(self.keys.setpoint, msg.Setpoint)
+        self.hist_pub = self.bus.publisher(self.keys.histogram, msg.Histogram, bulk=True)
+        self.planner = LocalPlanner(LocalPlannerConfig.from_mapping(self.cfg, ignore=SHELL_KEYS))
+        self.tick_s = 1.0 / float(self.cfg.get("tick_hz", 10.0))
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._scan: ScanData | None = None
+        self._state: VehicleState | None = None
+        self._seq = 0
+        self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
+        self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
+        self.bus.subscribe(self.keys.path, msg.Path, self.on_path)
+        self.link = LinkMonitor(self.bus, self.keys, self.cfg.get("peer", peer_of(self.host_cfg.host)),
+                                on_change=self.on_link, log=self.log)
+
+    # ------------------------------------------------------------- inputs (Zenoh threads)
+    def on_scan(self, s: msg.Scan, key: str) -> None:
+        with self._lock:
+            self._scan = ScanData(np.asarray(s.angles, np.float64), np.asarray(s.ranges, np.float64),
+                                  s.stamp)
+        self._wake.set()
+
+    def on_state(self, s: msg.VehicleState, key: str) -> None:
+        with self._lock:
+            self._state = VehicleState(np.asarray(s.position, float), np.asarray(s.velocity, float),
+                                       s.yaw, s.stamp)
+
+    def on_path(self, p: msg.Path, key: str) -> None:
+        with self._lock:
+            verdict = self.planner.set_path(p.points, seq=p.seq, stamp=p.stamp, altitude=p.z)
+        if verdict.accepted:
+            self.count("paths_accepted")
+            self.log.info("path #%d accepted (%d points, %s)", p.seq, len(p.points), verdict.reason)
+        else:
+            self.reject("path", f"#{p.seq}: {verdict.reason}")
+
+    def on_link(self, up: bool, _t: float) -> None:
+        with self._lock:
+            tr = self.planner.update_link(up, time.time())
+        if tr is not None:
+            self.log.warning("link policy: %s", tr)
+
+    # ------------------------------------------------------------- loop
+    def run(self) -> None:
+        while not self.stopping.is_set():
+            fresh = self._wake.wait(self.tick_s)
+            self._wake.clear()
+            with self._lock:
+                scan = None
+                if fresh:                      # a new scan: hand it over exactly once
+                    scan, self._scan = self._scan, None
+                state = self._state
+                out = self.planner.step(scan, state, time.time())
+                hist = msg.Histogram(**self.planner.histogram_fields(out)) if scan is not None else None
+            self._seq += 1
+            self.setpoint_pub.put(msg.Setpoint(
+                seq=self._seq, velocity=(out.vx, out.vy, out.vz), yaw_rate=out.yaw_rate,
+                ttl_s=out.ttl_s, mode=out.wire_mode, reason=out.reason[:512],
+                stalled_s=min(out.stalled_s, 1e6) if math.isfinite(out.stalled_s) else 0.0))
+            if hist is not None:
+                self.hist_pub.put(hist)
+            self.detail = f"{out.wire_mode}: {out.reason[:120]}"
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        st = self.planner.stats
+        out.update(rejected_scans=st.rejected_scans, rejected_states=st.rejected_states,
+                   rejected_paths=st.rejected_paths, invalid_returns=st.invalid_returns, steps=st.steps)
+        return out
+
+    def shutdown(self) -> None:
+        link = getattr(self, "link", None)
+        if link is not None:
+            link.close()
