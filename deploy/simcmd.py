@@ -1,9 +1,12 @@
 """`zenav sim`: the all-in-one simulated mission.
 
-Until every part of the sim profile exists (the mission is issue 12), this starts the parts
-that do exist with the real supervisor and the real two-router topology, checks that each
-one comes up and stays up (liveliness + heartbeat), says what is missing, and writes
-``OUT/report.json``.  It exits 0 when every existing part ran healthily.
+Starts the ``sim`` profile (both routers, the link, every service, the simulator) under the
+real supervisor and flies the mission (deploy/mission.py); exits 0 only on success.
+
+While a part of the profile is still missing, it starts the parts that do exist with the
+same supervisor and two-router topology, checks that each one comes up and stays up
+(liveliness + heartbeat), says what is missing, and exits 0 when every existing part ran
+healthily.  Either way it writes ``OUT/report.json``.
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ def run_sim(args: argparse.Namespace) -> int:
     sup = Supervisor(profile, log_dir=out / "logs")
     t = threading.Thread(target=sup.run, name="supervisor", daemon=True)
     t.start()
+    if not missing:
+        return _fly(args, out, profile, sup, t)
     onboard = next(h for h in profile.children if h.name == "onboard/router")
     cfg = zconfig.load(onboard.config)
     keys = Keys(cfg.vehicle)
@@ -77,3 +82,37 @@ def run_sim(args: argparse.Namespace) -> int:
     print(f"zenav sim: report in {out / 'report.json'}"
           + ("; mission not flown (parts missing)" if missing else ""))
     return 0 if healthy else 1
+
+
+def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
+    from deploy.mission import Mission, MissionConfig, save_report, write_plots
+    from sim.world import load_world
+    from zenav import messages as m
+
+    ground = next(c for c in profile.children if c.name == "ground/router")
+    cfg = zconfig.load(ground.config)
+    keys = Keys(cfg.vehicle)
+    world = load_world(args.scenario, seed=args.seed)
+    services = [c.name.split("/", 1)[1] for c in profile.children if not c.is_router]
+    report: dict = {}
+    try:
+        time.sleep(0.5)
+        with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
+            mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed))
+            report = mission.run(services)
+            grids = bus.query(keys.map_grid, None, m.Grid, timeout_s=5.0)
+            mission.link.close()
+            plots = write_plots(out, mission, grids[0] if grids else None)
+    finally:
+        sup.stopping.set()
+        t.join(timeout=60)
+    report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
+    path = save_report(out, report)
+    keys_shown = ("success", "reached_goal", "goal_error_m", "collisions", "min_clearance_m",
+                  "flight_time_s", "path_length_m", "replans", "link_dropouts", "samples_lost")
+    print("zenav sim: " + ("SUCCESS" if report.get("success") else "FAILED")
+          + (f" ({report['error']})" if report.get("error") else ""))
+    for k in keys_shown:
+        print(f"  {k:<16} {report.get(k)}")
+    print(f"zenav sim: report {path}; plots {', '.join(str(p) for p in plots)}; logs {out / 'logs'}")
+    return 0 if report.get("success") else 1

@@ -70,7 +70,9 @@ class LocalPlannerService(Service):
         with self._lock:
             tr = self.planner.update_link(up, time.time())
         if tr is not None:
-            self.log.warning("link policy: %s", tr)
+            (self.log.info if up else self.log.warning)(
+                "ground link %s; policy now %s", "up" if up else "LOST",
+                "following the path" if up else self.planner.config.policy.on_link_lost.value)
 
     # ------------------------------------------------------------- loop
     def run(self) -> None:
