@@ -96,22 +96,24 @@ def load_cases(path: Path, budget_s: float) -> list[Case]:
     return cases
 
 
-def make_any_planner(name: str):
-    """zenav planner by registry name, or an OMPL adapter for the ``ompl_*`` names."""
+def make_any_planner(name: str, overrides: dict[str, object] | None = None):
+    """zenav planner by registry name (with config overrides), or an OMPL adapter (``ompl_*``)."""
     if name in OMPL_NAMES:
         from .ompl_adapter import OmplPlanner
 
         return OmplPlanner(name)
-    return make_planner(name)
+    return make_planner(name, **(overrides or {}))
 
 
-def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress) -> dict[str, PlannerStats]:
+def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress,
+             overrides: dict[str, object] | None = None) -> dict[str, PlannerStats]:
     """All trials of all planners on one case; OMPL planners last (their budget may be matched)."""
     stats: dict[str, PlannerStats] = {}
     ours = [p for p in planners if p not in OMPL_NAMES]
     theirs = [p for p in planners if p in OMPL_NAMES]
     for name in ours:
-        planner, st = make_any_planner(name), PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
+        planner = make_any_planner(name, overrides)
+        st = PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
         for seed in range(trials):
             st.results.append(planner.plan(case.problem.with_seed(seed), case.checker))
             progress.update(1)
@@ -201,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="OMPL time budget in s, or 'match' = median time of modified_rrt_star_smart")
     ap.add_argument("--planners", default=",".join(ALL_PLANNERS), help="comma-separated planner names")
     ap.add_argument("--only", default="", help="comma-separated case names to run (default all)")
+    ap.add_argument("--after-solution", type=int, default=None,
+                    help="override iterations_after_solution of all zenav planners (0 = stop at the "
+                         "first solution, then path optimisation / smoothing)")
     args = ap.parse_args(argv)
     planners = [p for p in args.planners.split(",") if p]
     unknown = [p for p in planners if p not in ALL_PLANNERS]
@@ -217,6 +222,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from tqdm import tqdm
 
+    overrides: dict[str, object] = {}
+    if args.after_solution is not None:
+        if args.after_solution < 0:
+            ap.error("--after-solution must be >= 0")
+        overrides["iterations_after_solution"] = args.after_solution
+
     cases = load_cases(args.cases, args.budget_s)
     if args.only:
         keep = set(args.only.split(","))
@@ -226,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         for case in cases:
             bar.set_postfix_str(case.name)
             opt_cost, opt_path = optimal_path(case.problem, case.checker)
-            stats = run_case(case, planners, args.trials, args.ompl_time_s, bar)
+            stats = run_case(case, planners, args.trials, args.ompl_time_s, bar, overrides)
             all_stats.append(stats)
             optimal.append(opt_path)
             budgets.append({n: s.time_budget_s for n, s in stats.items()})
