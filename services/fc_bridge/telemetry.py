@@ -183,7 +183,7 @@ class Telemetry:
         s = self._s
         if s.system is None or msg.get_srcSystem() != s.system or (
                 s.component is not None and msg.get_srcComponent() != s.component and kind != "STATUSTEXT"):
-            self.counters["rx_other_system"] += 1
+            self.counters["rx_before_heartbeat" if s.system is None else "rx_other_source"] += 1
             return None
         handler = _HANDLERS.get(kind)
         if handler is None:

@@ -1,0 +1,370 @@
+"""FcBridge: the MAVLink side of fc_bridge, without Zenoh.
+
+Two threads and the caller's:
+
+* ``fc-rx``: opens the link (reconnecting with back-off when it breaks or stays silent),
+  decodes every message into :class:`~services.fc_bridge.telemetry.Telemetry`, feeds the
+  heartbeat-based :class:`~services.fc_bridge.link.LinkMonitor`;
+* ``fc-tx``: at ``rate_hz`` (20 Hz) streams the target chosen by
+  :func:`~services.fc_bridge.setpoints.decide` as SET_POSITION_TARGET_LOCAL_NED, sends the
+  bridge's own HEARTBEAT at 1 Hz, asks for telemetry streams when the link comes up, and
+  re-asserts GUIDED on the ground (ArduPilot boot fall-back);
+* the caller: :meth:`offer_setpoint` (from ``local/setpoint``), :meth:`vehicle_state` (for
+  ``fc/state``) and :meth:`command` (blocking; the stream goes on meanwhile).
+
+Positions leave and enter in the zenav world frame: EKF-origin ENU plus ``enu_offset``.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.fc_bridge import modes
+from services.fc_bridge.commands import Commander, Result, Timing
+from services.fc_bridge.connection import FcConnection, LinkError
+from services.fc_bridge.frames import wrap_pi
+from services.fc_bridge.link import LinkMonitor
+from services.fc_bridge.modes import Autopilot, ModeKeeper, ModeRequest, StreamWatch
+from services.fc_bridge.setpoints import Limits, SetpointGate, VehicleView, decide
+from services.fc_bridge.signing import SigningClock, load_key
+from services.fc_bridge.telemetry import Telemetry
+from services.fc_bridge.url import FcUrl, parse
+
+log = logging.getLogger("fc_bridge")
+
+MAV_TYPE = {"onboard": 18, "gcs": 6}
+MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 8, 4
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+
+#: Telemetry the bridge asks for (message id -> Hz) each time the link comes up.
+STREAMS_HZ = {30: 20.0, 32: 20.0, 33: 5.0, 1: 2.0, 245: 2.0, 24: 2.0, 193: 2.0, 230: 2.0, 242: 0.5}
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    url: FcUrl
+    rate_hz: float = 20.0                   # setpoint stream
+    heartbeat_hz: float = 1.0
+    link_timeout_s: float = 1.5             # lost after this long without an autopilot heartbeat
+    reopen_after_s: float = 5.0             # reopen the transport after this long without one
+    source_system: int = 1
+    source_component: int = 191             # MAV_COMP_ID_ONBOARD_COMPUTER
+    mav_type: str = "onboard"               # "onboard" (ONBOARD_CONTROLLER) or "gcs"
+    target_system: int | None = None        # None: the first autopilot heard
+    signing_key: bytes | None = None
+    signing_timestamp_file: str | None = None
+    signing_link_id: int = 0
+    limits: Limits = field(default_factory=Limits)
+    timing: Timing = field(default_factory=Timing)
+    enu_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    request_streams: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 2.5 <= self.rate_hz <= 100):
+            raise ValueError(f"rate_hz must be in [2.5, 100] (PX4 needs > 2 Hz), got {self.rate_hz}")
+        if self.mav_type not in MAV_TYPE:
+            raise ValueError(f"mav_type must be one of {', '.join(MAV_TYPE)}")
+        if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
+            raise ValueError("source_system must be 1-255 and source_component 0-255")
+        if len(self.enu_offset) != 3 or not all(math.isfinite(v) for v in self.enu_offset):
+            raise ValueError("enu_offset must be 3 finite numbers")
+
+    @classmethod
+    def from_dict(cls, cfg: dict[str, Any], base_dir: Any = None) -> "BridgeConfig":
+        """From a ``[services.fc_bridge]`` table (see README for the keys)."""
+        from pathlib import Path
+        known = {"fc", "rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s", "source_system",
+                 "source_component", "mav_type", "target_system", "signing_key_file", "signing_timestamp_file",
+                 "signing_link_id", "max_speed_xy", "max_speed_z", "max_yaw_rate", "max_ttl_s", "enu_offset",
+                 "request_streams", "goto_tolerance_m", "takeoff_tolerance_m", "state_hz", "description"}
+        unknown = set(cfg) - known
+        if unknown:
+            raise ValueError(f"unknown [services.fc_bridge] key(s): {', '.join(sorted(unknown))}")
+
+        def path(p: str) -> str:
+            q = Path(p).expanduser()
+            return str(q if q.is_absolute() or base_dir is None else Path(base_dir) / q)
+
+        key = load_key(path(cfg["signing_key_file"])) if cfg.get("signing_key_file") else None
+        lim = Limits(**{k: float(cfg[k]) for k in ("max_speed_xy", "max_speed_z", "max_yaw_rate", "max_ttl_s") if k in cfg})
+        timing = Timing(**{k: float(cfg[k]) for k in ("goto_tolerance_m", "takeoff_tolerance_m") if k in cfg})
+        kw: dict[str, Any] = {k: cfg[k] for k in ("rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s",
+                                                  "source_system", "source_component", "mav_type", "target_system",
+                                                  "signing_link_id", "request_streams") if k in cfg}
+        return cls(url=parse(str(cfg.get("fc", "udpin:127.0.0.1:14550"))), signing_key=key,
+                   signing_timestamp_file=path(cfg["signing_timestamp_file"]) if cfg.get("signing_timestamp_file") else None,
+                   limits=lim, timing=timing, enu_offset=tuple(float(v) for v in cfg.get("enu_offset", (0, 0, 0))), **kw)
+
+
+class FcBridge:
+    """MAVLink bridge core (see the module doc)."""
+
+    def __init__(self, config: BridgeConfig):
+        self.cfg = config
+        self.counters: collections.Counter[str] = collections.Counter()
+        self.telemetry = Telemetry(config.target_system, own_system=config.source_system)
+        self.monitor = LinkMonitor(config.link_timeout_s)
+        self.gate = SetpointGate(config.limits)
+        self.keeper = ModeKeeper()
+        self.watch = StreamWatch()
+        self.stopping = threading.Event()
+        self.conn: FcConnection | None = None
+        self._conn_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._operator: tuple[np.ndarray, float | None] | None = None
+        self._taking_off = False
+        self._streams_requested = False
+        self._last_decision = ""
+        self._offset = np.asarray(config.enu_offset, float)
+        self._clock = SigningClock(config.signing_timestamp_file) if config.signing_key else None
+        self._threads: list[threading.Thread] = []
+        self._t0 = time.monotonic()
+        self.commander = Commander(self, config.timing, stop=self.stopping)
+        self.telemetry.on_heartbeat(lambda _s: self._on_autopilot_heartbeat())
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "FcBridge":
+        for name, fn in (("fc-rx", self._rx_loop), ("fc-tx", self._tx_loop)):
+            t = threading.Thread(target=fn, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def stop(self) -> None:
+        self.stopping.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        self._close_conn()
+        if self._clock is not None:
+            self._clock.save()
+
+    def __enter__(self) -> "FcBridge":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ Ops (for the Commander)
+    def link_up(self) -> bool:
+        return self.monitor.up
+
+    def link_silence_s(self) -> float:
+        return self.monitor.silent_for(time.monotonic())
+
+    def command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+        s = self.telemetry.snapshot()
+        p = list(params) + [0.0] * (7 - len(params))
+        self._send("command_long", s.system or 1, s.component or 1, command, confirmation, *p)
+        self.counters[f"command.{command}"] += 1
+
+    def stream_ready(self) -> bool:
+        return self.watch.ready(time.monotonic())
+
+    def stream_age_s(self) -> float:
+        return self.watch.streaming_for(time.monotonic())
+
+    def set_operator_target(self, position_ekf: np.ndarray | None, yaw: float | None = None) -> None:
+        with self._state_lock:
+            self._operator = None if position_ekf is None else (np.asarray(position_ekf, float).copy(), yaw)
+        if position_ekf is None:
+            return
+        self.gate.clear()
+
+    def set_taking_off(self, on: bool) -> None:
+        self._taking_off = on
+
+    def want_mode(self, request: ModeRequest | None) -> None:
+        self.keeper.want(request)
+
+    def to_ekf(self, position_world: np.ndarray) -> np.ndarray:
+        return np.asarray(position_world, float) - self._offset
+
+    def to_world(self, position_ekf: np.ndarray) -> np.ndarray:
+        return np.asarray(position_ekf, float) + self._offset
+
+    # ------------------------------------------------------------------ caller API
+    def offer_setpoint(self, velocity: Any, yaw_rate: float, ttl_s: float, seq: int = 0) -> None:
+        """A local/setpoint (ENU).  Raises SetpointError (counted) when refused.  Ignored while
+        an operator target (goto/hold) is latched."""
+        with self._state_lock:
+            latched = self._operator is not None
+        if latched:
+            self.counters["setpoint_ignored_operator"] += 1
+            return
+        self.gate.offer(velocity, yaw_rate, ttl_s, time.monotonic(), seq)
+
+    def command(self, action: str, *, altitude: float | None = None,
+                target: tuple[float, float, float] | None = None, timeout_s: float = 10.0) -> Result:
+        """Run an operator command to completion (blocking the calling thread only)."""
+        try:
+            r = self.commander.run(action, altitude=altitude, target=target, timeout_s=timeout_s)
+        except LinkError as exc:
+            r = Result.refuse(f"fc link down: {exc}")
+        self.counters[f"cmd.{action}.{'ok' if r.success else 'refused'}"] += 1
+        log.info("command %s -> %s (%s)", action, "ok" if r.success else "REFUSED", r.reason)
+        return r
+
+    def vehicle_state(self) -> dict[str, Any]:
+        """Fields of a zenav VehicleState (world ENU)."""
+        now = time.monotonic()
+        s = self.telemetry.snapshot()
+        pos = self.to_world(np.asarray(s.position))
+        vel = np.clip(np.asarray(s.velocity), -50.0, 50.0)
+        return {"armed": s.armed, "mode": s.mode[:64], "landed": s.landed, "position": tuple(pos.tolist()),
+                "velocity": tuple(vel.tolist()), "yaw": wrap_pi(s.yaw), "yaw_rate": float(np.clip(s.yaw_rate, -50, 50)),
+                "battery_v": s.battery_v, "battery_pct": s.battery_pct, "gps_ok": s.gps_ok(now), "ekf_ok": s.ekf_ok(now),
+                "autopilot": s.autopilot.value, "fc_link": self.monitor.state, "statustext": s.statustext[:512]}
+
+    def health(self) -> dict[str, int]:
+        out = dict(self.counters)
+        out.update({f"tel.{k}": v for k, v in self.telemetry.counters.items()})
+        if self.conn is not None:
+            out.update({f"link.{k}": v for k, v in self.conn.counters.items()})
+        out.update({"setpoint.accepted": self.gate.accepted, "setpoint.refused": self.gate.refused,
+                    "fc_link.lost": self.monitor.lost_count, "fc_link.up": self.monitor.up_count,
+                    "mode.reasserted": self.keeper.reasserted})
+        return out
+
+    @property
+    def last_decision(self) -> str:
+        return self._last_decision
+
+    # ------------------------------------------------------------------ link
+    def _open(self) -> FcConnection:
+        return FcConnection(self.cfg.url, source_system=self.cfg.source_system,
+                            source_component=self.cfg.source_component, signing_key=self.cfg.signing_key,
+                            signing_clock=self._clock, link_id=self.cfg.signing_link_id)
+
+    def _close_conn(self) -> None:
+        with self._conn_lock:
+            c, self.conn = self.conn, None
+        if c is not None:
+            for k, v in c.counters.items():   # keep the totals across reconnects
+                self.counters[f"link_closed.{k}"] += v
+            c.close()
+
+    def _send(self, name: str, *args: Any) -> None:
+        c = self.conn
+        if c is None:
+            raise LinkError("no link to the autopilot")
+        c.send(name, *args)
+
+    def _on_autopilot_heartbeat(self) -> None:
+        if self.monitor.beat(time.monotonic()) == "up":
+            self._streams_requested = False
+            self.watch.reset()
+            log.info("fc link up (%s)", self.cfg.url)
+
+    def _rx_loop(self) -> None:
+        backoff = 0.2
+        while not self.stopping.is_set():
+            if self.conn is None:
+                try:
+                    c = self._open()
+                except LinkError as exc:
+                    self.counters["link.open_failed"] += 1
+                    log.warning("%s; retrying in %.1f s", exc, backoff)
+                    self.stopping.wait(backoff)
+                    backoff = min(backoff * 2, 5.0)
+                    continue
+                with self._conn_lock:
+                    self.conn = c
+                self.counters["link.opened"] += 1
+                opened_at = time.monotonic()
+                backoff = 0.2
+            try:
+                msgs = self.conn.poll(0.05)
+            except LinkError as exc:
+                log.warning("%s: reconnecting", exc)
+                self.counters["link.dropped"] += 1
+                self._close_conn()
+                continue
+            for m in msgs:
+                try:
+                    self.telemetry.handle(m)
+                except ValueError as exc:
+                    self.counters["rx_bad_content"] += 1
+                    log.debug("bad content: %s", exc)
+            if self.conn is not None and self.conn.counters.get("rx_signed_without_key"):
+                self.telemetry.counters["hint_signed_without_key"] = 1
+            now = time.monotonic()
+            silent = self.monitor.silent_for(now)
+            since_open = now - opened_at
+            if min(silent, since_open) > self.cfg.reopen_after_s and self.cfg.url.kind != "udpin":
+                log.warning("no autopilot heartbeat for %.1f s: reopening %s", min(silent, since_open), self.cfg.url)
+                self.counters["link.reopened_silent"] += 1
+                self._close_conn()
+
+    # ------------------------------------------------------------------ stream
+    def _tx_loop(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        next_tick = time.monotonic()
+        next_hb = next_tick
+        while not self.stopping.is_set():
+            now = time.monotonic()
+            try:
+                if now >= next_hb:
+                    next_hb = now + 1.0 / self.cfg.heartbeat_hz
+                    self._send("heartbeat", MAV_TYPE[self.cfg.mav_type], MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+                self._tick(now)
+            except LinkError:
+                self.counters["tx.no_link"] += 1
+            except Exception:  # noqa: BLE001 - the stream must survive any bug in one tick
+                self.counters["tx.tick_error"] += 1
+                log.exception("stream tick failed")
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -0.5:
+                next_tick = time.monotonic()
+                self.counters["tx.overrun"] += 1
+            self.stopping.wait(max(0.0, delay))
+
+    def _tick(self, now: float) -> None:
+        if self.monitor.update(now) == "lost":
+            log.warning("fc link lost: no autopilot heartbeat for %.1f s", self.cfg.link_timeout_s)
+            self.watch.reset()
+        if not self.monitor.up:
+            self._last_decision = "fc link down"
+            return
+        s = self.telemetry.snapshot()
+        if s.system is None:
+            return
+        if not self._streams_requested and self.cfg.request_streams:
+            self._streams_requested = True
+            for msg_id, hz in STREAMS_HZ.items():
+                self._send("command_long", s.system, s.component or 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                           float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0)
+        ap = s.autopilot
+        if ap is Autopilot.ARDUPILOT:
+            action = self.keeper.observe(s.mode, s.on_ground, now)
+            if action == "reassert" and self.keeper.wanted is not None:
+                w = self.keeper.wanted
+                log.info("re-asserting %s (autopilot shows %s)", w.name, s.mode)
+                self._send("command_long", s.system, s.component or 1, 176, 0, w.param1, w.param2, w.param3, 0, 0, 0, 0)
+            elif action == "released":
+                log.info("mode changed to %s in flight: not re-asserting", s.mode)
+        with self._state_lock:
+            op = self._operator
+        view = VehicleView(link_up=True, armed=s.armed, airborne=s.airborne,
+                           offboard_mode=modes.is_offboard(ap, s.mode), taking_off=self._taking_off or s.landed == "takeoff")
+        d = decide(ap is Autopilot.PX4, view, self.gate.fresh(now), None if op is None else op[0],
+                   None if op is None else op[1])
+        if d.why != self._last_decision:
+            if d.why == "brake" and self._last_decision == "setpoint":
+                self.counters["brake.setpoint_expired"] += 1
+            log.debug("stream: %s -> %s", self._last_decision, d.why)
+        self._last_decision = d.why
+        if d.target is None:
+            return
+        self._send("set_position_target_local_ned",
+                   *d.target.send_args(int((now - self._t0) * 1000), s.system, s.component or 1))
+        self.watch.sent(now)
+        self.counters[f"stream.{d.why}"] += 1
