@@ -436,7 +436,9 @@ class NodeStreamDecoder:
     The standard node carries no checksum, only structure (S != !S, check bit, angle
     < 360 deg).  While in sync, whole blocks are decoded at once (vectorised); at the first
     node that fails, the decoder drops sync and searches for ``lock_nodes`` consecutive
-    well-formed nodes before trusting the framing again.
+    well-formed nodes with continuous angles, then picks among the five byte phases the
+    one whose angles rise steadily over ``phase_nodes`` nodes, before trusting the framing
+    again.
 
     A cut or inserted byte usually yields one or two well-formed but wrong nodes before
     the first malformed one, so the last ``holdback`` nodes of every read are only
@@ -445,10 +447,12 @@ class NodeStreamDecoder:
     """
 
     def __init__(self, lock_nodes: int = 4, holdback: int = 2,
-                 max_step_deg: float = 30.0) -> None:
-        if lock_nodes < 1 or holdback < 0 or not 0 < max_step_deg <= 180:
-            raise ValueError("need lock_nodes >= 1, holdback >= 0, 0 < max_step_deg <= 180")
+                 max_step_deg: float = 30.0, phase_nodes: int = 16) -> None:
+        if lock_nodes < 1 or holdback < 0 or phase_nodes < 1 or not 0 < max_step_deg <= 180:
+            raise ValueError("need lock_nodes, phase_nodes >= 1, holdback >= 0, "
+                             "0 < max_step_deg <= 180")
         self.lock_nodes = lock_nodes
+        self.phase_nodes = phase_nodes
         self.holdback = holdback
         self.max_step_q6 = int(max_step_deg * 64)
         self.stats = DecoderStats()
@@ -540,9 +544,24 @@ class NodeStreamDecoder:
             drop = cand.shape[0]     # keep the tail that may still start a run
             self.stats.garbage_bytes += drop
             return pos + drop
-        self.stats.garbage_bytes += int(hits[0])
+        j = int(hits[0])
+        window = NODE_LEN * self.phase_nodes
+        if t - j < window + NODE_LEN:
+            self.stats.garbage_bytes += j
+            return pos + j           # decide the phase once enough bytes are here
+        # Smooth real data parsed at a wrong byte phase can look well formed for a while
+        # (slowly varying distance bytes read as angles), so of the five phases starting
+        # at j..j+4 take the one whose angles keep INCREASING the longest, as a sweep does.
+        d = np.mod(ang[NODE_LEN:] - ang[:-NODE_LEN], _Q6_FULL_TURN)
+        rising = np.zeros(t, dtype=bool)
+        rising[:-NODE_LEN] = (d > 0) & (d <= self.max_step_q6)
+        good = ok & rising
+        steps = np.arange(self.phase_nodes) * NODE_LEN
+        scores = [int(np.cumprod(good[j + ph + steps]).sum()) for ph in range(NODE_LEN)]
+        best = j + int(np.argmax(scores))
+        self.stats.garbage_bytes += best
         self._synced = True
-        return pos + int(hits[0])
+        return pos + best
 
 
 # --------------------------------------------------------------------------- express scan

@@ -82,7 +82,7 @@ def test_nodes_round_trip_within_quantisation() -> None:
                           st.booleans()), min_size=1, max_size=50))
 def test_nodes_round_trip_property(nodes: list[tuple[float, float, int, bool]]) -> None:
     a, d, q, s = (np.array(c) for c in zip(*nodes))
-    out = p.NodeStreamDecoder(lock_nodes=1, holdback=0, max_step_deg=180).feed(p.encode_nodes(a, d, q, s))
+    out = p.decode_nodes(p.encode_nodes(a, d, q, s))
     assert len(out) == len(nodes)
     assert np.allclose(out.dist_mm, np.round(d * 4) / 4)
     assert (out.quality == q).all() and (out.start == s).all()
