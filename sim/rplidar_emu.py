@@ -482,3 +482,51 @@ class _Revolution:
         sl = slice(self.sent, upto)
         self.sent = upto
         return tuple(col[sl] for col in self.cols)
+
+
+def room_source(beams: int = 720, size: tuple[float, float] = (8.0, 4.0),
+                offset: tuple[float, float] = (1.0, 0.5)) -> ScanSourceFn:
+    """Analytic scan source: a rectangular room ``size`` with the sensor ``offset`` from
+    its centre (no symmetry, so sweep-direction mistakes are visible)."""
+    xmin, xmax = -size[0] / 2 - offset[0], size[0] / 2 - offset[0]
+    ymin, ymax = -size[1] / 2 - offset[1], size[1] / 2 - offset[1]
+    if not (xmin < 0 < xmax and ymin < 0 < ymax):
+        raise ValueError("the sensor must be inside the room")
+    angles = np.arange(beams) * (2 * math.pi / beams)
+    c, s = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(c > 0, xmax / c, np.where(c < 0, xmin / c, np.inf))
+        ty = np.where(s > 0, ymax / s, np.where(s < 0, ymin / s, np.inf))
+    ranges = np.minimum(tx, ty)
+
+    def source() -> tuple[np.ndarray, np.ndarray]:
+        return angles, ranges
+    return source
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Serve an emulated RPLidar in an analytic room until interrupted (manual testing)."""
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m sim.rplidar_emu", description=main.__doc__)
+    ap.add_argument("--path", default="/tmp/zenav-rplidar-emu", help="device symlink to create")
+    ap.add_argument("--beams", type=int, default=720)
+    ap.add_argument("--rate", type=float, default=10.0, help="revolutions per second")
+    ap.add_argument("--health", type=int, default=0, choices=(0, 1, 2))
+    ap.add_argument("--no-express", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    emu = EmulatedRPLidar(room_source(args.beams), rate_hz=args.rate, health_status=args.health,
+                          device_path=args.path, express=not args.no_express)
+    import signal
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    with emu:
+        log.info("emulated RPLidar at %s -> %s", emu.device_path, emu.slave_name)
+        while not done.wait(1.0):
+            pass
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 import threading
 import time
 from contextlib import closing
+from pathlib import Path
 from typing import Iterator
 
 import numpy as np
@@ -19,6 +22,7 @@ from services.lidar.scan import Scan
 from sim.rplidar_emu import EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
+REPO = Path(__file__).resolve().parents[2]
 
 
 def circle(beams: int = 360, radius: float = 3.0):
@@ -179,3 +183,25 @@ def test_emulator_stop_is_clean_even_while_streaming(emulator: EmulatedRPLidar) 
         emulator.stop()                                       # device gone for good
         assert run.wait_for(lambda: driver.stats.reconnects >= 1)
     assert not emulator.device_path.exists()
+
+
+def test_emulator_as_a_separate_process(tmp_path) -> None:
+    link = tmp_path / "rplidar"
+    proc = subprocess.Popen([sys.executable, "-m", "sim.rplidar_emu", "--path", str(link),
+                             "--beams", "360"], cwd=str(REPO),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        driver = RPLidarDriver(RPLidarConfig(port=str(link)))
+        with Runner(driver) as run:
+            assert run.wait_for(lambda: len(run.scans) >= 2, timeout=10)
+        assert len(run.scans[-1]) == 360
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+        assert not link.exists()                      # SIGTERM removes the device link
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
