@@ -72,15 +72,16 @@ def test_invalid_payloads_are_counted_and_the_subscriber_lives_on(router_port, b
     rx.subscribe(k.setpoint, m.Setpoint, on_sp, name="setpoint")
     good = m.Setpoint(velocity=(1.0, 0.0, 0.0), ttl_s=0.5, mode="follow")
 
-    def flood_then_good() -> bool:
-        tx.session.put(k.setpoint, b"\x00\x01 not msgpack")
-        tx.session.put(k.setpoint, m.Health(service="x").encode())  # wrong type on this key
-        tx.session.put(k.setpoint, good.encode())
-        return ev.wait(0.2)
-
-    assert wait_for(flood_then_good, 10.0)
-    assert got[-1].velocity == (1.0, 0.0, 0.0)
-    assert rx.counters["rx_invalid.setpoint"] >= 2
+    # Routes propagate asynchronously: first make sure a sample gets through at all.
+    assert wait_for(lambda: tx.session.put(k.setpoint, good.encode()) or ev.wait(0.2), 10.0)
+    ev.clear()
+    n = len(got)
+    tx.session.put(k.setpoint, b"\x00\x01 not msgpack")
+    tx.session.put(k.setpoint, m.Health(service="x").encode())  # wrong type on this key
+    tx.session.put(k.setpoint, good.encode())
+    assert ev.wait(5.0)
+    assert len(got) == n + 1 and got[-1].velocity == (1.0, 0.0, 0.0)
+    assert wait_for(lambda: rx.counters["rx_invalid.setpoint"] == 2, 2.0), rx.counters
     # a handler that raises is counted, not fatal
     boom = threading.Event()
 
