@@ -43,6 +43,7 @@ REASON_UNREACHABLE = "goal_unreachable"
 REASON_BUDGET = "budget_exhausted"
 
 _ZERO_ONE = np.array([0.0, 1.0])
+_TRACE_STEPS = 12  # sphere-tracing steps per end before the exact traversal takes over
 _CORNER_NUDGE = 1e-4  # cells: corners sit this far inside free space
 
 
@@ -196,6 +197,11 @@ class ValidityChecker:
             obstacle |= grid < 0
         self.obstacle = obstacle
         self.free = inflate_free(obstacle, self.resolution, self.inflation_radius_m)
+        # Guaranteed clearance (cells) of any point in a cell: distance from the cell centre to
+        # the nearest blocked cell centre (outside the map counts as blocked), minus the two
+        # half-diagonals (point offset in its cell, extent of the blocked cell).
+        edt = ndimage.distance_transform_edt(np.pad(self.free, 1, constant_values=False))[1:-1, 1:-1]
+        self.clearance_cells = np.maximum(edt - math.sqrt(2.0) - 1e-6, 0.0)
         h, w = self.shape
         self.bounds_min = self.origin.copy()
         self.bounds_max = self.origin + np.array([w, h], dtype=float) * self.resolution
@@ -246,7 +252,11 @@ class ValidityChecker:
     def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether the straight segment a -> b lies in free space (every cell it crosses).
 
-        Scalar fast path of :meth:`segments_valid` (same exact traversal, less overhead).
+        Scalar fast path with the same answers as :meth:`segments_valid`: a segment whose two
+        end discs of guaranteed clearance cover it is free outright; otherwise it is "sphere
+        traced" from both ends along the clearance field, and only the part left near obstacles
+        goes through the exact cell traversal.  Accepted parts are free by construction and the
+        exact part crosses a subset of the whole segment's cells, so the answer is unchanged.
         """
         self.segment_checks += 1
         ox, oy = self._origin_xy
@@ -256,12 +266,41 @@ class ValidityChecker:
         h, w = self.shape
         if not (0.0 <= ax < w and 0.0 <= bx < w and 0.0 <= ay < h and 0.0 <= by < h):
             return False  # also catches NaN
+        free, clear = self.free, self.clearance_cells
+        if not (free[int(ay), int(ax)] and free[int(by), int(bx)]):
+            return False
+        dx, dy = bx - ax, by - ay
+        length = math.hypot(dx, dy)
+        ta, tb = clear[int(ay), int(ax)], length - clear[int(by), int(bx)]  # in cells along a -> b
+        for _ in range(_TRACE_STEPS):
+            if ta >= tb:
+                return True
+            f = ta / length
+            r = clear[int(ay + dy * f), int(ax + dx * f)]
+            if r < 1.0:
+                break  # near an obstacle: exact traversal of what remains
+            ta += r
+            if ta >= tb:
+                return True
+            f = tb / length
+            r = clear[int(ay + dy * f), int(ax + dx * f)]
+            if r < 1.0:
+                break
+            tb -= r
+        if ta >= tb:
+            return True
+        fa, fb = ta / length, tb / length
+        return self._exact_segment(ax + dx * fa, ay + dy * fa, ax + dx * fb, ay + dy * fb)
+
+    def _exact_segment(self, ax: float, ay: float, bx: float, by: float) -> bool:
+        """Exact traversal of one in-grid segment given in cell coordinates."""
+        h, w = self.shape
         x0, x1 = (ax, bx) if ax <= bx else (bx, ax)
         y0, y1 = (ay, by) if ay <= by else (by, ay)
         kx0, ky0 = math.floor(x0) + 1, math.floor(y0) + 1
         nx, ny = max(0, math.ceil(x1) - kx0), max(0, math.ceil(y1) - ky0)
         if nx + ny == 0:
-            return bool(self.free[int(ay), int(ax)])
+            return bool(self.free[min(int(ay), h - 1), min(int(ax), w - 1)])
         if nx + ny > 4_000_000:
             return False
         dx, dy = bx - ax, by - ay
@@ -303,13 +342,21 @@ class ValidityChecker:
         hi = np.maximum(ra, rb)
         # NaN compares False, so non-finite segments fail the inside test
         inside = (lo[:, 0] >= 0) & (lo[:, 1] >= 0) & (hi[:, 0] < w) & (hi[:, 1] < h)
-        if not inside.all():
-            out = np.zeros(m, dtype=bool)
-            todo = np.flatnonzero(inside)
-            if len(todo):
-                out[todo] = self._cells_free(ra[todo], rb[todo], lo[todo], hi[todo], chunk_cells)
+        out = np.zeros(m, dtype=bool)
+        todo = np.flatnonzero(inside)
+        if len(todo) == 0:
             return out
-        return self._cells_free(ra, rb, lo, hi, chunk_cells)
+        # quick accept: the end discs of guaranteed clearance cover the whole segment
+        ia, ib = ra[todo].astype(np.int64), rb[todo].astype(np.int64)
+        reach = self.clearance_cells[ia[:, 1], ia[:, 0]] + self.clearance_cells[ib[:, 1], ib[:, 0]]
+        ends_free = self.free[ia[:, 1], ia[:, 0]] & self.free[ib[:, 1], ib[:, 0]]
+        d = rb[todo] - ra[todo]
+        easy = ends_free & (reach > np.hypot(d[:, 0], d[:, 1]))
+        out[todo[easy]] = True
+        todo = todo[ends_free & ~easy]
+        if len(todo):
+            out[todo] = self._cells_free(ra[todo], rb[todo], lo[todo], hi[todo], chunk_cells)
+        return out
 
     def _cells_free(self, ra: np.ndarray, rb: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                     chunk_cells: int) -> np.ndarray:

@@ -130,3 +130,23 @@ def test_budget_validation_and_path_length():
     assert path_length(np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 5.0]])) == pytest.approx(6.0)
     with pytest.raises(ValueError):
         path_length(np.zeros((3, 3)))
+
+
+def test_clearance_shortcuts_do_not_change_answers():
+    """Quick accept and sphere tracing give the exact traversal's answers."""
+    rng = np.random.default_rng(3)
+    g = np.zeros((120, 160), np.int8)
+    for _ in range(25):
+        r, c = rng.integers(0, 115, 1)[0], rng.integers(0, 155, 1)[0]
+        g[r:r + rng.integers(1, 8), c:c + rng.integers(1, 8)] = 100
+    chk = ValidityChecker(PlanningProblem(g, 0.05, (-1.0, 2.0), (0.0, 3.0), (5.0, 6.0), inflation_radius_m=0.1))
+    lo, hi = chk.bounds_min, chk.bounds_max - 1e-9
+    a = rng.uniform(lo, hi, (1500, 2))
+    b = np.where(rng.random((1500, 1)) < 0.5, rng.uniform(lo, hi, (1500, 2)),
+                 np.clip(a + rng.normal(0, 0.5, (1500, 2)), lo, hi))
+    cell = lambda p: (p - chk.origin) / chk.resolution  # noqa: E731
+    exact = np.array([chk._exact_segment(*cell(x), *cell(y)) for x, y in zip(a, b)])
+    fast = np.array([chk.segment_valid(x, y) for x, y in zip(a, b)])
+    assert (fast == exact).all()
+    assert (chk.segments_valid(a, b) == exact).all()
+    assert exact.sum() > 300 and (~exact).sum() > 300
