@@ -225,6 +225,8 @@ class RPLidarDriver:
         self._port: serial.Serial | None = None
         self._stop = threading.Event()
         self._running = False
+        self._last_warning = -math.inf
+        self._repeats = 0
         self.assembler = RevolutionAssembler(
             angle_offset=config.angle_offset, inverted=config.inverted, origin=config.origin,
             frame=config.frame, min_beams=config.min_beams, max_beams=config.max_beams,
@@ -469,22 +471,33 @@ class RPLidarDriver:
                 raise
             except _Stall:
                 self.stats.stalls += 1
-                self.stats.last_error = "stream stalled"
-                log.warning("no measurements for %.1f s; restarting the scan",
-                            self.config.stall_timeout)
+                self._report(f"no measurements for {self.config.stall_timeout} s; "
+                             "restarting the scan")
                 continue
             except ProtocolError as exc:
                 self.stats.handshake_failures += 1
-                self.stats.last_error = str(exc)
-                log.warning("handshake failed: %s", exc)
+                self._report(f"handshake failed: {exc}")
             except (serial.SerialException, OSError) as exc:
                 self.stats.reconnects += 1
-                self.stats.last_error = f"port: {exc}"
-                log.warning("port %s lost (%s); reopening", self.config.port, exc)
+                self._report(f"port {self.config.port} unavailable ({exc}); retrying")
                 self._close_port()
             if self._stop.wait(backoff):
                 break
             backoff = min(backoff * 2, self.config.reconnect_max)
+
+    def _report(self, message: str) -> None:
+        """Record an error; log it when it is new, else at most every 30 s (a missing
+        device must not flood the log at the reconnect rate)."""
+        now = time.monotonic()
+        if message != self.stats.last_error or now - self._last_warning > 30.0:
+            repeats = self._repeats
+            log.warning("%s%s", message, f" (and {repeats} similar)" if repeats else "")
+            self._last_warning = now
+            self._repeats = 0
+        else:
+            self._repeats += 1
+            log.debug("%s", message)
+        self.stats.last_error = message
 
     def _stream(self) -> Iterator[Scan]:
         port = self._require_port()

@@ -205,3 +205,14 @@ def test_emulator_as_a_separate_process(tmp_path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5)
+
+
+@pytest.mark.parametrize("port", ["/dev/null", "/", "/nonexistent/ttyUSB9"])
+def test_wrong_ports_are_retried_quietly(port: str, caplog: pytest.LogCaptureFixture) -> None:
+    driver = RPLidarDriver(RPLidarConfig(port=port, reconnect_min=0.02, reconnect_max=0.04))
+    with caplog.at_level("WARNING", logger="zenav.lidar.rplidar"):
+        with Runner(driver) as run:
+            assert run.wait_for(lambda: driver.stats.reconnects >= 5)
+    assert run.error is None
+    assert len(caplog.records) == 1                  # the same error is logged once
+    assert port in driver.health()["last_error"]
