@@ -221,6 +221,8 @@ class Commander:
             self.ops.want_mode(offboard_request(ap))
             refusal = self.ensure_mode(offboard_request(ap), deadline)
             if refusal is not None:
+                if refusal.reason.startswith(("temporarily rejected: ", "not ready: ")):
+                    return Result.refuse("not armable yet: " + refusal.reason.split(": ", 1)[1])
                 return refusal
         backoff = list(self.t.arm_backoff_s)
         while True:

@@ -1,0 +1,120 @@
+"""fc_bridge service shell: Zenoh <-> FcBridge (MAVLink to ArduPilot / PX4).
+
+Keys (vehicle-relative, from zenav.keys):
+  subscribes  local/setpoint  Setpoint        ENU velocity + yaw rate with a TTL
+  publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz)
+  queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto
+
+``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``
+(see services/fc_bridge/README.md).  The MAVLink work runs on the bridge's own threads, so a
+command waiting for its effect never stops the setpoint stream or the telemetry.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+
+from services.fc_bridge.bridge import BridgeConfig, FcBridge
+from services.fc_bridge.modes import is_landing
+from services.fc_bridge.setpoints import SetpointError
+from zenav import messages as msg
+from zenav.service import Service
+
+
+class FcBridgeService(Service):
+    name = "fc_bridge"
+
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        p.add_argument("--fc", help="flight-controller URL, e.g. serial:/dev/ttyACM0:921600, "
+                                    "/dev/ttyACM0,921600, udpin:127.0.0.1:14550, udpout:HOST:PORT, tcp:HOST:PORT")
+        p.add_argument("--signing-key-file", help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)")
+
+    @classmethod
+    def config_overrides(cls, a: argparse.Namespace) -> list[str]:
+        out = []
+        if a.fc:
+            out.append(f"services.fc_bridge.fc={json.dumps(a.fc)}")
+        if a.signing_key_file:
+            out.append(f"services.fc_bridge.signing_key_file={json.dumps(a.signing_key_file)}")
+        return out
+
+    def configure(self) -> None:
+        cfg = dict(self.cfg)
+        self.state_hz = float(cfg.pop("state_hz", 20.0))
+        if not 10.0 <= self.state_hz <= 100.0:
+            raise ValueError(f"state_hz must be in [10, 100], got {self.state_hz}")
+        self.land_on_land_setpoint = bool(cfg.pop("land_on_land_setpoint", True))
+        self.bridge_cfg = BridgeConfig.from_dict(cfg, base_dir=self.host_cfg.base_dir)
+        self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState)
+        self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)
+        self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command")
+        self.bridge = FcBridge(self.bridge_cfg)
+        self._landing_thread: threading.Thread | None = None
+        self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,
+                      self.bridge_cfg.rate_hz, self.state_hz, ", MAVLink 2 signing" if self.bridge_cfg.signing_key else "")
+        self.bridge.start()
+
+    # ------------------------------------------------------------------ inputs
+    def on_setpoint(self, sp: msg.Setpoint, key: str) -> None:
+        if sp.mode == "land" and self.land_on_land_setpoint:
+            self._autopilot_land(sp.reason)
+            return
+        try:
+            self.bridge.offer_setpoint(sp.velocity, sp.yaw_rate, sp.ttl_s, sp.seq)
+        except SetpointError as exc:
+            self.reject("setpoint", str(exc))
+
+    def _autopilot_land(self, why: str) -> None:
+        """The local planner decided to land (link-loss policy): hand it to the autopilot's
+        LAND mode once, off the Zenoh thread."""
+        s = self.bridge.telemetry.snapshot()
+        if not s.armed or s.on_ground or is_landing(s.autopilot, s.mode):
+            return
+        if self._landing_thread is not None and self._landing_thread.is_alive():
+            return
+        self.log.warning("local planner asks to land (%s): switching the autopilot to LAND", why or "no reason")
+        self.count("land_from_setpoint")
+        self._landing_thread = threading.Thread(target=self.bridge.command, args=("land",), name="fc-land",
+                                                daemon=True)
+        self._landing_thread.start()
+
+    def on_command(self, c: msg.Command | None) -> msg.CommandReply | None:
+        if c is None:
+            return None
+        r = self.bridge.command(c.action, altitude=c.altitude, target=c.target, timeout_s=c.timeout_s)
+        if not r.success:
+            self.reject(f"command.{c.action}", r.reason)
+        return msg.CommandReply(action=c.action, success=r.success, reason=r.reason[:512])
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> None:
+        seq = 0
+        period = 1.0 / self.state_hz
+        last_link = ""
+        while self.sleep(period):
+            try:
+                fields = self.bridge.vehicle_state()
+                seq += 1
+                self.state_pub.put(msg.VehicleState(seq=seq, **fields))
+            except Exception as exc:  # noqa: BLE001 - telemetry must keep flowing
+                self.count("state_error")
+                self.rlog(logging.ERROR, "state", "cannot publish fc/state", error=repr(exc))
+                continue
+            link = fields["fc_link"]
+            self.state = "running" if link == "up" else "degraded"
+            self.detail = f"{fields['autopilot']} {fields['mode']} fc_link {link} stream {self.bridge.last_decision}"
+            if link != last_link:
+                self.log.info("fc_link %s", link)
+                last_link = link
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        out.update(self.bridge.health())
+        return out
+
+    def shutdown(self) -> None:
+        self.bridge.stop()
