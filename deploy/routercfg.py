@@ -53,6 +53,7 @@ import json
 import logging
 import os
 import re
+import select
 import sys
 import threading
 import time
@@ -363,91 +364,140 @@ def router_json5(cfg: zconfig.HostConfig, listen: list[str] | None = None,
 # ----------------------------------------------------------------------------- denial log
 
 @dataclass(frozen=True)
-class Denial:
-    """One access-control denial as Zenoh's ACL interceptor reports it."""
-    subject: str        # e.g. "Interface(veth0)+CertCommonName(onboard)+Transport(Tls)"
+class Decision:
+    """One access-control evaluation as Zenoh's ACL interceptor traces it."""
+    zid: str            # the remote session
+    subject: str        # e.g. "Interface(wlan0)+CertCommonName(onboard)+Transport(Tls)"
     action: str         # e.g. "Put", "Query", "Declare/Undeclare Queryable"
     flow: str           # "ingress" | "egress"
     key: str
+    allowed: bool
+
+    @property
+    def what(self) -> tuple[str, str, str, str]:
+        return self.zid, self.action, self.flow, self.key
 
 
-_DENIAL_RE = re.compile(r"on (?P<subject>\S+?)\+?[0-9a-f]{16,32} is unauthorized to "
-                        r"(?P<action>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)")
+_DECISION_RE = re.compile(r"(?P<zid>[0-9a-f]{8,32})(?: on (?P<subject>\S+?)\+(?P=zid))? is "
+                          r"(?P<verdict>authorized|unauthorized) to (?P<action>.+?) "
+                          r"\((?P<flow>ingress|egress)\) on (?P<key>\S+)")
 _ANSI_RE = re.compile(r"\x1b\[[0-9;]*m")
 
 
-def parse_denial(line: str) -> Denial | None:
-    """A Zenoh ACL trace line -> :class:`Denial`, or None for anything else.
+def parse_decision(line: str) -> Decision | None:
+    """A Zenoh ACL trace line -> :class:`Decision`, or None for anything else.
 
     Zenoh also evaluates rules against key *prefixes* while it sets up routes (``... on zenav``,
     ``... on zenav/uav1/health``); those are not messages and are skipped: a zenav message key
-    always has four segments (``zenav/<vehicle>/<area>/<name>``)."""
-    m_ = _DENIAL_RE.search(_ANSI_RE.sub("", line))
+    always has four segments (``zenav/<vehicle>/<area>/<name>``).  A cached decision
+    (``Using cached result: ...``) names no subject: ``subject`` is then empty."""
+    m_ = _DECISION_RE.search(_ANSI_RE.sub("", line))
     if m_ is None:
         return None
     key = m_["key"]
-    if key.startswith(zkeys.ROOT + "/") and key.count("/") < 3:
+    if key.startswith(zkeys.ROOT + "/") and key.count("/") < 3 or key == zkeys.ROOT:
         return None
-    subject = re.sub(r"\+?[0-9a-f]{32}$", "", m_["subject"]).rstrip("+")
-    return Denial(subject, m_["action"], m_["flow"], key)
+    return Decision(m_["zid"], m_["subject"] or "", m_["action"], m_["flow"], key,
+                    m_["verdict"] == "authorized")
 
 
 class DenialLog:
-    """Turns Zenoh's stderr into zenav log records of access-control denials.
+    """Turns Zenoh's log output into zenav log records of access-control denials.
 
-    Zenoh reports ACL decisions only as TRACE records of its Rust logger.  :meth:`start`
-    redirects file descriptor 2 into a pipe; a thread keeps Zenoh's WARN/ERROR lines (written
-    through unchanged), turns denial lines into one rate-limited ``access denied`` record per
-    (subject, action, key) and drops the per-message TRACE chatter."""
+    Zenoh traces every rule evaluation: a message that a deny rule does not cover but an allow
+    rule does shows up as ``unauthorized`` then ``authorized``; a denied one only as
+    ``unauthorized``.  So an ``unauthorized`` evaluation is a denial once no ``authorized`` one
+    for the same (session, action, flow, key) follows within ``settle_s``.  Denials become one
+    ``access denied`` warning per (subject, action, key) every ``interval_s`` with a count;
+    Zenoh's own WARN/ERROR lines pass through; the TRACE chatter is dropped.
 
-    def __init__(self, log: logging.Logger, interval_s: float = 5.0):
+    Zenoh's Python binding logs to standard output: :meth:`start` redirects file descriptor 1
+    into a pipe read by a thread, and gives Python's ``sys.stdout`` the original descriptor."""
+
+    BURST_ACTIONS = 3
+
+    def __init__(self, log: logging.Logger, interval_s: float = 5.0, settle_s: float = 0.2):
         self.log = log
         self.interval_s = interval_s
-        self.counts: dict[tuple[str, str, str, str], int] = {}
+        self.settle_s = settle_s
+        self.denied: dict[tuple[str, str, str, str], int] = {}     # (subject, action, flow, key)
+        self._pending: dict[tuple[str, str, str, str], tuple[Decision, float]] = {}
         self._last: dict[tuple[str, str, str, str], float] = {}
-        self._thread: threading.Thread | None = None
+        self._subjects: dict[str, str] = {}                       # zid -> last subject seen
         self._out_fd: int | None = None
 
-    def handle(self, line: str, now: float) -> bool:
-        """Account one line; True when it produced a log record (or was passed through)."""
-        d = parse_denial(line)
+    def feed(self, line: str, now: float) -> None:
+        """Account one line of Zenoh output."""
+        d = parse_decision(line)
         if d is None:
             clean = _ANSI_RE.sub("", line)
             if " WARN " in clean or " ERROR " in clean:
                 self._write(clean)
-                return True
-            return False
-        k = (d.subject, d.action, d.flow, d.key)
-        self.counts[k] = self.counts.get(k, 0) + 1
+        elif d.allowed:
+            self._pending.pop(d.what, None)
+            if d.subject:
+                self._subjects[d.zid] = d.subject
+        elif d.what not in self._pending:
+            if d.subject:
+                self._subjects[d.zid] = d.subject
+            self._pending[d.what] = (d, now)
+        self.flush(now)
+
+    def flush(self, now: float, force: bool = False) -> None:
+        """Report the pending evaluations that no ``authorized`` one followed.
+
+        When Zenoh maps a new key expression for a session it evaluates *every* action on it
+        at once (to cache the results); such a burst of three or more actions on one key is not
+        a message and is dropped.  A real message is one action."""
+        due = [(w, d) for w, (d, t) in self._pending.items() if force or now - t >= self.settle_s]
+        groups: dict[tuple[str, str], set[str]] = {}
+        for _, d in due:
+            groups.setdefault((d.zid, d.key), set()).add(d.action)
+        for what, d in due:
+            del self._pending[what]
+            if len(groups[(d.zid, d.key)]) < self.BURST_ACTIONS:
+                self._report(d, now)
+
+    def _report(self, d: Decision, now: float) -> None:
+        subject = d.subject or self._subjects.get(d.zid, f"session {d.zid}")
+        k = (subject, d.action, d.flow, d.key)
+        self.denied[k] = self.denied.get(k, 0) + 1
         if now - self._last.get(k, -1e9) < self.interval_s:
-            return False
+            return
         self._last[k] = now
-        self.log.warning("access denied subject=%s action=%r flow=%s key=%s reports=%d",
-                         d.subject, d.action, d.flow, d.key, self.counts[k])
-        return True
+        self.log.warning("access denied subject=%s action=%r flow=%s key=%s count=%d",
+                         subject, d.action, d.flow, d.key, self.denied[k])
 
     def _write(self, text: str) -> None:
         if self._out_fd is not None:
             os.write(self._out_fd, text.encode(errors="replace"))
 
     def start(self) -> None:
-        """Redirect fd 2 (Zenoh's log output) through this filter; the Python logger keeps
-        writing to the original stderr."""
-        self._out_fd = os.dup(2)
+        """Route file descriptor 1 (Zenoh's log output) through this filter."""
+        sys.stdout.flush()
+        self._out_fd = os.dup(1)
         r, w = os.pipe()
-        os.dup2(w, 2)
+        os.dup2(w, 1)
         os.close(w)
-        sys.stderr = os.fdopen(os.dup(self._out_fd), "w", buffering=1)   # Python bypasses it
-        for h in logging.getLogger().handlers:
-            if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
-                h.setStream(sys.stderr)
-        self._thread = threading.Thread(target=self._pump, args=(r,), name="acl-log", daemon=True)
-        self._thread.start()
+        sys.stdout = os.fdopen(os.dup(self._out_fd), "w", buffering=1)
+        threading.Thread(target=self._pump, args=(r,), name="acl-log", daemon=True).start()
 
     def _pump(self, fd: int) -> None:
-        with os.fdopen(fd, "r", errors="replace") as f:
-            for line in f:
-                try:
-                    self.handle(line, time.monotonic())
-                except Exception:   # the filter must never take the router down
-                    pass
+        buf = b""
+        while True:
+            ready, _, _ = select.select([fd], [], [], self.settle_s)
+            now = time.monotonic()
+            try:
+                if ready:
+                    chunk = os.read(fd, 65536)
+                    if not chunk:
+                        self.flush(now, force=True)
+                        return
+                    buf += chunk
+                    *lines, buf = buf.split(b"\n")
+                    for line in lines:
+                        self.feed(line.decode(errors="replace") + "\n", now)
+                else:
+                    self.flush(now)
+            except Exception:   # the filter must never take the router down
+                buf = b""
