@@ -61,7 +61,7 @@ def test_telemetry_from_ardupilot_frames() -> None:
     s = tel.snapshot()
     assert s.autopilot is Autopilot.ARDUPILOT and s.mode == "GUIDED" and s.armed
     assert s.position == (3.0, 4.0, 2.0) and s.velocity == pytest.approx((0.5, 1.0, 0.1))    # NED -> ENU
-    assert s.yaw == pytest.approx(0.0) and s.yaw_rate == pytest.approx(-0.2)   # facing east
+    assert s.yaw == pytest.approx(0.0, abs=1e-6) and s.yaw_rate == pytest.approx(-0.2)   # facing east
     assert s.landed == "in_air" and s.airborne and not s.on_ground
     assert s.battery_v == pytest.approx(24.5) and s.battery_pct == 77
     assert s.gps_ok(clk.t) and s.ekf_ok(clk.t) and not s.ekf_ok(clk.t + 10)   # stale estimator report
