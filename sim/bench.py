@@ -1,7 +1,7 @@
 """Benchmark: the simulator's real-time factor with the lidar at 10 Hz (``zenav bench sim``).
 
 Each run builds a scenario, arms the emulated autopilot (real MAVLink telemetry goes out
-on UDP to a local sink socket), takes off and flies toward the goal while the runner steps
+on UDP to a local sink socket), takes off and hovers turning while the runner steps
 physics at 240 Hz, the autopilot at 100 Hz and casts a full lidar revolution (1600 rays by
 default) every 0.1 s of simulated time.  The loop runs unpaced, so
 
@@ -39,8 +39,9 @@ def _build(scenario: str, seed: int, samples: int, sink_port: int, lidar_hz: flo
                        runner=RunnerConfig(time_scale=math.inf, lidar_hz=lidar_hz, log_every_s=1e9))
 
 
-def _fly_toward_goal(runner: SimRunner) -> None:
-    """Arm, take off to the mission altitude and head for the goal (scripted, no MAVLink client)."""
+def _fly(runner: SimRunner) -> None:
+    """Arm, take off to the mission altitude and hover there turning at 0.5 rad/s, so the
+    scans sweep the scenario without the vehicle crashing into it (scripted, no client)."""
     ap = runner.autopilot
     assert ap is not None
     runner.run(duration=0.1)
@@ -49,8 +50,8 @@ def _fly_toward_goal(runner: SimRunner) -> None:
     world = runner.sim.world
     ap.takeoff(world.mission_altitude)
     runner.run(duration=4.0)
-    goal = world.goal
-    ap.guide(Setpoint(position=(goal[0], goal[1], goal[2] + runner.sim.rest_height)))
+    here = runner.sim.truth().position
+    ap.guide(Setpoint(position=(here[0], here[1], world.mission_altitude + runner.sim.rest_height), yaw_rate=0.5))
 
 
 def one_run(scenario: str, seed: int, seconds: float, samples: int, lidar: bool, sink_port: int,
@@ -58,7 +59,7 @@ def one_run(scenario: str, seed: int, seconds: float, samples: int, lidar: bool,
     """One measured run; returns real-time factor, scans and timings."""
     runner = _build(scenario, seed, samples, sink_port, lidar_hz)
     try:
-        _fly_toward_goal(runner)
+        _fly(runner)
         if lidar:
             runner.add_scan_hook(lambda _t, _a, _r: None)
         busy0, sim0, scans0 = runner.stats.busy_time, runner.sim.time, runner.stats.scans

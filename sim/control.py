@@ -85,8 +85,20 @@ def sqrt_controller(error: float, p: float, accel_max: float, dt: float) -> floa
 
 
 def _limit_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.hypot(v[0], v[1])) if v.shape == (2,) else float(np.linalg.norm(v))
+    n = math.hypot(*v.tolist())
     return v * (limit / n) if n > limit > 0.0 else v
+
+
+def _clip(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip`` without its dispatch overhead (this runs at the physics rate)."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (``np.cross`` costs ~30 us per call on small arrays)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def wrap_pi(a: float) -> float:
@@ -146,8 +158,8 @@ class PositionController:
     def _axis(self, st: _AxisState, mode_attr: str, sp_pos: np.ndarray, sp_vel: np.ndarray, pos: np.ndarray,
               vel: np.ndarray, dt: float, kp: float, kv: float, ki: float, accel: float,
               speed: tuple[float, float]) -> np.ndarray:
-        has_pos = bool(np.all(np.isfinite(sp_pos)))
-        has_vel = bool(np.all(np.isfinite(sp_vel)))
+        has_pos = all(math.isfinite(x) for x in sp_pos.tolist())
+        has_vel = all(math.isfinite(x) for x in sp_vel.tolist())
         mode = "pos" if has_pos else ("vel" if has_vel else "hold")
         if mode != getattr(self, mode_attr):
             if mode != "pos":  # integrate the target from where the vehicle is
@@ -158,11 +170,11 @@ class PositionController:
         # velocity demand: sqrt controller on the position error plus feed-forward
         err = st.pos_target - pos
         if err.size == 2:
-            n = float(np.hypot(err[0], err[1]))
+            n = math.hypot(float(err[0]), float(err[1]))
             v_corr = err * (sqrt_controller(n, kp, accel, dt) / n) if n > 1e-9 else np.zeros(2)
         else:
             v_corr = np.array([sqrt_controller(float(err[0]), kp, accel, dt)])
-        v_ff = sp_vel if (has_vel and mode != "hold") else np.zeros_like(pos)
+        v_ff = sp_vel if (has_vel and mode != "hold") else np.zeros(pos.size)
         if mode != "pos":  # velocity, or hold = velocity 0 reached with the same shaping
             v_ff = self._limit_speed(v_ff, speed)
             # shape the commanded velocity with the acceleration limit, integrate the target
@@ -172,23 +184,23 @@ class PositionController:
             st.pos_target = st.pos_target + st.vel_target * dt
             leash = 2.0  # metres the integrated target may run ahead of the vehicle
             off = st.pos_target - pos
-            st.pos_target = pos + _limit_norm(off, leash) if off.size == 2 else pos + np.clip(off, -leash, leash)
+            st.pos_target = pos + _limit_norm(off, leash) if off.size == 2 else pos + _clip(off, -leash, leash)
             v_dem = st.vel_target + v_corr
         else:
             st.vel_target = self._limit_speed(v_ff + v_corr, speed)
             v_dem = st.vel_target
-            a_ff = np.zeros_like(pos)
+            a_ff = np.zeros(pos.size)
         v_dem = self._limit_speed(v_dem, speed)
         v_err = v_dem - vel
-        st.integ = np.clip(st.integ + ki * v_err * dt, -self.gains.i_limit, self.gains.i_limit)
+        st.integ = _clip(st.integ + ki * v_err * dt, -self.gains.i_limit, self.gains.i_limit)
         a = a_ff + kv * v_err + st.integ
-        return _limit_norm(a, 1.5 * accel) if a.size == 2 else np.clip(a, -1.5 * accel, 1.5 * accel)
+        return _limit_norm(a, 1.5 * accel) if a.size == 2 else _clip(a, -1.5 * accel, 1.5 * accel)
 
     @staticmethod
     def _limit_speed(v: np.ndarray, speed: tuple[float, float]) -> np.ndarray:
         if v.size == 2:
             return _limit_norm(v, speed[0])
-        return np.clip(v, -speed[1], speed[0])
+        return _clip(v, -speed[1], speed[0])
 
     def _update_yaw(self, sp: Setpoint, dt: float) -> None:
         max_step = self.limits.yaw_rate_max * dt
@@ -214,9 +226,9 @@ def desired_rotation(thrust: np.ndarray, yaw: float) -> np.ndarray:
     """Rotation matrix (body FLU -> ENU) whose z axis is along ``thrust`` with heading ``yaw``."""
     zb = thrust / np.linalg.norm(thrust)
     xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    yb = np.cross(zb, xc)
+    yb = cross3(zb, xc)
     yb /= np.linalg.norm(yb)
-    xb = np.cross(yb, zb)
+    xb = cross3(yb, zb)
     return np.column_stack([xb, yb, zb])
 
 
@@ -232,4 +244,4 @@ def attitude_torque(r: np.ndarray, r_des: np.ndarray, omega_body: np.ndarray, in
     w_des = -gains.angle * e_r
     w_des[2] = max(-yaw_rate_max, min(yaw_rate_max, w_des[2]))
     iw = inertia * omega_body
-    return inertia * (gains.rate * (w_des - omega_body)) + np.cross(omega_body, iw)
+    return inertia * (gains.rate * (w_des - omega_body)) + cross3(omega_body, iw)

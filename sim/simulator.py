@@ -29,6 +29,8 @@ from sim.world import Box, Cylinder, Obstacle, World, moved_obstacle
 #: Collision filter groups: rays see the world, never the vehicle itself.
 GROUP_WORLD = 1
 GROUP_VEHICLE = 2
+#: Sides of the prism standing in for a cylinder obstacle.
+CYLINDER_SIDES = 32
 
 
 class MotorState(enum.Enum):
@@ -146,8 +148,13 @@ class Simulator:
             pos = list(obs.center)
             orn = pb.getQuaternionFromEuler([0.0, 0.0, obs.yaw])
         elif isinstance(obs, Cylinder):
-            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=obs.radius, height=obs.height,
-                                            physicsClientId=self._cid)
+            # A convex 32-sided prism rather than Bullet's implicit cylinder: rays against it
+            # cost a third (GJK on the implicit shape is slow), radial error <= 0.5 % of r.
+            a = np.arange(CYLINDER_SIDES) * (2.0 * math.pi / CYLINDER_SIDES)
+            ring = np.column_stack([obs.radius * np.cos(a), obs.radius * np.sin(a)])
+            h = obs.height / 2.0
+            verts = [[x, y, z] for z in (-h, h) for x, y in ring]
+            shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts, physicsClientId=self._cid)
             pos = [obs.center[0], obs.center[1], obs.base + obs.height / 2.0]
             orn = [0.0, 0.0, 0.0, 1.0]
         else:  # pragma: no cover - the world loader only builds the two kinds
