@@ -1,0 +1,252 @@
+"""``zenav record | replay | export | plot`` (wired into deploy/cli.py by :func:`add_parsers`).
+
+    zenav record [--out FILE] [--duration S]            every key of the vehicle to MCAP
+    zenav replay FILE [--speed X] [--key K ...]         re-publish, same order, original timing / X
+    zenav export FILE --key K --csv OUT                 CSV of one key
+    zenav export FILE --png OUT                         map + trajectory
+    zenav plot FILE --out PNG                           map + trajectory, setpoints, link state
+    zenav record --info FILE                            what a recording holds
+
+Also runnable as ``python -m services.recorder.cli ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from zenav import keys as zkeys
+
+
+def _deploy_cli() -> Any:
+    from deploy import cli as dcli
+    return dcli
+
+
+# ------------------------------------------------------------------------------ record
+
+def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
+    from services.recorder.live import LiveRecorder, default_path
+    from services.recorder.mcapio import McapRecorder
+    dcli = _deploy_cli()
+    cfg = dcli._load_cfg(args)
+    out = Path(args.out) if args.out else default_path("recordings", cfg.vehicle, cfg.host)
+    if args.duration is not None and not (args.duration > 0):
+        print("zenav record: --duration must be > 0", file=sys.stderr)
+        return 2
+    bus = dcli._tool_bus(cfg)
+    stop = threading.Event()
+    prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        writer = McapRecorder(out, flush_period_s=args.flush_period,
+                              metadata={"vehicle": cfg.vehicle, "host": cfg.host})
+        rec = LiveRecorder(bus.session, zkeys.Keys(cfg.vehicle).everything, writer)
+        print(f"recording {zkeys.Keys(cfg.vehicle).everything} to {out} (Ctrl-C to stop)", flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.wait(0.2):
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        rec.close()
+        print(f"{out}: {rec.written} messages, {rec.dropped} dropped", flush=True)
+        return 0 if not rec.write_errors else 1
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+        bus.close()
+
+
+def cmd_info(path: str) -> int:
+    from services.recorder.mcapio import RecordingError, read_all, summarize
+    try:
+        recs, res = read_all(path)
+    except (RecordingError, OSError) as exc:
+        print(f"zenav record --info: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"file": path, "messages": len(recs), "truncated": res.truncated,
+                      "reason": res.reason, "metadata": res.metadata,
+                      "keys": summarize(recs)}, indent=2))
+    return 0
+
+
+# ------------------------------------------------------------------------------ replay
+
+def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
+    import zenoh
+    from services.recorder.mcapio import read_all
+    from services.recorder.replay import check_speed, replay
+    from zenav.bus import BULK, CONTROL
+    dcli = _deploy_cli()
+    try:
+        check_speed(args.speed)
+        recs, res = read_all(args.file)
+    except (ValueError, OSError) as exc:
+        print(f"zenav replay: {exc}", file=sys.stderr)
+        return 2
+    if res.truncated:
+        print(f"zenav replay: {args.file} ends early ({res.reason}); replaying the "
+              f"{len(recs)} messages before the cut", file=sys.stderr)
+    wanted = list(args.key or [])
+    if wanted:
+        recs = [r for r in recs if any(r.key == k or r.key.split("/", 2)[-1] == k.strip("/")
+                                       for k in wanted)]
+    cfg = dcli._load_cfg(args)
+    bus = dcli._tool_bus(cfg)
+    pubs: dict[str, Any] = {}
+    stop = threading.Event()
+    prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def publish(r: Any) -> None:
+        key = _retarget(r.key, args.as_vehicle)
+        pub = pubs.get(key)
+        if pub is None:
+            try:
+                bulk = zkeys.info(key).traffic == "bulk"
+            except zkeys.KeyNameError:
+                bulk = True
+            pub = bus.session.declare_publisher(key, priority=BULK if bulk else CONTROL,
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+            pubs[key] = pub
+        pub.put(r.payload)
+
+    try:
+        if args.wait_s > 0:   # let subscribers' routes establish before the first sample
+            stop.wait(args.wait_s)
+        progress = _progress(len(recs), args.quiet)
+        st = replay(recs, publish, speed=args.speed, should_stop=stop.is_set,
+                    on_progress=progress.update if progress else None)
+        if progress:
+            progress.close()
+        print(f"replayed {st.published}/{len(recs)} messages in {st.duration_s:.2f} s "
+              f"(speed {args.speed:g}, max lateness {st.late_max_s * 1e3:.1f} ms, "
+              f"{st.failed} failed)", flush=True)
+        return 0 if st.failed == 0 else 1
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+        for p in pubs.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        bus.close()
+
+
+def _retarget(key: str, vehicle: str | None) -> str:
+    """The key with another vehicle name (``--as-vehicle``)."""
+    if not vehicle:
+        return key
+    zkeys.check_name(vehicle, "vehicle name")
+    parts = key.split("/", 2)
+    return "/".join([parts[0], vehicle, parts[2]]) if len(parts) == 3 else key
+
+
+def _progress(total: int, quiet: bool) -> Any:
+    if quiet or total < 1 or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit="msg", desc="replay")
+
+
+# ------------------------------------------------------------------------------ export / plot
+
+def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
+    from services.recorder import export
+    from services.recorder.mcapio import RecordingError, read_all
+    if not args.csv and not args.png:
+        print("zenav export: give --csv OUT (with --key K) and/or --png OUT", file=sys.stderr)
+        return 2
+    if args.csv and not args.key:
+        print("zenav export: --csv needs --key K (e.g. fc/state)", file=sys.stderr)
+        return 2
+    try:
+        recs, res = read_all(args.file)
+    except (RecordingError, OSError) as exc:
+        print(f"zenav export: {exc}", file=sys.stderr)
+        return 2
+    if res.truncated:
+        print(f"zenav export: {args.file} ends early ({res.reason})", file=sys.stderr)
+    if args.csv:
+        with open(args.csv, "w", newline="") as fh:
+            n = export.to_csv(recs, args.key, fh)
+        print(f"{args.csv}: {n} rows of {args.key}")
+        if n == 0:
+            keys = sorted({r.key for r in recs})
+            print(f"zenav export: no samples of {args.key!r}; the file has: {', '.join(keys)}",
+                  file=sys.stderr)
+            return 1
+    if args.png:
+        export.map_png(export.extract_tracks(recs), args.png, title=Path(args.file).name)
+        print(f"{args.png}: map and trajectory")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace, rest: list[str]) -> int:
+    from services.recorder import export
+    from services.recorder.mcapio import RecordingError, read_all
+    try:
+        recs, res = read_all(args.file)
+    except (RecordingError, OSError) as exc:
+        print(f"zenav plot: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or str(Path(args.file).with_suffix(".png"))
+    tr = export.extract_tracks(recs)
+    export.plot_png(tr, out, title=Path(args.file).name + (" (cut off)" if res.truncated else ""))
+    src, traj = tr.trajectory()
+    print(f"{out}: {len(traj)} trajectory points ({src or 'none'}), {len(tr.setpoints)} setpoints, "
+          f"{len(tr.links)} states, map {'yes' if tr.map.grid() is not None else 'no'}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ wiring
+
+def add_parsers(subparsers: Any) -> None:
+    """Add record, replay, export and plot to the ``zenav`` sub-command parser."""
+    common = _deploy_cli()._common
+    s = subparsers.add_parser("record", help="record every key of the vehicle to an MCAP file")
+    s.add_argument("--out", help="MCAP file (default recordings/<vehicle>-<host>-<UTC>.mcap)")
+    s.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    s.add_argument("--flush-period", type=float, default=0.5,
+                   help="close a chunk at least this often (s): what a crash can lose")
+    s.add_argument("--info", metavar="FILE", help="print what a recording holds and exit")
+    common(s)
+    s.set_defaults(fn=lambda a, r: cmd_info(a.info) if a.info else cmd_record(a, r))
+
+    s = subparsers.add_parser("replay", help="re-publish a recording (same order, original timing)")
+    s.add_argument("file")
+    s.add_argument("--speed", type=float, default=1.0, help="time scale (2: twice as fast; 0: flat out)")
+    s.add_argument("--key", action="append", help="only this key (repeatable; area/name or full)")
+    s.add_argument("--as-vehicle", default=None, help="publish under another vehicle name")
+    s.add_argument("--wait-s", type=float, default=0.5, help="pause before the first sample")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    common(s)
+    s.set_defaults(fn=cmd_replay)
+
+    s = subparsers.add_parser("export", help="CSV of a key, PNG of map and trajectory")
+    s.add_argument("file")
+    s.add_argument("--key", help="key for --csv, e.g. fc/state")
+    s.add_argument("--csv", metavar="OUT")
+    s.add_argument("--png", metavar="OUT")
+    s.set_defaults(fn=cmd_export)
+
+    s = subparsers.add_parser("plot", help="trajectory over the map, setpoints and link state")
+    s.add_argument("file")
+    s.add_argument("--out", metavar="PNG", help="default: FILE with .png")
+    s.set_defaults(fn=cmd_plot)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="zenav", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_parsers(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    return int(args.fn(args, []) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""Recorder service shell: every zenav key of this host's vehicle to an MCAP file.
+
+    [services.recorder]
+    out_dir = "recordings"       # relative to the config file's folder
+    flush_period_s = 0.5         # a crash loses at most this much
+    max_queue = 20000            # samples waiting for the disk; beyond: dropped, counted
+    compression = "zstd"         # zstd | lz4 | none
+
+One file per run: ``<out_dir>/<vehicle>-<host>-<UTC>.mcap``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from zenav.service import Service
+
+from services.recorder.live import LiveRecorder, default_path
+from services.recorder.mcapio import McapRecorder
+
+
+class RecorderService(Service):
+    name = "recorder"
+
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out-dir", help="folder of the recordings")
+
+    @classmethod
+    def config_overrides(cls, a: argparse.Namespace) -> list[str]:
+        return [f'services.recorder.out_dir="{a.out_dir}"'] if a.out_dir else []
+
+    def configure(self) -> None:
+        out_dir = self.host_cfg.resolve(str(self.cfg.get("out_dir", "recordings")))
+        self.path = default_path(out_dir, self.keys.vehicle, self.host_cfg.host)
+        writer = McapRecorder(self.path, flush_period_s=float(self.cfg.get("flush_period_s", 0.5)),
+                              compression=str(self.cfg.get("compression", "zstd")),
+                              metadata={"vehicle": self.keys.vehicle, "host": self.host_cfg.host})
+        self.rec = LiveRecorder(self.bus.session, self.keys.everything, writer,
+                                max_queue=int(self.cfg.get("max_queue", 20000)), log=self.log)
+        self.detail = f"recording to {self.path}"
+        self.log.info("recording %s to %s", self.keys.everything, self.path)
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        out.update({"recorded": self.rec.written, "received": self.rec.received,
+                    "dropped": self.rec.dropped, "write_errors": self.rec.write_errors})
+        return out
+
+    def run(self) -> None:
+        while self.sleep(1.0):
+            self.state = "degraded" if (self.rec.dropped or self.rec.write_errors) else "running"
+
+    def shutdown(self) -> None:
+        self.rec.close()
+        self.log.info("recording closed: %s (%d messages)", self.path, self.rec.written)
