@@ -191,7 +191,7 @@ class _Search:
             return self.goal
         return self.lo + self.span * self.rng.random(2)
 
-    def _steer(self, near: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+    def _steer(self, near: np.ndarray, q: np.ndarray, random_step: bool = True) -> np.ndarray | None:
         cfg = self.cfg
         v = q - near
         dist = math.hypot(v[0], v[1])
@@ -208,7 +208,7 @@ class _Search:
                     return None
                 u = u / un
         step = cfg.step_m
-        if cfg.step_range is not None:  # Eq. 5: random step length in [lo, hi] x eta
+        if cfg.step_range is not None and random_step:  # Eq. 5: random step in [lo, hi] x eta
             step *= cfg.step_range[0] + (cfg.step_range[1] - cfg.step_range[0]) * self.rng.random()
         return near + u * min(step, dist)
 
@@ -248,6 +248,8 @@ class _Search:
         d2 = np.einsum("ij,ij->i", xy - q, xy - q)
         i_near = int(np.argmin(d2))
         new = self._steer(xy[i_near], q)
+        if new is not None and not chk.point_valid(new[0], new[1]) and self.cfg.step_range is not None:
+            new = self._steer(xy[i_near], q, random_step=False)  # Eq. 5 step blocked: try eta
         if new is None or not chk.point_valid(new[0], new[1]):
             return
         dn = np.hypot(xy[:, 0] - new[0], xy[:, 1] - new[1])
@@ -258,13 +260,15 @@ class _Search:
             near = np.append(near, i_near)
         cand = tree.cost[near] + dn[near]
         order = np.argsort(cand)
-        parent = -1
-        for j in order:  # cheapest collision-free parent
-            if chk.segment_valid(xy[near[j]], new):
-                parent = int(near[j])
-                break
-        if parent < 0:
-            return
+        ranked = near[order]
+        if chk.segment_valid(xy[ranked[0]], new):  # cheapest collision-free parent
+            parent = int(ranked[0])
+        else:
+            rest = ranked[1:]
+            ok = np.flatnonzero(chk.segments_valid(new, xy[rest])) if len(rest) else rest
+            if len(ok) == 0:
+                return
+            parent = int(rest[ok[0]])
         k = tree.add(new, parent, float(tree.cost[parent] + dn[parent]))
         self._rewire(k, near, dn, parent)
         self._try_goal(k, it)
