@@ -280,6 +280,11 @@ def test_status_on_either_host_lists_both_and_marks_the_other_lost_within_2s(dep
     for h, p in watch.items():
         assert wait_for(lambda: first_event(d, p, other[h], True, t_up), 20.0), d.output(p)
     assert wait_for(lambda: first_event(d, watch["ground"], "lidar", True, t_up), 20.0)
+    time.sleep(2.0)
+    for host in ("ground", "onboard"):          # and stays up: nothing flaps after the return
+        assert both <= set(d.status(host)), (host, d.output(watch[host]))
+        last = {e["service"]: e["alive"] for e in watch_events(d, watch[host])}
+        assert last.get(other[host]) is True, d.output(watch[host])
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -351,6 +356,35 @@ def test_end_to_end_onboard_with_sim_and_ground_over_tls(deployment: Deployment)
     assert d.wait_line(state_listener, "ready", 20.0)
     d.probe("ground", "put", *d.local("ground"), "--key", "fc_state", "--count", "5")
     time.sleep(1.0)
-    spoofed = [e for e in watch_events(d, state_listener) if e["key"] == "fc_state"]
-    if not have["fc_bridge"]:          # with fc_bridge running, genuine state arrives too
-        assert spoofed == [], "fc/state from the ground identity reached the vehicle"
+    spoofed = [e for e in watch_events(d, state_listener) if e["tag"] == "probe"]
+    assert spoofed == [], "fc/state from the ground identity reached the vehicle"
+
+    if have["fc_bridge"] and have["sim"]:
+        # The autopilot's state crosses the link; the ground commands, the vehicle itself cannot.
+        state = d.zenav_run("ground", "echo", "fc/state", "--count", "1", "--timeout", "30",
+                            "--config", str(d.cfg["ground"]), timeout=60)
+        assert state.returncode == 0, state.stderr
+        cmd = d.zenav_run("ground", "cmd", "hold", "--timeout", "5", "--config", str(d.cfg["ground"]))
+        assert "hold:" in cmd.stdout, cmd.stdout + cmd.stderr          # a reply, ok or refused
+        own = d.zenav_run("onboard", "cmd", "hold", "--timeout", "1", "--config", str(d.cfg["onboard"]))
+        assert own.returncode == 2 and "no reply" in own.stderr, own.stdout + own.stderr
+
+
+def test_only_the_ground_identity_may_command_the_vehicle(deployment: Deployment):
+    """fc/command queries: from the ground through the link they are answered, from a process
+    on the vehicle (the onboard identity) they never reach the queryable."""
+    d = deployment
+    d.router("ground")
+    d.router("onboard")
+    assert d.wait_status("ground", {"router-ground", "router-onboard"}, 30.0)
+    server = d.probe_bg("onboard", "serve", *d.local("onboard"), "--key", "fc_command",
+                        "--seconds", "60")
+    assert d.wait_line(server, "ready", 20.0), d.output(server)
+
+    def replies(host: str) -> int:
+        r = d.probe(host, "query", *d.local(host), "--key", "fc_command")
+        assert r.returncode == 0, r.stdout + r.stderr
+        return int(r.stdout.split()[-1])
+
+    assert wait_for(lambda: replies("ground") == 1, 20.0, 0.5), "the ground's command got no reply"
+    assert replies("onboard") == 0, "an onboard process commanded the vehicle"

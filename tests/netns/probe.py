@@ -9,7 +9,8 @@
 ``--key`` names a :class:`zenav.keys.Keys` property (goal, fc_state, path, fc_command, ...), so
 no key string is spelled here.  ``--tls DIR NAME`` presents ``DIR/NAME.pem`` / ``DIR/NAME.key``
 and trusts ``DIR/ca.pem``; ``--ca`` trusts another CA file (a rogue CA in the tests).
-``listen`` prints ``ready`` once subscribed, then one JSON line per sample; ``query`` prints the
+``listen`` prints ``ready`` once subscribed, then one JSON line per sample (key name, time, and
+``tag``: ``probe`` for a probe's message, else the message type); ``query`` prints the
 number of replies.  Exit status 3: the session could not be opened.
 """
 
@@ -36,12 +37,24 @@ def sample(key_name: str, i: int) -> m.Message:
     if key_name == "goal":
         return m.Goal(goal_id=i + 1, x=3.0, y=-2.0, source="probe")
     if key_name == "fc_state":
-        return m.VehicleState(seq=i, mode="GUIDED")
+        return m.VehicleState(seq=i, mode="GUIDED", statustext="probe")
     if key_name == "path":
         return m.Path(seq=i + 1, points=np.array([[0.0, 0.0], [3.0, -2.0]]), planner="probe")
     if key_name == "fc_command":
         return m.Command(action="hold", timeout_s=2.0)
     raise SystemExit(f"probe: no sample message for key {key_name!r}")
+
+
+def tag(payload: bytes) -> str:
+    """Who made a sample: ``probe`` for this script's messages, else the message type."""
+    try:
+        msg = m.decode_any(payload)
+    except m.MessageError as exc:
+        return f"invalid: {exc}"
+    for field in ("statustext", "source", "planner"):
+        if getattr(msg, field, "") == "probe":
+            return "probe"
+    return msg.TYPE
 
 
 def open_bus(a: argparse.Namespace) -> Bus:
@@ -91,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
             for name in a.key:
                 bus.session.declare_subscriber(
                     getattr(keys, name),
-                    lambda s, n=name: print(json.dumps({"key": n, "t": time.time()}), flush=True))
+                    lambda s, n=name: print(json.dumps({"key": n, "t": time.time(),
+                                                        "tag": tag(s.payload.to_bytes())}), flush=True))
             print("ready", flush=True)
             time.sleep(a.seconds)
         elif a.action == "query":
