@@ -8,7 +8,6 @@ send, as SITL's ``--serial0 udpclient:...``), runs the simulator faster than rea
 from __future__ import annotations
 
 import contextlib
-import math
 import socket
 import struct
 import threading
