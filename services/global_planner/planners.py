@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from .problem import (REASON_BUDGET, PlanningProblem, PlanResult, ValidityChecker, path_length,
+from .problem import (REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker, path_length,
                       prepare)
 from .smoothing import shortcut, smooth
 
@@ -148,7 +148,11 @@ class RRTStarPlanner:
         if reason:
             return PlanResult.failure(reason, time_s=time.perf_counter() - t0)
         assert checker is not None
-        return _Search(self.config, problem, checker, t0).run()
+        try:
+            return _Search(self.config, problem, checker, t0).run()
+        except (ValueError, FloatingPointError, IndexError, MemoryError) as exc:  # never kill the caller's loop
+            return PlanResult.failure(f"{REASON_INTERNAL}: {type(exc).__name__}: {exc}",
+                                      time_s=time.perf_counter() - t0)
 
 
 class _Search:

@@ -41,6 +41,7 @@ REASON_START_BLOCKED = "start_in_obstacle"
 REASON_GOAL_BLOCKED = "goal_in_obstacle"
 REASON_UNREACHABLE = "goal_unreachable"
 REASON_BUDGET = "budget_exhausted"
+REASON_INTERNAL = "internal_error"
 
 _ZERO_ONE = np.array([0.0, 1.0])
 _TRACE_STEPS = 12  # sphere-tracing steps per end before the exact traversal takes over

@@ -180,6 +180,7 @@ class ReplanMonitor:
         self.last_replan_stamp = -math.inf
 
     def set_goal(self, goal: tuple[float, float], stamp: float) -> Decision:
+        """The operator's goal (mission/goal)."""
         self.goal = np.asarray(goal, dtype=float).reshape(2)
         return self._decide(stamp)
 
@@ -193,14 +194,19 @@ class ReplanMonitor:
         self.path = np.zeros((0, 2))
         self.path_goal = np.asarray(goal, dtype=float).reshape(2)
 
-    def on_pose(self, xy: tuple[float, float], stamp: float, checker: ValidityChecker | None = None) -> Decision:
-        self.vehicle_xy = np.asarray(xy, dtype=float).reshape(2)
-        return self._decide(stamp, checker=checker, check_map=False)
+    def on_pose(self, xy: tuple[float, float], stamp: float) -> Decision:
+        """New vehicle position (slam/pose or fc/state); a non-finite pose is ignored."""
+        p = np.asarray(xy, dtype=float).reshape(2)
+        if np.isfinite(p).all():
+            self.vehicle_xy = p
+        return self._decide(stamp, check_map=False)
 
     def on_map(self, checker: ValidityChecker, stamp: float, changed_region: Bounds | None = None) -> Decision:
+        """New map (full grid, or a delta whose bounding box is ``changed_region``)."""
         return self._decide(stamp, checker=checker, changed_region=changed_region)
 
     def on_link_returned(self, stamp: float) -> Decision:
+        """The link to the vehicle came back (liveliness token reappeared)."""
         return self._decide(stamp, link_returned=True)
 
     def _decide(self, stamp: float, checker: ValidityChecker | None = None, changed_region: Bounds | None = None,
