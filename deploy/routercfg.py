@@ -428,6 +428,7 @@ class DenialLog:
 
     def feed(self, line: str, now: float) -> None:
         """Account one line of Zenoh output."""
+        self.flush(now)
         d = parse_decision(line)
         if d is None:
             clean = _ANSI_RE.sub("", line)
@@ -441,7 +442,6 @@ class DenialLog:
             if d.subject:
                 self._subjects[d.zid] = d.subject
             self._pending[d.what] = (d, now)
-        self.flush(now)
 
     def flush(self, now: float, force: bool = False) -> None:
         """Report the pending evaluations that no ``authorized`` one followed.
