@@ -142,6 +142,7 @@ class AutopilotConfig:
     bind: tuple[str, int] = ("127.0.0.1", 0)          # local address (port 0: ephemeral)
     signing_key: bytes | None = None                  # 32 bytes; None: no signing
     ekf_ready_s: float = 8.0       # arming is refused before this (real cold start: ~40 s)
+    position_ready_s: float = 1.0  # modes needing a position (GUIDED, LOITER, ...) refused before this
     rc_fallback_s: float | None = 5.0  # ArduCopter: at this time the RC mode switch (STABILIZE) wins
     land_detect_s: float = 1.0     # on the ground this long = landed
     land_disarm_s: float = 1.0     # ArduCopter LAND: disarm this long after landing is detected
@@ -155,7 +156,7 @@ class AutopilotConfig:
             raise ValueError("a MAVLink 2 signing key has exactly 32 bytes")
         if not (1 <= self.system_id <= 255 and 0 <= self.component_id <= 255):
             raise ValueError("system_id must be 1-255 and component_id 0-255")
-        for name in ("ekf_ready_s", "land_detect_s", "land_disarm_s"):
+        for name in ("ekf_ready_s", "position_ready_s", "land_detect_s", "land_disarm_s"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0")
 
@@ -468,7 +469,7 @@ class EmulatedAutopilot:
             self.statustext(f"Flight mode change failed: {name} needs a mission", mavlink.MAV_SEVERITY_WARNING)
             return FAILED if not self.px4 else DENIED
         needs_position = behaviour in (Behaviour.GUIDED, Behaviour.HOLD, Behaviour.RTL, Behaviour.TAKEOFF)
-        if needs_position and not self.ekf_ready:
+        if needs_position and self._now < self.config.position_ready_s:
             self.statustext("Flight mode change failed: need position estimate", mavlink.MAV_SEVERITY_WARNING)
             return FAILED if not self.px4 else TEMPORARILY_REJECTED
         if self.px4 and name == "OFFBOARD" and not self._px4_stream_ok():
@@ -517,7 +518,7 @@ class EmulatedAutopilot:
             return ACCEPTED
         if not force:
             if not self.ekf_ready:
-                self.statustext("PreArm: Need Position Estimate" if not self.px4 else
+                self.statustext("PreArm: AHRS: waiting for home" if not self.px4 else
                                 "Preflight Fail: ekf2 missing data", mavlink.MAV_SEVERITY_CRITICAL)
                 return FAILED if not self.px4 else DENIED
             behaviour = _BEHAVIOUR[self.mode]
@@ -789,8 +790,8 @@ class EmulatedAutopilot:
         use_pos, use_vel = not mask & _POS_BITS, not mask & _VEL_BITS
         if (mask & _POS_BITS not in (0, _POS_BITS)) or (mask & _VEL_BITS not in (0, _VEL_BITS)):
             raise ValueError(f"partial position/velocity type_mask {mask} not supported")
-        if not use_pos and not use_vel and mask & _ACC_BITS == _ACC_BITS and mask & _YAW_RATE_IGNORE and mask & _YAW_IGNORE:
-            raise ValueError(f"type_mask {mask} carries no target")
+        if not use_pos and not use_vel:
+            raise ValueError(f"type_mask {mask}: acceleration- or yaw-only targets are not emulated")
         values = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.yaw, msg.yaw_rate]
         if self.px4:
             self._note_px4_setpoint()  # PX4 keeps the latest offboard setpoint in any mode

@@ -34,7 +34,7 @@ TARGET_HEADROOM = 3.0
 
 
 def _build(scenario: str, seed: int, samples: int, sink_port: int, lidar_hz: float) -> SimRunner:
-    ap = AutopilotConfig(target=("127.0.0.1", sink_port), ekf_ready_s=0.0, rc_fallback_s=None)
+    ap = AutopilotConfig(target=("127.0.0.1", sink_port), ekf_ready_s=0.0, position_ready_s=0.0, rc_fallback_s=None)
     return make_runner(scenario, seed, autopilot=ap, lidar=LidarConfig(samples=samples, rate_hz=lidar_hz),
                        runner=RunnerConfig(time_scale=math.inf, lidar_hz=lidar_hz, log_every_s=1e9))
 

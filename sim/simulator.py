@@ -353,11 +353,12 @@ class Simulator:
                 ground = True
             elif other in self._bodies:
                 now.add(other)
-        pos = tuple(float(x) for x in self._state.position)
+        p = self._state.position
+        pos = (float(p[0]), float(p[1]), float(p[2]))
         for body in sorted(now - self._contacts):
-            self._events.append(SimEvent(self._time, "collision", self._bodies[body], pos, speed))  # type: ignore[arg-type]
+            self._events.append(SimEvent(self._time, "collision", self._bodies[body], pos, speed))
         for body in sorted(self._contacts - now):
-            self._events.append(SimEvent(self._time, "collision_end", self._bodies[body], pos, speed))  # type: ignore[arg-type]
+            self._events.append(SimEvent(self._time, "collision_end", self._bodies[body], pos, speed))
         if ground and not self._ground_contact and -vz > self.HARD_LANDING_SPEED:
-            self._events.append(SimEvent(self._time, "hard_landing", "ground", pos, speed))  # type: ignore[arg-type]
+            self._events.append(SimEvent(self._time, "hard_landing", "ground", pos, speed))
         self._contacts, self._ground_contact = now, ground

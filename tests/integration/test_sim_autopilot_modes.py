@@ -27,6 +27,7 @@ class Harness:
     def __init__(self, scenario: str = "paper-truck", **cfg: Any) -> None:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
         cfg.setdefault("ekf_ready_s", 0.0)
+        cfg.setdefault("position_ready_s", 0.0)
         cfg.setdefault("rc_fallback_s", None)
         port = self.conn.port.getsockname()[1]
         self.runner = make_runner(scenario, 0, autopilot=AutopilotConfig(target=("127.0.0.1", port), **cfg),

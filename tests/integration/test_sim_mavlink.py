@@ -35,6 +35,7 @@ def flying_sim(scenario: str = "paper-truck", time_scale: float = 4.0, signing_k
     try:
         port = conn.port.getsockname()[1]
         ap.setdefault("ekf_ready_s", 0.5)
+        ap.setdefault("position_ready_s", 0.1)
         ap.setdefault("rc_fallback_s", None)
         cfg = AutopilotConfig(target=("127.0.0.1", port), signing_key=signing_key, **ap)
         runner = make_runner(scenario, 0, autopilot=cfg, runner=RunnerConfig(time_scale=time_scale))
@@ -113,22 +114,22 @@ def stream_velocity(conn: Any, runner: SimRunner, v_ned: tuple[float, float, flo
 
 @pytest.mark.timeout(90)
 def test_plain_pymavlink_script_arms_takes_off_flies_velocity_and_lands() -> None:
-    with flying_sim(ekf_ready_s=3.0, rc_fallback_s=2.0) as (conn, runner, _events):
+    with flying_sim(ekf_ready_s=3.0, position_ready_s=0.3, rc_fallback_s=1.5) as (conn, runner, _events):
         hb = wait_for(conn, "HEARTBEAT")
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.get_srcComponent() == 1
         assert hb.type in (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_OCTOROTOR)
-        # right after boot: GUIDED is refused without a position estimate, arming too, with a reason
-        assert set_mode(conn, "GUIDED") == FAILED
+        # right after boot (as ArduCopter SITL): GUIDED is accepted, arming is refused with a reason
+        sim_sleep(runner, max(0.0, 0.35 - runner.sim.time))
+        if runner.sim.time < 1.2:
+            assert set_mode(conn, "GUIDED") == ACCEPTED
         conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         text = wait_for(conn, "STATUSTEXT")
-        assert text is not None and "Position" in text.text
+        assert text is not None and text.text.startswith("PreArm")
         assert wait_for(conn, "COMMAND_ACK").result == FAILED
+        # when RC comes up, the mode switch (STABILIZE) replaces GUIDED: a script must re-assert it
+        sim_sleep(runner, max(0.0, 1.6 - runner.sim.time))
+        assert wait_for(conn, "HEARTBEAT").custom_mode == 0
         sim_sleep(runner, max(0.0, 3.1 - runner.sim.time))
-        # GUIDED set before RC comes up falls back to STABILIZE: re-assert it as a real script must
-        if runner.sim.time < 2.0:
-            assert set_mode(conn, "GUIDED") == ACCEPTED
-            sim_sleep(runner, 2.2 - runner.sim.time)
-            assert wait_for(conn, "HEARTBEAT").custom_mode == 0
         takeoff(conn, runner, 2.0)
         pos = wait_for(conn, "LOCAL_POSITION_NED")
         assert abs(-pos.z - 2.0) < 0.2
