@@ -8,6 +8,11 @@ not measured (it is the kernel's).  Reported: median over runs of the process CP
 scan, with the per-stage split; target < 1 ms per scan.
 
     zenav bench lidar [--beams 1600] [--revolutions 100] [--runs 7] [--chunks 256,1024,4096]
+                      [--pty-revolutions 30] [--pty-runs 3] [--polls 0.02,0.05]
+                      [--plot out/bench/lidar.png]
+
+A second part reads the emulated device through a real pty with the real driver and
+reports the driver thread's CPU per scan (serial reads included).
 """
 
 from __future__ import annotations
@@ -94,6 +99,55 @@ def run_once(stream: bytes, mode: str, chunk: int) -> RunResult:
     return RunResult(scans, time.process_time() - cpu0, t_dec, t_asm, t_flt)
 
 
+def run_pty(mode: str, beams: int, revolutions: int, poll_period: float) -> float:
+    """CPU ms per scan of the driver thread reading the emulator over a real pty.
+
+    The emulator runs as its own process (``python -m sim.rplidar_emu``), so only the
+    driver's work is counted: serial reads (system calls included), decode, assembly and
+    filtering (``time.thread_time`` of the consuming thread).
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    from services.lidar.driver import RPLidarConfig, RPLidarDriver
+
+    link = os.path.join(tempfile.gettempdir(), f"zenav-rplidar-bench-{os.getpid()}")
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-m", "sim.rplidar_emu", "--path", link,
+                             "--beams", str(beams)], cwd=str(repo),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not os.path.exists(link):
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError("the emulator process did not come up")
+            time.sleep(0.05)
+        driver = RPLidarDriver(RPLidarConfig(port=link, scan_mode=mode, poll_period=poll_period))
+        flt = ScanFilter(FilterConfig())
+        n = 0
+        t0 = 0.0
+        try:
+            for scan in driver.scans():
+                if n == 1:                      # skip the handshake and the first turn
+                    t0 = time.thread_time()
+                flt.apply(scan)
+                n += 1
+                if n > revolutions:
+                    break
+        finally:
+            driver.close()
+        return 1e3 * (time.thread_time() - t0) / max(n - 1, 1)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
 def _plot(results: dict[tuple[str, int], list[float]], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -119,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunks", default="256,1024,4096", help="read sizes in bytes, comma-separated")
     ap.add_argument("--modes", default="standard,express")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG box plot here")
+    ap.add_argument("--pty-revolutions", type=int, default=30,
+                    help="turns read from the emulator over a real pty (0 skips this part)")
+    ap.add_argument("--pty-runs", type=int, default=3, help="runs per pty case")
+    ap.add_argument("--polls", default="0.02,0.05", help="driver poll periods (s) to try")
     args = ap.parse_args(argv)
     if args.beams < 32 or args.revolutions < 2 or args.runs < 1:
         ap.error("need beams >= 32, revolutions >= 2, runs >= 1")
@@ -150,6 +208,22 @@ def main(argv: list[str] | None = None) -> int:
     for mode, chunk, scans, med, dec, asm, flt in rows:
         flag = "ok" if med < TARGET_MS else "OVER TARGET"
         print(f"{mode:9s} {chunk:7d} {scans:6d} {med:12.3f} {dec:8.3f} {asm:9.3f} {flt:8.3f}  {flag}")
+    if args.pty_revolutions > 0:
+        print(f"\nthrough a pty from the emulator process ({args.beams} beams at 10 Hz, "
+              f"{args.pty_revolutions} turns, median of {args.pty_runs}): driver thread CPU "
+              "incl. serial reads")
+        print(f"{'mode':9s} {'poll s':>7s} {'CPU ms/scan':>12s}")
+        polls = [float(v) for v in args.polls.split(",") if v]
+        with tqdm(total=len(modes) * len(polls) * args.pty_runs, desc="pty", unit="run") as bar:
+            for mode in modes:
+                for poll in polls:
+                    ms = []
+                    for _ in range(args.pty_runs):
+                        ms.append(run_pty(mode, args.beams, args.pty_revolutions, poll))
+                        bar.update(1)
+                    med = statistics.median(ms)
+                    tqdm.write(f"{mode:9s} {poll:7.3f} {med:12.3f}  "
+                               f"{'ok' if med < TARGET_MS else 'OVER TARGET'}")
     if args.plot:
         _plot(results, args.plot)
         print(f"plot: {args.plot}")

@@ -27,6 +27,8 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import os
+import select
 import threading
 import time
 from dataclasses import dataclass, field
@@ -76,10 +78,11 @@ class RPLidarConfig:
     #: sensor origin in the body frame (x fwd, y left, z up), m; carried in every Scan
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame: str = "lidar"
-    #: bytes per read call; a read returns earlier at read_timeout.  Large reads keep the
-    #: per-call numpy overhead low, and a turn is only complete at its end anyway
-    read_chunk: int = 4096
+    #: most bytes taken per read call (after ``poll_period`` of accumulation)
+    read_chunk: int = 16384
     read_timeout: float = 0.05              # s, upper bound on one read
+    #: s between reads while streaming: bounds wakeups (and adds at most this latency)
+    poll_period: float = 0.02
     reply_timeout: float = 0.5              # s, for descriptor + payload of a request
     stall_timeout: float = 1.5              # s without a measurement -> restart the scan
     spinup_time: float = 0.0                # s to wait after starting the motor
@@ -99,6 +102,8 @@ class RPLidarConfig:
                      "reconnect_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not 0 < self.poll_period < self.stall_timeout or self.read_chunk < 1:
+            raise ValueError("need 0 < poll_period < stall_timeout and read_chunk >= 1")
         if not 1 <= self.min_beams < self.max_beams:
             raise ValueError("need 1 <= min_beams < max_beams")
 
@@ -241,6 +246,7 @@ class RPLidarDriver:
         self._port = self._serial_factory(
             self.config.port, self.config.baudrate, timeout=self.config.read_timeout,
             write_timeout=self.config.reply_timeout, exclusive=True)
+        os.set_blocking(self._port.fileno(), False)   # _read_batch polls; pyserial's default
 
     def close(self) -> None:
         """End ``scans()`` (from any thread) and release the port.
@@ -485,6 +491,28 @@ class RPLidarDriver:
                 break
             backoff = min(backoff * 2, self.config.reconnect_max)
 
+    def _read_batch(self, port: serial.Serial) -> bytes:
+        """Every ``poll_period``, take whatever arrived in one non-blocking read.
+
+        Waking on every arrival (pyserial's select loop) costs a wakeup per USB packet or
+        emulator write; a fixed poll costs two system calls per period and ~``poll_period``
+        of latency, and keeps the stamps right, because a streaming device's last byte
+        has just arrived when we read.  A vanished port raises (EIO, or end of file).
+        """
+        if self._stop.wait(self.config.poll_period):
+            return b""
+        fd = port.fileno()
+        try:
+            readable, _, _ = select.select([fd], [], [], 0)
+            if not readable:
+                return b""
+            data = os.read(fd, self.config.read_chunk)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if not data:     # readable yet empty: hung up (a tty with VMIN=0 reads 0 otherwise)
+            raise serial.SerialException("port readable but empty (device disconnected)")
+        return data
+
     def _report(self, message: str) -> None:
         """Record an error; log it when it is new, else at most every 30 s (a missing
         device must not flood the log at the reconnect rate)."""
@@ -506,9 +534,8 @@ class RPLidarDriver:
         dt = self._sample_dt()
         lag = proto.CAPSULE_SAMPLES * dt if self.mode == "express" else 0.0
         last_data = time.monotonic()
-        chunk = self.config.read_chunk
         while not self._stop.is_set():
-            data = port.read(max(port.in_waiting, chunk))
+            data = self._read_batch(port)
             if not data:
                 if time.monotonic() - last_data > self.config.stall_timeout:
                     raise _Stall()
