@@ -58,6 +58,7 @@ class RRTConfig:
             the best cost improving by more than ``min_improvement`` (None = whole budget).
         min_improvement: relative cost decrease that counts as an improvement.
         max_nodes: hard cap on the tree size.
+        k_nearest: use the k-nearest neighbourhood (k = e (1 + 1/d) log n) instead of the radius.
     """
 
     step_m: float = 1.0
@@ -76,6 +77,7 @@ class RRTConfig:
     patience: int | None = None
     min_improvement: float = 1e-3
     max_nodes: int = 50_000
+    k_nearest: bool = False
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and math.isfinite(self.step_m)):
@@ -86,6 +88,9 @@ class RRTConfig:
             raise ValueError(f"beacon_ratio must be >= 1, got {self.beacon_ratio!r}")
         if self.step_range is not None and not (0 < self.step_range[0] <= self.step_range[1]):
             raise ValueError(f"step_range must satisfy 0 < lo <= hi, got {self.step_range!r}")
+
+
+_K_RRT = math.e * 1.5  # k-nearest RRT* constant for d = 2
 
 
 class _Tree:
@@ -258,8 +263,12 @@ class _Search:
             return
         dn = np.hypot(xy[:, 0] - new[0], xy[:, 1] - new[1])
         n = tree.n + 1
-        radius = min(self.gamma * math.sqrt(math.log(n) / n), self.max_radius)
-        near = np.flatnonzero(dn <= radius)
+        if self.cfg.k_nearest:  # k-nearest RRT*: k = e (1 + 1/d) log n, as OMPL's default
+            k = min(tree.n, int(math.ceil(_K_RRT * math.log(n))))
+            near = np.argpartition(dn, k - 1)[:k] if k < tree.n else np.arange(tree.n)
+        else:
+            radius = min(self.gamma * math.sqrt(math.log(n) / n), self.max_radius)
+            near = np.flatnonzero(dn <= radius)
         if i_near not in near:
             near = np.append(near, i_near)
         cand = tree.cost[near] + dn[near]
