@@ -45,7 +45,7 @@ MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 8, 4
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 #: Telemetry the bridge asks for (message id -> Hz) each time the link comes up.
-STREAMS_HZ = {30: 20.0, 32: 20.0, 33: 5.0, 1: 2.0, 245: 2.0, 24: 2.0, 193: 2.0, 230: 2.0, 242: 0.5}
+STREAMS_HZ = {30: 20.0, 32: 20.0, 33: 5.0, 1: 2.0, 245: 5.0, 24: 2.0, 193: 2.0, 230: 2.0, 242: 0.5}
 
 
 @dataclass(frozen=True)

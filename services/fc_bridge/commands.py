@@ -216,29 +216,37 @@ class Commander:
         if self.snap.armed:
             return Result.ok("already armed")
         ap = self.autopilot
+        backoff = list(self.t.arm_backoff_s)
+        while True:
+            reason = self._arm_once(ap, deadline)
+            if reason is None or not reason.startswith("not armable yet"):
+                return Result.ok("armed") if reason is None else Result.refuse(reason)
+            wait = backoff.pop(0) if backoff else self.t.arm_backoff_s[-1]
+            if self._left(deadline) < wait + 0.2 or self.stop.wait(wait):   # retry with back-off, never force
+                return Result.refuse(reason)
+
+    def _arm_once(self, ap: Autopilot, deadline: float) -> str | None:
+        """One arming attempt: None when armed, else the reason ("not armable yet: ..." is retried)."""
         if ap is Autopilot.ARDUPILOT:
             # GUIDED first: ArduCopter falls back to the RC switch mode right after boot
             self.ops.want_mode(offboard_request(ap))
             refusal = self.ensure_mode(offboard_request(ap), deadline)
             if refusal is not None:
                 if refusal.reason.startswith(("temporarily rejected: ", "not ready: ")):
-                    return Result.refuse("not armable yet: " + refusal.reason.split(": ", 1)[1])
-                return refusal
-        backoff = list(self.t.arm_backoff_s)
-        while True:
-            result, texts = self.send_and_ack(MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0, 0, 0, 0, 0, 0), deadline)
-            if result is None:
-                return self._no_ack(MAV_CMD_COMPONENT_ARM_DISARM, texts)
-            if result == ACCEPTED:
-                s, why = self.wait_effect(lambda s: s.armed, min(deadline, self.clock() + self.t.arm_effect_s))
-                return Result.ok("armed") if s is not None else Result.refuse(
-                    f"aborted: {why}" if why else "timeout: arming accepted but the armed bit never came")
-            reason = ack_reason(result, texts, "arming")
-            if not reason.startswith(("not armable yet", "temporarily rejected")):
-                return Result.refuse(reason)
-            wait = backoff.pop(0) if backoff else self.t.arm_backoff_s[-1]
-            if self._left(deadline) < wait + 0.2 or self.stop.wait(wait):   # retry with back-off, never force
-                return Result.refuse(reason if reason.startswith("not armable yet") else "not armable yet: " + reason)
+                    return "not armable yet: " + refusal.reason.split(": ", 1)[1]
+                return refusal.reason
+        result, texts = self.send_and_ack(MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0, 0, 0, 0, 0, 0), deadline)
+        if result is None:
+            return self._no_ack(MAV_CMD_COMPONENT_ARM_DISARM, texts).reason
+        if result == ACCEPTED:
+            s, why = self.wait_effect(lambda s: s.armed, min(deadline, self.clock() + self.t.arm_effect_s))
+            if s is not None:
+                return None
+            return f"aborted: {why}" if why else "timeout: arming accepted but the armed bit never came"
+        reason = ack_reason(result, texts, "arming")
+        if reason.startswith("temporarily rejected: "):
+            return "not armable yet: " + reason.split(": ", 1)[1]
+        return reason
 
     def disarm(self, deadline: float) -> Result:
         s = self.snap
@@ -298,10 +306,13 @@ class Commander:
                         return f"mode changed to {s.mode} during takeoff"
                 return None
 
-            s2, why = self.wait_effect(lambda s: s.position[2] >= goal, deadline, abort)
+            # done: at altitude and the autopilot no longer reports the takeoff transition
+            s2, why = self.wait_effect(lambda s: s.position[2] >= goal and s.landed != "takeoff", deadline, abort)
             if s2 is None:
-                return Result.refuse(f"aborted: {why}" if why else
-                                     f"timeout: altitude {self.snap.position[2]:.2f} m of {altitude:g} m")
+                s2 = self.snap
+                if why is not None or s2.position[2] < goal:
+                    return Result.refuse(f"aborted: {why}" if why else
+                                         f"timeout: altitude {s2.position[2]:.2f} m of {altitude:g} m")
         finally:
             self.ops.set_taking_off(False)
         if ap is Autopilot.PX4:  # PX4 ends takeoff in AUTO.LOITER: hand over to OFFBOARD (stream already up)

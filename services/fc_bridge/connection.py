@@ -25,6 +25,12 @@ MSG_ID_RADIO_STATUS = 109
 MAX_MSGS_PER_POLL = 2000
 
 
+def _signed_frame(m: Any) -> bool:
+    """The frame carried a signature (whether or not this side could check it)."""
+    header = getattr(m, "_header", None)
+    return bool(getattr(header, "incompat_flags", 0) & mavlink2.MAVLINK_IFLAG_SIGNED)
+
+
 class LinkError(ConnectionError):
     """The transport is gone (device unplugged, TCP closed, socket error)."""
 
@@ -136,7 +142,7 @@ class FcConnection:
                     reason = str(getattr(m, "reason", ""))
                     self.counters["rx_bad_signature" if "signature" in reason.lower() else "rx_bad"] += 1
                     continue
-                if m.get_signed() and self.key is None:
+                if self.key is None and _signed_frame(m):
                     self.counters["rx_signed_without_key"] += 1
                 out.append(m)
         except Exception as exc:  # noqa: BLE001 - serial.SerialException, socket errors, parser bugs
