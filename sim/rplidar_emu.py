@@ -108,7 +108,7 @@ class EmulatedRPLidar:
         self._parser = proto.RequestParser()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._wake_r, self._wake_w = os.pipe()
+        self._wake_r = self._wake_w = -1      # self-pipe that interrupts select()
         # device state
         self._pwm = 0
         self._dtr: bool | None = None
@@ -127,6 +127,7 @@ class EmulatedRPLidar:
     def start(self) -> "EmulatedRPLidar":
         if self._thread is not None:
             return self
+        self._wake_r, self._wake_w = os.pipe()
         self._open_pty()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="rplidar-emu", daemon=True)
@@ -142,10 +143,8 @@ class EmulatedRPLidar:
         with self._lock:
             self._close_pty()
         for fd in (self._wake_r, self._wake_w):
-            try:
+            if fd >= 0:
                 os.close(fd)
-            except OSError:
-                pass
         self._wake_r = self._wake_w = -1
 
     def __enter__(self) -> "EmulatedRPLidar":
@@ -168,6 +167,7 @@ class EmulatedRPLidar:
             if self._master is None:
                 self._parser = proto.RequestParser()
                 self._pending_out.clear()
+                self._pwm, self._dtr, self._truncate = 0, None, 0
                 self._open_pty()
         self._wake()
 
@@ -236,10 +236,11 @@ class EmulatedRPLidar:
             pass
 
     def _wake(self) -> None:
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
+        if self._wake_w >= 0:
+            try:
+                os.write(self._wake_w, b"x")
+            except OSError:
+                pass
 
     def _write(self, data: bytes) -> None:
         """Non-blocking write; what the pty cannot take is lost, as on a UART."""

@@ -216,3 +216,18 @@ def test_wrong_ports_are_retried_quietly(port: str, caplog: pytest.LogCaptureFix
     assert run.error is None
     assert len(caplog.records) == 1                  # the same error is logged once
     assert port in driver.health()["last_error"]
+
+
+def test_emulator_restarts_after_stop() -> None:
+    emu = EmulatedRPLidar(circle())
+    try:
+        for _ in range(2):
+            emu.start()
+            driver = RPLidarDriver(RPLidarConfig(port=str(emu.device_path)))
+            with Runner(driver) as run:
+                assert run.wait_for(lambda: len(run.scans) >= 1)
+            emu.stop()
+            assert not emu.device_path.exists()
+        emu.stop()                                      # idempotent
+    finally:
+        emu.stop()
