@@ -105,6 +105,14 @@ def make_any_planner(name: str, overrides: dict[str, object] | None = None):
     return make_planner(name, **(overrides or {}))
 
 
+def _vetted(result: PlanResult, case: Case) -> PlanResult:
+    """A claimed success whose path the shared checker rejects counts as a failure."""
+    if result.success and not case.checker.path_valid(result.path):
+        return PlanResult.failure("invalid_path: path leaves free space", result.nodes,
+                                  result.iterations, result.time_s)
+    return result
+
+
 def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress,
              overrides: dict[str, object] | None = None) -> dict[str, PlannerStats]:
     """All trials of all planners on one case; OMPL planners last (their budget may be matched)."""
@@ -115,7 +123,7 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
         planner = make_any_planner(name, overrides)
         st = PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
         for seed in range(trials):
-            st.results.append(planner.plan(case.problem.with_seed(seed), case.checker))
+            st.results.append(_vetted(planner.plan(case.problem.with_seed(seed), case.checker), case))
             progress.update(1)
         stats[name] = st
     if theirs:
@@ -130,7 +138,7 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
         for name in theirs:
             planner, st = make_any_planner(name), PlannerStats(time_budget_s=budget)
             for seed in range(trials):
-                st.results.append(planner.plan(problem.with_seed(seed), case.checker))
+                st.results.append(_vetted(planner.plan(problem.with_seed(seed), case.checker), case))
                 progress.update(1)
             stats[name] = st
     return stats
