@@ -141,10 +141,11 @@ class RevolutionAssembler:
     min_beams: int = 16
     max_beams: int = 20000
     stats: DriverStats = field(default_factory=DriverStats)
-    _parts: list[NodeBatch] = field(default_factory=list)
-    _count: int = 0
-    _t0: float | None = None          # host time of the current revolution's first sample
-    _seq: int = 0
+    _parts: list[NodeBatch] = field(default_factory=list, init=False, repr=False)
+    _count: int = field(default=0, init=False)
+    #: host time of the current revolution's first sample
+    _t0: float | None = field(default=None, init=False)
+    _seq: int = field(default=0, init=False)
 
     def reset(self) -> None:
         """Forget the revolution in progress (after a reconnect or a scan restart)."""

@@ -46,7 +46,6 @@ class FilterStats:
     dropped_min_range: int = 0
     dropped_max_range: int = 0
     dropped_downsample: int = 0
-    rejected_scans: int = 0          # malformed input (counted, not raised)
 
     @property
     def dropped(self) -> int:
