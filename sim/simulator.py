@@ -77,6 +77,7 @@ class Truth:
     angular_velocity: np.ndarray  # (3,) body FLU [rad/s]
     on_ground: bool               # touching the ground plane
     in_collision: bool            # touching an obstacle
+    wind: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) ENU air velocity [m/s]
 
     @property
     def yaw(self) -> float:
@@ -119,7 +120,8 @@ class Simulator:
         self._command = VehicleCommand()
         self._ctrl = PositionController(self.vehicle.limits, self.vehicle.gains)
         seeds = np.random.SeedSequence(seed).spawn(2)
-        self._rng = np.random.default_rng(seeds[0])
+        self._rng = np.random.default_rng(seeds[0])  # wind gusts
+        self._gust = np.zeros(3)
         pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=self._cid)
         pb.setTimeStep(self._dt, physicsClientId=self._cid)
         self._ground = self._create_ground()
@@ -308,14 +310,27 @@ class Simulator:
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         return Truth(stamp=self._time, position=np.array(pos), velocity=np.array(lin), quaternion=np.array(orn),
                      rpy=np.array(pb.getEulerFromQuaternion(orn)), angular_velocity=rot.T @ np.array(ang),
-                     on_ground=self._ground_contact, in_collision=bool(self._contacts))
+                     on_ground=self._ground_contact, in_collision=bool(self._contacts), wind=self._wind_now())
+
+    def _wind_now(self) -> np.ndarray:
+        return np.asarray(self.world.wind.mean, dtype=float) + self._gust
+
+    def _update_gust(self) -> None:
+        """First-order Gauss-Markov gusts: stationary std ``gust_std``, correlation ``gust_tau``."""
+        w = self.world.wind
+        if w.gust_std <= 0.0:
+            return
+        a = math.exp(-self._dt / w.gust_tau)
+        self._gust = a * self._gust + w.gust_std * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
 
     def _physics_step(self) -> None:
         s = self._state
         rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
         force, torque_body = self._actuation(s, rot)
+        self._update_gust()
+        air = s.velocity - self._wind_now()  # drag acts on the velocity relative to the air
+        force = force - (self.vehicle.drag_linear + self.vehicle.drag_quadratic * math.hypot(*air.tolist())) * air
         v = s.velocity
-        force = force - (self.vehicle.drag_linear + self.vehicle.drag_quadratic * float(np.linalg.norm(v))) * v
         cid, vid = self._cid, self._vehicle_id
         pb.applyExternalForce(vid, -1, force.tolist(), s.position.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
         pb.applyExternalTorque(vid, -1, (rot @ torque_body).tolist(), pb.WORLD_FRAME, physicsClientId=cid)

@@ -49,6 +49,10 @@ File format (every length in metres, angles in radians)::
     height = 8.0
     clearance = 2.5                   # kept free around start and goal
     min_spacing = 1.2                 # between tree axes
+    [wind]                            # optional: mean wind and gusts (default calm)
+    mean = [2.0, 0.0, 0.0]            # ENU m/s
+    gust_std = 0.5                    # m/s per axis
+    gust_tau = 2.0                    # s, gust correlation time
     [popup]
     shape = "box"                     # or "cylinder" (then radius, height)
     size = [1.0, 4.0, 3.0]
@@ -62,7 +66,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -122,6 +126,16 @@ class Popup:
 
 
 @dataclass(frozen=True)
+class Wind:
+    """Mean wind (ENU, m/s) plus gusts: a first-order Gauss-Markov process per axis with
+    standard deviation ``gust_std`` (m/s) and correlation time ``gust_tau`` (s)."""
+
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std: float = 0.0
+    gust_tau: float = 2.0
+
+
+@dataclass(frozen=True)
 class World:
     """A validated scenario: start, goal, mission altitude, obstacles, optional pop-up."""
 
@@ -137,6 +151,7 @@ class World:
     popup: Popup | None = None
     origin_lla: tuple[float, float, float] = DEFAULT_ORIGIN
     seed: int = 0
+    wind: Wind = field(default_factory=lambda: Wind())
 
     @property
     def start(self) -> np.ndarray:
@@ -303,6 +318,16 @@ def _parse_popup(t: Mapping[str, Any]) -> Popup:
     return Popup(obstacle=obs, ahead=_number(t, "ahead", what, 8.0, positive=True), trigger=trigger)
 
 
+def _parse_wind(t: Mapping[str, Any]) -> Wind:
+    mean = _floats(t.get("mean", [0.0, 0.0, 0.0]), 3, "wind.mean")
+    if math.hypot(*mean) > 30.0:
+        raise WorldError(f"wind.mean {mean}: faster than 30 m/s is beyond any multirotor")
+    std = _number(t, "gust_std", "wind", 0.0)
+    if std < 0:
+        raise WorldError("wind.gust_std must be >= 0")
+    return Wind(mean=mean, gust_std=std, gust_tau=_number(t, "gust_tau", "wind", 2.0, positive=True))  # type: ignore[arg-type]
+
+
 def parse_world(data: Mapping[str, Any], seed: int = 0, density: float | None = None) -> World:
     """Validate a decoded world document and build a :class:`World`.
 
@@ -344,11 +369,12 @@ def parse_world(data: Mapping[str, Any], seed: int = 0, density: float | None = 
     if "forest" in data:
         obstacles.extend(_generate_forest(_table(data, "forest"), start, goal, seed, density))
     popup = _parse_popup(_table(data, "popup")) if "popup" in data else None
+    wind = _parse_wind(_table(data, "wind", required=False))
 
     world = World(name=name, description=str(data.get("description", "")), start_xy=start_xy,  # type: ignore[arg-type]
                   start_yaw=_number(start_t, "yaw", "start", 0.0), goal_xy=goal_xy,  # type: ignore[arg-type]
                   mission_altitude=alt, bounds_min=bmin, bounds_max=bmax,  # type: ignore[arg-type]
-                  obstacles=tuple(obstacles), popup=popup, origin_lla=origin_lla, seed=seed)
+                  obstacles=tuple(obstacles), popup=popup, origin_lla=origin_lla, seed=seed, wind=wind)
     for label, p in (("start", world.start), ("goal", world.goal)):
         hit = obstacles_at(world, p[:2], clearance=0.6)
         if hit:

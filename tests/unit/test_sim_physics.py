@@ -185,3 +185,17 @@ def test_sqrt_controller_is_linear_near_and_sqrt_far() -> None:
     assert far == pytest.approx(math.sqrt(2 * 2.5 * (20.0 - 1.25)))
     assert sqrt_controller(-20.0, 1.0, 2.5, 0.01) == pytest.approx(-far)
     assert sqrt_controller(0.001, 1.0, 2.5, 0.1) == pytest.approx(0.001)
+
+
+def test_the_position_hold_rejects_steady_wind_and_gusts_are_seeded() -> None:
+    world = _world(wind={"mean": [4.0, 0.0, 0.0], "gust_std": 0.8, "gust_tau": 1.5})
+    finals = []
+    for _ in range(2):
+        with Simulator(world, seed=5) as sim:
+            _fly(sim, Setpoint(position=(0.0, 0.0, 2.0)), 12.0)
+            t = sim.truth()
+            assert np.linalg.norm(t.position[:2]) < 0.4          # the integrator holds against it
+            assert t.rpy[1] < -0.005                              # leaning west, into the wind
+            assert np.linalg.norm(t.wind - [4.0, 0.0, 0.0]) < 4.0
+            finals.append(t.position.copy())
+    assert np.array_equal(finals[0], finals[1])
