@@ -51,7 +51,7 @@ def test_refusals_setpoint_following_and_ttl_brake_in_one_flight() -> None:
             assert (r.success, r.reason) == (False, "not armed"), action
         assert b.command("disarm").reason == "already disarmed"
         r = b.command("arm", timeout_s=1.0)                          # the EKF is not ready yet
-        assert not r.success and r.reason.startswith("not armable yet: ") and "position estimate" in r.reason.lower()
+        assert not r.success and r.reason.startswith("not armable yet: ") and "prearm" in r.reason.lower()
         r = b.command("arm", timeout_s=10.0)                         # retried with back-off until ready
         assert r.success, r.reason
         assert b.command("hold").reason.startswith("wrong state: on the ground")
