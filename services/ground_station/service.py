@@ -1,0 +1,236 @@
+"""Ground station service shell: Zenoh <-> the operator's web page.
+
+    [services.ground_station]
+    host = "127.0.0.1"        # any other address needs a token
+    port = 8080
+    token = ""                # or token_file = "gs.token" (relative to the config file)
+    vehicles = []             # shown from the start; others appear when they publish
+    max_vehicles = 16
+    period_s = 0.1            # page update period
+    command_timeout_s = 8.0
+    goal_z = 1.8              # goal altitude when the page gives none
+
+Listens (every vehicle): all zenav keys (state, poses, scans, setpoints, histograms, paths,
+plan status, map deltas, goals, health) and the liveliness tokens of every service.  Sends:
+``mission/goal`` puts and ``fc/command`` queries of the selected vehicle, on operator request;
+``map/grid`` queries when a vehicle's map has a gap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+from zenav import keys as zkeys
+from zenav import messages as msg
+from zenav.bus import Publisher
+from zenav.keys import Keys
+from zenav.service import Service
+
+from services.ground_station import protocol as proto
+from services.ground_station.auth import AuthError
+from services.ground_station.server import PageServer
+from services.ground_station.view import VehicleView
+
+MAP_RETRY_S = 5.0
+
+
+class GroundStationService(Service):
+    name = "ground_station"
+
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        p.add_argument("--host", help="address of the web page (default 127.0.0.1)")
+        p.add_argument("--port", type=int, help="port of the web page (default 8080)")
+
+    @classmethod
+    def config_overrides(cls, a: argparse.Namespace) -> list[str]:
+        out = []
+        if a.host:
+            out.append(f'services.ground_station.host="{a.host}"')
+        if a.port is not None:
+            out.append(f"services.ground_station.port={int(a.port)}")
+        return out
+
+    # ------------------------------------------------------------------ setup
+    def configure(self) -> None:
+        c = self.cfg
+        self._lock = threading.Lock()
+        self.views: dict[str, VehicleView] = {}
+        self.max_vehicles = int(c.get("max_vehicles", 16))
+        self.command_timeout_s = float(c.get("command_timeout_s", 8.0))
+        self.goal_z = float(c.get("goal_z", 1.8))
+        self._goal_pubs: dict[str, Publisher[msg.Goal]] = {}
+        self._last_goal_id = 0
+        self._map_q: queue.Queue[str | None] = queue.Queue()
+        self._map_pending: set[str] = set()
+        for v in list(c.get("vehicles", [])) or [self.keys.vehicle]:
+            self._view(zkeys.check_name(str(v), "vehicle name"))
+        token = str(c.get("token", "") or "")
+        if not token and c.get("token_file"):
+            token = self.host_cfg.resolve(str(c["token_file"])).read_text().strip()
+        try:
+            self.server = PageServer(self, host=str(c.get("host", "127.0.0.1")),
+                                     port=int(c.get("port", 8080)), token=token or None,
+                                     period_s=float(c.get("period_s", 0.1)), log=self.log,
+                                     count=self.count)
+        except AuthError as exc:
+            raise RuntimeError(str(exc)) from None
+        all_types = tuple(msg.all_types().values())
+        self.bus.subscribe(zkeys.all_vehicles("**"), all_types, self._on_message, name="all")
+        self.bus.watch_alive(zkeys.all_vehicles_health(), self._on_alive)
+        self._map_thread = threading.Thread(target=self._map_worker, name="map-fetch", daemon=True)
+        self._map_thread.start()
+        self.server.start()
+        self.detail = f"page on {self.server.host}:{self.server.port}"
+        self.log.info("ground station page: http://%s:%d/%s", self.server.host, self.server.port,
+                      " (token required)" if self.server.token else "")
+
+    # ------------------------------------------------------------------ Backend protocol
+    def vehicles(self) -> list[str]:
+        with self._lock:
+            return sorted(self.views)
+
+    def view(self, vehicle: str) -> VehicleView:
+        return self.views[vehicle]
+
+    def lock(self) -> threading.Lock:
+        return self._lock
+
+    def send_goal(self, vehicle: str, req: proto.GoalReq) -> dict[str, Any]:
+        with self._lock:
+            gid = max(self._last_goal_id + 1, int(time.time() * 1000))
+            self._last_goal_id = gid
+            pub = self._goal_pubs.get(vehicle)
+            if pub is None:
+                pub = self._goal_pubs[vehicle] = self.bus.publisher(Keys(vehicle).goal, msg.Goal)
+        try:
+            goal = proto.to_goal(req, gid, self.goal_z)
+        except msg.MessageError as exc:
+            self.reject("goal", str(exc))
+            return proto.reply(req.id, False, error=str(exc))
+        if not pub.put(goal):
+            return proto.reply(req.id, False, error="goal refused by validation")
+        self.count("goals_sent")
+        self.log.info("goal %d to %s: (%.2f, %.2f, %.2f)", gid, vehicle, goal.x, goal.y, goal.z)
+        return proto.reply(req.id, True, goal_id=gid, x=goal.x, y=goal.y, z=goal.z)
+
+    def send_command(self, vehicle: str, req: proto.CommandReq) -> dict[str, Any]:
+        try:
+            cmd = proto.to_command(req, self.command_timeout_s)
+        except msg.MessageError as exc:
+            self.reject("command", str(exc))
+            return proto.reply(req.id, False, error=str(exc))
+        self.count(f"commands.{req.action}")
+        replies = self.bus.query(Keys(vehicle).fc_command, cmd, msg.CommandReply,
+                                 timeout_s=self.command_timeout_s + 1.0)
+        if not replies:
+            return proto.reply(req.id, False, action=req.action,
+                               error=f"no answer to {req.action} from {vehicle}'s fc_bridge "
+                                     f"(is it running?)")
+        r = replies[0]
+        self.log.info("command %s to %s: %s %s", req.action, vehicle,
+                      "ok" if r.success else "REFUSED", r.reason)
+        return proto.reply(req.id, r.success, action=r.action, reason=r.reason,
+                           **({} if r.success else {"error": r.reason or "refused"}))
+
+    def request_full_map(self, vehicle: str) -> None:
+        with self._lock:
+            if vehicle in self._map_pending:
+                return
+            self._map_pending.add(vehicle)
+        self._map_q.put(vehicle)
+
+    # ------------------------------------------------------------------ Zenoh side
+    def _view(self, vehicle: str) -> VehicleView | None:
+        """The view of ``vehicle``, created on first sight (bounded); call with or without lock."""
+        v = self.views.get(vehicle)
+        if v is None:
+            try:
+                zkeys.check_name(vehicle, "vehicle name")
+            except zkeys.KeyNameError:
+                return None
+            if len(self.views) >= self.max_vehicles:
+                self.count("rejected.too_many_vehicles")
+                return None
+            v = self.views[vehicle] = VehicleView(vehicle)
+            if hasattr(self, "server"):
+                self.server.publish("*", [{"t": "vehicles", "vehicles": sorted(self.views)}])
+            self.request_full_map_later(vehicle)
+        return v
+
+    def request_full_map_later(self, vehicle: str) -> None:
+        self._map_pending.add(vehicle)
+        self._map_q.put(vehicle)
+
+    def _on_message(self, m: msg.Message, key: str) -> None:
+        try:
+            vehicle = zkeys.parse(key)[0]
+        except zkeys.KeyNameError:
+            self.reject("key", key)
+            return
+        with self._lock:
+            view = self._view(vehicle)
+            if view is None:
+                return
+            events = view.on_message(m)
+            gap = view.map.needs_full and isinstance(m, msg.GridDelta)
+        self.server.publish(vehicle, events)
+        if gap:
+            self.count("map_gaps")
+            self.request_full_map(vehicle)
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        parts = key.split("/")
+        if len(parts) != 4:
+            return
+        vehicle, service = parts[1], parts[3]
+        with self._lock:
+            view = self._view(vehicle)
+            if view is None:
+                return
+            ev = view.on_health(service, alive)
+        self.server.publish(vehicle, [ev])
+
+    def _map_worker(self) -> None:
+        """Fetch full grids (query on map/grid) for vehicles whose map has a gap."""
+        while not self.stopping.is_set():
+            try:
+                vehicle = self._map_q.get(timeout=MAP_RETRY_S)
+            except queue.Empty:
+                with self._lock:
+                    waiting = [v for v, view in self.views.items() if view.map.needs_full]
+                for v in waiting:
+                    self.request_full_map(v)
+                continue
+            if vehicle is None:
+                return
+            try:
+                grids = self.bus.query(Keys(vehicle).map_grid, None, msg.Grid, timeout_s=3.0)
+            except Exception as exc:  # session closing or the router gone: retry later
+                self.rlog(logging.WARNING, "mapquery", "map query failed", error=repr(exc))
+                grids = []
+            with self._lock:
+                self._map_pending.discard(vehicle)
+                view = self.views.get(vehicle)
+                applied = bool(grids) and view is not None and view.set_full_map(grids[-1])
+                ev = None
+                if applied and view is not None:
+                    from services.ground_station.view import full_map_event
+                    ev = full_map_event(vehicle, view.map)
+            if ev is not None:
+                self.count("map_full_fetched")
+                self.server.publish(vehicle, [ev])
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        out["pages"] = len(self.server.clients)
+        return out
+
+    def shutdown(self) -> None:
+        self._map_q.put(None)
+        self.server.stop()

@@ -1,0 +1,268 @@
+"""What the page shows, per vehicle (pure core: zenav messages in, JSON-able events out).
+
+:class:`VehicleView` keeps the latest of everything for one vehicle (state, pose and trail,
+path, plan status, setpoint, histogram, scan points in the world frame, map, service health)
+and turns each message into a page event.  :meth:`VehicleView.snapshot` is what a page gets
+when it selects the vehicle.  :class:`Outbox` is one page's send queue: it coalesces
+high-rate kinds (only the newest state / scan / histogram is worth sending to a slow page)
+while keeping every map delta, and falls back to one full map when deltas pile up.
+
+Events (server -> page), all with ``"vehicle"``:
+    state      VehicleState fields (mode, armed, battery, links, position, yaw, ...)
+    pose       {x, y, yaw, z, src}           best pose: src vehicle_state (fc/state), else pose (slam/pose), else sim_truth
+    trail      {points: [[x, y], ...]}       (snapshot only; the page extends it from poses)
+    path       {seq, goal_id, points, planner, cost_m}
+    plan       {goal_id, state, reason}      path/status (refusals shown)
+    setpoint   {velocity, yaw_rate, mode, reason, stalled_s}
+    histogram  {alpha, magnitudes, blocked, chosen, target}
+    scan       {points: [[x, y], ...]}       world frame, at most MAX_SCAN_POINTS
+    map        {kind: full|delta, seq, base_seq, resolution, origin, shape, tile,
+                tiles: [[ix, iy, h, w, base64 int8 cells], ...]}
+    health     {services: {name: {alive, state, host, uptime_s, detail}}}
+    goal       {goal_id, x, y, z}            a goal sent (by any ground station)
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from zenav import messages as m
+
+from services.ground_station.mapstate import MapState
+
+MAX_SCAN_POINTS = 720
+TRAIL_LEN = 2000
+TRAIL_MIN_STEP_M = 0.05
+POSE_SOURCES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)   # best first
+POSE_STALE_S = 1.0
+COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal")
+MAX_PENDING_DELTAS = 64
+
+
+def _r(v: float, nd: int = 3) -> float:
+    return round(float(v), nd)
+
+
+def tile_event(vehicle: str, kind: str, seq: int, base_seq: int, res: float,
+               origin: tuple[float, float], shape: tuple[int, int], tile: int,
+               tiles: list[tuple[int, int, np.ndarray]]) -> dict[str, Any]:
+    return {"t": "map", "vehicle": vehicle, "kind": kind, "seq": int(seq), "base_seq": int(base_seq),
+            "resolution": float(res), "origin": [float(origin[0]), float(origin[1])],
+            "shape": [int(shape[0]), int(shape[1])], "tile": int(tile),
+            "tiles": [[int(ix), int(iy), int(c.shape[0]), int(c.shape[1]),
+                       base64.b64encode(np.ascontiguousarray(c, dtype=np.int8).tobytes()).decode()]
+                      for ix, iy, c in tiles]}
+
+
+def full_map_event(vehicle: str, ms: MapState, tile: int = 128) -> dict[str, Any] | None:
+    """The whole map as one event (tiled so the page has one code path)."""
+    g = ms.grid()
+    if g is None:
+        return None
+    h, w = g.cells.shape
+    tiles = [(tx, ty, g.cells[ty * tile:(ty + 1) * tile, tx * tile:(tx + 1) * tile])
+             for ty in range(-(-h // tile)) for tx in range(-(-w // tile))]
+    return tile_event(vehicle, "full", g.seq, g.seq, g.resolution, g.origin, (h, w), tile, tiles)
+
+
+def scan_points(scan: m.Scan, x: float, y: float, yaw: float,
+                max_points: int = MAX_SCAN_POINTS) -> list[list[float]]:
+    """Valid returns of a scan in the world frame (sensor at (x, y) facing ``yaw``)."""
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    a = np.asarray(scan.angles, dtype=np.float64)
+    ok = (r > max(scan.range_min, 1e-3)) & (r <= scan.range_max)
+    r, a = r[ok], a[ok]
+    if len(r) > max_points:
+        idx = np.linspace(0, len(r) - 1, max_points).astype(int)
+        r, a = r[idx], a[idx]
+    px = x + r * np.cos(yaw + a)
+    py = y + r * np.sin(yaw + a)
+    return np.round(np.stack([px, py], axis=1), 3).tolist()
+
+
+class VehicleView:
+    """Everything the page shows about one vehicle."""
+
+    def __init__(self, name: str, clock: Any = time.monotonic):
+        self.name = name
+        self.clock = clock
+        self.map = MapState()
+        self.latest: dict[str, dict[str, Any]] = {}
+        self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LEN)
+        self.pose: tuple[float, float, float, float] | None = None    # x, y, yaw, z
+        self._pose_seen: dict[str, float] = {}
+        self.health: dict[str, dict[str, Any]] = {}
+
+    # ------------------------------------------------------------------ pose
+    def _pose_source_ok(self, src: str) -> bool:
+        """Use ``src`` unless a better source was seen recently."""
+        now = self.clock()
+        self._pose_seen[src] = now
+        for better in POSE_SOURCES[:POSE_SOURCES.index(src)]:
+            t = self._pose_seen.get(better)
+            if t is not None and now - t < POSE_STALE_S:
+                return False
+        return True
+
+    def _pose_event(self, src: str, x: float, y: float, yaw: float, z: float) -> dict[str, Any] | None:
+        if not self._pose_source_ok(src):
+            return None
+        self.pose = (x, y, yaw, z)
+        if not self.trail or math.hypot(x - self.trail[-1][0], y - self.trail[-1][1]) >= TRAIL_MIN_STEP_M:
+            self.trail.append((_r(x), _r(y)))
+        ev = {"t": "pose", "vehicle": self.name, "x": _r(x), "y": _r(y), "yaw": _r(yaw, 4),
+              "z": _r(z), "src": src}
+        self.latest["pose"] = ev
+        return ev
+
+    # ------------------------------------------------------------------ messages
+    def on_message(self, msg: m.Message) -> list[dict[str, Any]]:
+        """Page events for one zenav message of this vehicle (after a ``GridDelta``, check
+        ``map.needs_full``: a gap means the full grid must be fetched)."""
+        v = self.name
+        out: list[dict[str, Any]] = []
+        if isinstance(msg, m.VehicleState):
+            ev = {"t": "state", "vehicle": v, **{k: msg.to_jsonable()[k] for k in (
+                "seq", "armed", "mode", "landed", "position", "velocity", "yaw", "battery_v",
+                "battery_pct", "gps_ok", "ekf_ok", "autopilot", "fc_link", "ground_link",
+                "statustext")}}
+            ev["position"] = [_r(c) for c in ev["position"]]
+            ev["velocity"] = [_r(c) for c in ev["velocity"]]
+            self.latest["state"] = ev
+            out.append(ev)
+            p = self._pose_event(m.VehicleState.TYPE, *msg.position[:2], msg.yaw, msg.position[2])
+            if p:
+                out.append(p)
+        elif isinstance(msg, m.Pose):
+            z = self.pose[3] if self.pose else 0.0
+            p = self._pose_event(m.Pose.TYPE, msg.x, msg.y, msg.yaw, z)
+            if p:
+                out.append(p)
+        elif isinstance(msg, m.SimTruth):
+            p = self._pose_event(m.SimTruth.TYPE, msg.position[0], msg.position[1], msg.yaw, msg.position[2])
+            if p:
+                out.append(p)
+        elif isinstance(msg, m.Path):
+            ev = {"t": "path", "vehicle": v, "seq": msg.seq, "goal_id": msg.goal_id,
+                  "points": np.round(np.asarray(msg.points, float), 3).tolist(),
+                  "planner": msg.planner, "cost_m": _r(msg.cost_m), "z": _r(msg.z)}
+            self.latest["path"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.PlanStatus):
+            ev = {"t": "plan", "vehicle": v, "goal_id": msg.goal_id, "state": msg.state,
+                  "reason": msg.reason, "path_seq": msg.path_seq}
+            self.latest["plan"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.Setpoint):
+            ev = {"t": "setpoint", "vehicle": v, "velocity": [_r(c) for c in msg.velocity],
+                  "yaw_rate": _r(msg.yaw_rate), "mode": msg.mode, "reason": msg.reason,
+                  "stalled_s": _r(msg.stalled_s)}
+            self.latest["setpoint"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.Histogram):
+            ev = {"t": "histogram", "vehicle": v, "alpha": msg.alpha,
+                  "magnitudes": np.round(np.asarray(msg.magnitudes, float), 3).tolist(),
+                  "blocked": np.asarray(msg.blocked, int).tolist(),
+                  "chosen": msg.chosen, "target": msg.target,
+                  "threshold_low": msg.threshold_low, "threshold_high": msg.threshold_high}
+            self.latest["histogram"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.Scan):
+            if self.pose is not None:
+                x, y, yaw, _ = self.pose
+                ev = {"t": "scan", "vehicle": v, "points": scan_points(msg, x, y, yaw)}
+                self.latest["scan"] = ev
+                out.append(ev)
+        elif isinstance(msg, m.GridDelta):
+            if self.map.apply(msg):
+                out.append(tile_event(v, "delta", msg.seq, msg.base_seq, msg.resolution, msg.origin,
+                                      msg.shape, msg.tile, msg.tiles))
+        elif isinstance(msg, m.Grid):
+            self.set_full_map(msg)
+            ev = full_map_event(v, self.map)
+            if ev:
+                out.append(ev)
+        elif isinstance(msg, m.Goal):
+            ev = {"t": "goal", "vehicle": v, "goal_id": msg.goal_id, "x": msg.x, "y": msg.y,
+                  "z": msg.z, "source": msg.source}
+            self.latest["goal"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.Health):
+            out.append(self.on_health(msg.service, True, msg))
+        return out
+
+    def set_full_map(self, grid: m.Grid) -> bool:
+        """A full grid (query answer); ignored when older than what is held."""
+        if self.map.seq is not None and grid.seq < self.map.seq:
+            return False
+        self.map.set_full(grid)
+        return True
+
+    def on_health(self, service: str, alive: bool, beat: m.Health | None = None) -> dict[str, Any]:
+        h = self.health.setdefault(service, {"alive": alive, "state": "", "host": "",
+                                             "uptime_s": 0.0, "detail": ""})
+        h["alive"] = alive
+        if beat is not None:
+            h.update(state=beat.state, host=beat.host, uptime_s=_r(beat.uptime_s, 1),
+                     detail=beat.detail[:200])
+        if not alive:
+            h["state"] = "gone"
+        ev = {"t": "health", "vehicle": self.name, "services": {k: dict(v) for k, v in self.health.items()}}
+        self.latest["health"] = ev
+        return ev
+
+    def snapshot(self) -> list[dict[str, Any]]:
+        """Everything a page needs when it selects this vehicle, map first."""
+        out: list[dict[str, Any]] = []
+        fm = full_map_event(self.name, self.map)
+        if fm:
+            out.append(fm)
+        out.append({"t": "trail", "vehicle": self.name, "points": [list(p) for p in self.trail]})
+        for kind in COALESCED:
+            if kind in self.latest:
+                out.append(self.latest[kind])
+        return out
+
+
+class Outbox:
+    """One page's pending events: coalesced by kind, map deltas kept in order."""
+
+    def __init__(self, max_deltas: int = MAX_PENDING_DELTAS):
+        self.max_deltas = max_deltas
+        self._latest: dict[str, dict[str, Any]] = {}
+        self._order: list[dict[str, Any]] = []     # map events and replies, in order
+        self.need_full_map = False
+        self.coalesced = 0
+
+    def put(self, ev: dict[str, Any]) -> None:
+        t = ev.get("t")
+        if t == "map":
+            if ev.get("kind") == "full":
+                self._order = [e for e in self._order if e.get("t") != "map"]
+                self.need_full_map = False
+                self._order.append(ev)
+            elif not self.need_full_map:
+                self._order.append(ev)
+                if sum(1 for e in self._order if e.get("t") == "map") > self.max_deltas:
+                    self._order = [e for e in self._order if e.get("t") != "map"]
+                    self.need_full_map = True      # the caller sends one full map instead
+        elif t in COALESCED and t not in ("plan", "goal", "path"):
+            if t in self._latest:
+                self.coalesced += 1
+            self._latest[t] = ev
+        else:
+            self._order.append(ev)
+
+    def drain(self) -> list[dict[str, Any]]:
+        out = self._order + list(self._latest.values())
+        self._order, self._latest = [], {}
+        return out
+
+    def __len__(self) -> int:
+        return len(self._order) + len(self._latest)
