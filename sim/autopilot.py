@@ -459,8 +459,8 @@ class EmulatedAutopilot:
         self._rtl_phase = 0
         if _BEHAVIOUR[name] is Behaviour.GUIDED and not self.px4:
             self._guided = _Guided()  # entering GUIDED: hold at the stopping point
-        if name != "GUIDED":
-            self._takeoff_z = None if _BEHAVIOUR[name] is not Behaviour.TAKEOFF else self._takeoff_z
+        if _BEHAVIOUR[name] is not Behaviour.TAKEOFF:  # leaving the mode a takeoff belongs to ends it
+            self._takeoff_z = None
 
     def _mode_change_result(self, name: str) -> int:
         """Whether the autopilot would accept switching to ``name`` now."""
