@@ -1,0 +1,92 @@
+"""fc_bridge end to end: a real Zenoh router, `zenav run fc_bridge` as a subprocess, the sim's
+emulated ArduCopter over real UDP (in this process), and the operator tools `zenav echo` and
+`zenav cmd`.  Everything is stopped in teardown (procs fixture, context manager)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from services.fc_bridge.simlink import emulated_autopilot
+from zenav import messages as msg
+from zenav.keys import Keys
+from zenav.testing import REPO, free_port, wait_for
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+def zenav(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "deploy.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
+    keys = Keys("uav1")
+    connect = ("--connect", f"tcp/127.0.0.1:{router_port}")
+    port = free_port(socket.SOCK_DGRAM)
+    with emulated_autopilot(port, ekf_ready_s=0.5) as runner:
+        runner.autopilot.params["GUID_TIMEOUT"].value = 5.0   # only the bridge's brake can stop it early
+        fc = procs.start("run", "fc_bridge", *connect, "--fc", f"udpin:127.0.0.1:{port}", name="fc_bridge")
+        bus = bus_factory(router_port)
+        states: list[tuple[float, msg.VehicleState]] = []
+        health: list[msg.Health] = []
+        bus.subscribe(keys.fc_state, msg.VehicleState, lambda s, _k: states.append((time.monotonic(), s)))
+        bus.subscribe(keys.health("fc_bridge"), msg.Health, lambda h, _k: health.append(h))
+        assert wait_for(lambda: states and states[-1][1].fc_link == "up", 20.0), procs.output(fc)[-3000:]
+
+        n0 = len(states)
+        time.sleep(1.0)
+        assert len(states) - n0 >= 10                                   # fc/state at >= 10 Hz
+
+        echo = zenav("echo", "zenav/uav1/fc/state", "--count", "1", "--json", *connect)
+        assert echo.returncode == 0, echo.stderr
+        d = json.loads(echo.stdout.splitlines()[0])
+        for k in ("armed", "mode", "position", "velocity", "yaw", "fc_link", "landed", "battery_v", "gps_ok", "ekf_ok"):
+            assert k in d, k
+        assert d["armed"] is False and d["fc_link"] == "up" and d["autopilot"] == "ardupilot"
+        assert len(d["position"]) == 3 and len(d["velocity"]) == 3
+
+        refused = zenav("cmd", "takeoff", "2", *connect)
+        assert refused.returncode == 1 and "REFUSED (not armed)" in refused.stdout
+        arm = zenav("cmd", "arm", *connect)
+        assert arm.returncode == 0 and arm.stdout.startswith("arm: ok"), arm.stdout + arm.stderr
+
+        def command(action: str, **kw: object) -> msg.CommandReply:
+            replies = bus.query(keys.fc_command, msg.Command(action=action, timeout_s=15.0, **kw),
+                                msg.CommandReply, timeout_s=20.0)
+            assert replies, f"no reply to {action}"
+            return replies[0]
+
+        r = command("takeoff", altitude=2.0)
+        assert r.success, r.reason
+        assert states[-1][1].position[2] > 1.8 and states[-1][1].mode == "GUIDED"
+
+        pub = bus.publisher(keys.setpoint, msg.Setpoint)
+        x0 = states[-1][1].position[0]
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:                                 # 1 m/s east, TTL 0.3 s, 10 Hz
+            pub.put(msg.Setpoint(velocity=(1.0, 0.0, 0.0), ttl_s=0.3, mode="follow"))
+            time.sleep(0.1)
+        last = time.monotonic()
+        s = states[-1][1]
+        assert s.velocity[0] == pytest.approx(1.0, abs=0.25) and s.position[0] - x0 > 1.0
+        # the TTL expires 0.3 s after the last setpoint: the vehicle is braked to a hover
+        stopped = wait_for(lambda: np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.2, 3.0)
+        assert stopped and time.monotonic() - last < 3.3                # GUID_TIMEOUT alone would take 5 s
+        pub.put(msg.Setpoint(velocity=(15.0, 0.0, 0.0), ttl_s=0.5))    # valid schema, beyond the bridge limit
+        assert wait_for(lambda: health and health[-1].counters.get("rejected.setpoint", 0) >= 1, 3.0)
+        assert health[-1].counters.get("brake.setpoint_expired", 0) >= 1
+        assert np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.3
+
+        r = command("disarm")
+        assert not r.success and r.reason.startswith("wrong state: vehicle is flying")
+        r = command("land")
+        assert r.success, r.reason
+        assert wait_for(lambda: not states[-1][1].armed and states[-1][1].landed == "on_ground", 15.0)
+        assert runner.sim.truth().position[2] - runner.autopilot.home[2] < 0.1
