@@ -1,0 +1,217 @@
+"""Ground station cores: page request validation, token policy, per-vehicle view, map deltas."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.ground_station import auth
+from services.ground_station import protocol as proto
+from services.ground_station.mapstate import MapState
+from services.ground_station.view import MAX_SCAN_POINTS, Outbox, VehicleView, scan_points
+from zenav import messages as m
+
+# ------------------------------------------------------------------------------ protocol
+
+
+def test_valid_requests_parse() -> None:
+    assert proto.parse_request('{"op":"select","vehicle":"uav2"}') == proto.Select("uav2")
+    assert proto.parse_request('{"op":"goal","id":3,"x":1.5,"y":-2}') == proto.GoalReq(3, 1.5, -2.0, None)
+    assert proto.parse_request('{"op":"goal","id":3,"x":1,"y":2,"z":3}').z == 3.0
+    assert proto.parse_request('{"op":"command","id":1,"action":"takeoff","altitude":2.5}') == \
+        proto.CommandReq(1, "takeoff", 2.5)
+    for a in ("arm", "land", "hold"):
+        assert proto.parse_request(json.dumps({"op": "command", "id": 2, "action": a})).action == a
+    assert proto.parse_request('{"op":"map_full"}') == proto.MapFull()
+    assert proto.parse_request('{"op":"ping","id":0}') == proto.Ping(0)
+
+
+@pytest.mark.parametrize("frame, why", [
+    ("not json", "not JSON"),
+    ("[1,2]", "JSON object"),
+    ('{"op":"fly"}', "unknown op"),
+    ('{"op":"goal","id":1,"x":1}', "missing y"),
+    ('{"op":"goal","id":1,"x":1,"y":2,"evil":1}', "unknown field"),
+    ('{"op":"goal","id":1,"x":NaN,"y":2}', "not JSON"),
+    ('{"op":"goal","id":1,"x":Infinity,"y":2}', "not JSON"),
+    ('{"op":"goal","id":1,"x":1e300,"y":2}', "outside"),
+    ('{"op":"goal","id":1,"x":"3","y":2}', "must be a number"),
+    ('{"op":"goal","id":1,"x":true,"y":2}', "must be a number"),
+    ('{"op":"goal","id":-1,"x":1,"y":2}', "id must be"),
+    ('{"op":"goal","id":1,"x":1,"y":2,"z":-5}', "outside"),
+    ('{"op":"command","id":1,"action":"disarm"}', "is not one of"),
+    ('{"op":"command","id":1,"action":"goto"}', "is not one of"),
+    ('{"op":"command","id":1,"action":"takeoff"}', "needs an altitude"),
+    ('{"op":"command","id":1,"action":"land","altitude":3}', "takes no altitude"),
+    ('{"op":"command","id":1,"action":"takeoff","altitude":999}', "outside"),
+    ('{"op":"select","vehicle":"uav1/**"}', "invalid vehicle name"),
+    ('{"op":"select","vehicle":5}', "invalid vehicle name"),
+])
+def test_bad_requests_are_refused_with_a_reason(frame: str, why: str) -> None:
+    with pytest.raises(proto.ProtocolError, match=why):
+        proto.parse_request(frame)
+
+
+def test_refusal_keeps_the_request_id_and_size_limits() -> None:
+    with pytest.raises(proto.ProtocolError) as ei:
+        proto.parse_request('{"op":"command","id":42,"action":"selfdestruct"}')
+    assert ei.value.req_id == 42
+    with pytest.raises(proto.ProtocolError, match="exceeds"):
+        proto.parse_request('{"op":"ping","id":1,"pad":"' + "x" * proto.MAX_FRAME + '"}')
+    with pytest.raises(proto.ProtocolError, match="binary"):
+        proto.parse_request(b'{"op":"ping","id":1}')
+    with pytest.raises(proto.ProtocolError, match="not JSON"):
+        proto.parse_request("[" * 4000)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.text(max_size=300), st.dictionaries(
+    st.sampled_from(["op", "id", "x", "y", "z", "action", "altitude", "vehicle", "q"]),
+    st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=True),
+              st.text(max_size=20), st.sampled_from(["goal", "command", "select", "takeoff", "land"])),
+    max_size=6).map(lambda d: json.dumps(d))))
+def test_any_frame_parses_or_raises_protocol_error(frame: str) -> None:
+    try:
+        req = proto.parse_request(frame)
+    except proto.ProtocolError:
+        return
+    if isinstance(req, proto.GoalReq):
+        assert math.isfinite(req.x) and math.isfinite(req.y)
+        proto.to_goal(req, 1, 1.8).encode()           # always a valid zenav message
+    if isinstance(req, proto.CommandReq):
+        proto.to_command(req, 5.0).encode()
+
+
+# ------------------------------------------------------------------------------ auth
+
+
+def test_bind_policy() -> None:
+    assert auth.check_bind("127.0.0.1", None) is None
+    assert auth.check_bind("127.0.0.1", "a" * 20) == "a" * 20
+    for host in ("0.0.0.0", "192.168.1.10", "127.0.0.2", "::"):
+        with pytest.raises(auth.AuthError, match="token"):
+            auth.check_bind(host, None)
+        with pytest.raises(auth.AuthError, match="token"):
+            auth.check_bind(host, "  ")
+    with pytest.raises(auth.AuthError, match="at least"):
+        auth.check_bind("0.0.0.0", "short")
+    assert auth.check_bind("0.0.0.0", auth.new_token())
+
+
+def test_token_and_origin_checks() -> None:
+    tok = "s3cret-token-0123456789"
+    assert auth.token_ok(None, [])
+    assert not auth.token_ok(tok, [])
+    assert not auth.token_ok(tok, ["wrong", tok[:-1]])
+    assert auth.token_ok(tok, ["wrong", tok])
+    assert auth.token_ok(tok, auth.presented_tokens({}, {auth.COOKIE: tok}, {}))
+    assert auth.token_ok(tok, auth.presented_tokens({}, {}, {"Authorization": f"Bearer {tok}"}))
+    assert auth.token_ok(tok, auth.presented_tokens({"token": tok}, {}, {}))
+    assert not auth.token_ok(tok, ["\udcff" * 5])
+    assert auth.origin_ok(None, "127.0.0.1:8080")
+    assert auth.origin_ok("http://127.0.0.1:8080", "127.0.0.1:8080")
+    assert not auth.origin_ok("http://evil.example", "127.0.0.1:8080")
+    assert not auth.origin_ok("null", "127.0.0.1:8080")
+
+
+# ------------------------------------------------------------------------------ map state
+
+
+def _delta(seq: int, base: int, origin=(0.0, 0.0), shape=(4, 4), tiles=(), tile: int = 2) -> m.GridDelta:
+    return m.GridDelta(seq=seq, base_seq=base, resolution=0.5, origin=origin, shape=shape,
+                       tile=tile, tiles=list(tiles))
+
+
+def test_map_deltas_apply_grow_and_detect_gaps() -> None:
+    ms = MapState()
+    occ = np.full((2, 2), 100, np.int8)
+    assert ms.apply(_delta(1, 0, tiles=[(1, 0, occ)]))
+    assert ms.cells is not None and (ms.cells[0:2, 2:4] == 100).all() and (ms.cells[2:, :] == -1).all()
+    # grow towards -x by 2 cells (origin -1.0 m): old cells move 2 columns right
+    free = np.zeros((2, 2), np.int8)
+    assert ms.apply(_delta(2, 1, origin=(-1.0, 0.0), shape=(4, 6), tiles=[(0, 1, free)]))
+    assert ms.cells.shape == (4, 6)
+    assert (ms.cells[0:2, 4:6] == 100).all() and (ms.cells[2:4, 0:2] == 0).all()
+    assert not ms.apply(_delta(2, 1))            # duplicate
+    assert not ms.apply(_delta(5, 4))            # gap
+    assert ms.needs_full and ms.gaps == 1
+    g = ms.grid()
+    assert g is not None and g.seq == 2
+    ms.set_full(m.Grid(seq=4, resolution=0.5, origin=(0.0, 0.0), cells=np.zeros((3, 3), np.int8)))
+    assert not ms.needs_full and ms.apply(_delta(5, 4, shape=(3, 3)))
+    fresh = MapState()
+    assert not fresh.apply(_delta(7, 6)) and fresh.needs_full
+
+
+# ------------------------------------------------------------------------------ view
+
+
+def test_view_events_pose_priority_and_trail() -> None:
+    t = [0.0]
+    v = VehicleView("uav1", clock=lambda: t[0])
+    ev = v.on_message(m.SimTruth(sim_time=0, position=(1.0, 2.0, 0.5), velocity=(0, 0, 0), yaw=0.3))
+    assert [e["t"] for e in ev] == ["pose"] and ev[0]["src"] == "sim_truth"
+    ev = v.on_message(m.VehicleState(position=(1.1, 2.0, 0.5), mode="GUIDED", armed=True))
+    assert [e["t"] for e in ev] == ["state", "pose"] and ev[0]["mode"] == "GUIDED"
+    t[0] = 0.5                                   # fc/state is fresh: sim truth is not used
+    assert v.on_message(m.SimTruth(sim_time=0, position=(9, 9, 0), velocity=(0, 0, 0), yaw=0)) == []
+    t[0] = 2.0                                   # fc/state went quiet: fall back
+    assert v.on_message(m.SimTruth(sim_time=0, position=(9, 9, 0), velocity=(0, 0, 0), yaw=0))
+    assert v.pose is not None and v.pose[0] == 9
+    assert len(v.trail) == 3
+    snap = [e["t"] for e in v.snapshot()]
+    assert snap[0] == "trail" and "state" in snap and "pose" in snap
+
+
+def test_view_scan_path_histogram_map_events() -> None:
+    v = VehicleView("uav1")
+    scan = m.Scan(angles=np.array([0.0, math.pi / 2, 1.0], np.float32),
+                  ranges=np.array([2.0, 1.0, 0.0], np.float32), range_min=0.1, range_max=10)
+    assert v.on_message(scan) == []              # no pose yet: cannot place the points
+    v.on_message(m.VehicleState(position=(1.0, 1.0, 1.0), yaw=math.pi / 2))
+    (ev,) = v.on_message(scan)
+    np.testing.assert_allclose(ev["points"], [[1.0, 3.0], [0.0, 1.0]], atol=1e-3)   # range 0 dropped
+    big = m.Scan(angles=np.linspace(0, 6.2, 1600, dtype=np.float32), ranges=np.full(1600, 3, np.float32))
+    assert len(scan_points(big, 0, 0, 0)) == MAX_SCAN_POINTS
+    (p,) = v.on_message(m.Path(seq=3, points=np.array([[0, 0], [1, 2.5]], float), goal_id=9))
+    assert p["points"] == [[0.0, 0.0], [1.0, 2.5]] and p["goal_id"] == 9
+    (h,) = v.on_message(m.Histogram(alpha=math.pi / 4, magnitudes=np.arange(8, dtype=np.float32),
+                                    blocked=np.array([0, 1] * 4, np.uint8), chosen=0.5))
+    assert h["blocked"][1] == 1 and h["chosen"] == 0.5
+    (pl,) = v.on_message(m.PlanStatus(goal_id=9, state="refused", reason="goal inside an obstacle"))
+    assert pl["reason"] == "goal inside an obstacle"
+    tile = np.arange(4, dtype=np.int8).reshape(2, 2)
+    (mp,) = v.on_message(_delta(1, 0, tiles=[(0, 0, tile)]))
+    assert mp["kind"] == "delta" and mp["tiles"][0][:4] == [0, 0, 2, 2]
+    assert base64.b64decode(mp["tiles"][0][4]) == tile.tobytes()
+    assert v.on_message(_delta(3, 2)) == [] and v.map.needs_full
+    full = v.snapshot()[0]
+    assert full["t"] == "map" and full["kind"] == "full" and full["shape"] == [4, 4]
+    hv = v.on_health("mapper", True, m.Health(service="mapper", host="ground"))
+    assert hv["services"]["mapper"]["alive"] and hv["services"]["mapper"]["host"] == "ground"
+    assert not v.on_health("mapper", False)["services"]["mapper"]["alive"]
+    for e in v.snapshot():
+        proto.dumps(e)                           # every event is strict JSON
+
+
+def test_outbox_coalesces_and_falls_back_to_full_map() -> None:
+    ob = Outbox(max_deltas=3)
+    for i in range(10):
+        ob.put({"t": "state", "seq": i})
+    ob.put({"t": "reply", "id": 1})
+    ob.put({"t": "map", "kind": "delta", "seq": 1})
+    out = ob.drain()
+    assert [e["t"] for e in out] == ["reply", "map", "state"] and out[-1]["seq"] == 9
+    assert ob.coalesced == 9 and len(ob) == 0
+    for i in range(5):
+        ob.put({"t": "map", "kind": "delta", "seq": i})
+    assert ob.need_full_map and not [e for e in ob.drain() if e["t"] == "map"]
+    ob.put({"t": "map", "kind": "delta", "seq": 9})      # ignored until the full map goes
+    ob.put({"t": "map", "kind": "full", "seq": 9})
+    assert [e["kind"] for e in ob.drain()] == ["full"] and not ob.need_full_map
