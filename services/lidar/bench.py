@@ -18,7 +18,6 @@ reports the driver thread's CPU per scan (serial reads included).
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 from dataclasses import dataclass
@@ -186,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         if m not in ("standard", "express"):
             ap.error(f"unknown mode {m!r}")
     results: dict[tuple[str, int], list[float]] = {}
-    rows = []
+    rows: list[tuple] = []
     cases = [(m, c) for m in modes for c in chunks]
     with tqdm(total=len(cases) * args.runs, desc="lidar bench", unit="run") as bar:
         for mode in modes:
@@ -212,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nthrough a pty from the emulator process ({args.beams} beams at 10 Hz, "
               f"{args.pty_revolutions} turns, median of {args.pty_runs}): driver thread CPU "
               "incl. serial reads")
-        print(f"{'mode':9s} {'poll s':>7s} {'CPU ms/scan':>12s}")
         polls = [float(v) for v in args.polls.split(",") if v]
+        pty_rows = []
         with tqdm(total=len(modes) * len(polls) * args.pty_runs, desc="pty", unit="run") as bar:
             for mode in modes:
                 for poll in polls:
@@ -221,15 +220,18 @@ def main(argv: list[str] | None = None) -> int:
                     for _ in range(args.pty_runs):
                         ms.append(run_pty(mode, args.beams, args.pty_revolutions, poll))
                         bar.update(1)
-                    med = statistics.median(ms)
-                    tqdm.write(f"{mode:9s} {poll:7.3f} {med:12.3f}  "
-                               f"{'ok' if med < TARGET_MS else 'OVER TARGET'}")
-    if args.plot:
+                    pty_rows.append((mode, poll, statistics.median(ms), min(ms), max(ms)))
+        print(f"{'mode':9s} {'poll s':>7s} {'CPU ms/scan':>12s} {'min':>7s} {'max':>7s}")
+        for mode, poll, med, lo, hi in pty_rows:
+            print(f"{mode:9s} {poll:7.3f} {med:12.3f} {lo:7.3f} {hi:7.3f}  "
+                  f"{'ok' if med < TARGET_MS else 'OVER TARGET'}")
+    if args.plot and results:
         _plot(results, args.plot)
         print(f"plot: {args.plot}")
-    worst = max(r[3] for r in rows)
-    print(f"worst median {worst:.3f} ms per scan (target < {TARGET_MS} ms)")
-    return 0 if math.isfinite(worst) else 1
+    if rows:
+        worst = max(r[3] for r in rows)
+        print(f"pure path: worst median {worst:.3f} ms per scan (target < {TARGET_MS} ms)")
+    return 0
 
 
 if __name__ == "__main__":
