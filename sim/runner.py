@@ -275,6 +275,13 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", value
 
 
+def _default_rplidar_device() -> str:
+    from services.lidar.service import sim_device_path
+    from zenav import DEFAULT_VEHICLE
+
+    return sim_device_path(DEFAULT_VEHICLE)
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.runner", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper-truck", help="built-in world name or a .toml/.json file")
@@ -290,6 +297,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--no-rplidar", action="store_true", help="do not start the emulated RPLidar pty")
+    p.add_argument("--rplidar-device", default=None,
+                   help="symlink to the RPLidar pty (default: where `lidar --source sim` looks)")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -317,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         th, tp = ap_cfg.target
         print(f"MAVLink: udp {host}:{port} -> {th}:{tp} (connect with udpin:{th}:{tp})", flush=True)
         if not args.no_rplidar:
-            emu = runner.attach_rplidar()
+            emu = runner.attach_rplidar(device_path=args.rplidar_device or _default_rplidar_device())
             print(f"RPLidar: {emu.device_path}", flush=True)
         runner.start(args.duration)
         while runner.running and not stop.is_set():
