@@ -64,6 +64,19 @@ class VehicleConfig:
     limits: ControlLimits = field(default_factory=ControlLimits)
     gains: ControlGains = field(default_factory=ControlGains)
 
+    def __post_init__(self) -> None:
+        for name in ("mass", "radius", "height", "physics_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"VehicleConfig.{name} must be finite and > 0, got {v}")
+        for name in ("drag_linear", "drag_quadratic"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"VehicleConfig.{name} must be finite and >= 0")
+        if not 0.0 <= self.idle_thrust < 1.0:
+            raise ValueError(f"VehicleConfig.idle_thrust must be in [0, 1), got {self.idle_thrust}")
+        if not 50.0 <= self.physics_hz <= 2000.0:
+            raise ValueError(f"VehicleConfig.physics_hz must be in [50, 2000], got {self.physics_hz}")
+
 
 @dataclass(frozen=True)
 class Truth:
@@ -108,6 +121,8 @@ class Simulator:
         self.vehicle = vehicle or VehicleConfig()
         self._lock = threading.RLock()
         self._cid = pb.connect(pb.DIRECT)
+        if self._cid < 0:
+            raise RuntimeError("pybullet could not create a DIRECT physics client")
         self._dt = 1.0 / self.vehicle.physics_hz
         self._time = 0.0
         self._remainder = 0.0

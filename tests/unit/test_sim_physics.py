@@ -199,3 +199,11 @@ def test_the_position_hold_rejects_steady_wind_and_gusts_are_seeded() -> None:
             assert np.linalg.norm(t.wind - [4.0, 0.0, 0.0]) < 4.0
             finals.append(t.position.copy())
     assert np.array_equal(finals[0], finals[1])
+
+
+def test_vehicle_config_is_validated() -> None:
+    from sim.simulator import VehicleConfig
+    for kwargs in ({"mass": 0.0}, {"radius": float("nan")}, {"physics_hz": 10.0}, {"idle_thrust": 1.5},
+                   {"drag_linear": -1.0}):
+        with pytest.raises(ValueError, match="VehicleConfig"):
+            VehicleConfig(**kwargs)
