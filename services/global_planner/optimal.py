@@ -41,8 +41,9 @@ def visibility_astar(nodes: np.ndarray, checker: ValidityChecker,
     """A* from ``nodes[0]`` to ``nodes[1]`` over the visibility graph of ``nodes``.
 
     Edges are tested lazily: expanding a node checks line of sight to every unclosed node that
-    it would improve, in one vectorised call.  Nodes that cannot lie on a path shorter than
-    ``bound`` (``g + d + h >= bound``) are never tested.  Returns ``(inf, empty)`` if no path
+    it would improve, in one vectorised call, after testing the goal itself.  Nodes that cannot
+    lie on a path shorter than ``bound`` or than the best goal cost found so far
+    (``g + d + h >= limit``) are never tested.  Returns ``(inf, empty)`` if no path
     (shorter than ``bound``) exists.
     """
     start, goal = nodes[0], nodes[1]
@@ -60,9 +61,16 @@ def visibility_astar(nodes: np.ndarray, checker: ValidityChecker,
         closed[u] = True
         if u == 1:
             break
+        d_goal = float(np.hypot(*(goal - nodes[u])))
+        if g[u] + d_goal < g[1] - 1e-12 and checker.segment_valid(nodes[u], goal):
+            g[1] = g[u] + d_goal  # goal in sight first: its cost bounds every other candidate
+            parent[1] = u
+            heapq.heappush(heap, (g[1], 1))
+        limit = min(bound, g[1])
         cand = np.flatnonzero(~closed)
+        cand = cand[cand != 1]
         d = np.hypot(*(nodes[cand] - nodes[u]).T)
-        better = (g[u] + d < g[cand] - 1e-12) & (g[u] + d + h[cand] < bound)
+        better = (g[u] + d < g[cand] - 1e-12) & (g[u] + d + h[cand] < limit - 1e-12)
         cand, d = cand[better], d[better]
         if len(cand) == 0:
             continue

@@ -6,7 +6,10 @@
   corners of the inflated obstacles within a narrow tube around it (A* over their visibility
   graph): the path pulled taut around the corners it passes, i.e. the shortest path of
   (about) its homotopy class.
-* :func:`smooth` - the optional final pass: shortcut, then tube_shortest.  Every edge is
+* :func:`pull_taut` - slides vertices toward their neighbours' chord until blocked, so a wide
+  detour comes to rest against the obstacle it avoids.
+* :func:`smooth` - the optional final pass: shortcut, subdivide + pull_taut, shortcut,
+  tube_shortest.  Every edge is
   segment-checked, so the result is collision-free whenever the input is, and its length
   never increases.
 """
@@ -37,12 +40,61 @@ def shortcut(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
     return p[keep]
 
 
-def smooth(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:
-    """The optional final pass: :func:`shortcut`, then :func:`tube_shortest`.
+def pull_taut(path: np.ndarray, checker: ValidityChecker, sweeps: int = 2, steps: int = 6) -> np.ndarray:
+    """Slide each interior vertex toward the chord of its neighbours as far as stays free.
+
+    For vertex i the candidate is ``p_i + alpha (c_i - p_i)`` with ``c_i`` the closest point of
+    the chord ``p_{i-1} p_{i+1}``; ``alpha`` is found by bisection (``steps`` halvings) so both
+    adjacent segments stay free.  A wide detour thus comes to rest against the obstacle it goes
+    around, where :func:`tube_shortest` finds that obstacle's corners.  Length never increases
+    (the sum of distances to two fixed points is convex along the move and minimal on the chord).
+    """
+    p = np.asarray(path, dtype=float).reshape(-1, 2).copy()
+    for _ in range(sweeps):
+        for i in range(1, len(p) - 1):
+            a, b, v = p[i - 1], p[i + 1], p[i]
+            ab = b - a
+            denom = float(ab @ ab)
+            t = 0.0 if denom < 1e-18 else min(1.0, max(0.0, float((v - a) @ ab) / denom))
+            move = a + t * ab - v
+            if float(move @ move) < 1e-12:
+                continue
+            if checker.segment_valid(a, v + move) and checker.segment_valid(v + move, b):
+                p[i] = v + move
+                continue
+            lo, hi = 0.0, 1.0
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                q = v + mid * move
+                if checker.segment_valid(a, q) and checker.segment_valid(q, b):
+                    lo = mid
+                else:
+                    hi = mid
+            if lo > 0.0:
+                p[i] = v + lo * move
+    return p
+
+
+def smooth(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6, piece_m: float = 1.5,
+           sweeps: int = 3) -> np.ndarray:
+    """The optional final pass: shortcut, subdivide + :func:`pull_taut`, shortcut, :func:`tube_shortest`.
 
     Never longer than the input and never leaves free space (every edge is segment-checked).
     """
-    return tube_shortest(shortcut(path, checker), checker, tube_m)
+    p = shortcut(path, checker)
+    p = shortcut(pull_taut(subdivide(p, piece_m), checker, sweeps), checker)
+    return tube_shortest(p, checker, tube_m)
+
+
+def subdivide(path: np.ndarray, piece_m: float, max_pieces: int = 8) -> np.ndarray:
+    """Split each segment into equal pieces of at most ``piece_m`` (at most ``max_pieces``)."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(p) < 2:
+        return p.copy()
+    seg = np.diff(p, axis=0)
+    n = np.clip(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / piece_m), 1, max_pieces).astype(int)
+    parts = [p[i] + seg[i] * (np.arange(n[i])[:, None] / n[i]) for i in range(len(seg))]
+    return np.concatenate(parts + [p[-1:]])
 
 
 def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -56,7 +108,17 @@ def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.hypot(*(pts - closest).transpose(2, 0, 1)).min(axis=1)
 
 
-def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.0) -> np.ndarray:
+def thin_points(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Keep one point per ``spacing_m`` square bucket (the first in input order)."""
+    if spacing_m <= 0 or len(points) == 0:
+        return points
+    keys = np.floor(points / spacing_m).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.0,
+                  thin_m: float = 0.0) -> np.ndarray:
     """Shortest path through the path's own vertices and the obstacle corners near it.
 
     Nodes are the input vertices plus the convex corners of the inflated obstacles lying
@@ -64,7 +126,8 @@ def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.
     polyline among them.  The input path itself is in that graph, so the result is never
     longer, and every edge is segment-checked, so it never leaves free space.  Because the
     tube is narrow the search refines the path within (about) its homotopy class; it does not
-    search the map.
+    search the map.  ``thin_m`` > 0 keeps one corner per square of that size (fewer nodes, a
+    slightly less tight result; still collision-free).
     """
     p = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(p) <= 2:
@@ -72,6 +135,7 @@ def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.
     corners = checker.convex_corners()
     if len(corners):
         corners = corners[point_polyline_distance(corners, p) <= tube_m]
+        corners = thin_points(corners, thin_m)
     nodes = np.vstack([p[0], p[-1], p[1:-1], corners])
     length = path_length(p)
     cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9))

@@ -80,3 +80,14 @@ def test_smoothing_never_leaves_free_space_nor_lengthens(seed):
         assert out[0] == pytest.approx(r.path[0]) and out[-1] == pytest.approx(r.path[-1])
     opt, _ = optimal_path(prob, chk)
     assert path_length(smooth(r.path, chk)) >= opt - 1e-6
+
+
+def test_smooth_pulls_a_wide_detour_onto_the_obstacle():
+    prob = square_problem(inflate=0.3)
+    chk = ValidityChecker(prob)
+    opt, _ = optimal_path(prob, chk)
+    wide = np.array([[1.0, 5.0], [5.0, 9.5], [9.0, 5.0]])  # 2.7 m above the obstacle's top
+    assert chk.path_valid(wide)
+    out = smooth(wide, chk)
+    assert chk.path_valid(out)
+    assert path_length(out) == pytest.approx(opt, rel=1e-3)
