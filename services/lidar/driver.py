@@ -422,14 +422,14 @@ class RPLidarDriver:
 
     def _retire_decoder(self) -> None:
         """Fold the current decoder's counters into the running totals."""
-        if self._decoder is not None:
-            total, s = self._decoder_stats, self._decoder.stats
+        dec, self._decoder = self._decoder, None
+        if dec is not None:
+            total, s = self._decoder_stats, dec.stats
             total.bytes_in += s.bytes_in
             total.garbage_bytes += s.garbage_bytes
             total.resyncs += s.resyncs
             total.bad_checksums += s.bad_checksums
             total.measurements += s.measurements
-            self._decoder = None
 
     def _sample_dt(self) -> float:
         rate = self.sample_rate
@@ -554,18 +554,19 @@ class RPLidarDriver:
 
     # ------------------------------------------------------------------ health
     def decoder_stats(self) -> proto.DecoderStats:
-        """Decoder counters over all sessions so far."""
+        """Decoder counters over all sessions so far (safe from any thread)."""
         total = proto.DecoderStats(**vars(self._decoder_stats))
-        if self._decoder is not None:
-            for k, v in vars(self._decoder.stats).items():
+        dec = self._decoder                 # health() runs on another thread than scans()
+        if dec is not None:
+            for k, v in vars(dec.stats).items():
                 setattr(total, k, getattr(total, k) + v)
         return total
 
     def health(self) -> dict[str, float | int | str]:
         d = self.decoder_stats()
-        h = self.health_status
+        h, info = self.health_status, self.info
         return {"source": "rplidar", "mode": self.mode, "port": self.config.port,
-                "model": self.info.model_family if self.info else "",
+                "model": info.model_family if info else "",
                 "device_health": h.status_name if h else "", "scans": self.stats.scans,
                 "sessions": self.stats.sessions, "reconnects": self.stats.reconnects,
                 "handshake_failures": self.stats.handshake_failures,

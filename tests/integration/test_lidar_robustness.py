@@ -231,3 +231,32 @@ def test_emulator_restarts_after_stop() -> None:
         emu.stop()                                      # idempotent
     finally:
         emu.stop()
+
+
+def test_health_can_be_polled_from_another_thread_through_faults(emulator: EmulatedRPLidar) -> None:
+    driver = RPLidarDriver(RPLidarConfig(port=str(emulator.device_path), reconnect_min=0.05))
+    errors: list[BaseException] = []
+    done = threading.Event()
+
+    def poll() -> None:
+        while not done.is_set():
+            try:
+                driver.health()
+            except BaseException as exc:  # noqa: BLE001 - the assertion below reports it
+                errors.append(exc)
+                return
+
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+    try:
+        with Runner(driver) as run:
+            assert run.wait_for(lambda: len(run.scans) >= 1)
+            emulator.inject_garbage(200)
+            emulator.unplug()
+            time.sleep(0.2)
+            emulator.replug()
+            assert run.wait_for(lambda: driver.stats.sessions >= 2 and len(run.scans) >= 3)
+    finally:
+        done.set()
+        poller.join(timeout=2)
+    assert not errors and run.error is None
