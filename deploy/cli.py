@@ -356,7 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(s)
     s.set_defaults(fn=cmd_cmd)
 
-    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim, bus")
+    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim",
+                       add_help=False)   # --help goes to the benchmark itself
     s.add_argument("name")
     s.set_defaults(fn=cmd_bench, passthrough=True)
 

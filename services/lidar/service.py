@@ -91,10 +91,19 @@ class LidarService(Service):
         # close() from another thread makes scans() return: wire it to the stop request.
         threading.Thread(target=lambda: (self.stopping.wait(), self.source.close()),
                          name="lidar-stop", daemon=True).start()
-        for scan in self.source.scans():
-            if self.stopping.is_set():
-                break
-            self._publish(scan)
+        from services.lidar.driver import LidarHealthError
+        try:
+            for scan in self.source.scans():
+                if self.stopping.is_set():
+                    break
+                self._publish(scan)
+        except LidarHealthError as exc:
+            # A sensor in protection stop must not be RESET in a loop by supervisor restarts:
+            # stay up, say why in health, and let an operator power-cycle it.
+            self.state, self.detail = "degraded", f"lidar refused: {exc}"[:512]
+            self.log.error(self.detail)
+            self.stopping.wait()
+            return
         if not self.stopping.is_set():
             self.detail = f"source {self.source_kind} ended after {self.published} scans"
             self.log.info(self.detail)
