@@ -22,12 +22,14 @@ import pytest
 from deploy import certs, netns, registry
 from zenav.testing import REPO, SHARED, wait_for
 
-pytestmark = [pytest.mark.netns, pytest.mark.timeout(180)]
+# Every test here starts routers in fresh namespaces: several seconds each.
+pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(180)]
 
 CSAIL = SHARED / "data/slam/mit-csail.clf"
 PROBE = REPO / "tests/netns/probe.py"
 LOCAL_PORT = 7447          # each namespace has its own loopback: both hosts use the same port
 LINK_PORT = 7448           # the ground router's TLS listener for the link
+FAST_FAIL = ("--timeout-ms", "1000")   # a session that must not open: give up after 1 s
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -155,6 +157,11 @@ class Deployment:
         wait_for(have, timeout_s, 0.3)
         return got
 
+    def wait_link_listener(self, timeout_s: float = 20.0) -> bool:
+        """The ground router accepts connections on its TLS link port (seen from onboard)."""
+        return bool(wait_for(lambda: self.net.tcp_reachable("onboard", "ground", LINK_PORT),
+                             timeout_s, 0.1))
+
     def local(self, host: str) -> list[str]:
         return ["--connect", f"tcp/127.0.0.1:{LOCAL_PORT}"]
 
@@ -194,13 +201,13 @@ def deployment(tmp_path: Path) -> Iterator[Deployment]:
 def test_a_peer_without_a_valid_certificate_cannot_connect(deployment: Deployment, tmp_path: Path):
     d = deployment
     d.router("ground")
-    assert d.wait_status("ground", {"router-ground"}, 20.0), "ground router did not come up"
+    assert d.wait_link_listener(), "ground router did not come up"
     # A rogue CA issuing a certificate with the right common name and address.
     rogue = tmp_path / "rogue"
     certs.issue(rogue, {"onboard": [d.onboard.address]}, days=2)
-    ca_only = d.probe("onboard", "open", *d.link_as(None), "--ca", str(d.certs / "ca.pem"))
+    ca_only = d.probe("onboard", "open", *d.link_as(None), "--ca", str(d.certs / "ca.pem"), *FAST_FAIL)
     forged = d.probe("onboard", "open", *d.link_as(None), "--tls", str(rogue), "onboard",
-                     "--ca", str(d.certs / "ca.pem"))
+                     "--ca", str(d.certs / "ca.pem"), *FAST_FAIL)
     genuine = d.probe("onboard", "open", *d.link_as("onboard"))
     assert ca_only.returncode == 3, ca_only.stdout + ca_only.stderr      # no client certificate
     assert forged.returncode == 3, forged.stdout + forged.stderr         # signed by another CA
@@ -210,9 +217,11 @@ def test_a_peer_without_a_valid_certificate_cannot_connect(deployment: Deploymen
 def test_plain_tcp_is_refused_by_the_tls_router(deployment: Deployment):
     d = deployment
     d.router("ground")
-    assert d.wait_status("ground", {"router-ground"}, 20.0)
-    tls_port_plain = d.probe("onboard", "open", "--connect", f"tcp/{d.ground.address}:{LINK_PORT}")
-    services_port = d.probe("onboard", "open", "--connect", f"tcp/{d.ground.address}:{LOCAL_PORT}")
+    assert d.wait_link_listener()
+    tls_port_plain = d.probe("onboard", "open", "--connect", f"tcp/{d.ground.address}:{LINK_PORT}",
+                             *FAST_FAIL)
+    services_port = d.probe("onboard", "open", "--connect", f"tcp/{d.ground.address}:{LOCAL_PORT}",
+                            *FAST_FAIL)
     assert tls_port_plain.returncode == 3, tls_port_plain.stdout
     assert services_port.returncode == 3, services_port.stdout   # plain TCP listens on loopback only
     assert d.probe("onboard", "open", *d.link_as("onboard")).returncode == 0
@@ -221,7 +230,7 @@ def test_plain_tcp_is_refused_by_the_tls_router(deployment: Deployment):
 def test_the_onboard_identity_is_denied_a_goal_at_the_receiver(deployment: Deployment):
     d = deployment
     router = d.router("ground")
-    assert d.wait_status("ground", {"router-ground"}, 20.0)
+    assert d.wait_link_listener()
     listener = d.probe_bg("ground", "listen", *d.local("ground"), "--key", "goal", "--key", "fc_state",
                           "--seconds", "30")
     assert d.wait_line(listener, "ready", 20.0), d.output(listener)
@@ -248,7 +257,6 @@ def test_the_onboard_identity_is_denied_a_goal_at_the_receiver(deployment: Deplo
 
 # ----------------------------------------------------------------------------- status and link loss
 
-@pytest.mark.slow
 def test_status_on_either_host_lists_both_and_marks_the_other_lost_within_2s(deployment: Deployment):
     d = deployment
     d.set_services("onboard", {"lidar": {"source": "replay", "file": str(CSAIL), "loop": True}})
@@ -305,7 +313,6 @@ def _shipped_services(name: str) -> dict[str, Any]:
     return tomllib.loads((REPO / f"deploy/hosts/sim-{name}.toml").read_text()).get("services", {})
 
 
-@pytest.mark.slow
 def test_end_to_end_onboard_with_sim_and_ground_over_tls(deployment: Deployment):
     """onboard profile (+ simulator) in one namespace, ground profile in the other, over mTLS
     with access control.  Always asserted: both hosts see each other's services, scans cross
