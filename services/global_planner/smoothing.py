@@ -8,8 +8,7 @@
   (about) its homotopy class.
 * :func:`pull_taut` - slides vertices toward their neighbours' chord until blocked, so a wide
   detour comes to rest against the obstacle it avoids.
-* :func:`smooth` - the optional final pass: shortcut, subdivide + pull_taut, shortcut,
-  tube_shortest.  Every edge is
+* :func:`smooth` - the optional final pass: shortcut, pull_taut, shortcut, tube_shortest.  Every edge is
   segment-checked, so the result is collision-free whenever the input is, and its length
   never increases.
 """
@@ -75,67 +74,65 @@ def pull_taut(path: np.ndarray, checker: ValidityChecker, sweeps: int = 2, steps
     return p
 
 
-def smooth(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6, piece_m: float = 1.5,
-           sweeps: int = 3) -> np.ndarray:
-    """The optional final pass: shortcut, subdivide + :func:`pull_taut`, shortcut, :func:`tube_shortest`.
+def smooth(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:
+    """The optional final pass: shortcut, :func:`pull_taut`, shortcut, :func:`tube_shortest`.
 
     Never longer than the input and never leaves free space (every edge is segment-checked).
     """
     p = shortcut(path, checker)
-    p = shortcut(pull_taut(subdivide(p, piece_m), checker, sweeps), checker)
+    p = shortcut(pull_taut(p, checker), checker)
     return tube_shortest(p, checker, tube_m)
 
 
-def subdivide(path: np.ndarray, piece_m: float, max_pieces: int = 8) -> np.ndarray:
-    """Split each segment into equal pieces of at most ``piece_m`` (at most ``max_pieces``)."""
-    p = np.asarray(path, dtype=float).reshape(-1, 2)
-    if len(p) < 2:
-        return p.copy()
-    seg = np.diff(p, axis=0)
-    n = np.clip(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / piece_m), 1, max_pieces).astype(int)
-    parts = [p[i] + seg[i] * (np.arange(n[i])[:, None] / n[i]) for i in range(len(seg))]
-    return np.concatenate(parts + [p[-1:]])
-
-
-def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance (K,) from each point to an (N, 2) polyline, metres."""
+def segment_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (K, N-1) from each point to each segment of an (N, 2) polyline, metres."""
     pts = np.asarray(points, dtype=float).reshape(-1, 1, 2)
     a, b = path[:-1][None], path[1:][None]
     ab = b - a
     denom = np.maximum(np.einsum("...i,...i->...", ab, ab), 1e-18)
     t = np.clip(np.einsum("...i,...i->...", pts - a, ab) / denom, 0.0, 1.0)
     closest = a + t[..., None] * ab
-    return np.hypot(*(pts - closest).transpose(2, 0, 1)).min(axis=1)
+    return np.hypot(*(pts - closest).transpose(2, 0, 1))
 
 
-def thin_points(points: np.ndarray, spacing_m: float) -> np.ndarray:
-    """Keep one point per ``spacing_m`` square bucket (the first in input order)."""
-    if spacing_m <= 0 or len(points) == 0:
-        return points
-    keys = np.floor(points / spacing_m).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[np.sort(first)]
+def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (K,) from each point to an (N, 2) polyline, metres."""
+    return segment_distances(points, path).min(axis=1)
 
 
-def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 1.0,
-                  thin_m: float = 0.0) -> np.ndarray:
+def segment_clearance(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
+    """Smallest guaranteed clearance (m) along each segment of a path, sampled every 2 cells."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    out = np.empty(len(p) - 1)
+    step = 2.0 * checker.resolution
+    for i in range(len(p) - 1):
+        n = max(2, int(np.ceil(np.hypot(*(p[i + 1] - p[i])) / step)) + 1)
+        pts = p[i] + (p[i + 1] - p[i]) * np.linspace(0.0, 1.0, n)[:, None]
+        row, col = checker.to_cells(pts)
+        row = np.clip(row, 0, checker.shape[0] - 1)
+        col = np.clip(col, 0, checker.shape[1] - 1)
+        out[i] = float(checker.clearance_cells[row, col].min()) * checker.resolution
+    return out
+
+
+def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:
     """Shortest path through the path's own vertices and the obstacle corners near it.
 
     Nodes are the input vertices plus the convex corners of the inflated obstacles lying
-    within ``tube_m`` of the input path; A* over their visibility graph returns the shortest
-    polyline among them.  The input path itself is in that graph, so the result is never
-    longer, and every edge is segment-checked, so it never leaves free space.  Because the
-    tube is narrow the search refines the path within (about) its homotopy class; it does not
-    search the map.  ``thin_m`` > 0 keeps one corner per square of that size (fewer nodes, a
-    slightly less tight result; still collision-free).
+    within ``tube_m`` plus the segment's own clearance of each segment (so the corners of the
+    obstacle a wide detour goes around are included too); A* over their visibility graph returns
+    the shortest polyline among them.  The input path itself is in that graph, so the result is
+    never longer, and every edge is segment-checked, so it never leaves free space.  The tube
+    follows the path, so the search refines the path within (about) its homotopy class; it does
+    not search the map.
     """
     p = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(p) <= 2:
         return p.copy()
     corners = checker.convex_corners()
     if len(corners):
-        corners = corners[point_polyline_distance(corners, p) <= tube_m]
-        corners = thin_points(corners, thin_m)
+        reach = tube_m + segment_clearance(p, checker)
+        corners = corners[(segment_distances(corners, p) <= reach[None, :]).any(axis=1)]
     nodes = np.vstack([p[0], p[-1], p[1:-1], corners])
     length = path_length(p)
     cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9))

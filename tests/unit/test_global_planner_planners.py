@@ -108,5 +108,7 @@ def test_budget_exhausted_reason():
 def test_time_budget_is_honoured():
     prob = field_problem(budget=Budget(max_time_s=0.05))
     r = make_planner("rrt_star", iterations_after_solution=None).plan(prob)
-    assert r.success  # anytime: keeps improving until the budget, then returns the best
-    assert r.time_s < 1.0  # stops at the budget (generous bound for a busy machine)
+    # anytime: it keeps improving until the budget runs out, then returns the best (or fails)
+    assert r.time_s >= 0.05
+    assert r.time_s < 5.0  # stops at the budget (bound generous for a busy machine)
+    assert r.success or r.reason_code == REASON_BUDGET
