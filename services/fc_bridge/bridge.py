@@ -104,6 +104,16 @@ class BridgeConfig:
                    limits=lim, timing=timing, enu_offset=tuple(float(v) for v in cfg.get("enu_offset", (0, 0, 0))), **kw)
 
 
+def _copy(counter: collections.Counter[str]) -> dict[str, int]:
+    """A snapshot of a counter another thread may be adding keys to."""
+    for _ in range(5):
+        try:
+            return dict(counter)
+        except RuntimeError:  # "dictionary changed size during iteration"
+            continue
+    return {}
+
+
 class FcBridge:
     """MAVLink bridge core (see the module doc)."""
 
@@ -122,6 +132,7 @@ class FcBridge:
         self._operator: tuple[np.ndarray, float | None] | None = None
         self._taking_off = False
         self._streams_requested = False
+        self._streams_asked_at: float | None = None
         self._last_decision = ""
         self._offset = np.asarray(config.enu_offset, float)
         self._clock = SigningClock(config.signing_timestamp_file) if config.signing_key else None
@@ -224,10 +235,12 @@ class FcBridge:
                 "autopilot": s.autopilot.value, "fc_link": self.monitor.state, "statustext": s.statustext[:512]}
 
     def health(self) -> dict[str, int]:
-        out = dict(self.counters)
-        out.update({f"tel.{k}": v for k, v in self.telemetry.counters.items()})
-        if self.conn is not None:
-            out.update({f"link.{k}": v for k, v in self.conn.counters.items()})
+        """Counters (safe to call from any thread)."""
+        out = _copy(self.counters)
+        out.update({f"tel.{k}": v for k, v in _copy(self.telemetry.counters).items()})
+        c = self.conn
+        if c is not None:
+            out.update({f"link.{k}": v for k, v in _copy(c.counters).items()})
         out.update({"setpoint.accepted": self.gate.accepted, "setpoint.refused": self.gate.refused,
                     "fc_link.lost": self.monitor.lost_count, "fc_link.up": self.monitor.up_count,
                     "mode.reasserted": self.keeper.reasserted})
@@ -339,9 +352,17 @@ class FcBridge:
             return
         if not self._streams_requested and self.cfg.request_streams:
             self._streams_requested = True
+            self._streams_asked_at = now
             for msg_id, hz in STREAMS_HZ.items():
                 self._send("command_long", s.system, s.component or 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                            float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0)
+        elif self._streams_asked_at is not None and now - self._streams_asked_at > 2.0:
+            self._streams_asked_at = None
+            refused = [a for a in list(self.telemetry.acks) if a.command == MAV_CMD_SET_MESSAGE_INTERVAL and a.result != 0]
+            if refused:   # an older autopilot: the legacy stream request, all groups at 10 Hz
+                log.info("SET_MESSAGE_INTERVAL refused (%d); falling back to REQUEST_DATA_STREAM", len(refused))
+                self.counters["streams.legacy_request"] += 1
+                self._send("request_data_stream", s.system, s.component or 1, 0, 10, 1)
         ap = s.autopilot
         if ap is Autopilot.ARDUPILOT:
             action = self.keeper.observe(s.mode, s.on_ground, now)

@@ -51,7 +51,7 @@ def test_refusals_setpoint_following_and_ttl_brake_in_one_flight() -> None:
             assert (r.success, r.reason) == (False, "not armed"), action
         assert b.command("disarm").reason == "already disarmed"
         r = b.command("arm", timeout_s=1.0)                          # the EKF is not ready yet
-        assert not r.success and r.reason.startswith("not armable yet: ") and "prearm" in r.reason.lower()
+        assert not r.success and r.reason.startswith("not armable yet: ")     # PreArm or "need position estimate"
         r = b.command("arm", timeout_s=10.0)                         # retried with back-off until ready
         assert r.success, r.reason
         assert b.command("hold").reason.startswith("wrong state: on the ground")
@@ -96,7 +96,7 @@ def test_link_loss_detected_and_recovered_after_a_restart_and_garbage_is_counted
     junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         with bridge(port) as b:
-            with emulated_autopilot(port, ekf_ready_s=0.5):
+            with emulated_autopilot(port, ekf_ready_s=0.5, time_scale=2.0):
                 assert link_up(b)
                 for _ in range(50):                                  # garbage on the link
                     junk.sendto(os.urandom(200), ("127.0.0.1", port))
@@ -109,7 +109,7 @@ def test_link_loss_detected_and_recovered_after_a_restart_and_garbage_is_counted
             assert 1.0 < time.monotonic() - gone < 2.2                   # 1.5 s without a heartbeat
             r = b.command("arm", timeout_s=1.0)
             assert not r.success and r.reason.startswith("fc link down: no autopilot heartbeat for")
-            with emulated_autopilot(port, ekf_ready_s=0.5):              # the sim restarts
+            with emulated_autopilot(port, ekf_ready_s=0.5, time_scale=2.0):   # the sim restarts
                 assert link_up(b)
                 r = b.command("arm")
                 assert r.success, r.reason
@@ -121,7 +121,7 @@ def test_link_loss_detected_and_recovered_after_a_restart_and_garbage_is_counted
 def test_signing_on_both_sides_works_and_an_unsigned_bridge_is_ignored() -> None:
     key, wrong = bytes(range(32)), bytes(32)
     port = udp_port()
-    with emulated_autopilot(port, signing_key=key, ekf_ready_s=0.5) as runner:
+    with emulated_autopilot(port, signing_key=key, ekf_ready_s=0.5, time_scale=2.0) as runner:
         with bridge(port, key=key) as b:
             assert link_up(b)
             r = b.command("arm")
@@ -145,7 +145,7 @@ def test_signing_on_both_sides_works_and_an_unsigned_bridge_is_ignored() -> None
 
 def test_px4_enters_offboard_only_after_the_setpoint_stream_is_up() -> None:
     port = udp_port()
-    with emulated_autopilot(port, "px4", ekf_ready_s=0.5) as runner, bridge(port) as b:
+    with emulated_autopilot(port, "px4", ekf_ready_s=0.5, time_scale=2.0) as runner, bridge(port) as b:
         assert link_up(b)
         assert b.vehicle_state()["autopilot"] == "px4"
         assert b.command("arm").success
@@ -165,11 +165,11 @@ def test_px4_enters_offboard_only_after_the_setpoint_stream_is_up() -> None:
 
 def test_ardupilot_guided_is_reasserted_after_the_boot_fallback() -> None:
     port = udp_port()
-    with emulated_autopilot(port, ekf_ready_s=0.3, rc_fallback_s=2.5) as runner, bridge(port) as b:
+    with emulated_autopilot(port, ekf_ready_s=0.6, rc_fallback_s=8.0, time_scale=2.0) as runner, bridge(port) as b:
         assert link_up(b)
-        assert b.command("arm").success and b.command("disarm").success   # GUIDED is set before 2.5 s
-        assert b.vehicle_state()["mode"] == "GUIDED"
-        assert wait_for(lambda: runner.sim.time > 2.6, 5.0)
+        assert b.command("arm").success and b.command("disarm").success   # GUIDED is set before the RC comes up
+        assert b.vehicle_state()["mode"] == "GUIDED" and runner.sim.time < 8.0
+        assert wait_for(lambda: runner.sim.time > 8.1, 6.0)
         assert wait_for(lambda: b.health()["mode.reasserted"] >= 1, 3.0)   # fell back to STABILIZE
         assert wait_for(lambda: runner.autopilot.mode == "GUIDED", 3.0)
         assert b.command("arm").success
