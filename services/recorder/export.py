@@ -2,7 +2,7 @@
 
 * :func:`to_csv` one row per sample of a key: log time, the message's scalar fields, vectors
   split into ``name[0]``..., arrays summarised by length (their values would not fit a cell).
-* :func:`extract_tracks` trajectory (fc/state, else slam/pose, else sim/truth), global
+* :func:`extract_tracks` trajectory (autopilot state, else SLAM pose, else sim truth), global
   paths, setpoints, link states and the final map (deltas applied).
 * :func:`map_png` map + trajectory; :func:`plot_png` map + trajectory + paths, setpoints over
   time, link / autopilot state over time.
@@ -18,13 +18,16 @@ from typing import IO, Any, Iterable
 
 import numpy as np
 
-from zenav import keys as zkeys
 from zenav import messages as m
 
 from services.ground_station.mapstate import MapState
 from services.recorder.mcapio import Record
 
 LINK_LEVEL = {"up": 1.0, "unknown": 0.5, "lost": 0.0}
+# trajectory sources, best first: the autopilot's estimate, SLAM, the sim's ground truth
+TRAJECTORY_TYPES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)
+TRACK_TYPES = frozenset(TRAJECTORY_TYPES + (m.Path.TYPE, m.Goal.TYPE, m.Setpoint.TYPE,
+                                            m.GridDelta.TYPE, m.Grid.TYPE))
 
 
 def _flatten(name: str, v: Any, out: dict[str, Any]) -> None:
@@ -101,7 +104,7 @@ class Tracks:
 
     def trajectory(self) -> tuple[str, np.ndarray]:
         """The best trajectory source and its (t, x, y) rows."""
-        for src in ("fc/state", "slam/pose", "sim/truth"):
+        for src in TRAJECTORY_TYPES:
             if self.traj.get(src):
                 return src, np.array(self.traj[src], dtype=float)
         return "", np.zeros((0, 3))
@@ -110,13 +113,7 @@ class Tracks:
 def extract_tracks(records: Iterable[Record]) -> Tracks:
     tr = Tracks()
     for rec in records:
-        try:
-            _, area, name = zkeys.parse(rec.key)
-        except zkeys.KeyNameError:
-            continue
-        suffix = f"{area}/{name}"
-        if suffix not in ("fc/state", "slam/pose", "sim/truth", "path/global", "mission/goal",
-                          "local/setpoint", "map/grid"):
+        if rec.type not in TRACK_TYPES:
             continue
         try:
             msg = rec.decode()
@@ -128,12 +125,12 @@ def extract_tracks(records: Iterable[Record]) -> Tracks:
             tr.t0 = t
         t -= tr.t0
         if isinstance(msg, m.VehicleState):
-            tr.traj.setdefault(suffix, []).append((t, msg.position[0], msg.position[1]))
+            tr.traj.setdefault(msg.TYPE, []).append((t, msg.position[0], msg.position[1]))
             tr.links.append((t, msg.fc_link, msg.ground_link, msg.armed, msg.mode))
         elif isinstance(msg, m.Pose):
-            tr.traj.setdefault(suffix, []).append((t, msg.x, msg.y))
+            tr.traj.setdefault(msg.TYPE, []).append((t, msg.x, msg.y))
         elif isinstance(msg, m.SimTruth):
-            tr.traj.setdefault(suffix, []).append((t, msg.position[0], msg.position[1]))
+            tr.traj.setdefault(msg.TYPE, []).append((t, msg.position[0], msg.position[1]))
         elif isinstance(msg, m.Path):
             tr.paths.append(np.array(msg.points, dtype=float))
         elif isinstance(msg, m.Goal):
@@ -206,18 +203,20 @@ def plot_png(tr: Tracks, out: str | Path, title: str = "") -> Path:
     ax2 = fig.add_subplot(gs[1, 1], sharex=ax)
     if tr.links:
         t = np.array([x[0] for x in tr.links])
-        ax2.step(t, [LINK_LEVEL.get(x[1], math.nan) + 2.2 for x in tr.links], where="post", label="FC link")
-        ax2.step(t, [LINK_LEVEL.get(x[2], math.nan) + 1.1 for x in tr.links], where="post", label="ground link")
+        # three lanes: armed (0..1), ground link (2..3), FC link (4..5); "unknown" mid-lane
+        ax2.step(t, [LINK_LEVEL.get(x[1], math.nan) + 4 for x in tr.links], where="post", label="FC link")
+        ax2.step(t, [LINK_LEVEL.get(x[2], math.nan) + 2 for x in tr.links], where="post", label="ground link")
         ax2.step(t, [1.0 if x[3] else 0.0 for x in tr.links], where="post", label="armed")
-        ax2.set_yticks([0, 1, 1.1, 2.1, 2.2, 3.2], ["no", "armed", "lost", "up", "lost", "up"])
+        ax2.set_yticks([0, 1, 2, 3, 4, 5], ["disarmed", "armed", "ground lost", "ground up",
+                                            "FC lost", "FC up"])
         modes = [(t[0], tr.links[0][4])]
         for (ti, *_, mode) in tr.links[1:]:
             if mode != modes[-1][1]:
                 modes.append((ti, mode))
         for ti, mode in modes:
             ax2.axvline(ti, color="grey", lw=0.5, ls=":")
-            ax2.text(ti, 3.35, mode, fontsize=7, rotation=30)
-        ax2.set_ylim(-0.2, 3.8)
+            ax2.text(ti, 5.35, mode, fontsize=7, rotation=30)
+        ax2.set_ylim(-0.3, 6.3)
         ax2.legend(fontsize=8, loc="lower right")
     else:
         ax2.text(0.5, 0.5, "no fc/state recorded", ha="center", va="center", transform=ax2.transAxes)
