@@ -5,10 +5,12 @@ on UDP to a local sink socket), takes off and hovers turning while the runner st
 physics at 240 Hz, the autopilot at 100 Hz and casts a full lidar revolution (1600 rays by
 default) every 0.1 s of simulated time.  The loop runs unpaced, so
 
-    real-time factor = simulated seconds / CPU-busy wall seconds
+    real-time factor = simulated seconds / CPU seconds of the loop
 
-is the headroom over real time on one core (target: >= 3).  Also measured: the same loop
-without the lidar, and the median cost of one revolution.  Medians over ``--runs`` runs.
+is the headroom over real time (target: >= 3).  It is quoted per CPU second of this
+(single-threaded) process, so other load on a shared machine does not count against it,
+and per wall second.  Also measured: the same loop without the lidar, and the median cost
+of one revolution.  Medians over ``--runs`` runs.
 """
 
 from __future__ import annotations
@@ -71,10 +73,10 @@ def one_run(scenario: str, seed: int, seconds: float, samples: int, lidar: bool,
         scan_ms = []
         if lidar:
             for _ in range(10):
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 runner.sim.lidar_scan()
-                scan_ms.append((time.perf_counter() - t0) * 1e3)
-        return {"rtf": simulated / busy, "rtf_cpu": simulated / cpu if cpu > 0 else 0.0,
+                scan_ms.append((time.process_time() - t0) * 1e3)
+        return {"rtf": simulated / cpu if cpu > 0 else 0.0, "rtf_wall": simulated / busy if busy > 0 else 0.0,
                 "scans": runner.stats.scans - scans0, "sim_s": simulated,
                 "scan_ms": statistics.median(scan_ms) if scan_ms else 0.0}
     finally:
@@ -93,7 +95,7 @@ def _plot(results: dict[str, dict[str, float]], path: Path) -> None:
     ax.bar(x + 0.2, [results[n]["rtf_no_lidar"] for n in names], 0.4, label="without lidar")
     ax.axhline(TARGET_HEADROOM, color="red", linestyle="--", label=f"target {TARGET_HEADROOM:.0f}x")
     ax.set_xticks(x, names)
-    ax.set_ylabel("real-time factor (median)")
+    ax.set_ylabel("simulated s per CPU s (median)")
     ax.set_title("zenav simulator: real-time factor on one core")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -133,23 +135,28 @@ def main(argv: list[str] | None = None) -> int:
                     bar.update()
     finally:
         sink.close()
-    print(f"simulator real-time factor, {args.seconds:.0f} simulated s per run, median of {args.runs} runs, "
-          f"lidar {args.samples} rays at {args.lidar_hz:g} Hz, physics 240 Hz, autopilot 100 Hz")
-    print(f"{'scenario':<12} {'RTF lidar':>10} {'(min-max)':>13} {'RTF no lidar':>13} {'scan ms':>8} {'scans':>6}")
+    print(f"simulator real-time factor (simulated s per CPU s), {args.seconds:.0f} simulated s per run, "
+          f"median of {args.runs} runs, lidar {args.samples} rays at {args.lidar_hz:g} Hz, physics 240 Hz, "
+          f"autopilot 100 Hz")
+    print(f"{'scenario':<12} {'RTF lidar':>10} {'(min-max)':>13} {'RTF no lidar':>13} {'wall RTF':>9} "
+          f"{'scan CPU ms':>12} {'scans':>6}")
     for scenario in scenarios:
         with_l, without = raw[(scenario, True)], raw[(scenario, False)]
         rtfs = [r["rtf"] for r in with_l]
         results[scenario] = {
             "rtf_lidar": statistics.median(rtfs), "rtf_lidar_min": min(rtfs), "rtf_lidar_max": max(rtfs),
             "rtf_no_lidar": statistics.median(r["rtf"] for r in without),
+            "rtf_wall_lidar": statistics.median(r["rtf_wall"] for r in with_l),
             "scan_ms": statistics.median(r["scan_ms"] for r in with_l),
             "scans_per_run": statistics.median(r["scans"] for r in with_l)}
         r = results[scenario]
         print(f"{scenario:<12} {r['rtf_lidar']:>9.1f}x {r['rtf_lidar_min']:>5.1f}-{r['rtf_lidar_max']:<5.1f}x "
-              f"{r['rtf_no_lidar']:>12.1f}x {r['scan_ms']:>8.2f} {r['scans_per_run']:>6.0f}")
+              f"{r['rtf_no_lidar']:>12.1f}x {r['rtf_wall_lidar']:>8.1f}x {r['scan_ms']:>12.2f} "
+              f"{r['scans_per_run']:>6.0f}")
     worst = min(r["rtf_lidar"] for r in results.values())
     verdict = "meets" if worst >= TARGET_HEADROOM else "MISSES"
-    print(f"worst median real-time factor with the lidar: {worst:.1f}x ({verdict} the {TARGET_HEADROOM:.0f}x target)")
+    print(f"worst median real-time factor with the lidar: {worst:.1f}x "
+          f"({verdict} the {TARGET_HEADROOM:.0f}x target)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sim.json").write_text(json.dumps({"args": vars(args), "results": results}, indent=2))

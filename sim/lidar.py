@@ -1,9 +1,11 @@
 """2-D scanning lidar model (RPLidar A3-like) by pybullet ray casting.
 
-One call to :meth:`Lidar.scan` casts one revolution: ``samples`` rays in the sensor's
-horizontal plane, evenly spaced with a random start phase per revolution (the real motor is
-not synchronised to anything), from a mount point above the vehicle's centre; the sensor is
-rigidly mounted, so the scan plane tilts with the vehicle.  Returns are corrupted by
+One call casts one revolution: ``samples`` rays in the sensor's horizontal plane, evenly
+spaced with a random start phase per revolution (the real motor is not synchronised to
+anything), from a mount point above the vehicle's centre; the sensor is rigidly mounted, so
+the scan plane tilts with the vehicle.  :meth:`Lidar.scan` casts every ray from one pose;
+:meth:`Lidar.scan_sweep` casts each ray from the pose at its own time in the revolution
+(the motion distortion a real spinning sensor has: a 0.1 s sweep at 2 m/s spans 0.2 m).  Returns are corrupted by
 Gaussian range noise (a floor plus a fraction of the range) and random dropouts; returns
 outside ``[min_range, max_range]`` read 0.0 ("no return"), like the RPLidar protocol.
 """
@@ -29,6 +31,7 @@ class LidarConfig:
     noise_fraction: float = 0.005  # additional std as a fraction of the range
     dropout: float = 0.01          # probability that a sample has no return
     mount_offset: tuple[float, float, float] = (0.0, 0.0, 0.25)  # body FLU, from the CoM
+    sweep_distortion: bool = True  # each sample from the pose at its own time in the revolution
 
     def __post_init__(self) -> None:
         if not (isinstance(self.samples, int) and 8 <= self.samples <= 100_000):
@@ -59,22 +62,59 @@ class Lidar:
         self._index = np.arange(config.samples)
 
     def scan(self, position: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One revolution from the vehicle pose (``position`` (3,) ENU of the CoM, ``rotation``
-        (3, 3) body FLU -> ENU).  Returns (angles rad in [0, 2 pi) ascending, ranges m)."""
+        """One revolution from a single vehicle pose (``position`` (3,) ENU of the CoM,
+        ``rotation`` (3, 3) body FLU -> ENU).  Returns (angles rad in [0, 2 pi) ascending,
+        ranges m)."""
         position = np.asarray(position, dtype=float)
         rotation = np.asarray(rotation, dtype=float)
         if position.shape != (3,) or rotation.shape != (3, 3) or not (
                 np.all(np.isfinite(position)) and np.all(np.isfinite(rotation))):
             raise ValueError("scan needs a finite position (3,) and rotation (3, 3)")
+        angles, _start = self._angles()
+        dirs = self._body_dirs(angles) @ rotation.T
+        origin = position + rotation @ np.asarray(self.config.mount_offset)
+        return angles, self._cast(np.broadcast_to(origin, dirs.shape), dirs)
+
+    def scan_sweep(self, times: np.ndarray, positions: np.ndarray, rotations: np.ndarray,
+                   end_time: float) -> tuple[np.ndarray, np.ndarray]:
+        """One revolution ending at ``end_time`` while the vehicle moves: the head turns
+        clockwise (as an RPLidar's does), so samples are taken in decreasing angle, one every
+        ``1 / (rate_hz * samples)`` s, each from the latest pose of the history (``times``
+        (M,) ascending, ``positions`` (M, 3), ``rotations`` (M, 3, 3)) at its own time."""
+        times = np.asarray(times, dtype=float)
+        positions = np.asarray(positions, dtype=float)
+        rotations = np.asarray(rotations, dtype=float)
+        m = times.shape[0]
+        if m == 0 or positions.shape != (m, 3) or rotations.shape != (m, 3, 3) or not (
+                np.all(np.isfinite(positions)) and np.all(np.isfinite(rotations))):
+            raise ValueError("scan_sweep needs a finite pose history: times (M,), positions (M, 3), rotations (M, 3, 3)")
         cfg = self.config
+        n = cfg.samples
+        angles, start = self._angles()
+        order = (start - self._index) % n               # 0 for the first sample of the sweep
+        period = 1.0 / cfg.rate_hz
+        t = end_time - period + (order + 1) * (period / n)
+        j = np.clip(np.searchsorted(times, t, side="right") - 1, 0, m - 1)
+        rot = rotations[j]                              # (N, 3, 3)
+        dirs = np.einsum("nij,nj->ni", rot, self._body_dirs(angles))
+        origins = positions[j] + rot @ np.asarray(cfg.mount_offset)
+        return angles, self._cast(origins, dirs)
+
+    def _angles(self) -> tuple[np.ndarray, int]:
+        """Sample angles (random phase per revolution) and the index where the sweep starts."""
         phase = float(self._rng.uniform(0.0, self._step))
-        angles = phase + self._index * self._step
-        dirs_body = np.column_stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
-        dirs = dirs_body @ rotation.T
-        origin = position + rotation @ np.asarray(cfg.mount_offset)
-        frm = np.broadcast_to(origin, dirs.shape)
-        to = origin + dirs * cfg.max_range
-        hits = pb.rayTestBatch(frm.tolist(), to.tolist(), numThreads=1, collisionFilterMask=self._mask,
+        start = int(self._rng.integers(self.config.samples))
+        return phase + self._index * self._step, start
+
+    @staticmethod
+    def _body_dirs(angles: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
+
+    def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Ranges along unit ``dirs`` from ``origins`` with noise, limits and dropouts."""
+        cfg = self.config
+        to = origins + dirs * cfg.max_range
+        hits = pb.rayTestBatch(origins.tolist(), to.tolist(), numThreads=1, collisionFilterMask=self._mask,
                                physicsClientId=self._cid)
         frac = np.fromiter((h[2] if h[0] >= 0 else 2.0 for h in hits), dtype=float, count=len(hits))
         ranges = frac * cfg.max_range
@@ -83,4 +123,4 @@ class Lidar:
         ranges = ranges + noise
         valid &= (ranges >= cfg.min_range) & (ranges <= cfg.max_range)
         valid &= self._rng.random(ranges.shape) >= cfg.dropout
-        return angles, np.where(valid, ranges, 0.0)
+        return np.where(valid, ranges, 0.0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import enum
 import math
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -146,6 +147,9 @@ class Simulator:
         self.rest_height = self.vehicle.height / 2.0
         self._inertia = np.array(pb.getDynamicsInfo(self._vehicle_id, -1, physicsClientId=self._cid)[2])
         self.lidar_config = lidar or LidarConfig()
+        # poses of the last revolution (time, position, rotation) for the sweeping lidar
+        self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(
+            maxlen=int(self.vehicle.physics_hz / self.lidar_config.rate_hz) + 4)
         self._lidar = Lidar(self._cid, self.lidar_config, np.random.default_rng(seeds[1]), GROUP_WORLD)
         self._state = self._read_state()
 
@@ -239,9 +243,16 @@ class Simulator:
             return out
 
     def lidar_scan(self) -> tuple[np.ndarray, np.ndarray]:
-        """One revolution from the current pose: (angles [rad, sensor frame, CCW from forward,
-        in [0, 2 pi)], ranges [m, 0.0 = no return]).  Safe to call from another thread."""
+        """The revolution that ends now: (angles [rad, sensor frame, CCW from forward, in
+        [0, 2 pi)], ranges [m, 0.0 = no return]).  With ``sweep_distortion`` each sample is
+        cast from the pose at its own time in the last ``1 / rate_hz`` s; otherwise all from
+        the current pose.  Safe to call from another thread."""
         with self._lock:
+            hist = self._history
+            if self.lidar_config.sweep_distortion and len(hist) > 1:
+                times = np.fromiter((h[0] for h in hist), dtype=float, count=len(hist))
+                return self._lidar.scan_sweep(times, np.array([h[1] for h in hist]),
+                                              np.array([h[2] for h in hist]), self._time)
             s = self._state
             rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
             return self._lidar.scan(s.position, rot)
@@ -323,7 +334,9 @@ class Simulator:
         pos, orn = pb.getBasePositionAndOrientation(vid, physicsClientId=cid)
         lin, ang = pb.getBaseVelocity(vid, physicsClientId=cid)
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        return Truth(stamp=self._time, position=np.array(pos), velocity=np.array(lin), quaternion=np.array(orn),
+        position = np.array(pos)
+        self._history.append((self._time, position.copy(), rot))
+        return Truth(stamp=self._time, position=position, velocity=np.array(lin), quaternion=np.array(orn),
                      rpy=np.array(pb.getEulerFromQuaternion(orn)), angular_velocity=rot.T @ np.array(ang),
                      on_ground=self._ground_contact, in_collision=bool(self._contacts), wind=self._wind_now())
 

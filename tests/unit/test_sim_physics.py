@@ -207,3 +207,28 @@ def test_vehicle_config_is_validated() -> None:
                    {"drag_linear": -1.0}):
         with pytest.raises(ValueError, match="VehicleConfig"):
             VehicleConfig(**kwargs)
+
+
+def _wall_world():
+    return _world(wall=[{"from": [8.1, -10.0], "to": [8.1, 10.0], "thickness": 0.2, "height": 4.0}])
+
+
+def test_sweeping_lidar_sees_the_motion_of_one_revolution() -> None:
+    """Flying at 3 m/s toward a wall: each sample is taken from where the vehicle was when
+    the head pointed that way, so ranges spread over the 0.3 m flown during the sweep."""
+    errors = {}
+    for distortion in (False, True):
+        cfg = LidarConfig(dropout=0.0, noise_std=0.0, noise_fraction=0.0, sweep_distortion=distortion)
+        with Simulator(_wall_world(), seed=4, lidar=cfg) as sim:
+            _fly(sim, Setpoint(position=(0.0, 0.0, 1.5)), 4.0)
+            _fly(sim, Setpoint(velocity=(3.0, 0.0, 0.0)), 2.0)
+            t = sim.truth()
+            assert t.velocity[0] == pytest.approx(3.0, abs=0.1)
+            ang, rng = sim.lidar_scan()
+            front = (np.abs(np.angle(np.exp(1j * ang))) < 0.3) & (rng > 0)
+            lidar_x = t.position[0] + 0.25 * math.sin(t.rpy[1])  # mount 0.25 m above the CoM, pitched
+            expected_now = (8.0 - lidar_x) / np.cos(ang[front])
+            errors[distortion] = rng[front] - expected_now
+    assert np.abs(errors[False]).max() < 0.02           # one pose: exact geometry
+    assert errors[True].min() > -0.02                   # never shorter than from the latest pose
+    assert 0.15 < errors[True].max() < 0.35             # up to ~0.1 s x 3 m/s longer
