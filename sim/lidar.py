@@ -87,7 +87,8 @@ class Lidar:
         m = times.shape[0]
         if m == 0 or positions.shape != (m, 3) or rotations.shape != (m, 3, 3) or not (
                 np.all(np.isfinite(positions)) and np.all(np.isfinite(rotations))):
-            raise ValueError("scan_sweep needs a finite pose history: times (M,), positions (M, 3), rotations (M, 3, 3)")
+            raise ValueError("scan_sweep needs a finite pose history: times (M,), positions (M, 3), "
+                             "rotations (M, 3, 3)")
         cfg = self.config
         n = cfg.samples
         angles, start = self._angles()

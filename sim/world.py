@@ -308,7 +308,8 @@ def _parse_popup(t: Mapping[str, Any]) -> Popup:
         obs: Obstacle = Box(name="popup", center=(pos[0], pos[1], size[2] / 2.0), size=size,  # type: ignore[arg-type]
                             yaw=_number(t, "yaw", what, 0.0))
     elif shape == "cylinder":
-        obs = Cylinder(name="popup", center=pos, radius=_number(t, "radius", what, positive=True),  # type: ignore[arg-type]
+        radius = _number(t, "radius", what, positive=True)
+        obs = Cylinder(name="popup", center=pos, radius=radius,  # type: ignore[arg-type]
                        height=_number(t, "height", what, positive=True))
     else:
         raise WorldError(f"popup.shape must be 'box' or 'cylinder', got {shape!r}")
@@ -325,7 +326,8 @@ def _parse_wind(t: Mapping[str, Any]) -> Wind:
     std = _number(t, "gust_std", "wind", 0.0)
     if std < 0:
         raise WorldError("wind.gust_std must be >= 0")
-    return Wind(mean=mean, gust_std=std, gust_tau=_number(t, "gust_tau", "wind", 2.0, positive=True))  # type: ignore[arg-type]
+    tau = _number(t, "gust_tau", "wind", 2.0, positive=True)
+    return Wind(mean=mean, gust_std=std, gust_tau=tau)  # type: ignore[arg-type]
 
 
 def parse_world(data: Mapping[str, Any], seed: int = 0, density: float | None = None) -> World:
