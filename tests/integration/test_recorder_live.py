@@ -87,3 +87,27 @@ def test_replay_reproduces_messages_in_order(router_port, bus_factory, tmp_path:
     assert f"replayed {len(stream)}/{len(stream)}".encode() in out
     assert wait_for(lambda: len(got) >= len(stream), 5)
     assert got == stream               # same keys, same bytes, same order
+
+
+@pytest.mark.timeout(60)
+def test_record_command_with_duration(router_port, bus_factory, tmp_path: Path) -> None:
+    out = tmp_path / "cli.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "services.recorder.cli", "record", "--out", str(out),
+                          "--duration", "3", "--connect", f"tcp/127.0.0.1:{router_port}"],
+                         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         preexec_fn=_child_setup)
+    try:
+        bus = bus_factory(router_port)
+        pub = bus.publisher(K.fc_state, m.VehicleState)
+        assert wait_for(lambda: out.exists(), 10)
+        time.sleep(0.5)
+        for i in range(20):
+            pub.put(m.VehicleState(seq=i))
+            time.sleep(0.02)
+        text, _ = p.communicate(timeout=30)
+    finally:
+        stop_process(p)
+    assert p.returncode == 0, text.decode()
+    recs, res = read_all(out)
+    assert not res.truncated                       # stopped cleanly: summary and footer written
+    assert [m.decode_any(r.payload).seq for r in recs if r.key == K.fc_state] == list(range(20))
