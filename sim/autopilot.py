@@ -318,14 +318,15 @@ class EmulatedAutopilot:
     """
 
     def __init__(self, home: np.ndarray, origin_lla: tuple[float, float, float],
-                 config: AutopilotConfig | None = None, home_offset: np.ndarray | None = None) -> None:
+                 config: AutopilotConfig | None = None) -> None:
         """``home``: ENU position (3,) of the vehicle's centre of mass at rest on its start
-        (origin of LOCAL_NED); ``origin_lla``: lat, lon, alt of the world ENU origin;
-        ``home_offset``: optional ENU offset of home from the world origin for GLOBAL_POSITION_INT
-        (defaults to ``home`` with z = 0)."""
+        (origin of LOCAL_NED; GLOBAL_POSITION_INT altitudes are relative to it);
+        ``origin_lla``: latitude, longitude (deg) and altitude AMSL (m) of the world ENU origin."""
         self.config = config or AutopilotConfig()
         self.px4 = self.config.personality is Personality.PX4
         self.home = np.asarray(home, dtype=float)
+        if self.home.shape != (3,) or not np.all(np.isfinite(self.home)):
+            raise ValueError(f"home must be a finite ENU point (3,), got {home!r}")
         self._origin = origin_lla
         self.params = px4_params() if self.px4 else arducopter_params()
         self._param_names = list(self.params)
