@@ -646,10 +646,12 @@ class EmulatedAutopilot:
         return g.setpoint
 
     def _land_setpoint(self, truth: Truth) -> Setpoint:
-        speed = self.params["MPC_LAND_SPEED"].value if self.px4 else self.params["LAND_SPEED"].value / 100.0
-        height = truth.position[2] - self.home[2]
-        if height > 10.0:
-            speed = max(speed, 1.5 if not self.px4 else speed)
+        if self.px4:
+            speed = self.params["MPC_LAND_SPEED"].value
+        elif truth.position[2] - self.home[2] > 10.0:  # ArduCopter: WPNAV_SPEED_DN above LAND_ALT_LOW
+            speed = self.params["WPNAV_SPEED_DN"].value / 100.0
+        else:
+            speed = self.params["LAND_SPEED"].value / 100.0
         return Setpoint(velocity=(math.nan, math.nan, -speed))
 
     def _rtl_setpoint(self, truth: Truth) -> Setpoint:
