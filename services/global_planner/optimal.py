@@ -23,8 +23,12 @@ def convex_corners(checker: ValidityChecker) -> np.ndarray:
     """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space."""
     return checker.convex_corners()
 
-def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = None) -> tuple[float, np.ndarray]:
-    """Shortest collision-free path (cost m, (N, 2) path); ``(inf, empty)`` when none exists."""
+def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = None,
+                 bitangent: bool = True) -> tuple[float, np.ndarray]:
+    """Shortest collision-free path (cost m, (N, 2) path); ``(inf, empty)`` when none exists.
+
+    ``bitangent=False`` searches the full visibility graph (slower, same answer; for tests).
+    """
     checker, reason = prepare(problem, checker)
     if reason or checker is None:
         return math.inf, np.zeros((0, 2))
@@ -33,17 +37,20 @@ def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = Non
     if checker.segment_valid(start, goal):
         return float(np.hypot(*(goal - start))), np.stack([start, goal])
     nodes = np.vstack([start, goal, checker.convex_corners()])
-    return visibility_astar(nodes, checker)
+    signs = np.concatenate([[0.0, 0.0], checker.corner_signs()])
+    return visibility_astar(nodes, checker, signs=signs if bitangent else None)
 
 
-def visibility_astar(nodes: np.ndarray, checker: ValidityChecker,
-                     bound: float = math.inf) -> tuple[float, np.ndarray]:
+def visibility_astar(nodes: np.ndarray, checker: ValidityChecker, bound: float = math.inf,
+                     signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """A* from ``nodes[0]`` to ``nodes[1]`` over the visibility graph of ``nodes``.
 
     Edges are tested lazily: expanding a node checks line of sight to every unclosed node that
     it would improve, in one vectorised call, after testing the goal itself.  Nodes that cannot
     lie on a path shorter than ``bound`` or than the best goal cost found so far
-    (``g + d + h >= limit``) are never tested.  Returns ``(inf, empty)`` if no path
+    (``g + d + h >= limit``) are never tested.  With ``signs`` (0 for free points, the corner
+    orientation of :meth:`ValidityChecker.corner_signs` for corners) only bitangent edges are
+    considered: an edge must not cut into the blocked cell at either of its corner ends.  Returns ``(inf, empty)`` if no path
     (shorter than ``bound``) exists.
     """
     start, goal = nodes[0], nodes[1]
@@ -69,8 +76,12 @@ def visibility_astar(nodes: np.ndarray, checker: ValidityChecker,
         limit = min(bound, g[1])
         cand = np.flatnonzero(~closed)
         cand = cand[cand != 1]
-        d = np.hypot(*(nodes[cand] - nodes[u]).T)
+        delta = nodes[cand] - nodes[u]
+        d = np.hypot(delta[:, 0], delta[:, 1])
         better = (g[u] + d < g[cand] - 1e-12) & (g[u] + d + h[cand] < limit - 1e-12)
+        if signs is not None:
+            cross = delta[:, 0] * delta[:, 1]
+            better &= (signs[u] * cross <= 1e-12) & (signs[cand] * cross <= 1e-12)
         cand, d = cand[better], d[better]
         if len(cand) == 0:
             continue

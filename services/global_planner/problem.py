@@ -423,7 +423,8 @@ class ValidityChecker:
         """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space.
 
         A shortest free path among blocked square cells bends only at such corners (grid
-        vertices with exactly one of their four cells blocked).  Cached per checker.
+        vertices with exactly one of their four cells blocked).  Cached per checker; see
+        :meth:`corner_signs` for their orientation.
         """
         if not hasattr(self, "_corners"):
             padded = np.pad(~self.free, 1, constant_values=False)
@@ -432,13 +433,25 @@ class ValidityChecker:
             sw, se = padded[:-1, :-1], padded[:-1, 1:]
             nw, ne = padded[1:, :-1], padded[1:, 1:]
             count = sw.astype(np.int8) + se + nw + ne
-            pts = []
+            pts, signs = [], []
             for cell, sx, sy in ((sw, 1, 1), (se, -1, 1), (nw, 1, -1), (ne, -1, -1)):
                 r, c = np.nonzero((count == 1) & cell)  # nudge away from the blocked cell
                 pts.append(np.stack([c + sx * _CORNER_NUDGE, r + sy * _CORNER_NUDGE], axis=1))
+                signs.append(np.full(len(r), float(sx * sy)))
             xy = self.origin + np.concatenate(pts).astype(float) * self.resolution
-            self._corners = xy[self.points_valid(xy)]
+            ok = self.points_valid(xy)
+            self._corners = xy[ok]
+            self._corner_signs = np.concatenate(signs)[ok]
         return self._corners
+
+    def corner_signs(self) -> np.ndarray:
+        """Orientation (K,) of :meth:`convex_corners`: +1 when the blocked cell is SW or NE of the
+        corner, -1 when SE or NW.  A line through a corner with direction d stays tangent to its
+        blocked cell (never cuts into it) iff ``sign * d.x * d.y <= 0``; only such lines can
+        carry a shortest path bending there (the bitangent rule of visibility graphs).
+        """
+        self.convex_corners()
+        return self._corner_signs
 
     # -- connectivity ------------------------------------------------------------------
     def components(self) -> np.ndarray:

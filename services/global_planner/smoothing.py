@@ -129,13 +129,15 @@ def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.
     p = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(p) <= 2:
         return p.copy()
-    corners = checker.convex_corners()
+    corners, signs = checker.convex_corners(), checker.corner_signs()
     if len(corners):
         reach = tube_m + segment_clearance(p, checker)
-        corners = corners[(segment_distances(corners, p) <= reach[None, :]).any(axis=1)]
+        near = (segment_distances(corners, p) <= reach[None, :]).any(axis=1)
+        corners, signs = corners[near], signs[near]
     nodes = np.vstack([p[0], p[-1], p[1:-1], corners])
+    signs = np.concatenate([np.zeros(len(p)), signs])
     length = path_length(p)
-    cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9))
+    cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9), signs=signs)
     if not np.isfinite(cost) or cost >= length:
         return p.copy()
     return best

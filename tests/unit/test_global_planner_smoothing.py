@@ -91,3 +91,22 @@ def test_smooth_pulls_a_wide_detour_onto_the_obstacle():
     out = smooth(wide, chk)
     assert chk.path_valid(out)
     assert path_length(out) == pytest.approx(opt, rel=1e-3)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000))
+def test_bitangent_pruning_keeps_the_optimum(seed):
+    rng = np.random.default_rng(seed)
+    g = np.zeros((60, 60), np.int8)
+    for _ in range(5):
+        r, c = rng.integers(4, 52, 2)
+        g[r:r + rng.integers(2, 9), c:c + rng.integers(2, 9)] = 100
+    g[:4, :4] = 0
+    g[-4:, -4:] = 0
+    prob = PlanningProblem(g, 0.1, (0.0, 0.0), (0.2, 0.2), (5.8, 5.8), inflation_radius_m=0.12)
+    chk = ValidityChecker(prob)
+    full, _ = optimal_path(prob, chk, bitangent=False)
+    pruned, path = optimal_path(prob, chk)
+    assert pruned == pytest.approx(full, rel=1e-9, abs=1e-9)
+    if math.isfinite(pruned):
+        assert chk.path_valid(path)
