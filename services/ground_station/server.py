@@ -26,6 +26,7 @@ from services.ground_station.view import Outbox, VehicleView
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_CLIENTS = 32
+MAX_REQUESTS_PER_S = 20
 
 
 class Backend(Protocol):
@@ -47,6 +48,15 @@ class Client:
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     sent: int = 0
     rejected: int = 0
+    window_start: float = 0.0
+    window_count: int = 0
+
+    def over_rate(self, now: float, limit: int = MAX_REQUESTS_PER_S) -> bool:
+        """True when this page sent more than ``limit`` requests in the current second."""
+        if now - self.window_start >= 1.0:
+            self.window_start, self.window_count = now, 0
+        self.window_count += 1
+        return self.window_count > limit
 
 
 class PageServer:
@@ -196,7 +206,8 @@ class PageServer:
             return web.Response(status=403, text="403: foreign origin\n")
         if len(self.clients) >= MAX_CLIENTS:
             return web.Response(status=503, text="503: too many pages open\n")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=proto.MAX_FRAME * 2)
+        # frames up to 64 KiB get a validation error reply; larger ones close the socket
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=64 * 1024)
         await ws.prepare(request)
         vehicles = self.backend.vehicles()
         want = request.query.get("vehicle")
@@ -234,6 +245,10 @@ class PageServer:
         await c.ws.send_str(proto.dumps(proto.reply(err.req_id, False, error=str(err))))
 
     async def _on_text(self, c: Client, text: str) -> None:
+        if c.over_rate(asyncio.get_running_loop().time()):
+            await self._refuse(c, proto.ProtocolError(
+                f"more than {MAX_REQUESTS_PER_S} requests per second; slow down"))
+            return
         try:
             req = proto.parse_request(text)
         except proto.ProtocolError as err:

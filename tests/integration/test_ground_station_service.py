@@ -171,6 +171,16 @@ def test_page_requests_validated_and_bridged(procs, router_port, bus_factory) ->
             await ws.send_str('{"op":"ping","id":9}')
             r = await _recv_until(ws, lambda e: e["t"] == "reply" and e["id"] == 9)
             assert r["ok"]
+            # ---- an oversized frame is refused with a reason; a flood is rate limited
+            await asyncio.sleep(1.1)
+            await ws.send_str('{"op":"ping","id":10,"pad":"' + "x" * 8000 + '"}')
+            r = await _recv_until(ws, lambda e: e["t"] == "reply")
+            assert not r["ok"] and "exceeds" in r["error"]
+            for i in range(40):
+                await ws.send_str(json.dumps({"op": "ping", "id": 100 + i}))
+            answers = [await _recv_until(ws, lambda e: e["t"] == "reply") for _ in range(40)]
+            assert any(a["ok"] for a in answers)
+            assert any(not a["ok"] and "slow down" in a["error"] for a in answers)
 
     _run(scenario())
     assert goals[0].x == 3.25 and goals[0].y == -1.5 and goals[0].source == "ground_station"
