@@ -199,6 +199,15 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
         if os.environ.get("ZENAV_SCREENSHOT") is None:
             shutil.copy(shot, tmp_path / "ground_station_flying.png")
 
+        # ---- select another vehicle by name and back: the page shows each one's own state
+        from selenium.webdriver.support.ui import Select
+        Select(browser.find_element("id", "vehicle")).select_by_visible_text("uav9")
+        assert wait_for(lambda: browser.find_element("id", "mode").text == "–", 10)
+        assert _js(browser, "window.zenav.S.map") is None
+        Select(browser.find_element("id", "vehicle")).select_by_visible_text(VEHICLE)
+        assert wait_for(lambda: browser.find_element("id", "mode").text == "GUIDED", 10)
+        assert wait_for(lambda: _js(browser, "window.zenav.S.map && window.zenav.S.map.seq") == 2, 10)
+
         # ---- land from the page: the autopilot's mode changes on the page
         _click(browser, "btn-land")
         assert wait_for(lambda: browser.find_element("id", "mode").text == "LAND", 20), procs.output(fc)[-2000:]
