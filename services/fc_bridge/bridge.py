@@ -133,6 +133,7 @@ class FcBridge:
         self._taking_off = False
         self._streams_requested = False
         self._streams_asked_at: float | None = None
+        self._pos_count_at_ask = 0
         self._last_decision = ""
         self._offset = np.asarray(config.enu_offset, float)
         self._clock = SigningClock(config.signing_timestamp_file) if config.signing_key else None
@@ -353,14 +354,17 @@ class FcBridge:
         if not self._streams_requested and self.cfg.request_streams:
             self._streams_requested = True
             self._streams_asked_at = now
+            self._pos_count_at_ask = self.telemetry.counters["msg.LOCAL_POSITION_NED"]
             for msg_id, hz in STREAMS_HZ.items():
                 self._send("command_long", s.system, s.component or 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                            float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0)
         elif self._streams_asked_at is not None and now - self._streams_asked_at > 2.0:
+            # LOCAL_POSITION_NED should now come at 20 Hz; well under 5 Hz means an older autopilot
+            # that ignored SET_MESSAGE_INTERVAL: use the legacy request (all groups at 10 Hz)
+            rate = (self.telemetry.counters["msg.LOCAL_POSITION_NED"] - self._pos_count_at_ask) / (now - self._streams_asked_at)
             self._streams_asked_at = None
-            refused = [a for a in list(self.telemetry.acks) if a.command == MAV_CMD_SET_MESSAGE_INTERVAL and a.result != 0]
-            if refused:   # an older autopilot: the legacy stream request, all groups at 10 Hz
-                log.info("SET_MESSAGE_INTERVAL refused (%d); falling back to REQUEST_DATA_STREAM", len(refused))
+            if rate < 5.0:
+                log.info("LOCAL_POSITION_NED at %.1f Hz after SET_MESSAGE_INTERVAL: sending REQUEST_DATA_STREAM", rate)
                 self.counters["streams.legacy_request"] += 1
                 self._send("request_data_stream", s.system, s.component or 1, 0, 10, 1)
         ap = s.autopilot

@@ -185,6 +185,7 @@ class Telemetry:
                 s.component is not None and msg.get_srcComponent() != s.component and kind != "STATUSTEXT"):
             self.counters["rx_before_heartbeat" if s.system is None else "rx_other_source"] += 1
             return None
+        self.counters[f"msg.{kind}"] += 1
         handler = _HANDLERS.get(kind)
         if handler is None:
             return None
