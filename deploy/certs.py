@@ -31,10 +31,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+try:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+except ImportError:            # the rest of the zenav CLI must keep working without it
+    x509 = None  # type: ignore[assignment]
 
 DEFAULT_DAYS = 825           # the longest validity common TLS stacks accept for leaf certificates
 CA_DAYS_FACTOR = 4           # the CA outlives the host certificates it signs
@@ -178,6 +181,8 @@ def load_ca(out: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey] | 
 def issue(out: Path, hosts: dict[str, Sequence[str]], days: int = DEFAULT_DAYS,
           force: bool = False) -> list[Issued]:
     """Create (or reuse) the CA in ``out`` and a certificate per ``hosts`` entry (name -> SANs)."""
+    if x509 is None:
+        raise CertError("zenav certs needs the cryptography package: pip install cryptography")
     for name in hosts:
         if not name or any(c.isspace() or c in "/\\" for c in name):
             raise CertError(f"host name {name!r}: use a plain name such as onboard or ground")

@@ -19,6 +19,8 @@ traffic between the hosts is the router-to-router *link*, configured here from t
     enabled = true
     role = "onboard"                     # this host's identity (default: host.name)
     peer = "ground"                      # certificate common name of the other host
+    vehicles = ["uav1"]                  # vehicles the rules cover (default: host.vehicle)
+    log_denials = true                   # "access denied" records (costs Zenoh TRACE parsing)
 
 What the generated configuration does:
 
