@@ -279,6 +279,7 @@ class FcBridge:
 
     def _rx_loop(self) -> None:
         backoff = 0.2
+        opened_at = time.monotonic()
         while not self.stopping.is_set():
             if self.conn is None:
                 try:

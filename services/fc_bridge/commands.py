@@ -292,18 +292,14 @@ class Commander:
             if result != ACCEPTED:
                 return Result.refuse(ack_reason(result, texts, "takeoff"))
             goal = altitude - max(self.t.takeoff_tolerance_m, self.t.takeoff_tolerance_frac * altitude)
-            start_mode = None
 
             def abort(s: Snapshot) -> str | None:
-                nonlocal start_mode
                 if not s.armed:
                     return "disarmed during takeoff"
                 if ap is Autopilot.ARDUPILOT and s.mode != "GUIDED":
                     return f"mode changed to {s.mode} during takeoff"
-                if ap is Autopilot.PX4:
-                    start_mode = start_mode or s.mode
-                    if is_landing(ap, s.mode):
-                        return f"mode changed to {s.mode} during takeoff"
+                if ap is Autopilot.PX4 and (is_landing(ap, s.mode) or s.mode in ("AUTO.RTL", "MANUAL", "STABILIZED")):
+                    return f"mode changed to {s.mode} during takeoff"
                 return None
 
             # done: at altitude and the autopilot no longer reports the takeoff transition

@@ -32,6 +32,7 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
     port = free_port(socket.SOCK_DGRAM)
     with emulated_autopilot(port, ekf_ready_s=0.5) as runner:
         runner.autopilot.params["GUID_TIMEOUT"].value = 5.0   # only the bridge's brake can stop it early
+        runner.autopilot.params["LAND_SPEED"].value = 150     # cm/s: a shorter test
         fc = procs.start("run", "fc_bridge", *connect, "--fc", f"udpin:127.0.0.1:{port}", name="fc_bridge")
         bus = bus_factory(router_port)
         states: list[tuple[float, msg.VehicleState]] = []
@@ -40,12 +41,11 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
         bus.subscribe(keys.health("fc_bridge"), msg.Health, lambda h, _k: health.append(h))
         assert wait_for(lambda: states and states[-1][1].fc_link == "up", 20.0), procs.output(fc)[-3000:]
 
-        n0 = len(states)
-        time.sleep(1.0)
-        assert len(states) - n0 >= 10                                   # fc/state at >= 10 Hz
-
+        n0, t0 = len(states), time.monotonic()
         echo = zenav("echo", "zenav/uav1/fc/state", "--count", "1", "--json", *connect)
         assert echo.returncode == 0, echo.stderr
+        elapsed = time.monotonic() - t0
+        assert elapsed > 0.5 and (len(states) - n0) / elapsed >= 10.0   # fc/state at >= 10 Hz
         d = json.loads(echo.stdout.splitlines()[0])
         for k in ("armed", "mode", "position", "velocity", "yaw", "fc_link", "landed", "battery_v", "gps_ok", "ekf_ok"):
             assert k in d, k
@@ -63,8 +63,11 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
             assert replies, f"no reply to {action}"
             return replies[0]
 
+        n0, t0 = len(states), time.monotonic()
         r = command("takeoff", altitude=2.0)
         assert r.success, r.reason
+        took = time.monotonic() - t0
+        assert took > 1.0 and (len(states) - n0) / took >= 10.0      # telemetry flowed while the command waited
         assert states[-1][1].position[2] > 1.8 and states[-1][1].mode == "GUIDED"
 
         pub = bus.publisher(keys.setpoint, msg.Setpoint)
