@@ -297,8 +297,9 @@ def test_status_on_either_host_lists_both_and_marks_the_other_lost_within_2s(dep
 
 # ----------------------------------------------------------------------------- end to end
 
-ONBOARD_SERVICES = ("sim", "lidar", "local_planner", "fc_bridge")
-GROUND_SERVICES = ("mapper", "global_planner")
+# The host profiles (the simulator plays the vehicle onboard).
+ONBOARD_SERVICES = ("sim", "lidar", "local_planner", "fc_bridge", "recorder")
+GROUND_SERVICES = ("mapper", "global_planner", "ground_station", "recorder")
 
 
 def _profile(d: Deployment, host: str, services: list[str]) -> Path:
@@ -334,6 +335,12 @@ def test_end_to_end_onboard_with_sim_and_ground_over_tls(deployment: Deployment)
     for host, up in (("ground", up_g), ("onboard", up_o)):
         rows = d.wait_status(host, everyone, 60.0)
         assert everyone <= set(rows), (host, sorted(rows), d.output(up)[-2000:])
+    # Both hosts run a recorder under the same service name: status shows one row per name,
+    # so check each host's own services by the host they report.
+    for host, names in (("ground", ground), ("onboard", onboard)):
+        rows = d.status(host)
+        for n in set(names) - {"recorder"}:
+            assert rows[n]["host"] == host, (n, rows[n])
 
     # Scans cross the link (bulk priority link) ...
     scan = d.zenav_run("ground", "echo", "lidar/scan", "--count", "2", "--json", "--timeout", "30",
