@@ -65,6 +65,7 @@ class Timing:
     takeoff_tolerance_m: float = 0.15
     takeoff_tolerance_frac: float = 0.05
     goto_tolerance_m: float = 0.5
+    goto_max_distance_m: float = 500.0
     hold_speed_mps: float = 0.3
 
 
@@ -392,6 +393,9 @@ class Commander:
             return refusal
         ap = self.autopilot
         target = self.ops.to_ekf(target_world)
+        dist = float(np.linalg.norm(target - np.asarray(self.snap.position)))
+        if dist > self.t.goto_max_distance_m:
+            return Result.refuse(f"wrong request: target {dist:.0f} m away (limit {self.t.goto_max_distance_m:g} m)")
         if target[2] < 0.3:
             return Result.refuse(f"wrong request: target altitude {target[2]:.2f} m above home is below 0.3 m "
                                  "(use land)")
