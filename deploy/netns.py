@@ -214,7 +214,7 @@ class TwoHosts:
         self.hosts: dict[str, Host] = {}
         for i, n in enumerate(names):
             ns = f"{PREFIX}-{os.getpid()}-{seq}-{n}"
-            ifname = f"zv{os.getpid() % 10**7}{seq % 10}{'ab'[i]}"[:15]
+            ifname = f"zv{os.getpid() % 10**6}s{seq % 1000}{'ab'[i]}"      # <= 15 characters
             self.hosts[n] = Host(n, ns, ifname, str(hosts[i]), net.prefixlen)
         self.created = False
 

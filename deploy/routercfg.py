@@ -137,10 +137,12 @@ def tls_files(cfg: zconfig.HostConfig) -> TlsFiles | None:
 def access_spec(cfg: zconfig.HostConfig) -> AccessSpec | None:
     """The ``[router.access]`` table (None: access control off)."""
     a = cfg.router.get("access")
-    if not a or not a.get("enabled", True):
+    if not a:
         return None
     if not isinstance(a, dict):
         raise RouterConfigError("[router.access] must be a table")
+    if not a.get("enabled", True):
+        return None
     role = str(a.get("role", cfg.host))
     if role not in ROLES:
         raise RouterConfigError(f"[router.access] role {role!r} is not one of {', '.join(ROLES)} "
