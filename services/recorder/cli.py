@@ -105,11 +105,13 @@ def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
         key = _retarget(r.key, args.as_vehicle)
         pub = pubs.get(key)
         if pub is None:
-            try:
-                bulk = zkeys.info(key).traffic == "bulk"
-            except zkeys.KeyNameError:
-                bulk = True
-            pub = bus.session.declare_publisher(key, priority=BULK if bulk else CONTROL,
+            prio = zenoh.Priority.DATA           # one priority: Zenoh keeps the global order
+            if args.key_priorities:              # live-like: control ahead of bulk (per-key order only)
+                try:
+                    prio = BULK if zkeys.info(key).traffic == "bulk" else CONTROL
+                except zkeys.KeyNameError:
+                    prio = BULK
+            pub = bus.session.declare_publisher(key, priority=prio,
                                                 congestion_control=zenoh.CongestionControl.BLOCK)
             pubs[key] = pub
         pub.put(r.payload)
@@ -223,6 +225,9 @@ def add_parsers(subparsers: Any) -> None:
     s.add_argument("--key", action="append", help="only this key (repeatable; area/name or full)")
     s.add_argument("--as-vehicle", default=None, help="publish under another vehicle name")
     s.add_argument("--wait-s", type=float, default=0.5, help="pause before the first sample")
+    s.add_argument("--key-priorities", action="store_true",
+                   help="publish control keys ahead of bulk ones as live (order then kept per key "
+                        "only); default: one priority, so the order of all samples is kept")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     common(s)
     s.set_defaults(fn=cmd_replay)

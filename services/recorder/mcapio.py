@@ -17,7 +17,6 @@ record) and stops cleanly at the tear, reporting ``truncated``.
 
 from __future__ import annotations
 
-import io
 import os
 import struct
 import time
@@ -317,4 +316,4 @@ def summarize(records: list[Record]) -> dict[str, dict[str, float]]:
 
 
 __all__ = ["McapRecorder", "Record", "ReadResult", "RecordingError", "peek_type", "read_records",
-           "read_all", "summarize", "io"]
+           "read_all", "summarize"]

@@ -54,11 +54,12 @@ def test_service_recording_survives_kill9(procs, router_port, bus_factory, tmp_p
     assert len(files) == 1
     recs, res = read_all(files[0])
     assert res.truncated               # no footer: it was killed
-    mine = [(r.key, r.payload) for r in recs if r.key in pubs]
-    # encode() stamps at call time, so compare the decoded content in order
-    got = [(k, m.decode_any(b).seq) for k, b in mine]
-    want = [(k, m.decode_any(b).seq) for k, b in sent]
-    assert got == want
+    # control (fc/state) and bulk (scan) travel on different priorities, so Zenoh keeps the
+    # order per key, not across them: every sample is there, in order, per key
+    for key in pubs:
+        got = [m.decode_any(r.payload).seq for r in recs if r.key == key]
+        want = [m.decode_any(b).seq for k, b in sent if k == key]
+        assert got == want, key
     assert any(r.key == K.health("recorder") for r in recs)   # its own heartbeat too
 
 
