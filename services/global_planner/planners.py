@@ -273,18 +273,31 @@ class _Search:
             near = np.append(near, i_near)
         cand = tree.cost[near] + dn[near]
         order = np.argsort(cand)
-        ranked = near[order]
-        if chk.segment_valid(xy[ranked[0]], new):  # cheapest collision-free parent
-            parent = int(ranked[0])
-        else:
-            rest = ranked[1:]
-            ok = np.flatnonzero(chk.segments_valid(new, xy[rest])) if len(rest) else rest
-            if len(ok) == 0:
-                return
-            parent = int(rest[ok[0]])
+        parent = self._cheapest_free_parent(near[order], new)
+        if parent < 0:
+            return
         k = tree.add(new, parent, float(tree.cost[parent] + dn[parent]))
         self._rewire(k, near, dn, parent)
         self._try_goal(k, it)
+
+    def _cheapest_free_parent(self, ranked: np.ndarray, new: np.ndarray) -> int:
+        """First node of ``ranked`` (cheapest first) with a free segment to ``new``, or -1.
+
+        Candidates are tested in growing batches (1, 4, 16, ...) so a blocked favourite costs a
+        few checks, not one per neighbour.
+        """
+        chk, xy = self.checker, self.tree.xy
+        if chk.segment_valid(xy[ranked[0]], new):
+            return int(ranked[0])
+        start, size = 1, 4
+        while start < len(ranked):
+            batch = ranked[start:start + size]
+            ok = np.flatnonzero(chk.segments_valid(new, xy[batch]))
+            if len(ok):
+                return int(batch[ok[0]])
+            start += size
+            size *= 4
+        return -1
 
     def _rewire(self, k: int, near: np.ndarray, dn: np.ndarray, parent: int) -> None:
         """Re-parent neighbours that get cheaper through the new node k (one batched check)."""
