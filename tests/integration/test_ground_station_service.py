@@ -18,6 +18,8 @@ from zenav import messages as m
 from zenav.keys import Keys
 from zenav.testing import free_port, wait_for, wait_port
 
+pytestmark = pytest.mark.slow          # real router + service processes: 5-15 s each
+
 K = Keys("uav1")
 TOKEN = "integration-token-0123456789"
 
