@@ -43,6 +43,9 @@ POSE_SOURCES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)   # best firs
 POSE_STALE_S = 1.0
 COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal")
 MAX_PENDING_DELTAS = 64
+STATE_FIELDS = ("seq", "armed", "mode", "landed", "position", "velocity", "yaw", "yaw_rate",
+                "battery_v", "battery_pct", "gps_ok", "ekf_ok", "autopilot", "fc_link",
+                "ground_link", "statustext")
 
 
 def _r(v: float, nd: int = 3) -> float:
@@ -128,12 +131,9 @@ class VehicleView:
         v = self.name
         out: list[dict[str, Any]] = []
         if isinstance(msg, m.VehicleState):
-            ev = {"t": "state", "vehicle": v, **{k: msg.to_jsonable()[k] for k in (
-                "seq", "armed", "mode", "landed", "position", "velocity", "yaw", "battery_v",
-                "battery_pct", "gps_ok", "ekf_ok", "autopilot", "fc_link", "ground_link",
-                "statustext")}}
-            ev["position"] = [_r(c) for c in ev["position"]]
-            ev["velocity"] = [_r(c) for c in ev["velocity"]]
+            ev = {"t": "state", "vehicle": v, **{k: getattr(msg, k) for k in STATE_FIELDS}}
+            ev["position"] = [_r(c) for c in msg.position]
+            ev["velocity"] = [_r(c) for c in msg.velocity]
             self.latest["state"] = ev
             out.append(ev)
             p = self._pose_event(m.VehicleState.TYPE, *msg.position[:2], msg.yaw, msg.position[2])

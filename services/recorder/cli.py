@@ -95,6 +95,12 @@ def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
     if wanted:
         recs = [r for r in recs if any(r.key == k or r.key.split("/", 2)[-1] == k.strip("/")
                                        for k in wanted)]
+    if args.as_vehicle:
+        try:
+            zkeys.check_name(args.as_vehicle, "vehicle name")
+        except zkeys.KeyNameError as exc:
+            print(f"zenav replay: {exc}", file=sys.stderr)
+            return 2
     cfg = dcli._load_cfg(args)
     bus = dcli._tool_bus(cfg)
     pubs: dict[str, Any] = {}
@@ -143,7 +149,6 @@ def _retarget(key: str, vehicle: str | None) -> str:
     """The key with another vehicle name (``--as-vehicle``)."""
     if not vehicle:
         return key
-    zkeys.check_name(vehicle, "vehicle name")
     parts = key.split("/", 2)
     return "/".join([parts[0], vehicle, parts[2]]) if len(parts) == 3 else key
 

@@ -219,7 +219,7 @@ def test_tracks_map_and_plots(tmp_path) -> None:
     recs, _ = read_all(io.BytesIO(_record(_sample_stream(12))))
     tr = export.extract_tracks(recs)
     src, traj = tr.trajectory()
-    assert src == "fc/state" and traj.shape == (12, 3)
+    assert src == "vehicle_state" and traj.shape == (12, 3)
     assert traj[-1, 1] == pytest.approx(1.1)
     grid = tr.map.grid()
     assert grid is not None and grid.cells.shape == (8, 8) and (grid.cells[3] == 100).all()
@@ -246,3 +246,14 @@ def test_cli_export_and_plot(tmp_path, capsys) -> None:
     info = json.loads(capsys.readouterr().out)
     assert info["messages"] == len(_sample_stream(6)) and not info["truncated"]
     assert info["keys"][K.fc_state]["count"] == 6
+
+
+def test_replay_as_another_vehicle_and_bad_arguments(tmp_path) -> None:
+    from services.recorder.cli import _retarget
+    assert _retarget(K.fc_state, "uav7") == Keys("uav7").fc_state
+    assert _retarget(K.fc_state, None) == K.fc_state
+    f = tmp_path / "r.mcap"
+    f.write_bytes(_record(_sample_stream(2)))
+    assert cli_main(["replay", str(f), "--as-vehicle", "bad/name"]) == 2
+    assert cli_main(["replay", str(f), "--speed", "-1"]) == 2
+    assert cli_main(["replay", str(tmp_path / "missing.mcap")]) == 2
