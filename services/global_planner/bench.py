@@ -20,6 +20,7 @@ import json
 import math
 import statistics
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -52,6 +53,17 @@ class PlannerStats:
 
     results: list[PlanResult] = field(default_factory=list)
     time_budget_s: float = math.nan
+    cpu_s: list[float] = field(default_factory=list)
+
+    def run(self, planner, problem: PlanningProblem, case: Case) -> None:
+        """One trial: plan, vet the path, record wall time (in the result) and process CPU time."""
+        t0 = time.process_time()
+        result = planner.plan(problem, case.checker)
+        self.cpu_s.append(time.process_time() - t0)
+        self.results.append(_vetted(result, case))
+
+    def cpu_median(self) -> float | None:
+        return float(statistics.median(self.cpu_s)) if self.cpu_s else None
 
     def cost_median(self) -> float | None:
         """Median distance cost of the successful trials (None if none succeeded)."""
@@ -113,9 +125,25 @@ def _vetted(result: PlanResult, case: Case) -> PlanResult:
     return result
 
 
+def matched_budget(case: Case, stats: dict[str, PlannerStats], ompl_time: str) -> float:
+    """Time budget of the equal-time runs: the median time of Modified RRT*-Smart, or a number."""
+    if ompl_time == "match":
+        ref = stats.get(MATCH_PLANNER)
+        budget = (statistics.median(r.time_s for r in ref.results) if ref and ref.results
+                  else case.problem.budget.max_time_s)
+    else:
+        budget = float(ompl_time)
+    return max(float(budget or 0.0), 1e-3)
+
+
 def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress,
-             overrides: dict[str, object] | None = None) -> dict[str, PlannerStats]:
-    """All trials of all planners on one case; OMPL planners last (their budget may be matched)."""
+             overrides: dict[str, object] | None = None,
+             equal_time: Sequence[str] = ()) -> tuple[dict[str, PlannerStats], dict[str, PlannerStats]]:
+    """All trials of all planners on one case; OMPL planners last (their budget may be matched).
+
+    Returns the contract planners' stats and, for each name in ``equal_time``, that zenav planner
+    run as an anytime planner (no early stop) for the OMPL time budget, keyed ``NAME@equal_time``.
+    """
     stats: dict[str, PlannerStats] = {}
     ours = [p for p in planners if p not in OMPL_NAMES]
     theirs = [p for p in planners if p in OMPL_NAMES]
@@ -123,44 +151,44 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
         planner = make_any_planner(name, overrides)
         st = PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
         for seed in range(trials):
-            st.results.append(_vetted(planner.plan(case.problem.with_seed(seed), case.checker), case))
+            st.run(planner, case.problem.with_seed(seed), case)
             progress.update(1)
         stats[name] = st
-    if theirs:
-        if ompl_time == "match":
-            ref = stats.get(MATCH_PLANNER)
-            budget = (statistics.median(r.time_s for r in ref.results) if ref and ref.results
-                      else case.problem.budget.max_time_s)
-        else:
-            budget = float(ompl_time)
-        budget = max(float(budget or 0.0), 1e-3)
-        problem = PlanningProblem(**{**case.problem.__dict__, "budget": Budget(max_time_s=budget)})
-        for name in theirs:
-            planner, st = make_any_planner(name), PlannerStats(time_budget_s=budget)
-            for seed in range(trials):
-                st.results.append(_vetted(planner.plan(problem.with_seed(seed), case.checker), case))
-                progress.update(1)
-            stats[name] = st
-    return stats
+    extra: dict[str, PlannerStats] = {}
+    if not theirs and not equal_time:
+        return stats, extra
+    budget = matched_budget(case, stats, ompl_time)
+    problem = PlanningProblem(**{**case.problem.__dict__, "budget": Budget(max_time_s=budget)})
+    runs = [(n, make_any_planner(n), stats) for n in theirs]
+    runs += [(f"{n}@equal_time", make_planner(n, iterations_after_solution=None, patience=None), extra)
+             for n in equal_time]
+    for name, planner, into in runs:
+        st = PlannerStats(time_budget_s=budget)
+        for seed in range(trials):
+            st.run(planner, problem.with_seed(seed), case)
+            progress.update(1)
+        into[name] = st
+    return stats, extra
 
 
 def markdown_table(report: list[dict], budgets: list[dict[str, float]],
-                   medians: list[dict[str, float | None]]) -> str:
+                   medians: list[dict[str, float | None]], cpus: list[dict[str, float | None]]) -> str:
     """The Table 1 layout, one row per case and planner."""
-    lines = ["| case | planner | success | time mean (ms) | time median (ms) | nodes mean | cost mean (m) | "
-             "cost mean / opt | cost median / opt | budget (ms) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| case | planner | success | time mean (ms) | time median (ms) | CPU median (ms) | nodes mean | "
+             "cost mean (m) | cost mean / opt | cost median / opt | budget (ms) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-" if v is None else f"{v * scale:.{digits}f}"
 
-    for case, bud, med in zip(report, budgets, medians):
+    for case, bud, med, cpu in zip(report, budgets, medians, cpus):
         opt = case["optimal_cost_m"]
         for name, s in case["planners"].items():
             ratio = None if s["cost_m_mean"] is None or not opt else s["cost_m_mean"] / opt
             mratio = None if med[name] is None or not opt else med[name] / opt
             lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
-                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(s['nodes_mean'], digits=0)} | "
+                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(cpu[name], 1e3)} | "
+                         f"{fmt(s['nodes_mean'], digits=0)} | "
                          f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(mratio, digits=3)} | "
                          f"{fmt(bud[name], 1e3)} |")
     return "\n".join(lines)
@@ -211,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="OMPL time budget in s, or 'match' = median time of modified_rrt_star_smart")
     ap.add_argument("--planners", default=",".join(ALL_PLANNERS), help="comma-separated planner names")
     ap.add_argument("--only", default="", help="comma-separated case names to run (default all)")
+    ap.add_argument("--equal-time", action="store_true",
+                    help="also run rrt_star and rrt_star_smart as anytime planners for the matched "
+                         "time budget (second table: cost at equal time)")
     ap.add_argument("--after-solution", type=int, default=None,
                     help="override iterations_after_solution of all zenav planners (0 = stop at the "
                          "first solution, then path optimisation / smoothing)")
@@ -241,11 +272,15 @@ def main(argv: list[str] | None = None) -> int:
         keep = set(args.only.split(","))
         cases = [c for c in cases if c.name in keep]
     report, budgets, medians, all_stats, optimal = [], [], [], [], []
-    with tqdm(total=len(cases) * len(planners) * args.trials, desc="planners", unit="plan", file=sys.stderr) as bar:
+    equal = [p for p in ("rrt_star", "rrt_star_smart") if args.equal_time]
+    total = len(cases) * (len(planners) + len(equal)) * args.trials
+    extras: list[dict[str, PlannerStats]] = []
+    with tqdm(total=total, desc="planners", unit="plan", file=sys.stderr) as bar:
         for case in cases:
             bar.set_postfix_str(case.name)
             opt_cost, opt_path = optimal_path(case.problem, case.checker)
-            stats = run_case(case, planners, args.trials, args.ompl_time_s, bar, overrides)
+            stats, extra = run_case(case, planners, args.trials, args.ompl_time_s, bar, overrides, equal)
+            extras.append(extra)
             all_stats.append(stats)
             optimal.append(opt_path)
             budgets.append({n: s.time_budget_s for n, s in stats.items()})
@@ -253,7 +288,20 @@ def main(argv: list[str] | None = None) -> int:
             report.append({"case": case.name,
                            "optimal_cost_m": opt_cost if math.isfinite(opt_cost) else None,
                            "planners": {n: s.summary() for n, s in stats.items()}})
-    print(markdown_table(report, budgets, medians))
+    cpus = [{n: s.cpu_median() for n, s in st.items()} for st in all_stats]
+    print(markdown_table(report, budgets, medians, cpus))
+    if equal:
+        rows = []
+        for case_report, stats, extra in zip(report, all_stats, extras):
+            keep = {n: stats[n] for n in (MATCH_PLANNER, "ompl_bitstar") if n in stats}
+            keep.update(extra)
+            rows.append((case_report, keep))
+        print("\nCost at equal time budget (anytime runs for the budget column):\n")
+        print(markdown_table([{"case": r["case"], "optimal_cost_m": r["optimal_cost_m"],
+                               "planners": {n: s.summary() for n, s in k.items()}} for r, k in rows],
+                             [{n: s.time_budget_s for n, s in k.items()} for _, k in rows],
+                             [{n: s.cost_median() for n, s in k.items()} for _, k in rows],
+                             [{n: s.cpu_median() for n, s in k.items()} for _, k in rows]))
     if args.json:
         args.json.write_text(json.dumps({"cases": report}, indent=2) + "\n")
     if args.plot:
