@@ -44,6 +44,8 @@ REASON_BUDGET = "budget_exhausted"
 REASON_INTERNAL = "internal_error"
 
 _ZERO_ONE = np.array([0.0, 1.0])
+_SCALAR_BATCH = 12  # hard segments up to this many go through the scalar path
+_EXACT_CHUNK = 64  # cell crossings per piece when a long exact traversal is split
 _TRACE_STEPS = 12  # sphere-tracing steps per end before the exact traversal takes over
 _CORNER_NUDGE = 1e-4  # cells: corners sit this far inside free space
 
@@ -305,6 +307,13 @@ class ValidityChecker:
         if nx + ny > 4_000_000:
             return False
         dx, dy = bx - ax, by - ay
+        if nx + ny > 2 * _EXACT_CHUNK:  # long: walk it in pieces and stop at the first blocked one
+            k = (nx + ny) // _EXACT_CHUNK + 1
+            for i in range(k):
+                f0, f1 = i / k, (i + 1) / k
+                if not self._exact_segment(ax + dx * f0, ay + dy * f0, ax + dx * f1, ay + dy * f1):
+                    return False
+            return True
         parts = [_ZERO_ONE]
         if nx:
             parts.append((np.arange(kx0, kx0 + nx, dtype=float) - ax) / dx)
@@ -355,7 +364,14 @@ class ValidityChecker:
         easy = ends_free & (reach > np.hypot(d[:, 0], d[:, 1]))
         out[todo[easy]] = True
         todo = todo[ends_free & ~easy]
-        if len(todo):
+        if 0 < len(todo) <= _SCALAR_BATCH:  # few hard ones: sphere tracing beats the padded batch
+            self.segment_checks -= len(todo)  # counted once above already
+            ox, oy = self._origin_xy
+            res = self.resolution
+            for i in todo:
+                out[i] = self.segment_valid((ra[i, 0] * res + ox, ra[i, 1] * res + oy),
+                                            (rb[i, 0] * res + ox, rb[i, 1] * res + oy))
+        elif len(todo):
             out[todo] = self._cells_free(ra[todo], rb[todo], lo[todo], hi[todo], chunk_cells)
         return out
 

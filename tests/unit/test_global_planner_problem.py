@@ -144,8 +144,12 @@ def test_clearance_shortcuts_do_not_change_answers():
     a = rng.uniform(lo, hi, (1500, 2))
     b = np.where(rng.random((1500, 1)) < 0.5, rng.uniform(lo, hi, (1500, 2)),
                  np.clip(a + rng.normal(0, 0.5, (1500, 2)), lo, hi))
-    cell = lambda p: (p - chk.origin) / chk.resolution  # noqa: E731
-    exact = np.array([chk._exact_segment(*cell(x), *cell(y)) for x, y in zip(a, b)])
+    ra, rb = (a - chk.origin) / chk.resolution, (b - chk.origin) / chk.resolution
+    # reference: the plain padded supercover traversal, no shortcuts, no chunking
+    exact = chk._pieces_free(ra, rb, np.floor(np.minimum(ra, rb)) + 1.0,
+                             np.maximum(np.ceil(np.maximum(ra, rb)) - np.floor(np.minimum(ra, rb)) - 1.0, 0).astype(int))
+    ends = chk.points_valid(a) & chk.points_valid(b)
+    assert not (exact & ~ends).any()
     fast = np.array([chk.segment_valid(x, y) for x, y in zip(a, b)])
     assert (fast == exact).all()
     assert (chk.segments_valid(a, b) == exact).all()
