@@ -44,8 +44,9 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
         n0, t0 = len(states), time.monotonic()
         echo = zenav("echo", "zenav/uav1/fc/state", "--count", "1", "--json", *connect)
         assert echo.returncode == 0, echo.stderr
+        time.sleep(max(0.0, 1.0 - (time.monotonic() - t0)))            # a window of at least 1 s
         elapsed = time.monotonic() - t0
-        assert elapsed > 0.5 and (len(states) - n0) / elapsed >= 10.0   # fc/state at >= 10 Hz
+        assert (len(states) - n0) / elapsed >= 10.0                      # fc/state at >= 10 Hz
         d = json.loads(echo.stdout.splitlines()[0])
         for k in ("armed", "mode", "position", "velocity", "yaw", "fc_link", "landed", "battery_v", "gps_ok", "ekf_ok"):
             assert k in d, k
