@@ -7,6 +7,7 @@ brings it) instead of breaking the command."""
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,7 +46,10 @@ class Missing(RuntimeError):
 
 
 def available(entry: Entry) -> bool:
-    return importlib.util.find_spec(entry.module) is not None
+    try:
+        return importlib.util.find_spec(entry.module) is not None
+    except ModuleNotFoundError:      # the parent package itself is missing
+        return False
 
 
 def load(table: dict[str, Entry], name: str) -> Any:

@@ -158,6 +158,7 @@ class Supervisor:
                  clock: Callable[[], float] = time.monotonic):
         self.profile = profile
         self.out = out or sys.stdout
+        self.err = sys.stderr
         self.log_dir = log_dir
         self.env = dict(os.environ if env is None else env)
         self.clock = clock
@@ -179,7 +180,10 @@ class Supervisor:
 
     # ---------------------------------------------------------------- start/stop
     def _spawn(self, child: Child) -> None:
-        stdout: int | TextIO = subprocess.DEVNULL
+        """Start a child.  Its output goes to ``<log_dir>/<host>_<service>.log``, or, without a
+        log folder, to the supervisor's stderr with a ``host/service |`` prefix (under systemd:
+        the journal, which rotates it)."""
+        stdout: int | TextIO = subprocess.PIPE
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             f = open(self.log_dir / (child.spec.name.replace("/", "_") + ".log"), "a")
@@ -188,8 +192,17 @@ class Supervisor:
         child.proc = subprocess.Popen(child.spec.argv, stdin=subprocess.DEVNULL, stdout=stdout,
                                       stderr=subprocess.STDOUT, env=self.env,
                                       preexec_fn=_pdeathsig)
+        if stdout is subprocess.PIPE:
+            threading.Thread(target=self._relay, args=(child.spec.name, child.proc.stdout),
+                             name=f"log:{child.spec.name}", daemon=True).start()
         child.started_at = self.clock()
         self._say(child, "running")
+
+    def _relay(self, name: str, pipe: TextIO) -> None:
+        for raw in iter(pipe.readline, b""):
+            line = raw.decode(errors="replace").rstrip()
+            print(f"{name} | {line}", file=self.err, flush=True)
+        pipe.close()
 
     def start(self) -> None:
         """Routers first (waiting until they listen), then services."""

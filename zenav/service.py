@@ -43,6 +43,9 @@ class Service:
 
     name: ClassVar[str] = ""
     heartbeat_period_s: ClassVar[float] = 1.0
+    per_host: ClassVar[bool] = False
+    """True for services that run on every host (the recorder): their health key is then
+    ``health/<name>-<host>`` so the instances do not hide each other in `zenav status`."""
 
     def __init__(self, cfg: zconfig.HostConfig, bus: Bus, log: logging.Logger):
         self.host_cfg = cfg
@@ -56,6 +59,11 @@ class Service:
         self.state = "starting"
         self.detail = ""
         self.started = time.monotonic()
+
+    @property
+    def instance(self) -> str:
+        """The name this process appears under on ``health/*``."""
+        return f"{self.name}-{self.host_cfg.host}" if self.per_host else self.name
 
     # ---------------------------------------------------------------- overridable
     @classmethod
@@ -98,11 +106,11 @@ class Service:
 
     # ---------------------------------------------------------------- heartbeat
     def _heartbeat_loop(self) -> None:
-        pub = self.bus.publisher(self.keys.health(self.name), msg.Health)
+        pub = self.bus.publisher(self.keys.health(self.instance), msg.Health)
         host, pid = self.host_cfg.host, os.getpid()
         while not self.stopping.is_set():
             try:
-                pub.put(msg.Health(service=self.name, host=host, pid=pid,
+                pub.put(msg.Health(service=self.instance, host=host, pid=pid,
                                    state=self.state if not self.stopping.is_set() else "stopping",
                                    uptime_s=time.monotonic() - self.started,
                                    counters={k: int(v) for k, v in list(self.health_counters().items())[:128]},
@@ -141,11 +149,11 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
         if stop_requested.is_set():
             svc.stopping.set()
         svc.configure()
-        bus.token(svc.keys.health(cls.name))
+        bus.token(svc.keys.health(svc.instance))
         svc.state = "running"
         hb = threading.Thread(target=svc._heartbeat_loop, name="heartbeat", daemon=True)
         hb.start()
-        log.info(zlog.kv("running", service=cls.name, health=svc.keys.health(cls.name)))
+        log.info(zlog.kv("running", service=svc.instance, health=svc.keys.health(svc.instance)))
         svc.run()
     except Exception as exc:
         log.exception(zlog.kv("service failed", service=cls.name, error=repr(exc)))

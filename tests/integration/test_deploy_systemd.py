@@ -37,7 +37,8 @@ def test_unit_starts_the_host_profile_with_its_config_and_restarts_on_failure(ho
     assert Path(argv[0]).name == "zenav"
     assert argv[1:5] == ["up", host, "--config", f"/etc/zenav/{host}.toml"]
     args = build_parser().parse_args(argv[1:])            # the CLI accepts exactly this line
-    assert args.profile == host and args.log_dir == "/var/log/zenav"
+    # no --log-dir: the services' output goes to the journal through the supervisor, rotated
+    assert args.profile == host and args.log_dir is None
     assert load_profile(host).children                      # the profile exists and loads
     assert (REPO / f"deploy/hosts/{host}.toml").exists()    # the config to copy to /etc/zenav
     assert u["Restart"] == ["on-failure"] and u["StartLimitIntervalSec"] == ["0"]
