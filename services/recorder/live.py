@@ -9,6 +9,7 @@ counted (``dropped``), never blocking Zenoh.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -19,6 +20,13 @@ from typing import Any
 import zenoh
 
 from services.recorder.mcapio import McapRecorder
+
+
+def default_dir() -> Path:
+    """Where the recorder service writes when ``out_dir`` is not configured:
+    ``$XDG_DATA_HOME/zenav/recordings`` (``~/.local/share/zenav/recordings``)."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "zenav" / "recordings"
 
 
 def default_path(out_dir: str | Path, vehicle: str, host: str) -> Path:

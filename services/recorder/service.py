@@ -1,7 +1,8 @@
 """Recorder service shell: every zenav key of this host's vehicle to an MCAP file.
 
     [services.recorder]
-    out_dir = "recordings"       # relative to the config file's folder
+    out_dir = "recordings"       # relative to the config file's folder; default
+                                 # $XDG_DATA_HOME/zenav/recordings (~/.local/share/...)
     flush_period_s = 0.5         # a crash loses at most this much
     max_queue = 20000            # samples waiting for the disk; beyond: dropped, counted
     compression = "zstd"         # zstd | lz4 | none
@@ -15,7 +16,7 @@ import argparse
 
 from zenav.service import Service
 
-from services.recorder.live import LiveRecorder, default_path
+from services.recorder.live import LiveRecorder, default_dir, default_path
 from services.recorder.mcapio import McapRecorder
 
 
@@ -31,7 +32,8 @@ class RecorderService(Service):
         return [f'services.recorder.out_dir="{a.out_dir}"'] if a.out_dir else []
 
     def configure(self) -> None:
-        out_dir = self.host_cfg.resolve(str(self.cfg.get("out_dir", "recordings")))
+        out = self.cfg.get("out_dir")
+        out_dir = self.host_cfg.resolve(str(out)) if out else default_dir()
         self.path = default_path(out_dir, self.keys.vehicle, self.host_cfg.host)
         writer = McapRecorder(self.path, flush_period_s=float(self.cfg.get("flush_period_s", 0.5)),
                               compression=str(self.cfg.get("compression", "zstd")),
