@@ -40,7 +40,7 @@ def test_bench_end_to_end_json_table_plot(tmp_path, capsys):
         [{"map_yaml": "tiny.yaml", "start": [1.0, 3.0], "goal": [9.0, 3.0], "inflate_m": 0.2}]))
     out_json, out_png = tmp_path / "r.json", tmp_path / "r.png"
     rc = main(["--trials", "2", "--cases", str(tmp_path / "cases.json"), "--json", str(out_json),
-               "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02"])
+               "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02", "--equal-time"])
     assert rc == 0
     data = json.loads(out_json.read_text())
     assert list(data) == ["cases"] and len(data["cases"]) == 1
@@ -53,4 +53,15 @@ def test_bench_end_to_end_json_table_plot(tmp_path, capsys):
         assert s["cost_m_mean"] >= case["optimal_cost_m"] - 1e-6, name
     table = capsys.readouterr().out
     assert table.startswith("| case | planner |") and "modified_rrt_star_smart" in table
+    assert "rrt_star_smart@equal_time" in table  # second table, not in the JSON contract
     assert out_png.stat().st_size > 1000 and out_png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bench_rejects_bad_arguments(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--planners", "dijkstra"])
+    with pytest.raises(SystemExit):
+        main(["--trials", "0"])
+    (tmp_path / "bad.json").write_text(json.dumps([{"map_yaml": "missing.yaml"}]))
+    with pytest.raises(ValueError):
+        load_cases(tmp_path / "bad.json", budget_s=0.1)
