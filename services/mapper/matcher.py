@@ -54,7 +54,8 @@ class MatcherConfig:
     wide_search_*: when even that scores below ``wide_search_below_score``, a search
         over all headings (+-pi) and +-wide_search_half_xy m follows (a robot that turned
         during a gap in the data); its heading may differ from the prior's by any amount,
-        its position by at most ``max_correction_xy``.
+        its position by at most ``max_correction_xy``; it wins only with a support
+        (:attr:`MatchResult.support`) ``wide_search_margin`` above the local result.
     """
 
     iterations_coarse: int = 4
@@ -79,6 +80,7 @@ class MatcherConfig:
     search_max_points: int = 180
     wide_search_below_score: float = 0.5
     wide_search_half_xy: float = 0.4
+    wide_search_margin: float = 0.1
 
     def __post_init__(self) -> None:
         if self.iterations_coarse < 0 or self.iterations_fine < 1:
@@ -119,6 +121,19 @@ class MatchResult:
     condition: float
     correction: np.ndarray
     hessian: np.ndarray
+
+    @property
+    def support(self) -> float:
+        """``score * known_fraction``: mean occupancy at all end points with unexplored
+        cells counting 0.  Competing hypotheses are compared on it, so a pose that
+        throws half the scan into unexplored space (a corridor matched the wrong way
+        round) loses against one that explains the whole scan a little worse."""
+        return self.score * self.known_fraction
+
+
+def _better(a: "MatchResult", b: "MatchResult", margin: float = 0.0) -> bool:
+    """Is ``a`` a good match that beats ``b`` (which may be a bad one)?"""
+    return a.ok and (not b.ok or a.support > b.support + margin)
 
 
 def wrap_angle(a: float) -> float:
@@ -289,8 +304,13 @@ class ScanMatcher:
         xi[2] = wrap_angle(float(xi[2]))
         return xi
 
-    def match(self, grids: MultiResGrid, pts: np.ndarray, prior: np.ndarray) -> MatchResult:
-        """Match robot-frame end points ``pts`` (N, 2) against ``grids`` from ``prior``."""
+    def match(self, grids: MultiResGrid, pts: np.ndarray, prior: np.ndarray,
+              allow_wide: bool = True) -> MatchResult:
+        """Match robot-frame end points ``pts`` (N, 2) against ``grids`` from ``prior``.
+
+        ``allow_wide`` False skips the all-headings search: a caller with a trustworthy
+        heading prior (fresh, plausible odometry) must not let a near-symmetric corridor
+        turn the vehicle round."""
         cfg = self.config
         pts = np.ascontiguousarray(pts, dtype=np.float64).reshape(-1, 2)
         prior = np.asarray(prior, dtype=np.float64).reshape(3).copy()
@@ -302,15 +322,15 @@ class ScanMatcher:
             seed = self._search(grids.levels[-1], pts, prior)
             alt = self._assess(grids.finest, pts,
                                self._coarse_to_fine(grids, pts, seed, prior), prior)
-            if alt.ok and (not res.ok or alt.score > res.score):
+            if _better(alt, res):
                 res = alt
-        if cfg.wide_search_below_score > 0 and (not res.ok
-                                                or res.score < cfg.wide_search_below_score):
+        if allow_wide and cfg.wide_search_below_score > 0 and (not res.ok
+                                                or res.support < cfg.wide_search_below_score):
             seed = self._search(grids.levels[-1], pts, prior, cfg.wide_search_half_xy, math.pi)
             alt = self._assess(grids.finest, pts,
                                self._coarse_to_fine(grids, pts, seed, prior), prior,
                                check_yaw_jump=False)
-            if alt.ok and (not res.ok or alt.score > res.score):
+            if _better(alt, res, cfg.wide_search_margin):
                 res = alt
         return res
 

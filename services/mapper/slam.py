@@ -50,6 +50,10 @@ class SlamConfig:
         ``retry_below_score``, again from the odometry prediction; the better good match
         wins (counted as "odometry_implausible").  Logged odometry can stall and then jump
         (MIT CSAIL scans 1579-1584 turn by 1.5 rad in 0.2 s).
+    odom_gap: the matcher's all-headings search is allowed only without odometry, with
+        implausible odometry, or after a gap of more than this (s) between scans; a fresh
+        plausible odometry heading is trusted to within the local search window (a
+        corridor looks almost the same turned round).
     """
 
     levels: int = 3
@@ -70,6 +74,7 @@ class SlamConfig:
     retry_below_score: float = 0.6
     odom_max_speed: float = 3.0
     odom_max_yaw_rate: float = 3.0
+    odom_gap: float = 1.0
 
     def __post_init__(self) -> None:
         if self.levels < 1 or not self.finest_resolution > 0:
@@ -232,6 +237,9 @@ class HectorSlam:
     def _step(self, pts: np.ndarray, free: np.ndarray, stamp: float,
               odom: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
         prior, alternative = self._predict(odom, stamp)
+        trust_heading = (odom is not None and self._last_odom is not None
+                         and alternative is None and self.last_stamp is not None
+                         and stamp - self.last_stamp <= self.config.odom_gap)
         self.last_stamp = stamp
         if odom is not None:
             self._last_odom = odom.copy()
@@ -240,7 +248,7 @@ class HectorSlam:
             self.pose = prior
             self._update_map(pts, free)
             return self.pose.copy(), ScanQuality(True, "", 1.0, len(pts)), True
-        m = self._match(pts, prior, alternative)
+        m = self._match(pts, prior, alternative, allow_wide=not trust_heading)
         self.last_match = m
         forced = False
         if not m.ok:
@@ -262,12 +270,12 @@ class HectorSlam:
             updated = True
         return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
 
-    def _match(self, pts: np.ndarray, prior: np.ndarray,
-               alternative: np.ndarray | None) -> MatchResult:
-        m = self.matcher.match(self.maps, pts, prior)
+    def _match(self, pts: np.ndarray, prior: np.ndarray, alternative: np.ndarray | None,
+               allow_wide: bool) -> MatchResult:
+        m = self.matcher.match(self.maps, pts, prior, allow_wide)
         if alternative is not None and (not m.ok or m.score < self.config.retry_below_score):
-            alt = self.matcher.match(self.maps, pts, alternative)
-            if alt.ok and (not m.ok or alt.score > m.score):
+            alt = self.matcher.match(self.maps, pts, alternative, allow_wide)
+            if alt.ok and (not m.ok or alt.support > m.support):
                 return alt
         return m
 
