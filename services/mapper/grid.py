@@ -173,12 +173,20 @@ def update_kernel(lo: np.ndarray, mark: np.ndarray, stamp: int,
 # --------------------------------------------------------------------------- grid
 
 
+class GridLimitError(ValueError):
+    """The grid would grow beyond its cell limit (a diverged pose or a wild reading)."""
+
+
 class OccupancyGrid:
-    """One log-odds occupancy grid (float32) that grows to follow the vehicle."""
+    """One log-odds occupancy grid (float32) that grows to follow the vehicle.
+
+    ``max_cells`` bounds growth (default 64 M cells: 400 x 400 m at 0.05 m).
+    """
 
     def __init__(self, resolution: float, size_m: float = 20.0,
                  center: tuple[float, float] = (0.0, 0.0),
-                 params: GridParams | None = None, grow_chunk: int = 64) -> None:
+                 params: GridParams | None = None, grow_chunk: int = 64,
+                 max_cells: int = 64_000_000) -> None:
         if not (math.isfinite(resolution) and resolution > 0):
             raise ValueError(f"resolution must be > 0, got {resolution}")
         if not (math.isfinite(size_m) and size_m > 0):
@@ -188,6 +196,7 @@ class OccupancyGrid:
         self.resolution = float(resolution)
         self.params = params or GridParams()
         self.grow_chunk = int(grow_chunk)
+        self.max_cells = int(max_cells)
         n = max(2, int(math.ceil(size_m / resolution)))
         cx = int(round(center[0] / resolution)) - n // 2
         cy = int(round(center[1] / resolution)) - n // 2
@@ -225,10 +234,13 @@ class OccupancyGrid:
                          oy + (np.asarray(iy) + 0.5) * self.resolution], axis=-1)
 
     # ---- growth
-    def ensure_contains(self, xy: np.ndarray, margin_m: float = 1.0) -> bool:
+    def ensure_contains(self, xy: np.ndarray, margin_m: float = 1.0,
+                        max_cells: int | None = None) -> bool:
         """Grow (in ``grow_chunk`` steps, cells keep their place) so all points fit.
 
-        Returns True when the grid grew.  Points must be finite.
+        Returns True when the grid grew.  Points must be finite.  Raises
+        :class:`GridLimitError` (and leaves the grid as it was) when the grown grid
+        would hold more than ``max_cells`` cells (None: :attr:`max_cells`).
         """
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if pts.size == 0:
@@ -247,6 +259,10 @@ class OccupancyGrid:
         ch = self.grow_chunk
         grow_lo = -(-grow_lo // ch) * ch
         grow_hi = -(-grow_hi // ch) * ch
+        limit = self.max_cells if max_cells is None else max_cells
+        new_cells = (nx + int(grow_lo[0] + grow_hi[0])) * (ny + int(grow_lo[1] + grow_hi[1]))
+        if new_cells > limit:
+            raise GridLimitError(f"growing to {new_cells} cells exceeds the limit {limit}")
         self._pad(int(grow_lo[0]), int(grow_hi[0]), int(grow_lo[1]), int(grow_hi[1]))
         return True
 
@@ -305,14 +321,15 @@ class OccupancyGrid:
     @classmethod
     def from_array(cls, logodds_arr: np.ndarray, resolution: float,
                    origin_cells: tuple[int, int], params: GridParams | None = None,
-                   grow_chunk: int = 64) -> "OccupancyGrid":
+                   grow_chunk: int = 64, max_cells: int = 64_000_000) -> "OccupancyGrid":
         """Rebuild a grid from its log-odds array and integer origin (persistence)."""
         a = np.asarray(logodds_arr, dtype=np.float32)
         if a.ndim != 2 or min(a.shape) < 2:
             raise ValueError(f"log-odds array must be 2-D with >= 2 cells a side, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError("log-odds array holds non-finite values")
-        g = cls(resolution, size_m=2 * resolution, params=params, grow_chunk=grow_chunk)
+        g = cls(resolution, size_m=2 * resolution, params=params, grow_chunk=grow_chunk,
+                max_cells=max_cells)
         g.logodds = np.ascontiguousarray(a.copy())
         g._cell0 = np.array(origin_cells, dtype=np.int64)
         g.reset_marks()
@@ -328,12 +345,13 @@ class MultiResGrid:
 
     def __init__(self, levels: int = 3, finest: float = 0.05, size_m: float = 20.0,
                  center: tuple[float, float] = (0.0, 0.0),
-                 params: GridParams | None = None, grow_chunk: int = 64) -> None:
+                 params: GridParams | None = None, grow_chunk: int = 64,
+                 max_cells: int = 64_000_000) -> None:
         if levels < 1:
             raise ValueError("levels must be >= 1")
         self.params = params or GridParams()
         self.levels: list[OccupancyGrid] = [
-            OccupancyGrid(finest * 2 ** k, size_m, center, self.params, grow_chunk)
+            OccupancyGrid(finest * 2 ** k, size_m, center, self.params, grow_chunk, max_cells)
             for k in range(levels)
         ]
 
@@ -346,6 +364,13 @@ class MultiResGrid:
 
     def update(self, sensor_xy: tuple[float, float], ends: np.ndarray,
                hit: np.ndarray | None = None) -> int:
-        """Ray-trace a scan into every level; returns cells changed at the finest."""
+        """Ray-trace a scan into every level; returns cells changed at the finest.
+
+        The finest level is grown first, so a :class:`GridLimitError` leaves every level
+        untouched."""
+        pts = np.vstack([np.asarray(ends, dtype=np.float64).reshape(-1, 2),
+                         np.asarray(sensor_xy, dtype=np.float64).reshape(1, 2)])
+        if np.all(np.isfinite(pts)):
+            self.finest.ensure_contains(pts, margin_m=2 * self.finest.resolution)
         changed = [g.update(sensor_xy, ends, hit) for g in self.levels]
         return changed[0]

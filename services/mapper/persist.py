@@ -100,7 +100,7 @@ def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam
             oc = z[f"level{k}_origin_cells"]
             slam.maps.levels[k] = OccupancyGrid.from_array(
                 z[f"level{k}_logodds"], res, (int(oc[0]), int(oc[1])), cfg.grid,
-                cfg.grow_chunk)
+                cfg.grow_chunk, cfg.max_cells)
         if bool(z["has_last_update_pose"]):
             slam._last_update_pose = np.array(z["last_update_pose"], dtype=np.float64)
         if bool(z["has_last_odom"]):

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.mapper.grid import GridParams, MultiResGrid
+from services.mapper.grid import GridLimitError, GridParams, MultiResGrid
 from services.mapper.matcher import MatcherConfig, MatchResult, ScanMatcher, wrap_angle
 
 
@@ -32,6 +32,8 @@ class SlamConfig:
     """Everything tunable in the SLAM front end (defaults used for both real logs).
 
     levels / finest_resolution / initial_size_m / grow_chunk: the map pyramid.
+    max_cells: growth limit per level (a map update that would pass it is skipped and
+        counted as "map_limit"; 64 M cells = 400 x 400 m at 0.05 m).
     grid: inverse sensor model (log-odds updates and clamps).
     matcher: Gauss-Newton and match-quality settings.
     map_update_distance / map_update_angle: the map is updated only after the pose moved
@@ -60,6 +62,7 @@ class SlamConfig:
     finest_resolution: float = 0.05
     initial_size_m: float = 40.0
     grow_chunk: int = 64
+    max_cells: int = 64_000_000
     grid: GridParams = field(default_factory=GridParams)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     map_update_distance: float = 0.2
@@ -134,7 +137,7 @@ class HectorSlam:
             raise ValueError("initial_pose must be 3 finite numbers")
         self.maps = MultiResGrid(c.levels, c.finest_resolution, c.initial_size_m,
                                  (float(self.pose[0]), float(self.pose[1])), c.grid,
-                                 c.grow_chunk)
+                                 c.grow_chunk, c.max_cells)
         self.matcher = ScanMatcher(c.matcher)
         self.rejected: Counter[str] = Counter()
         self.scans_processed = 0
@@ -246,8 +249,9 @@ class HectorSlam:
         self.scans_processed += 1
         if self._last_update_pose is None:          # first scan: it defines the map
             self.pose = prior
-            self._update_map(pts, free)
-            return self.pose.copy(), ScanQuality(True, "", 1.0, len(pts)), True
+            updated = self._update_map(pts, free)
+            return self.pose.copy(), ScanQuality(updated, "" if updated else "map_limit",
+                                                 1.0 if updated else 0.0, len(pts)), updated
         m = self._match(pts, prior, alternative, allow_wide=not trust_heading)
         self.last_match = m
         forced = False
@@ -266,8 +270,7 @@ class HectorSlam:
         self._consecutive_bad = 0
         updated = False
         if forced or self._moved_enough():
-            self._update_map(pts, free)
-            updated = True
+            updated = self._update_map(pts, free)
         return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
 
     def _match(self, pts: np.ndarray, prior: np.ndarray, alternative: np.ndarray | None,
@@ -289,7 +292,7 @@ class HectorSlam:
         return (math.hypot(d[0], d[1]) > self.config.map_update_distance
                 or abs(wrap_angle(float(d[2]))) > self.config.map_update_angle)
 
-    def _update_map(self, pts: np.ndarray, free: np.ndarray) -> None:
+    def _update_map(self, pts: np.ndarray, free: np.ndarray) -> bool:
         c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
         R = np.array([[c, -s], [s, c]])
         ends = np.vstack([pts, free]) @ R.T + self.pose[:2]
@@ -297,9 +300,14 @@ class HectorSlam:
         hit[:len(pts)] = True
         lx, ly, _ = self.config.laser_offset
         sensor = R @ np.array([lx, ly]) + self.pose[:2]
-        self.maps.update((float(sensor[0]), float(sensor[1])), ends, hit)
+        try:
+            self.maps.update((float(sensor[0]), float(sensor[1])), ends, hit)
+        except GridLimitError:
+            self.rejected["map_limit"] += 1
+            return False
         self._last_update_pose = self.pose.copy()
         self.map_updates += 1
+        return True
 
     # ------------------------------------------------------------------ state access
     def state(self) -> dict:

@@ -182,3 +182,20 @@ def test_implausible_odometry_jump_is_survived() -> None:
     assert q.ok
     assert slam.rejected["odometry_implausible"] == 1
     assert math.hypot(*(pose[:2] - truth[2][:2])) < 0.03
+
+
+def test_a_wild_reading_cannot_grow_the_map_without_bound() -> None:
+    truth = _truth(100)
+    cfg = SlamConfig(initial_size_m=20.0, max_cells=1_000_000, max_range=1e6,
+                     max_consecutive_rejects=0)
+    slam = HectorSlam(cfg, initial_pose=tuple(truth[0]))
+    slam.process(_scan(truth[0]), ANGLES, 0.0, max_range=30.0)
+    shapes = [g.shape for g in slam.maps.levels]
+    r = _scan(truth[1]).copy()
+    r[::3] = 5.0e4                                   # 50 km readings on a third of the beams
+    _, q, updated = slam.process(r, ANGLES, 1.0, max_range=1e6)
+    assert not updated
+    assert [g.shape for g in slam.maps.levels] == shapes
+    assert slam.rejected["map_limit"] == 1
+    _, q, _ = slam.process(_scan(truth[2]), ANGLES, 2.0, max_range=30.0)
+    assert q.ok
