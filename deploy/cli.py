@@ -7,7 +7,8 @@
     zenav status [--watch] [--json]         which services are alive, on which host
     zenav echo KEY [--count N] [--json]     decode and print live messages
     zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]
-    zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, bus)
+    zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, recorder)
+    zenav record | replay FILE | export FILE | plot FILE    MCAP recordings
     zenav sim [--scenario NAME] [--seed N]  the all-in-one simulated mission
 
 Every command takes --vehicle (default uav1), --config (a host TOML) and --set KEY=VALUE.
@@ -356,10 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(s)
     s.set_defaults(fn=cmd_cmd)
 
-    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim",
+    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim, recorder",
                        add_help=False)   # --help goes to the benchmark itself
     s.add_argument("name")
     s.set_defaults(fn=cmd_bench, passthrough=True)
+
+    from services.recorder.cli import add_parsers as add_recorder_parsers
+    add_recorder_parsers(sub)           # record, replay, export, plot
 
     s = sub.add_parser("sim", help="the all-in-one simulated mission")
     s.add_argument("--scenario", default="paper-truck")

@@ -22,6 +22,7 @@ from services.recorder.mcapio import McapRecorder
 
 class RecorderService(Service):
     name = "recorder"
+    per_host = True          # one per host: health/recorder-<host>
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
