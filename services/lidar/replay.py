@@ -95,3 +95,63 @@ class CarmenReplay:
                           "odom_theta": rec.odom[2]})
         self._seq += 1
         return scan
+
+
+class RecordingReplay:
+    """A :class:`~services.lidar.scan.ScanSource` over a zenav MCAP recording: the
+    ``lidar/scan`` samples of one vehicle, paced by their recorded arrival times
+    (``speed`` as for :class:`CarmenReplay`), re-stamped on the wall clock when asked.
+
+    Invalid samples in the file (a recording of a buggy producer) are counted and skipped,
+    never published."""
+
+    def __init__(self, path: str | Path, *, vehicle: str = "uav1", speed: float = 1.0,
+                 loop: bool = False, restamp: bool = False,
+                 clock: Callable[[], float] = time.monotonic,
+                 wall_clock: Callable[[], float] = time.time) -> None:
+        from services.recorder.replay import check_speed
+        from zenav.keys import Keys
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(self.path)
+        self.key = Keys(vehicle).scan
+        self.speed = check_speed(speed)
+        self.loop, self.restamp = loop, restamp
+        self._clock, self._wall = clock, wall_clock
+        self._stop = threading.Event()
+        self._seq = 0
+        self._invalid = 0
+        self._passes = 0
+
+    def close(self) -> None:
+        self._stop.set()
+
+    def health(self) -> dict[str, float | int | str]:
+        return {"source": "recording", "file": self.path.name, "scans": self._seq,
+                "invalid_samples": self._invalid, "passes": self._passes}
+
+    def scans(self) -> Iterator[Scan]:
+        from services.recorder.mcapio import read_records
+        from services.recorder.replay import schedule
+        from zenav import messages as m
+        while not self._stop.is_set():
+            t_run0, wall0 = self._clock(), self._wall()
+            records = (r for r in read_records(self.path) if r.key == self.key)
+            for due, rec in schedule(records, self.speed):
+                delay = t_run0 + due - self._clock()
+                if delay > 0 and self._stop.wait(delay):
+                    return
+                try:
+                    msg = m.decode(rec.payload, m.Scan)
+                except m.MessageError:
+                    self._invalid += 1
+                    continue
+                yield Scan(stamp=wall0 + due if self.restamp else msg.stamp,
+                           angles=np.array(msg.angles), ranges=np.array(msg.ranges),
+                           intensities=(np.array(msg.intensities) if msg.intensities is not None
+                                        else np.zeros(len(msg.ranges), np.float32)),
+                           duration=msg.scan_time, seq=self._seq, frame=msg.frame)
+                self._seq += 1
+            self._passes += 1
+            if not self.loop:
+                return

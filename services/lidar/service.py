@@ -7,7 +7,8 @@ Config ``[services.lidar]`` (defaults in brackets):
     port = "/dev/ttyUSB0"   baudrate = 115200      (rplidar; "sim" reads the simulator's
                                                     emulated RPLidar, default device below)
     scan_mode = "auto"      angle_offset = 0.0      inverted = false   origin = [0, 0, 0]
-    file = "log.clf"        speed = 1.0             loop = false        (replay)
+    file = "log.clf"        speed = 1.0             loop = false        (replay: a CARMEN log,
+                                                    or a zenav .mcap recording's lidar/scan)
     min_range = 0.15        max_range = 25.0        angular_resolution = 0.0   (filter, m / rad)
 """
 
@@ -74,11 +75,14 @@ class LidarService(Service):
 
     def _make_source(self, c: dict[str, Any]) -> ScanSource:
         if self.source_kind == "replay":
-            from services.lidar.replay import CarmenReplay
+            from services.lidar.replay import CarmenReplay, RecordingReplay
             if "file" not in c:
                 raise ValueError("services.lidar.file is required for source = replay")
-            return CarmenReplay(self.host_cfg.resolve(c["file"]), speed=float(c.get("speed", 1.0)),
-                                loop=bool(c.get("loop", False)), restamp=True)
+            path = self.host_cfg.resolve(c["file"])
+            kw = dict(speed=float(c.get("speed", 1.0)), loop=bool(c.get("loop", False)), restamp=True)
+            if path.suffix == ".mcap":                  # a zenav recording
+                return RecordingReplay(path, vehicle=str(c.get("recording_vehicle", self.keys.vehicle)), **kw)
+            return CarmenReplay(path, **kw)             # a CARMEN log (.clf)
         from services.lidar.driver import RPLidarConfig, RPLidarDriver
         default_port = sim_device_path(self.keys.vehicle) if self.source_kind == "sim" else "/dev/ttyUSB0"
         return RPLidarDriver(RPLidarConfig(

@@ -31,3 +31,30 @@ def test_replay_of_mit_csail_publishes_1988_scans_of_361_beams(procs, router_por
     assert c["beams_in"] - c["beams_out"] == c["dropped_no_return"]
     assert all(len(s.angles) == len(s.ranges) <= 361 for s in scans)
     assert [s.seq for s in scans] == sorted(s.seq for s in scans)
+
+
+def test_replay_of_a_zenav_recording_publishes_its_scans(procs, router_port, bus_factory, tmp_path):
+    import numpy as np
+    from services.recorder.mcapio import McapRecorder
+    rec = tmp_path / "flight.mcap"
+    sent = []
+    with McapRecorder(rec) as w:
+        for i in range(30):
+            s = m.Scan(seq=i, angles=np.linspace(0, 6.2, 400, dtype=np.float32),
+                       ranges=np.full(400, 1.0 + i * 0.1, np.float32), range_max=25.0)
+            sent.append(s)
+            w.write(K.scan, s.encode(), log_time_ns=int(1e9 + i * 1e8))
+            w.write(K.fc_state, m.VehicleState(seq=i).encode(), log_time_ns=int(1e9 + i * 1e8 + 5e7))
+        w.write(K.scan, b"\x93 corrupt sample", log_time_ns=int(5e9))
+    bus = bus_factory(router_port)
+    got: list[m.Scan] = []
+    health: list[m.Health] = []
+    bus.subscribe(K.scan, m.Scan, lambda s, k: got.append(s))
+    bus.subscribe(K.health("lidar"), m.Health, lambda h, k: health.append(h))
+    svc = procs.start("run", "lidar", "--source", "replay", "--file", str(rec), "--speed", "5",
+                      "--connect", f"tcp/127.0.0.1:{router_port}", name="lidar")
+    assert wait_for(lambda: health and health[-1].counters.get("invalid_samples") == 1, 30.0, 0.2), \
+        procs.output(svc)
+    assert wait_for(lambda: len(got) == 30, 5.0), len(got)
+    assert [float(s.ranges[0]) for s in got] == [float(s.ranges[0]) for s in sent]
+    assert health[-1].counters["published"] == 30
