@@ -117,3 +117,34 @@ def apply_delta(old: np.ndarray | None, old_origin: tuple[int, int] | None,
             raise ValueError(f"tile ({t.ty}, {t.tx}) has shape {cells.shape}")
         out[r0:r0 + t.rows, c0:c0 + t.cols] = cells
     return out
+
+
+class DeltaTracker:
+    """What a publisher needs: remembers the grid last sent and returns the next delta.
+
+    ``delta(grid, origin_cells)`` gives the :class:`GridDelta` from the last grid sent to
+    this one (the full grid the first time or after :meth:`reset`), or None when nothing
+    changed; the grid is then taken as sent.
+    """
+
+    def __init__(self, tile: int = 64) -> None:
+        if tile < 1:
+            raise ValueError("tile must be >= 1")
+        self.tile = int(tile)
+        self._last: np.ndarray | None = None
+        self._origin: tuple[int, int] | None = None
+
+    def reset(self) -> None:
+        """Forget what was sent (a subscriber asked for the full grid, or rejoined)."""
+        self._last = None
+        self._origin = None
+
+    def delta(self, grid: np.ndarray, origin_cells: tuple[int, int]) -> GridDelta | None:
+        g = _check_grid(grid, "grid")
+        origin = (int(origin_cells[0]), int(origin_cells[1]))
+        d = diff_tiles(self._last, self._origin, g, origin, self.tile)
+        unchanged = (self._last is not None and not d.tiles and g.shape == self._last.shape
+                     and origin == self._origin)
+        self._last = g.copy()
+        self._origin = origin
+        return None if unchanged else d

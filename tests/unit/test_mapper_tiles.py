@@ -83,3 +83,25 @@ def test_corrupt_deltas_raise() -> None:
         apply_delta(g, (0, 0), outside)
     with pytest.raises(ValueError):
         diff_tiles(g, (0, 0), g.astype(np.int16), (0, 0))   # type: ignore[arg-type]
+
+
+def test_delta_tracker_replays_a_growing_map_exactly() -> None:
+    from services.mapper.tiles import DeltaTracker
+
+    g = OccupancyGrid(0.05, size_m=2.0, grow_chunk=32)
+    tracker = DeltaTracker(tile=32)
+    received: np.ndarray | None = None
+    received_origin: tuple[int, int] | None = None
+    rng = np.random.default_rng(4)
+    for k in range(6):
+        ends = rng.uniform(-1.5 - k, 1.5 + k, size=(40, 2))
+        g.update((0.0, 0.0), ends)
+        d = tracker.delta(g.to_int8(), g.origin_cells)
+        assert d is not None
+        received = apply_delta(received, received_origin, d)
+        received_origin = d.origin_cells
+        assert np.array_equal(received, g.to_int8())
+    assert tracker.delta(g.to_int8(), g.origin_cells) is None      # nothing changed
+    tracker.reset()
+    full = tracker.delta(g.to_int8(), g.origin_cells)
+    assert full is not None and np.array_equal(apply_delta(None, None, full), g.to_int8())
