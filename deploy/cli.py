@@ -6,7 +6,7 @@
     zenav certs [--out DIR] [--days N]      CA + onboard/ground certificates for the TLS link
     zenav status [--watch] [--json]         which services are alive, on which host
     zenav echo KEY [--count N] [--json]     decode and print live messages
-    zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]
+    zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]|resume
     zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, recorder)
     zenav record | replay FILE | export FILE | plot FILE    MCAP recordings
     zenav sim [--scenario NAME] [--seed N]  the all-in-one simulated mission
@@ -351,7 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_echo)
 
     s = sub.add_parser("cmd", help="operator command to the flight controller bridge")
-    s.add_argument("action", choices=["arm", "disarm", "takeoff", "land", "hold", "goto"])
+    s.add_argument("action", choices=["arm", "disarm", "takeoff", "land", "hold", "goto", "resume"],
+                   help="resume: hand control back to the local planner after hold / goto")
     s.add_argument("values", nargs="*")
     s.add_argument("--timeout", type=float, default=15.0)
     _common(s)

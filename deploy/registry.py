@@ -37,6 +37,7 @@ BENCHES: dict[str, Entry] = {
     "slam": Entry("services.mapper.bench", "main", 8, "SLAM scans/s and relations error on CARMEN logs"),
     "lidar": Entry("services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
     "sim": Entry("sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
+    "fc_bridge": Entry("services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
     "recorder": Entry("services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
 }
 

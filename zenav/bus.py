@@ -220,10 +220,13 @@ class Bus:
         return out
 
     def queryable(self, key: str, request_types: type[M] | Iterable[type[m.Message]] | None,
-                  handler: Callable[[M | None], m.Message | None], *, name: str = "query") -> Any:
+                  handler: Callable[[M | None], m.Message | None], *, name: str = "query",
+                  workers: int = 1) -> Any:
         """Serve ``key``: ``handler(request)`` returns the reply message (None: no reply).
         Requests are decoded and validated; invalid ones get an error reply with the reason.
-        Handlers run one at a time on a worker thread, never on Zenoh's callback thread."""
+        Handlers run on ``workers`` threads, never on Zenoh's callback thread: with one, one at
+        a time; with more, a slow request (a takeoff waiting for altitude) does not hold back
+        the next one (a land) -- the handler must then be thread-safe."""
         kinds = None if request_types is None else (
             (request_types,) if isinstance(request_types, type) else tuple(request_types))
         qable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
@@ -237,9 +240,10 @@ class Bus:
                     return
                 self._serve(q, key, kinds, handler, name)
 
-        t = threading.Thread(target=worker, name=f"queryable:{name}", daemon=True)
-        t.start()
-        self._threads.append(t)
+        for i in range(max(1, int(workers))):
+            t = threading.Thread(target=worker, name=f"queryable:{name}:{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
         return qable
 
     def _serve(self, q: Any, key: str, kinds: tuple | None, handler: Callable, name: str) -> None:

@@ -103,7 +103,9 @@ def ack_reason(result: int, texts: list[StatusText], what: str) -> str:
 
 
 class Commander:
-    """Runs one operator command at a time (the bus serves queries one by one)."""
+    """Runs operator commands.  The service serves several queries at once, so a land or a
+    hold can overtake a takeoff or goto that is still waiting for its effect: the waiting
+    command then ends with 'aborted: mode changed ...'."""
 
     def __init__(self, ops: Ops, timing: Timing | None = None, clock: Callable[[], float] = time.monotonic,
                  stop: threading.Event | None = None):
@@ -114,7 +116,8 @@ class Commander:
     def run(self, action: str, *, altitude: float | None = None, target: tuple[float, float, float] | None = None,
             timeout_s: float = 10.0) -> Result:
         deadline = self.clock() + max(0.1, float(timeout_s))
-        fn = {"arm": self.arm, "disarm": self.disarm, "land": self.land, "hold": self.hold}.get(action)
+        fn = {"arm": self.arm, "disarm": self.disarm, "land": self.land, "hold": self.hold,
+              "resume": self.resume}.get(action)
         if action == "takeoff":
             if altitude is None or not (math.isfinite(altitude) and 0.1 <= altitude <= 500.0):
                 return Result.refuse(f"wrong request: takeoff altitude {altitude!r} (0.1-500 m)")
@@ -386,6 +389,19 @@ class Commander:
             return Result.refuse(f"aborted: {why}" if why else
                                  f"timeout: still moving at {np.linalg.norm(self.snap.velocity):.2f} m/s")
         return Result.ok(f"holding at ({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f})")
+
+    def resume(self, deadline: float) -> Result:
+        """Release a hold / goto: the local planner's setpoints fly the vehicle again."""
+        refusal = self._airborne_or_refuse()
+        if refusal is not None:
+            return refusal
+        ap = self.autopilot
+        self.ops.set_operator_target(None)
+        self.ops.want_mode(offboard_request(ap))
+        refusal = self.ensure_mode(offboard_request(ap), deadline)
+        if refusal is not None:
+            return refusal
+        return Result.ok(f"local planner setpoints resumed (mode {self.snap.mode})")
 
     def goto(self, target_world: np.ndarray, deadline: float) -> Result:
         refusal = self._airborne_or_refuse()

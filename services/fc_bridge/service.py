@@ -51,7 +51,9 @@ class FcBridgeService(Service):
         self.bridge_cfg = BridgeConfig.from_dict(cfg, base_dir=self.host_cfg.base_dir)
         self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)
-        self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command")
+        # Several workers: a land or hold must not wait behind a takeoff that waits for altitude.
+        self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
+                           workers=4)
         self.bridge = FcBridge(self.bridge_cfg)
         self._landing_thread: threading.Thread | None = None
         self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,

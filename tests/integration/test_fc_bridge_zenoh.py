@@ -94,3 +94,55 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
         assert r.success, r.reason
         assert wait_for(lambda: not states[-1][1].armed and states[-1][1].landed == "on_ground", 15.0)
         assert runner.sim.truth().position[2] - runner.autopilot.home[2] < 0.1
+
+
+def test_land_overtakes_a_waiting_takeoff_and_resume_releases_a_hold(procs, router_port, bus_factory) -> None:
+    keys = Keys("uav1")
+    port = free_port(socket.SOCK_DGRAM)
+    with emulated_autopilot(port, ekf_ready_s=0.5) as runner:
+        runner.autopilot.params["LAND_SPEED"].value = 150
+        fc = procs.start("run", "fc_bridge", "--connect", f"tcp/127.0.0.1:{router_port}",
+                         "--fc", f"udpin:127.0.0.1:{port}", name="fc_bridge")
+        bus = bus_factory(router_port)
+        states: list[msg.VehicleState] = []
+        bus.subscribe(keys.fc_state, msg.VehicleState, lambda s, _k: states.append(s))
+        assert wait_for(lambda: states and states[-1].fc_link == "up", 20.0), procs.output(fc)[-3000:]
+
+        def command(action: str, timeout_s: float = 15.0, **kw: object) -> msg.CommandReply:
+            replies = bus.query(keys.fc_command, msg.Command(action=action, timeout_s=timeout_s, **kw),
+                                msg.CommandReply, timeout_s=timeout_s + 5.0)
+            assert replies, f"no reply to {action}"
+            return replies[0]
+
+        assert wait_for(lambda: command("arm", 5.0).success, 20.0, 0.5)
+        # A takeoff to 20 m waits for its altitude; a land sent meanwhile must not queue behind it.
+        import threading
+        takeoff: list[msg.CommandReply] = []
+        t = threading.Thread(target=lambda: takeoff.append(command("takeoff", 30.0, altitude=20.0)))
+        t.start()
+        assert wait_for(lambda: states[-1].position[2] > 1.0, 20.0)
+        t_land = time.monotonic()
+        r = command("land", 10.0)
+        assert r.success, r.reason
+        assert time.monotonic() - t_land < 5.0                      # answered while the takeoff waited
+        t.join(timeout=40)
+        assert takeoff and not takeoff[0].success and "aborted" in takeoff[0].reason, takeoff
+        assert wait_for(lambda: not states[-1].armed, 40.0)
+
+        # hold latches a position target over the local planner; resume hands control back
+        assert wait_for(lambda: command("arm", 5.0).success, 20.0, 0.5)
+        assert command("takeoff", altitude=2.0).success
+        assert command("hold").success
+        pub = bus.publisher(keys.setpoint, msg.Setpoint)
+        x0 = states[-1].position[0]
+        for _ in range(15):                                          # ignored while holding
+            pub.put(msg.Setpoint(velocity=(1.0, 0.0, 0.0), ttl_s=0.3, mode="follow"))
+            time.sleep(0.1)
+        assert abs(states[-1].position[0] - x0) < 0.3
+        r = command("resume")
+        assert r.success and "resumed" in r.reason, r.reason
+        for _ in range(20):
+            pub.put(msg.Setpoint(velocity=(1.0, 0.0, 0.0), ttl_s=0.3, mode="follow"))
+            time.sleep(0.1)
+        assert states[-1].position[0] - x0 > 0.8
+        assert command("land").success
