@@ -187,10 +187,14 @@ class Mission:
         self._set_phase(f"goal ({self.goal_local[0]:.1f}, {self.goal_local[1]:.1f}) sent")
         goal = m.Goal(goal_id=1, x=self.goal_local[0], y=self.goal_local[1], z=self.altitude)
         pub = self.bus.publisher(self.keys.goal, m.Goal)
-        # The goal is re-sent until a plan status for it arrives (a late subscriber misses one put).
-        self.wait(lambda: pub.put(goal) and any(s.goal_id == 1 for s in self.obs.statuses),
-                  30.0, "a plan status for the goal", 1.0)
-        st = [s for s in self.obs.statuses if s.goal_id == 1][-1]
+        # The goal is re-sent until the planner answers it (a late subscriber misses one put);
+        # "planning" (e.g. waiting for the first map) is not an answer yet.
+        def answered() -> bool:
+            pub.put(goal)
+            return any(s.goal_id == 1 and s.state != "planning" for s in self.obs.statuses)
+
+        self.wait(answered, 60.0, "the global planner's answer to the goal", 1.0)
+        st = [s for s in self.obs.statuses if s.goal_id == 1 and s.state != "planning"][-1]
         if st.state in ("refused", "failed"):
             raise MissionFailed(f"goal {st.state}: {st.reason}")
         self._set_phase("flying")

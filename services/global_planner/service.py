@@ -1,0 +1,215 @@
+"""global_planner service shell: map + vehicle position + goal -> ``path/global``.
+
+Keys: subscribes ``map/grid`` (deltas; the full grid by query on start and after a gap),
+``fc/state`` or ``slam/pose`` (vehicle position), ``mission/goal``, ``local/setpoint``
+(a local planner stuck in a VFH trap asks for a replan through ``stalled_s``); watches the
+vehicle link (``health/router-onboard``); publishes ``path/global`` (with a sequence number)
+and ``path/status`` (ok, or the precise refusal: goal outside the map, inside an obstacle,
+unreachable, budget exhausted).
+
+Config ``[services.global_planner]`` (defaults):
+    planner = "modified_rrt_star_smart"   inflation_radius_m = 0.6   unknown_as = "free"
+    occupied_threshold = 50   budget_s = 0.5   seed = 0
+    pose_source = "fc_state" | "slam"      stalled_replan_s = 8.0     peer = "onboard"
+    replan.deviation_m = 2.0  replan.min_interval_s = 1.0  (see replan.ReplanConfig)
+
+All core calls happen on one worker thread: Zenoh callbacks only queue their input, so a
+plan that takes its whole budget never blocks Zenoh.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from typing import Any
+
+from services.global_planner.core import REASON_NO_MAP, REASON_NO_POSE, GlobalPlannerCore, PlannerSettings
+from services.global_planner.problem import (REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE, REASON_START_BLOCKED,
+                                             REASON_START_OUTSIDE, REASON_UNREACHABLE, Budget)
+from services.global_planner.replan import Reason, ReplanConfig
+from zenav import messages as msg
+from zenav.gridsync import MapCopy
+from zenav.link import LinkMonitor
+from zenav.service import Service
+
+#: failures that are the goal's fault (refused) rather than the planner's (failed)
+REFUSALS = {REASON_GOAL_OUTSIDE, REASON_GOAL_BLOCKED, REASON_UNREACHABLE, REASON_START_OUTSIDE,
+            REASON_START_BLOCKED}
+WAITING = {REASON_NO_MAP, REASON_NO_POSE}
+
+
+def settings_from(cfg: dict[str, Any]) -> PlannerSettings:
+    rp = dict(cfg.get("replan", {}))
+    return PlannerSettings(planner=str(cfg.get("planner", "modified_rrt_star_smart")),
+                           inflation_radius_m=float(cfg.get("inflation_radius_m", 0.6)),
+                           unknown_as=cfg.get("unknown_as", "free"),
+                           occupied_threshold=int(cfg.get("occupied_threshold", 50)),
+                           budget=Budget(max_time_s=float(cfg.get("budget_s", 0.5))),
+                           replan=ReplanConfig(**rp), seed=int(cfg.get("seed", 0)))
+
+
+class GlobalPlannerService(Service):
+    name = "global_planner"
+
+    def configure(self) -> None:
+        self.settings = settings_from(self.cfg)
+        self.core = GlobalPlannerCore(self.settings)
+        self.path_pub = self.bus.publisher(self.keys.path, msg.Path)
+        self.status_pub = self.bus.publisher(self.keys.path_status, msg.PlanStatus)
+        self.map = MapCopy()
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1000)
+        self.goal: msg.Goal | None = None
+        self.waiting = False                  # a goal waits for the first map / position
+        self.stalled_replan_s = float(self.cfg.get("stalled_replan_s", 8.0))
+        self._stall_asked = False
+        self._recheck_at: float | None = None
+        src = self.cfg.get("pose_source", "fc_state")
+        if src == "slam":
+            self.bus.subscribe(self.keys.slam_pose, msg.Pose, lambda p, k: self._put("pose", (p.x, p.y)))
+        elif src == "fc_state":
+            self.bus.subscribe(self.keys.fc_state, msg.VehicleState,
+                               lambda s, k: self._put("pose", s.position[:2]))
+        else:
+            raise ValueError(f"services.global_planner.pose_source {src!r}: use fc_state or slam")
+        self.bus.subscribe(self.keys.map_grid, msg.GridDelta, lambda d, k: self._put("delta", d))
+        self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g))
+        self.bus.subscribe(self.keys.setpoint, msg.Setpoint, lambda s, k: self._put("setpoint", s))
+        self.link = LinkMonitor(self.bus, self.keys, str(self.cfg.get("peer", "onboard")),
+                                on_change=lambda up, t: up and self._put("link", None), log=self.log)
+
+    def _put(self, kind: str, item: Any) -> None:
+        try:
+            self.inbox.put_nowait((kind, item))
+        except queue.Full:
+            self.count("inbox_overflow")
+
+    # ------------------------------------------------------------- worker
+    def run(self) -> None:
+        last_fetch = -1e9
+        while not self.stopping.is_set():
+            if not self.map.ready and time.monotonic() - last_fetch > 2.0:
+                # No grid yet (the mapper starts later, or its first answer was lost): ask again.
+                last_fetch = time.monotonic()
+                if self._fetch_full_grid() and self._map_changed(time.time(), None):
+                    self._plan()
+            if self._recheck_at is not None and time.monotonic() >= self._recheck_at:
+                # A blocked path or a stray found within min_interval_s of the last replan was
+                # rate-limited, not forgotten: look again now.
+                self._recheck_at = None
+                if self.map.ready and self._map_changed(time.time(), None):
+                    self._plan()
+            try:
+                kind, item = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            replan = self._apply(kind, item)
+            # Coalesce what queued up meanwhile (pose at 10+ Hz, map deltas): one plan for all.
+            while True:
+                try:
+                    kind, item = self.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                replan = self._apply(kind, item) or replan
+            if replan:
+                self._plan()
+
+    def _apply(self, kind: str, item: Any) -> bool:
+        now = time.time()
+        if kind == "pose":
+            d = self._noted(self.core.set_pose((float(item[0]), float(item[1])), now))
+            return d.replan or self._retry_waiting()
+        if kind == "delta":
+            if not self.map.apply(item):
+                self.count("map_gaps")
+                if not self._fetch_full_grid():
+                    return False
+                return self._map_changed(now, None)
+            return self._map_changed(now, self.map.changed_bounds(item))
+        if kind == "goal":
+            prev, self.goal = self.goal, item
+            self._stall_asked = False
+            d = self.core.set_goal((item.x, item.y), now)
+            new = prev is None or prev.goal_id != item.goal_id
+            if new:
+                self.status_pub.put(msg.PlanStatus(goal_id=item.goal_id, state="planning"))
+                self.log.info("goal #%d (%.2f, %.2f)", item.goal_id, item.x, item.y)
+            return d.replan or new      # a new goal always gets an answer; a re-send only if needed
+        if kind == "link":
+            return self.core.link_returned(now).replan
+        if kind == "setpoint":
+            return self._stalled(item)
+        return False
+
+    def _map_changed(self, now: float, bounds: Any) -> bool:
+        assert self.map.cells is not None
+        d = self._noted(self.core.set_map(self.map.cells, self.map.resolution, self.map.origin, now,
+                                          changed_region=bounds))
+        return d.replan or self._retry_waiting()
+
+    def _noted(self, d: Any) -> Any:
+        if d.reason is Reason.RATE_LIMITED and self._recheck_at is None:
+            self._recheck_at = time.monotonic() + self.settings.replan.min_interval_s
+        return d
+
+    def _retry_waiting(self) -> bool:
+        return self.waiting and self.goal is not None
+
+    def _stalled(self, sp: msg.Setpoint) -> bool:
+        """The local planner follows without progress (a VFH trap): replan once per stall."""
+        if sp.stalled_s < self.stalled_replan_s:
+            self._stall_asked = False
+            return False
+        if self._stall_asked or self.goal is None:
+            return False
+        self._stall_asked = True
+        self.count("stall_replans")
+        self.log.info("local planner stalled for %.1f s: replanning", sp.stalled_s)
+        return True
+
+    def _fetch_full_grid(self) -> bool:
+        grids = self.bus.query(self.keys.map_grid, None, msg.Grid, timeout_s=2.0)
+        if not grids:
+            return False
+        self.map.set_full(max(grids, key=lambda g: g.seq))
+        self.count("full_grids")
+        return True
+
+    def _plan(self) -> None:
+        out = self.core.plan(time.time())
+        goal_id = self.goal.goal_id if self.goal is not None else 0
+        r = out.result
+        if r.success:
+            self.waiting = False
+            z = self.goal.z if self.goal is not None else 1.8
+            self.path_pub.put(msg.Path(seq=out.seq, goal_id=goal_id, points=r.path, z=z,
+                                       planner=self.settings.planner, cost_m=float(r.cost)))
+            self.status_pub.put(msg.PlanStatus(goal_id=goal_id, state="ok", path_seq=out.seq,
+                                               reason=f"{out.trigger}: {len(r.path)} points, {r.cost:.2f} m, "
+                                                      f"{r.nodes} nodes, {r.time_s * 1000:.0f} ms"))
+            self.count("paths")
+            self.detail = f"path #{out.seq} ({out.trigger}) {r.cost:.1f} m"
+            self.log.info("path #%d for goal #%d (%s): %.2f m, %d nodes, %.0f ms", out.seq, goal_id,
+                          out.trigger, r.cost, r.nodes, r.time_s * 1000)
+            return
+        code = r.reason_code
+        if code in WAITING:
+            self.waiting = True
+            if self.goal is not None:
+                self.status_pub.put(msg.PlanStatus(goal_id=goal_id, state="planning", reason=r.reason[:512]))
+            return
+        state = "refused" if code in REFUSALS else "failed"
+        self.count(f"plans_{state}")
+        self.status_pub.put(msg.PlanStatus(goal_id=goal_id, state=state, reason=r.reason[:512]))
+        self.detail = f"goal #{goal_id} {state}: {r.reason[:100]}"
+        self.log.warning("goal #%d %s: %s", goal_id, state, r.reason)
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        out["bad_maps"] = self.core.bad_maps
+        out["map_deltas_applied"] = self.map.applied
+        return out
+
+    def shutdown(self) -> None:
+        link = getattr(self, "link", None)
+        if link is not None:
+            link.close()

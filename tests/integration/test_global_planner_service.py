@@ -1,0 +1,77 @@
+"""The global planner service between real routers: grid + position + goal in, paths and refusals out."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.global_planner.problem import PlanningProblem, ValidityChecker
+from services.mapper.tiles import diff_tiles
+from zenav import messages as m
+from zenav.keys import Keys
+from zenav.testing import wait_for
+
+K = Keys("uav1")
+RES = 0.1
+
+
+def _grid(wall_gap_top: bool) -> np.ndarray:
+    """A 30 m x 20 m room with a wall at x = 10 m; the gap is at the top or at the bottom."""
+    g = np.zeros((200, 300), np.int8)
+    g[:, 100:103] = 100
+    if wall_gap_top:
+        g[150:190, 100:103] = 0
+    else:
+        g[10:50, 100:103] = 0
+    return g
+
+
+def _valid(path: np.ndarray, cells: np.ndarray) -> bool:
+    pr = PlanningProblem(cells, RES, (0.0, 0.0), tuple(path[0]), tuple(path[-1]), inflation_radius_m=0.6)
+    return ValidityChecker(pr).path_valid(path)
+
+
+def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_port, bus_factory):
+    bus = bus_factory(router_port)
+    grid = {"msg": m.Grid(seq=1, resolution=RES, origin=(0.0, 0.0), cells=_grid(True))}
+    bus.queryable(K.map_grid, None, lambda _r: grid["msg"], name="grid")      # the mapper's full-grid answer
+    paths: list[m.Path] = []
+    statuses: list[m.PlanStatus] = []
+    bus.subscribe(K.path, m.Path, lambda p, k: paths.append(p))
+    bus.subscribe(K.path_status, m.PlanStatus, lambda s, k: statuses.append(s))
+    svc = procs.start("run", "global_planner", "--connect", f"tcp/127.0.0.1:{router_port}", name="gp")
+    state = bus.publisher(K.fc_state, m.VehicleState)
+    goal = bus.publisher(K.goal, m.Goal)
+
+    def answered(gid: int) -> m.PlanStatus | None:
+        state.put(m.VehicleState(position=(3.0, 10.0, 1.8)))
+        goal.put(m.Goal(goal_id=gid, x=25.0, y=10.0))
+        return next((s for s in reversed(statuses) if s.goal_id == gid and s.state != "planning"), None)
+
+    st = wait_for(lambda: answered(1), 30.0, 0.5)
+    assert st and st.state == "ok", (statuses, procs.output(svc))
+    p1 = paths[-1]
+    assert p1.goal_id == 1 and np.allclose(p1.points[-1], (25.0, 10.0))
+    assert _valid(np.asarray(p1.points), grid["msg"].cells)
+    assert p1.points[:, 1].max() > 14.5                 # it goes through the gap at the top
+
+    # The mapper sees the gap close and a new one open at the bottom: a delta, then a replan.
+    new = _grid(False)
+    d = diff_tiles(grid["msg"].cells, (0, 0), new, (0, 0), tile=64)
+    delta = m.GridDelta(seq=2, base_seq=1, resolution=RES, origin=(0.0, 0.0), shape=d.shape, tile=d.tile,
+                        tiles=[(t.tx, t.ty, t.cells()) for t in d.tiles])
+    grid["msg"] = m.Grid(seq=2, resolution=RES, origin=(0.0, 0.0), cells=new)
+    n = len(paths)
+    bus.publisher(K.map_grid, m.GridDelta, bulk=True).put(delta)
+    assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)
+    p2 = paths[-1]
+    assert p2.seq > p1.seq and _valid(np.asarray(p2.points), new)
+    assert p2.points[:, 1].min() < 5.5                  # now through the bottom gap
+
+    # A goal inside the wall is refused with the reason, and the service lives on.
+    goal.put(m.Goal(goal_id=2, x=10.1, y=10.0))
+    st = wait_for(lambda: next((s for s in statuses if s.goal_id == 2 and s.state != "planning"), None), 10.0)
+    assert st and st.state == "refused" and "goal_in_obstacle" in st.reason, statuses[-3:]
+    goal.put(m.Goal(goal_id=3, x=500.0, y=10.0))
+    st = wait_for(lambda: next((s for s in statuses if s.goal_id == 3 and s.state != "planning"), None), 10.0)
+    assert st and st.state == "refused" and "goal_outside_map" in st.reason
+    assert svc.poll() is None
