@@ -75,9 +75,11 @@ class Procs:
     def start(self, *args: str, env: dict | None = None, name: str | None = None) -> subprocess.Popen:
         self.n += 1
         log = open(self.tmp / f"{name or args[0]}-{self.n}.log", "w")
+        # Services keep state (maps, recordings) under ZENAV_DATA: the test's own folder.
+        base_env = {**os.environ, "ZENAV_DATA": str(self.tmp / "data")}
         p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *args], cwd=REPO,
                              stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                             env={**os.environ, **(env or {})}, preexec_fn=_child_setup)
+                             env={**base_env, **(env or {})}, preexec_fn=_child_setup)
         p.log_path = Path(log.name)  # type: ignore[attr-defined]
         log.close()
         self.procs.append(p)

@@ -1,0 +1,208 @@
+"""mapper service shell: lidar scans (+ autopilot odometry) -> SLAM pose and occupancy grid.
+
+Keys: subscribes ``lidar/scan`` and, with ``use_odometry``, ``fc/state``; publishes
+``slam/pose`` per scan (recoverable after a link outage), ``map/grid`` as dirty-tile deltas
+on change (bulk), and answers queries on ``map/grid`` with the full grid.
+
+Config ``[services.mapper]`` (defaults):
+    use_odometry = true        fc/state position + yaw as the matcher's prior; the map frame
+                               then starts at the autopilot's pose (one frame for everything)
+    publish_period_s = 1.0     how often changed tiles go out      tile = 64 (cells)
+    state_file = "mapper-<vehicle>.npz" (in the data folder)      resume = true
+    save_period_s = 30.0       periodic save (and on exit, atomically)
+    export_dir = ""            on exit also write map.yaml + map.pgm (ROS map_server) + map.png
+    levels = 3  finest_resolution = 0.05  map_update_distance = 0.2  map_update_angle = 0.1
+    max_range = 40.0  no_return_free_range = 0.0                (see slam.SlamConfig)
+The data folder is ``$ZENAV_DATA`` or ``~/.local/share/zenav``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import threading
+import time
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.mapper.persist import export_map_server, export_png, load_state, save_state
+from services.mapper.slam import HectorSlam, SlamConfig
+from services.mapper.tiles import diff_tiles
+from zenav import messages as msg
+from zenav.service import Service
+
+_SLAM_KEYS = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
+_SHELL_KEYS = {"use_odometry", "publish_period_s", "tile", "state_file", "resume", "save_period_s",
+               "export_dir"}
+
+
+def data_dir() -> Path:
+    return Path(os.environ.get("ZENAV_DATA", Path.home() / ".local/share/zenav"))
+
+
+def slam_config(cfg: dict[str, Any]) -> SlamConfig:
+    unknown = set(cfg) - _SLAM_KEYS - _SHELL_KEYS
+    if unknown:
+        raise ValueError(f"unknown services.mapper setting(s) {sorted(unknown)}")
+    kw = {k: cfg[k] for k in _SLAM_KEYS if k in cfg}
+    if "laser_offset" in kw:
+        kw["laser_offset"] = tuple(float(v) for v in kw["laser_offset"])
+    return SlamConfig(**kw)
+
+
+class MapperService(Service):
+    name = "mapper"
+
+    def configure(self) -> None:
+        c = self.cfg
+        self.slam_cfg = slam_config(c)
+        self.use_odometry = bool(c.get("use_odometry", True))
+        self.publish_period = float(c.get("publish_period_s", 1.0))
+        self.tile = int(c.get("tile", 64))
+        self.save_period = float(c.get("save_period_s", 30.0))
+        self.export_dir = c.get("export_dir", "")
+        sf = c.get("state_file", f"mapper-{self.keys.vehicle}.npz")
+        self.state_file = Path(sf) if Path(sf).is_absolute() else data_dir() / sf
+        self.slam: HectorSlam | None = None
+        if bool(c.get("resume", True)) and self.state_file.exists():
+            try:
+                self.slam = load_state(self.state_file, self.slam_cfg)
+                self.log.info("resumed the map from %s (%d scans)", self.state_file, self.slam.scans_processed)
+            except (OSError, ValueError) as exc:
+                self.log.error("cannot resume from %s (%s): starting a new map", self.state_file, exc)
+        self.pose_pub = self.bus.publisher(self.keys.slam_pose, msg.Pose, cache=1000)
+        self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
+        self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
+        self._odom: tuple[float, float, float, float] | None = None      # x, y, yaw, stamp
+        self._lock = threading.Lock()
+        self._grid_lock = threading.Lock()
+        self._published: tuple[int, np.ndarray, tuple[int, int]] | None = None   # seq, cells, origin
+        self._pose_seq = 0
+        self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
+        if self.use_odometry:
+            self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
+        self.bus.queryable(self.keys.map_grid, None, self.on_grid_query, name="grid")
+
+    # ------------------------------------------------------------- inputs (Zenoh threads)
+    def on_scan(self, s: msg.Scan, key: str) -> None:
+        try:
+            self.scans.put_nowait(s)
+        except queue.Full:                    # SLAM lags: drop the oldest, keep the newest
+            self.count("scans_dropped_backlog")
+            try:
+                self.scans.get_nowait()
+                self.scans.put_nowait(s)
+            except (queue.Empty, queue.Full):
+                pass
+
+    def on_state(self, s: msg.VehicleState, key: str) -> None:
+        with self._lock:
+            self._odom = (s.position[0], s.position[1], s.yaw, s.stamp)
+
+    def on_grid_query(self, _req: None) -> msg.Grid | None:
+        with self._grid_lock:
+            pub = self._published
+        if pub is None:
+            return None                       # nothing mapped yet: no answer
+        seq, cells, (cx, cy) = pub
+        res = self.slam_cfg.finest_resolution
+        return msg.Grid(seq=seq, resolution=res, origin=(cx * res, cy * res), cells=cells)
+
+    # ------------------------------------------------------------- loop
+    def run(self) -> None:
+        next_pub = time.monotonic() + self.publish_period
+        next_save = time.monotonic() + self.save_period
+        while not self.stopping.is_set():
+            try:
+                scan = self.scans.get(timeout=0.1)
+            except queue.Empty:
+                scan = None
+            if scan is not None:
+                self._process(scan)
+            now = time.monotonic()
+            if now >= next_pub:
+                next_pub = now + self.publish_period
+                self._publish_map()
+            if now >= next_save:
+                next_save = now + self.save_period
+                self._save()
+
+    def _process(self, s: msg.Scan) -> None:
+        with self._lock:
+            odom = self._odom
+        if self.slam is None:
+            # The first scan defines the map frame: the autopilot's pose when it has one, so
+            # the map, slam/pose, fc/state, goals and paths share one frame.
+            if self.use_odometry and odom is None:
+                self.count("scans_waiting_for_odometry")
+                return
+            start = (odom[0], odom[1], odom[2]) if odom is not None else (0.0, 0.0, 0.0)
+            self.slam = HectorSlam(self.slam_cfg, initial_pose=start)
+            self.log.info("new map at pose (%.2f, %.2f, %.1f deg)", start[0], start[1], math.degrees(start[2]))
+        prior = (odom[0], odom[1], odom[2]) if (self.use_odometry and odom is not None) else None
+        pose, quality, _updated = self.slam.process(np.asarray(s.ranges), np.asarray(s.angles), s.stamp,
+                                                    odom_prior=prior, max_range=s.range_max)
+        if not quality.ok:
+            self.reject("scan_match", quality.reason)
+            if quality.score == 0.0 and quality.n_points == 0:
+                return                        # the scan itself was refused: no pose for it
+        self._pose_seq += 1
+        self.pose_pub.put(msg.Pose(seq=self._pose_seq, x=float(pose[0]), y=float(pose[1]),
+                                   yaw=float(math.remainder(pose[2], 2 * math.pi)),
+                                   quality=float(min(max(quality.score, 0.0), 1.0)), scan_stamp=s.stamp))
+
+    def _publish_map(self) -> None:
+        if self.slam is None:
+            return
+        g = self.slam.maps.finest
+        cells, origin = g.to_int8(), g.origin_cells
+        with self._grid_lock:
+            prev = self._published
+        if prev is not None and prev[2] == origin and np.array_equal(prev[1], cells):
+            return
+        d = diff_tiles(None if prev is None else prev[1], None if prev is None else prev[2],
+                       cells, origin, tile=self.tile)
+        seq = 1 if prev is None else prev[0] + 1
+        res = self.slam_cfg.finest_resolution
+        delta = msg.GridDelta(seq=seq, base_seq=0 if prev is None else prev[0], resolution=res,
+                              origin=(origin[0] * res, origin[1] * res), shape=d.shape, tile=d.tile,
+                              tiles=[(t.tx, t.ty, t.cells()) for t in d.tiles])
+        with self._grid_lock:
+            self._published = (seq, cells, origin)      # the query answers what the deltas built
+        self.delta_pub.put(delta)
+        self.count("map_deltas")
+        self.detail = f"map {cells.shape[1]}x{cells.shape[0]} seq {seq}, {self.slam.scans_processed} scans"
+
+    def _save(self) -> None:
+        if self.slam is None:
+            return
+        try:
+            self.state_file.parent.mkdir(parents=True, exist_ok=True)
+            save_state(self.slam, self.state_file)
+            self.count("saves")
+        except OSError as exc:
+            self.rlog(40, "save", "cannot save the map", path=str(self.state_file), error=str(exc))
+
+    def health_counters(self) -> dict[str, int]:
+        out = super().health_counters()
+        if self.slam is not None:
+            out["scans_processed"] = self.slam.scans_processed
+            out["map_updates"] = self.slam.map_updates
+            for k, v in self.slam.rejected.items():
+                out[f"slam_rejected.{k}"] = int(v)
+        return out
+
+    def shutdown(self) -> None:
+        if getattr(self, "slam", None) is None:
+            return
+        self._save()
+        if self.export_dir:
+            d = self.host_cfg.resolve(self.export_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            export_map_server(self.slam.maps.finest, d / "map.yaml")
+            export_png(self.slam.maps.finest, d / "map.png")
+            self.log.info("map exported to %s", d)

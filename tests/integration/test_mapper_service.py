@@ -1,0 +1,65 @@
+"""The mapper service on a real log through real processes: poses, deltas, full grid, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from zenav import messages as m
+from zenav.gridsync import MapCopy
+from zenav.keys import Keys
+from zenav.testing import SHARED, wait_for
+
+K = Keys("uav1")
+pytestmark = pytest.mark.slow
+
+
+def test_mapper_maps_a_replayed_log_serves_the_grid_and_resumes(procs, router_port, bus_factory, tmp_path):
+    bus = bus_factory(router_port)
+    poses: list[m.Pose] = []
+    copy = MapCopy()
+    deltas: list[m.GridDelta] = []
+    health: list[m.Health] = []
+    bus.subscribe(K.slam_pose, m.Pose, lambda p, k: poses.append(p))
+    bus.subscribe(K.map_grid, m.GridDelta, lambda d, k: deltas.append(d))
+    bus.subscribe(K.health("mapper"), m.Health, lambda h, k: health.append(h))
+    connect = ("--connect", f"tcp/127.0.0.1:{router_port}")
+    env = {"ZENAV_DATA": str(tmp_path / "data")}
+    mapper = procs.start("run", "mapper", *connect, "--set", "services.mapper.use_odometry=false",
+                         "--set", "services.mapper.publish_period_s=0.5", env=env, name="mapper")
+    assert wait_for(lambda: health, 30.0), procs.output(mapper)
+    lidar = procs.start("run", "lidar", "--source", "replay", "--file",
+                        str(SHARED / "data/slam/mit-csail.clf"), "--speed", "4",
+                        "--set", "services.lidar.max_range=80.0", *connect, name="lidar")
+    assert wait_for(lambda: len(poses) >= 150, 90.0, 0.5), procs.output(mapper)[-2000:]
+    # the vehicle moved, and every pose came with a quality
+    xy = np.array([(p.x, p.y) for p in poses])
+    assert np.ptp(xy[:, 0]) + np.ptp(xy[:, 1]) > 2.0
+    assert all(0.0 <= p.quality <= 1.0 for p in poses)
+    # deltas received in order rebuild exactly the grid the query returns
+    lidar.terminate()
+    lidar.wait(10)
+    grids: list[m.Grid] = []
+    assert wait_for(lambda: (grids.extend(bus.query(K.map_grid, None, m.Grid, 3.0)) or grids)
+                    and grids[-1].seq == deltas[-1].seq, 10.0)
+    full = grids[-1]
+    first = next(i for i, d in enumerate(deltas) if d.base_seq == 0)
+    for d in deltas[first:]:
+        assert copy.apply(d) if copy.ready else (copy.set_full(m.Grid(
+            seq=0, resolution=d.resolution, origin=d.origin, cells=np.full(d.shape, -1, np.int8))) or copy.apply(d))
+    assert copy.seq == full.seq and np.array_equal(copy.cells, full.cells)
+    occupied = int((full.cells >= 50).sum())
+    free = int(((full.cells >= 0) & (full.cells < 50)).sum())
+    assert occupied > 500 and free > occupied
+    # a restarted mapper resumes the saved map (saved on exit)
+    processed = health[-1].counters["scans_processed"]
+    mapper.terminate()
+    assert mapper.wait(20) == 0
+    assert (tmp_path / "data/mapper-uav1.npz").exists()
+    health.clear()
+    mapper2 = procs.start("run", "mapper", *connect, "--set", "services.mapper.use_odometry=false", env=env,
+                          name="mapper2")
+    # (the last heartbeat before the stop may lag the final count by a second of scans)
+    assert wait_for(lambda: health and health[-1].counters.get("scans_processed", 0) >= processed, 30.0), \
+        procs.output(mapper2)
+    assert "resumed the map" in procs.output(mapper2)
