@@ -95,8 +95,9 @@ class ScanQuality:
     """Per-scan verdict returned by :meth:`HectorSlam.process`.
 
     ok: the match was used (or it was the first scan); reason explains a rejection
-    ("" when ok).  score / n_points / min_eig / condition come from the matcher
-    (score is 1.0 for the first scan, 0.0 for a rejected scan).
+    ("" when ok, "forced" when accepted after a run of rejections).  score / n_points /
+    min_eig / condition / known_fraction come from the matcher (score is 1.0 for the
+    first scan, 0.0 for a rejected scan).
     """
 
     ok: bool
@@ -105,6 +106,7 @@ class ScanQuality:
     n_points: int = 0
     min_eig: float = 0.0
     condition: float = math.inf
+    known_fraction: float = 0.0
 
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -284,7 +286,8 @@ class HectorSlam:
 
     @staticmethod
     def _quality(m: MatchResult, ok: bool, reason: str) -> ScanQuality:
-        return ScanQuality(ok, reason, m.score, m.n_points, m.min_eig, m.condition)
+        return ScanQuality(ok, reason, m.score, m.n_points, m.min_eig, m.condition,
+                           m.known_fraction)
 
     def _moved_enough(self) -> bool:
         assert self._last_update_pose is not None

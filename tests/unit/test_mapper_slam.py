@@ -199,3 +199,42 @@ def test_a_wild_reading_cannot_grow_the_map_without_bound() -> None:
     assert slam.rejected["map_limit"] == 1
     _, q, _ = slam.process(_scan(truth[2]), ANGLES, 2.0, max_range=30.0)
     assert q.ok
+
+
+def test_unexplored_space_is_mapped_after_a_run_of_rejections() -> None:
+    """A vehicle carried into unexplored space (e.g. a kidnapped robot) must start
+    mapping again: after max_consecutive_rejects bad matches the match is forced."""
+    truth = _truth(100)
+    cfg = SlamConfig(initial_size_m=20.0, max_consecutive_rejects=2)
+    slam = HectorSlam(cfg, initial_pose=tuple(truth[0]))
+    slam.process(_scan(truth[0]), ANGLES, 0.0, odom_prior=(0.0, 0.0, 0.0), max_range=30.0)
+    # a hall 40 m east, 6 x 4 m with one pillar; odometry says the vehicle went there
+    from services.mapper.synthetic import World
+    hall = [(37.0, -2.0, 43.0, -2.0), (43.0, -2.0, 43.0, 2.0), (43.0, 2.0, 37.0, 2.0),
+            (37.0, 2.0, 37.0, -2.0), (40.5, 0.5, 41.0, 0.5), (41.0, 0.5, 41.0, 1.0)]
+    other = World(np.array(hall))
+    here = np.array([39.0, -0.5, 0.3])
+    odom = compose(inverse(truth[0]), here)       # increment truth[0] -> here, over 20 s
+    qs = []
+    for k in range(4):
+        _, q, updated = slam.process(cast_scan(other, here, ANGLES, max_range=30.0), ANGLES,
+                                     20.0 * (k + 1), odom_prior=odom, max_range=30.0)
+        qs.append((q.ok, q.reason, updated))
+    assert [ok for ok, _, _ in qs[:2]] == [False, False]
+    assert qs[2] == (True, "forced", True)
+    assert qs[3][0]                                          # and then it tracks there
+
+
+def test_no_return_beams_clear_free_space_when_configured() -> None:
+    p = _truth(100)[0]
+    r = _scan(p).copy()
+    r[:60] = 30.0                                            # no return on 60 beams
+    plain = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(p))
+    plain.process(r, ANGLES, 0.0, max_range=30.0)
+    clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0),
+                          initial_pose=tuple(p))
+    clearing.process(r, ANGLES, 0.0, max_range=30.0)
+    a, b = plain.maps.finest.logodds, clearing.maps.finest.logodds
+    assert a.shape == b.shape
+    assert np.count_nonzero(b < 0) > np.count_nonzero(a < 0)
+    assert np.count_nonzero(b > 0) == np.count_nonzero(a > 0)   # no extra hits
