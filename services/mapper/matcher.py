@@ -11,8 +11,11 @@ probability; one Gauss-Newton step solves ``(H + W) dxi = g + W (xi_prior - xi)`
 which keeps a corridor (rank-deficient H) from sliding.  Levels are visited from the
 coarsest to the finest, each starting from the previous estimate.
 
-A :class:`MatchResult` carries a quality verdict so a caller never feeds a bad match
-into the map: too few points on the map, a low mean occupancy at the end points, a
+Gauss-Newton alone converges within about 0.1 rad, so a weak result is re-run from the
+best pose of a correlative search on the coarsest level (and, when the caller does not
+trust its heading prior, from a search over all headings); hypotheses compete on
+:attr:`MatchResult.support`.  A :class:`MatchResult` carries a quality verdict so a caller
+never feeds a bad match into the map: too few points on the map, a low mean occupancy at the end points, a
 correction much larger than the prior allows, or a degenerate Hessian.
 """
 
@@ -51,7 +54,8 @@ class MatcherConfig:
         seeds a second Gauss-Newton run, and the better result wins.  Gauss-Newton alone
         converges only within about 0.1 rad, too little for a fast turn with poor
         odometry.  ``search_below_score = 0`` disables it.
-    wide_search_*: when even that scores below ``wide_search_below_score``, a search
+    wide_search_*: when even that has a support (score x known fraction) below
+        ``wide_search_below_score`` and the caller allows it, a search
         over all headings (+-pi) and +-wide_search_half_xy m follows (a robot that turned
         during a gap in the data); its heading may differ from the prior's by any amount,
         its position by at most ``max_correction_xy``; it wins only with a support
