@@ -97,7 +97,9 @@ class ScanQuality:
     ok: the match was used (or it was the first scan); reason explains a rejection
     ("" when ok, "forced" when accepted after a run of rejections).  score / n_points /
     min_eig / condition / known_fraction come from the matcher (score is 1.0 for the
-    first scan, 0.0 for a rejected scan).
+    first scan, 0.0 for a rejected scan).  refused: the scan itself was invalid (bad
+    input), as opposed to a valid scan whose match was judged bad; either way the map
+    was not touched.
     """
 
     ok: bool
@@ -107,6 +109,7 @@ class ScanQuality:
     min_eig: float = 0.0
     condition: float = math.inf
     known_fraction: float = 0.0
+    refused: bool = False
 
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -218,10 +221,11 @@ class HectorSlam:
             pts, free = self._valid_points(r, a, max_range)
         except ScanRejected as exc:
             self.rejected[exc.reason] += 1
-            return self.pose.copy(), ScanQuality(False, exc.reason, 0.0), False
+            return self.pose.copy(), ScanQuality(False, exc.reason, 0.0, refused=True), False
         except (TypeError, ValueError) as exc:
             self.rejected["bad_input"] += 1
-            return self.pose.copy(), ScanQuality(False, f"bad_input: {exc}", 0.0), False
+            return (self.pose.copy(),
+                    ScanQuality(False, f"bad_input: {exc}", 0.0, refused=True), False)
         return self._step(pts, free, st, odom)
 
     def _predict(self, odom: np.ndarray | None, stamp: float

@@ -134,7 +134,7 @@ def test_corrupted_scans_are_rejected_counted_and_leave_state_untouched(
     levels = [g.logodds.copy() for g in slam.maps.levels]
     pose_before = slam.pose.copy()
     pose, q, updated = slam.process(ranges, angles, 2.0, odom_prior=truth[2], max_range=30.0)
-    assert not q.ok and q.reason == reason and not updated
+    assert not q.ok and q.reason == reason and not updated and q.refused
     assert slam.rejected[reason] == 1
     assert np.array_equal(pose, pose_before)
     for before, g in zip(levels, slam.maps.levels):
@@ -166,7 +166,7 @@ def test_a_scan_from_elsewhere_does_not_corrupt_the_map() -> None:
     ranges = cast_scan(other, p, ANGLES, max_range=30.0)
     levels = [g.logodds.copy() for g in slam.maps.levels]
     _, q, updated = slam.process(ranges, ANGLES, 10.0, odom_prior=p, max_range=30.0)
-    assert not q.ok and not updated
+    assert not q.ok and not updated and not q.refused
     assert any(k.startswith("match_") for k in slam.rejected)
     for before, g in zip(levels, slam.maps.levels):
         assert np.array_equal(before, g.logodds)
