@@ -467,6 +467,8 @@ class VehicleState(Message):
     velocity: tuple[float, float, float] = spec(Vec(3, -VEL, VEL), default=(0.0, 0.0, 0.0))
     yaw: float = spec(Float(-TWO_PI, TWO_PI), default=0.0)
     yaw_rate: float = spec(Float(-50.0, 50.0), default=0.0)
+    roll: float = spec(Float(-math.pi, math.pi), default=0.0)    # right side down +, rad (as MAVLink)
+    pitch: float = spec(Float(-math.pi, math.pi), default=0.0)   # nose up +, rad (as MAVLink)
     battery_v: float = spec(Float(0.0, 100.0), default=0.0)
     battery_pct: float = spec(Float(-1.0, 100.0), default=-1.0)   # -1 unknown
     gps_ok: bool = spec(Bool(), default=False)

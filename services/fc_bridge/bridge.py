@@ -231,7 +231,8 @@ class FcBridge:
         pos = self.to_world(np.asarray(s.position))
         vel = np.clip(np.asarray(s.velocity), -50.0, 50.0)
         return {"armed": s.armed, "mode": s.mode[:64], "landed": s.landed, "position": tuple(pos.tolist()),
-                "velocity": tuple(vel.tolist()), "yaw": wrap_pi(s.yaw), "yaw_rate": float(np.clip(s.yaw_rate, -50, 50)),
+                "velocity": tuple(vel.tolist()), "yaw": wrap_pi(s.yaw),
+                "roll": s.roll, "pitch": s.pitch, "yaw_rate": float(np.clip(s.yaw_rate, -50, 50)),
                 "battery_v": s.battery_v, "battery_pct": s.battery_pct, "gps_ok": s.gps_ok(now), "ekf_ok": s.ekf_ok(now),
                 "autopilot": s.autopilot.value, "fc_link": self.monitor.state, "statustext": s.statustext[:512]}
 

@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
-from services.fc_bridge.frames import ned_to_enu, yaw_ned_to_enu, yaw_rate_ned_to_enu
+from services.fc_bridge.frames import wrap_pi, ned_to_enu, yaw_ned_to_enu, yaw_rate_ned_to_enu
 from services.fc_bridge.modes import MAV_AUTOPILOT_INVALID, MAV_MODE_FLAG_SAFETY_ARMED, Autopilot, detect, mode_name
 
 LANDED = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
@@ -64,6 +64,8 @@ class Snapshot:
     position_stamp: float | None = None
     yaw: float = 0.0
     yaw_rate: float = 0.0
+    roll: float = 0.0             # aeronautical: right side down positive (as MAVLink)
+    pitch: float = 0.0            # aeronautical: nose up positive (as MAVLink)
     attitude_stamp: float | None = None
     battery_v: float = 0.0
     battery_pct: float = -1.0
@@ -229,10 +231,10 @@ class Telemetry:
         return replace(self._s, position=tuple(p.tolist()), velocity=tuple(v.tolist()), position_stamp=now)
 
     def _attitude(self, m: Any, now: float) -> Snapshot | None:
-        if not _finite(m.yaw, m.yawspeed):
+        if not _finite(m.yaw, m.yawspeed, m.roll, m.pitch):
             raise ValueError("non-finite attitude")
         return replace(self._s, yaw=yaw_ned_to_enu(m.yaw), yaw_rate=yaw_rate_ned_to_enu(m.yawspeed),
-                       attitude_stamp=now)
+                       roll=wrap_pi(m.roll), pitch=wrap_pi(m.pitch), attitude_stamp=now)
 
     def _ext_state(self, m: Any, now: float) -> Snapshot | None:
         return replace(self._s, landed=LANDED.get(int(m.landed_state), "undefined"), landed_stamp=now)

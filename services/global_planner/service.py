@@ -10,6 +10,9 @@ unreachable, budget exhausted).
 Config ``[services.global_planner]`` (defaults):
     planner = "modified_rrt_star_smart"   inflation_radius_m = 0.6   unknown_as = "free"
     occupied_threshold = 50   budget_s = 0.5   seed = 0
+    explore_margin_m = 15.0   a goal up to this far beyond the mapped area is planned towards
+                              through unknown (= free) space; farther is "outside the map"
+    explore_pad_m = 3.0       unknown space kept around the goal and the vehicle
     pose_source = "fc_state" | "slam"      stalled_replan_s = 8.0     peer = "onboard"
     replan.deviation_m = 2.0  replan.min_interval_s = 1.0  (see replan.ReplanConfig)
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 import queue
 import time
 from typing import Any
+
+import numpy as np
 
 from services.global_planner.core import REASON_NO_MAP, REASON_NO_POSE, GlobalPlannerCore, PlannerSettings
 from services.global_planner.problem import (REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE, REASON_START_BLOCKED,
@@ -63,6 +68,9 @@ class GlobalPlannerService(Service):
         self.stalled_replan_s = float(self.cfg.get("stalled_replan_s", 8.0))
         self._stall_asked = False
         self._recheck_at: float | None = None
+        self.last_xy: tuple[float, float] | None = None
+        self.explore_margin_m = float(self.cfg.get("explore_margin_m", 15.0))
+        self.explore_pad_m = float(self.cfg.get("explore_pad_m", 3.0))
         src = self.cfg.get("pose_source", "fc_state")
         if src == "slam":
             self.bus.subscribe(self.keys.slam_pose, msg.Pose, lambda p, k: self._put("pose", (p.x, p.y)))
@@ -116,7 +124,8 @@ class GlobalPlannerService(Service):
     def _apply(self, kind: str, item: Any) -> bool:
         now = time.time()
         if kind == "pose":
-            d = self._noted(self.core.set_pose((float(item[0]), float(item[1])), now))
+            self.last_xy = (float(item[0]), float(item[1]))
+            d = self._noted(self.core.set_pose(self.last_xy, now))
             return d.replan or self._retry_waiting()
         if kind == "delta":
             if not self.map.apply(item):
@@ -128,8 +137,10 @@ class GlobalPlannerService(Service):
         if kind == "goal":
             prev, self.goal = self.goal, item
             self._stall_asked = False
-            d = self.core.set_goal((item.x, item.y), now)
             new = prev is None or prev.goal_id != item.goal_id
+            if new and self.map.ready:
+                self._map_changed(now, None)          # the planning area follows the goal
+            d = self.core.set_goal((item.x, item.y), now)
             if new:
                 self.status_pub.put(msg.PlanStatus(goal_id=item.goal_id, state="planning"))
                 self.log.info("goal #%d (%.2f, %.2f)", item.goal_id, item.x, item.y)
@@ -142,9 +153,36 @@ class GlobalPlannerService(Service):
 
     def _map_changed(self, now: float, bounds: Any) -> bool:
         assert self.map.cells is not None
-        d = self._noted(self.core.set_map(self.map.cells, self.map.resolution, self.map.origin, now,
-                                          changed_region=bounds))
+        cells, origin = self._planning_grid()
+        d = self._noted(self.core.set_map(cells, self.map.resolution, origin, now, changed_region=bounds))
         return d.replan or self._retry_waiting()
+
+    def _planning_grid(self) -> tuple[np.ndarray, tuple[float, float]]:
+        """The mapper's grid, grown with unknown cells to take in the goal and the vehicle
+        (plus ``explore_pad_m``) when unknown space counts as free: a goal beyond the mapped
+        area but within ``explore_margin_m`` of it is explored towards, not refused.  A goal
+        farther out stays outside the map and is refused."""
+        cells, (ox, oy), res = self.map.cells, self.map.origin, self.map.resolution
+        assert cells is not None
+        if self.settings.unknown_as != "free" or self.goal is None:
+            return cells, (ox, oy)
+        h, w = cells.shape
+        x0, y0, x1, y1 = ox, oy, ox + w * res, oy + h * res
+        gx, gy, m = self.goal.x, self.goal.y, self.explore_margin_m
+        if not (x0 - m <= gx <= x1 + m and y0 - m <= gy <= y1 + m):
+            return cells, (ox, oy)
+        pad = self.explore_pad_m
+        pts = [(gx, gy)] + ([tuple(self.last_xy)] if self.last_xy is not None else [])
+        nx0 = min([x0] + [p[0] - pad for p in pts])
+        ny0 = min([y0] + [p[1] - pad for p in pts])
+        nx1 = max([x1] + [p[0] + pad for p in pts])
+        ny1 = max([y1] + [p[1] + pad for p in pts])
+        left, bottom = int(np.ceil((x0 - nx0) / res)), int(np.ceil((y0 - ny0) / res))
+        right, top = int(np.ceil((nx1 - x1) / res)), int(np.ceil((ny1 - y1) / res))
+        if not (left or bottom or right or top):
+            return cells, (ox, oy)
+        grown = np.pad(cells, ((bottom, top), (left, right)), constant_values=-1)
+        return grown, (ox - left * res, oy - bottom * res)
 
     def _noted(self, d: Any) -> Any:
         if d.reason is Reason.RATE_LIMITED and self._recheck_at is None:

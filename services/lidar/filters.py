@@ -126,3 +126,54 @@ def _nearest_per_bin(angles: np.ndarray, ranges: np.ndarray, idx: np.ndarray,
     first = np.ones(sb.shape[0], dtype=bool)
     first[1:] = sb[1:] != sb[:-1]
     return np.sort(idx[order[first]])
+
+
+@dataclass(frozen=True)
+class LevelConfig:
+    """Projection of a tilted scan into the level (gravity-aligned) plane, as hector_mapping's
+    ``base_stabilized`` frame with ``laser_z_min_value`` / ``laser_z_max_value`` does.
+
+    A rigidly mounted 2-D lidar on a multirotor tilts with the airframe: at 1.8 m altitude a
+    10 deg pitch puts the ground in the scan 10 m ahead, a phantom wall that moves with the
+    attitude and wrecks scan matching and avoidance alike.  Every beam is rotated by roll and
+    pitch; returns that land within ``ground_margin_m`` of the ground, or farther than
+    ``z_band_m`` above or below the sensor, are dropped; the rest keep their horizontal
+    components (angle and range in the level plane)."""
+
+    ground_margin_m: float = 0.3      # a return this close to the ground is the ground
+    z_band_m: float = 1.0             # |height above/below the sensor| kept
+    mount_height_m: float = 0.25      # sensor above the autopilot's reference point
+    ground_z_m: float = -0.2          # ground height in the autopilot's frame (z at rest ~ 0)
+
+    def __post_init__(self) -> None:
+        for name in ("ground_margin_m", "z_band_m", "mount_height_m", "ground_z_m"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        if self.z_band_m <= 0:
+            raise ValueError("z_band_m must be > 0")
+
+
+def level_scan(scan: Scan, roll: float, pitch: float, altitude: float,
+               cfg: LevelConfig = LevelConfig()) -> tuple[Scan, int]:
+    """``scan`` (sensor frame: x forward, y left, angles CCW) seen in the level plane, given
+    the attitude (aeronautical roll right-down +, pitch nose-up +, rad) and the altitude (m, z
+    of the autopilot's reference point).  Returns the new scan and how many returns were
+    dropped as ground or out of the height band."""
+    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(altitude)):
+        raise ValueError("attitude and altitude must be finite")
+    a = scan.angles.astype(np.float64)
+    r = scan.ranges.astype(np.float64)
+    ca, sa = np.cos(a), np.sin(a)
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    # body FRD -> level FRD is Ry(pitch) Rx(roll); written out for a beam in the scan plane
+    x = r * (ca * cp - sa * sr * sp)
+    y = r * sa * cr
+    z = r * (ca * sp + sa * sr * cp)                  # up, relative to the sensor
+    height = altitude + cfg.mount_height_m + z - cfg.ground_z_m   # above the ground
+    keep = (r > 0) & (height > cfg.ground_margin_m) & (np.abs(z) <= cfg.z_band_m)
+    dropped = int(np.count_nonzero(r > 0) - np.count_nonzero(keep))
+    ranges = np.where(keep, np.hypot(x, y), 0.0).astype(np.float32)
+    angles = np.where(keep, np.mod(np.arctan2(y, x), 2 * math.pi), a).astype(np.float32)
+    order = np.argsort(angles, kind="stable")         # projection can swap neighbours near +-90 deg
+    return replace(scan, angles=angles[order], ranges=ranges[order],
+                   intensities=scan.intensities[order], frame=scan.frame + "_level"), dropped

@@ -10,6 +10,11 @@ Config ``[services.lidar]`` (defaults in brackets):
     file = "log.clf"        speed = 1.0             loop = false        (replay: a CARMEN log,
                                                     or a zenav .mcap recording's lidar/scan)
     min_range = 0.15        max_range = 25.0        angular_resolution = 0.0   (filter, m / rad)
+    level = true            project each scan into the level plane with fc/state's roll and pitch
+                            and drop ground returns (see filters.LevelConfig; scans pass as they
+                            are while no fresh attitude is known, counted as "unlevelled")
+    ground_margin_m = 0.3   z_band_m = 1.0   mount_height_m = 0.25   ground_z_m = -0.2
+    attitude_timeout_s = 0.5
 """
 
 from __future__ import annotations
@@ -19,7 +24,10 @@ import json
 import threading
 from typing import Any
 
-from services.lidar.filters import FilterConfig, ScanFilter
+import math
+import time
+
+from services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, level_scan
 from services.lidar.scan import Scan, ScanSource
 from zenav import messages as msg
 from zenav.service import Service
@@ -69,6 +77,13 @@ class LidarService(Service):
                                     max_range=float(c.get("max_range", 25.0)),
                                     angular_resolution=float(c.get("angular_resolution", 0.0)))
         self.filter = ScanFilter(self.flt_cfg)
+        self.level = bool(c.get("level", True))
+        self.level_cfg = LevelConfig(**{k: float(c[k]) for k in ("ground_margin_m", "z_band_m",
+                                                                 "mount_height_m", "ground_z_m") if k in c})
+        self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
+        self._attitude: tuple[float, float, float, float] | None = None    # roll, pitch, z, t
+        if self.level:
+            self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(c)
         self.published = 0
         self.detail = f"source {self.source_kind}"
@@ -113,8 +128,23 @@ class LidarService(Service):
             self.log.info(self.detail)
             self.stopping.wait()
 
+    def on_state(self, st: msg.VehicleState, key: str) -> None:
+        self._attitude = (st.roll, st.pitch, st.position[2], time.monotonic())
+
+    def _levelled(self, scan: Scan) -> Scan:
+        att = self._attitude
+        if att is None or time.monotonic() - att[3] > self.attitude_timeout:
+            self.count("unlevelled")
+            return scan
+        out, dropped = level_scan(scan, att[0], att[1], att[2], self.level_cfg)
+        self.count("levelled")
+        self.count("dropped_ground_or_band", dropped)
+        return out
+
     def _publish(self, scan: Scan) -> None:
         try:
+            if self.level:
+                scan = self._levelled(scan)
             out = self.filter.apply(scan)
         except ValueError as exc:
             self.reject("scan", str(exc))

@@ -74,4 +74,9 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
     goal.put(m.Goal(goal_id=3, x=500.0, y=10.0))
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 3 and s.state != "planning"), None), 10.0)
     assert st and st.state == "refused" and "goal_outside_map" in st.reason
+    # ... while a goal a few metres beyond the mapped area is planned towards through unknown space
+    goal.put(m.Goal(goal_id=4, x=36.0, y=10.0))
+    st = wait_for(lambda: next((s for s in statuses if s.goal_id == 4 and s.state != "planning"), None), 10.0)
+    assert st and st.state == "ok", st
+    assert np.allclose(paths[-1].points[-1], (36.0, 10.0))
     assert svc.poll() is None
