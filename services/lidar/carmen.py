@@ -4,8 +4,10 @@ Pure core: no Zenoh.  Used by the lidar service's replay source and by the mappe
 benchmark.  Format reference: CARMEN ``carmen/src/logger`` and ../shared/data/slam/README.md.
 
 FLASER n r1..rn x y theta odom_x odom_y odom_theta ipc_timestamp hostname logger_timestamp
-    beams span 180 deg starting at -90 deg (CARMEN's front laser convention), so
-    angle_i = -pi/2 + i * pi / (n - 1).
+    beams start at -90 deg (CARMEN's front laser).  An odd count (181, 361) covers the
+    closed half circle, angle_i = -pi/2 + i * pi / (n - 1) (MIT CSAIL: 0.5 deg); an even
+    count (180, 360) is 1 / 0.5 deg apart without the last beam, angle_i = -pi/2 + i * pi / n
+    (ACES: 180 beams, 1 deg from -90 deg, per ../shared/data/slam/README.md).
 ROBOTLASER1 laser_type start_angle fov angular_res max_range accuracy remission_mode
     n r1..rn m rem1..remm laser_x laser_y laser_theta robot_x robot_y robot_theta
     tv rv forward_safety side_safety turn_axis ipc_timestamp hostname logger_timestamp
@@ -46,7 +48,8 @@ class OdomRecord:
 def _flaser_angles(n: int) -> np.ndarray:
     if n < 2:
         return np.zeros(n, dtype=np.float32)
-    return (-math.pi / 2 + np.arange(n) * (math.pi / (n - 1))).astype(np.float32)
+    step = math.pi / (n - 1) if n % 2 else math.pi / n
+    return (-math.pi / 2 + np.arange(n) * step).astype(np.float32)
 
 
 def _parse_flaser(tok: list[str], default_max_range: float) -> LaserRecord:

@@ -20,7 +20,6 @@ import math
 import statistics
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,20 +33,6 @@ from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
                                        loop_trajectory, office_world, transform_poses)
 
 TARGET_1600_BEAMS = 40.0
-
-
-def fix_flaser_angles(lasers: list[LaserRecord]) -> tuple[list[LaserRecord], bool]:
-    """180-beam FLASER scans are 1 deg apart from -90 deg (../shared/data/slam/README.md:
-    ACES), not 180/179 deg as a 181/361-beam reading would be; the reader spaces every
-    FLASER scan over exactly 180 deg, so re-space those.  Returns (records, changed)."""
-    if not lasers or lasers[0].ranges.size != 180:
-        return lasers, False
-    n = 180
-    flaser = (-math.pi / 2 + np.arange(n) * (math.pi / (n - 1))).astype(np.float32)
-    if not np.allclose(lasers[0].angles, flaser, atol=1e-6):
-        return lasers, False                       # ROBOTLASER1 carries its own angles
-    one_deg = (-math.pi / 2 + np.arange(n) * (math.pi / 180.0)).astype(np.float32)
-    return [replace(r, angles=one_deg) if r.ranges.size == n else r for r in lasers], True
 
 
 def _warm_up() -> None:
@@ -132,7 +117,6 @@ def main(argv: list[str] | None = None) -> int:
     if not lasers:
         print(f"{args.log}: no laser scans", file=sys.stderr)
         return 2
-    lasers, respaced = fix_flaser_angles(lasers)
     config = SlamConfig()
     _warm_up()
     stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress)
@@ -146,14 +130,12 @@ def main(argv: list[str] | None = None) -> int:
         "log": str(args.log),
         "beams": int(lasers[0].ranges.size),
         "odometry_prior": not args.no_odometry,
-        "flaser_180_respaced_1deg": respaced,
         "map_updates": slam.map_updates,
         "rejected": dict(slam.rejected),
     }
     print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
           f"{out['scans_per_s']:.0f} scans/s (one core), prior: "
-          f"{'wheel odometry from the log' if out['odometry_prior'] else 'none'}"
-          f"{', 180-beam FLASER re-spaced to 1 deg' if respaced else ''}")
+          f"{'wheel odometry from the log' if out['odometry_prior'] else 'none'}")
     print(f"  map updates {slam.map_updates}, rejected/flagged {dict(slam.rejected)}")
     if args.relations:
         errs = relation_errors(stamps, poses, read_relations(args.relations))

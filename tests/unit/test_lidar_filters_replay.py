@@ -101,3 +101,16 @@ def test_replay_close_stops_a_looping_source() -> None:
         if n == 2500:
             src.close()
     assert n == 2500 and src.health()["passes"] == 1
+
+
+def test_flaser_beam_spacing_follows_the_beam_count():
+    """361 beams: 0.5 deg over the closed half circle (MIT CSAIL); 180 beams: 1 deg from -90 deg
+    without the last beam (ACES, per the data README)."""
+    import math
+    from services.lidar.carmen import _flaser_angles
+    a = _flaser_angles(361)
+    assert math.degrees(a[0]) == pytest.approx(-90) and math.degrees(a[-1]) == pytest.approx(90)
+    assert math.degrees(a[1] - a[0]) == pytest.approx(0.5, abs=1e-4)
+    b = _flaser_angles(180)
+    assert math.degrees(b[1] - b[0]) == pytest.approx(1.0, abs=1e-4)
+    assert math.degrees(b[-1]) == pytest.approx(89.0, abs=1e-4)
