@@ -229,15 +229,28 @@ class Bus:
         the next one (a land) -- the handler must then be thread-safe."""
         kinds = None if request_types is None else (
             (request_types,) if isinstance(request_types, type) else tuple(request_types))
-        qable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+        # Zenoh's callback only queues the query; workers take it from a Python queue they can
+        # leave on close (a worker blocked in a Zenoh channel's recv() cannot be woken: undeclare
+        # then fails with "Already borrowed" and shutdown hangs).
+        inbox: queue.Queue[Any] = queue.Queue(maxsize=256)
+
+        def on_query(q: Any) -> None:
+            try:
+                inbox.put_nowait(q)
+            except queue.Full:
+                self.count(f"query_overflow.{name}")
+                q.reply_err(b"busy: too many queries waiting")
+                q.drop()
+
+        qable = self.session.declare_queryable(key, on_query)
         self._entities.append(qable)
 
         def worker() -> None:
             while not self._closing.is_set():
                 try:
-                    q = qable.recv()      # raises once the queryable is undeclared
-                except Exception:
-                    return
+                    q = inbox.get(timeout=0.2)
+                except queue.Empty:
+                    continue
                 self._serve(q, key, kinds, handler, name)
 
         for i in range(max(1, int(workers))):
