@@ -67,11 +67,9 @@ class Observations:
 class Observer:
     """Subscribes to everything the report needs; callbacks only append."""
 
-    def __init__(self, bus: Bus, keys: Keys, start_world: tuple[float, float],
-                 clearance_of: Callable[[tuple[float, float, float]], float]):
+    def __init__(self, bus: Bus, keys: Keys, start_world: tuple[float, float]):
         self.obs = Observations()
         self.start = start_world
-        self.clearance_of = clearance_of
         o = self.obs
         bus.subscribe(keys.fc_state, m.VehicleState, self._on_state, recover=True)
         bus.subscribe(keys.sim_truth, m.SimTruth, self._on_truth)
@@ -94,7 +92,9 @@ class Observer:
     def _on_truth(self, t: m.SimTruth, key: str) -> None:
         x, y, z = t.position
         lx, ly = x - self.start[0], y - self.start[1]
-        edge = self.clearance_of((x, y, z)) - VEHICLE_RADIUS_M
+        # the simulator's clearance counts the obstacles that popped up; it is measured from
+        # the vehicle's centre: the edge of the airframe is VEHICLE_RADIUS_M closer
+        edge = t.clearance_m - VEHICLE_RADIUS_M
         self._add(self.obs.truth, (self.obs.now(), lx, ly, z, edge))
 
     def _on_pose(self, p: m.Pose, key: str) -> None:
@@ -110,12 +110,11 @@ class Mission:
 
     def __init__(self, bus: Bus, keys: Keys, world: Any, cfg: MissionConfig,
                  say: Callable[[str], None] = print):
-        from sim.world import clearance
         self.bus, self.keys, self.world, self.cfg, self.say = bus, keys, world, cfg, say
         self.start = (float(world.start_xy[0]), float(world.start_xy[1]))
         self.goal_local = (world.goal_xy[0] - self.start[0], world.goal_xy[1] - self.start[1])
         self.altitude = cfg.altitude_m or float(world.mission_altitude)
-        self.observer = Observer(bus, keys, self.start, lambda p: clearance(world, p))
+        self.observer = Observer(bus, keys, self.start)
         from zenav.link import LinkMonitor
         self.link = LinkMonitor(bus, keys, "onboard",
                                 on_change=lambda up, t: self.observer._add(self.obs.link, (t, up)))

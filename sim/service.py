@@ -134,7 +134,8 @@ class SimService(Service):
             self.reject("path", "popup needs a path of at least 2 points")
             return
         self._popup_requested.set()
-        self.runner.request_popup(np.array(path.points, dtype=float))
+        # paths are in the autopilot's frame (origin at the start position), the world is not
+        self.runner.request_popup(np.array(path.points, dtype=float) + np.asarray(self.world.start_xy, float))
 
     # ------------------------------------------------------------------ lifecycle
 

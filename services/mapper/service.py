@@ -13,6 +13,8 @@ Config ``[services.mapper]`` (defaults):
     export_dir = ""            on exit also write map.yaml + map.pgm (ROS map_server) + map.png
     levels = 3  finest_resolution = 0.05  map_update_distance = 0.2  map_update_angle = 0.1
     max_range = 40.0  no_return_free_range = 0.0                (see slam.SlamConfig)
+    [services.mapper.matcher] / [services.mapper.grid]: MatcherConfig / GridParams fields, e.g.
+    prior_weight_xy, prior_weight_yaw (how much the odometry prior counts against the scan)
 The data folder is ``$ZENAV_DATA`` or ``~/.local/share/zenav``.
 """
 
@@ -29,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from services.mapper.grid import GridParams
+from services.mapper.matcher import MatcherConfig
 from services.mapper.persist import export_map_server, export_png, load_state, save_state
 from services.mapper.slam import HectorSlam, SlamConfig
 from services.mapper.tiles import diff_tiles
@@ -45,12 +49,21 @@ def data_dir() -> Path:
 
 
 def slam_config(cfg: dict[str, Any]) -> SlamConfig:
-    unknown = set(cfg) - _SLAM_KEYS - _SHELL_KEYS
+    """SlamConfig from ``[services.mapper]``; sub-tables ``matcher`` and ``grid`` set
+    MatcherConfig and GridParams fields.  Unknown keys are refused (typos do not pass)."""
+    unknown = set(cfg) - _SLAM_KEYS - _SHELL_KEYS - {"matcher", "grid"}
     if unknown:
         raise ValueError(f"unknown services.mapper setting(s) {sorted(unknown)}")
-    kw = {k: cfg[k] for k in _SLAM_KEYS if k in cfg}
+    kw: dict[str, Any] = {k: cfg[k] for k in _SLAM_KEYS if k in cfg}
     if "laser_offset" in kw:
         kw["laser_offset"] = tuple(float(v) for v in kw["laser_offset"])
+    for name, cls in (("matcher", MatcherConfig), ("grid", GridParams)):
+        sub = dict(cfg.get(name, {}))
+        bad = set(sub) - {f.name for f in fields(cls)}
+        if bad:
+            raise ValueError(f"unknown services.mapper.{name} setting(s) {sorted(bad)}")
+        if sub:
+            kw[name] = cls(**sub)
     return SlamConfig(**kw)
 
 

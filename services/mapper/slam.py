@@ -268,9 +268,13 @@ class HectorSlam:
             if not forced:
                 self.pose = prior
                 return self.pose.copy(), self._quality(m, False, m.reason), False
-            # after a run of rejections take the matcher's own estimate when it has one
+            # After a run of rejections the vehicle must be able to map new ground.  With
+            # plausible odometry, dead-reckon: in a feature-poor scene (an open field with one
+            # truck) the matcher's estimate is exactly what cannot be trusted.  Without it,
+            # take the matcher's own estimate when it has one.
             finite = bool(np.all(np.isfinite(m.estimate)))
-            self.pose = m.estimate.copy() if finite and m.n_points else prior
+            odometry_ok = odom is not None and alternative is None
+            self.pose = prior if odometry_ok or not (finite and m.n_points) else m.estimate.copy()
         else:
             self.pose = m.pose.copy()
         self._consecutive_bad = 0
