@@ -374,6 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chaos", default=None)
     s.add_argument("--duration", type=float, default=15.0,
                    help="how long to run the parts that exist while the mission is incomplete")
+    s.add_argument("--isolated", action="store_true",
+                   help="free ports for the routers and MAVLink (run beside another sim)")
     _common(s)
     s.set_defaults(fn=cmd_sim)
     return p

@@ -29,8 +29,6 @@ from zenav import messages as m
 from zenav.bus import Bus
 from zenav.keys import Keys
 
-VEHICLE_RADIUS_M = 0.55        # Tarot S1000 class octocopter, arm tip to centre
-
 
 @dataclass
 class MissionConfig:
@@ -56,7 +54,7 @@ class Observations:
     paths: list[m.Path] = field(default_factory=list)
     statuses: list[m.PlanStatus] = field(default_factory=list)
     events: list[m.SimEvent] = field(default_factory=list)
-    setpoint_modes: list[tuple[float, str]] = field(default_factory=list)
+    setpoint_modes: list[tuple[float, str, str]] = field(default_factory=list)   # t, mode, reason
     link: list[tuple[float, bool]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -78,7 +76,7 @@ class Observer:
         bus.subscribe(keys.path, m.Path, lambda p, k: self._add(o.paths, p))
         bus.subscribe(keys.path_status, m.PlanStatus, lambda s, k: self._add(o.statuses, s))
         bus.subscribe(keys.setpoint, m.Setpoint,
-                      lambda s, k: self._add(o.setpoint_modes, (o.now(), s.mode)))
+                      lambda s, k: self._add(o.setpoint_modes, (o.now(), s.mode, s.reason)))
 
     def _add(self, lst: list, item: Any) -> None:
         with self.obs.lock:
@@ -92,9 +90,8 @@ class Observer:
     def _on_truth(self, t: m.SimTruth, key: str) -> None:
         x, y, z = t.position
         lx, ly = x - self.start[0], y - self.start[1]
-        # the simulator's clearance counts the obstacles that popped up; it is measured from
-        # the vehicle's centre: the edge of the airframe is VEHICLE_RADIUS_M closer
-        edge = t.clearance_m - VEHICLE_RADIUS_M
+        # the simulator's clearance is from the airframe's edge and counts popped-up obstacles
+        edge = t.clearance_m
         self._add(self.obs.truth, (self.obs.now(), lx, ly, z, edge))
 
     def _on_pose(self, p: m.Pose, key: str) -> None:
@@ -208,9 +205,11 @@ class Mission:
                 return
             if time.monotonic() - last_print > 2.0:
                 last_print = time.monotonic()
+                mode = self.obs.setpoint_modes[-1][1] if self.obs.setpoint_modes else "?"
                 self.say(f"[{self.obs.now():6.1f} s]   distance to goal "
                          f"{'?' if d is None else f'{d:5.1f} m'}, speed {speed:.1f} m/s, "
-                         f"paths {len(self.obs.paths)}, collisions {self.collisions()}")
+                         f"local planner {mode}, paths {len(self.obs.paths)}, "
+                         f"collisions {self.collisions()}")
             time.sleep(0.1)
         raise MissionFailed(f"goal not reached within {self.cfg.flight_timeout_s:.0f} s")
 
@@ -239,6 +238,9 @@ class Mission:
         except MissionFailed as exc:
             error = str(exc)
             self.say(f"mission failed in phase '{self.phase}': {error}")
+            if self.obs.setpoint_modes:
+                _, mode, why = self.obs.setpoint_modes[-1]
+                self.say(f"  local planner: {mode}: {why}")
             if self.obs.state is not None and self.obs.state.armed:
                 self.command("land", 30.0)
         return self.report(error)

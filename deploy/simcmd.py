@@ -18,16 +18,47 @@ import time
 from pathlib import Path
 
 from deploy.supervisor import Supervisor, load_profile
-from zenav import config as zconfig
 from zenav.bus import Bus, BusConfig
 from zenav.keys import Keys
+
+
+def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
+    """Per-host config overrides of a sim run: the recorders write into ``OUT/recordings``;
+    ``--vehicle`` renames the vehicle (and so its keys and lidar pty); ``--isolated`` takes
+    free ports for both routers and the MAVLink link, so a sim runs beside another one."""
+    import socket
+    from zenav.testing import free_port
+    rec = f"services.recorder.out_dir={json.dumps(str((out / 'recordings').resolve()))}"
+    common = [rec] + ([f'host.vehicle="{args.vehicle}"'] if args.vehicle else [])
+    if not getattr(args, "isolated", False):
+        return {"ground": common, "onboard": common}
+    g, o, mav = free_port(), free_port(), free_port(socket.SOCK_DGRAM)
+    ground = [f'router.listen=["tcp/127.0.0.1:{g}"]', f'bus.connect=["tcp/127.0.0.1:{g}"]']
+    onboard = [f'router.listen=["tcp/127.0.0.1:{o}"]', f'router.connect=["tcp/127.0.0.1:{g}"]',
+               f'bus.connect=["tcp/127.0.0.1:{o}"]', f'services.sim.mavlink_target="127.0.0.1:{mav}"',
+               f'services.fc_bridge.fc="udpin:127.0.0.1:{mav}"']
+    return {"ground": common + ground, "onboard": common + onboard}
+
+
+def instance_names(children: list) -> list[str]:
+    """The health names the profile's processes appear under (per-host services carry the host)."""
+    from deploy import registry
+    out = []
+    for c in children:
+        if c.is_router:
+            out.append(f"router-{c.host}")
+            continue
+        svc = c.name.split("/", 1)[1]
+        cls = registry.load(registry.SERVICES, svc)
+        out.append(f"{svc}-{c.host}" if getattr(cls, "per_host", False) else svc)
+    return out
 
 
 def run_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     extra = {"sim": ["--scenario", args.scenario, "--seed", str(args.seed)]}
-    profile = load_profile("sim", extra_args=extra)
+    profile = load_profile("sim", extra_args=extra, host_overrides=host_overrides(args, out))
     missing = profile.missing
     present = [c for c in profile.children if not c.missing]
     print(f"zenav sim: scenario {args.scenario}, seed {args.seed}")
@@ -43,10 +74,9 @@ def run_sim(args: argparse.Namespace) -> int:
     if not missing:
         return _fly(args, out, profile, sup, t)
     onboard = next(h for h in profile.children if h.name == "onboard/router")
-    cfg = zconfig.load(onboard.config)
+    cfg = onboard.host_config()
     keys = Keys(cfg.vehicle)
-    expected = {keys.health(c.name.split("/", 1)[1] if not c.is_router else f"router-{c.host}")
-                for c in present}
+    expected = {keys.health(n) for n in instance_names(present)}
     seen: dict[str, bool] = {}
     try:
         time.sleep(0.5)
@@ -90,10 +120,10 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
     from zenav import messages as m
 
     ground = next(c for c in profile.children if c.name == "ground/router")
-    cfg = zconfig.load(ground.config)
+    cfg = ground.host_config()
     keys = Keys(cfg.vehicle)
     world = load_world(args.scenario, seed=args.seed)
-    services = [c.name.split("/", 1)[1] for c in profile.children if not c.is_router]
+    services = instance_names([c for c in profile.children if not c.is_router])
     report: dict = {}
     try:
         time.sleep(0.5)

@@ -55,6 +55,11 @@ class ChildSpec:
     is_router: bool = False
     missing: str = ""      # why it cannot start (service not implemented yet)
     listen: list[str] = field(default_factory=list)
+    overrides: list[str] = field(default_factory=list)   # the host's --set items
+
+    def host_config(self) -> zconfig.HostConfig:
+        """The configuration this child runs with."""
+        return zconfig.load(self.config, self.overrides)
 
 
 @dataclass
@@ -80,8 +85,12 @@ def profile_path(name_or_file: str) -> Path:
 
 
 def load_profile(name_or_file: str, config_override: str | None = None,
-                 extra_args: dict[str, list[str]] | None = None) -> Profile:
-    """Read a profile.  ``config_override`` replaces the host config of a one-host profile."""
+                 extra_args: dict[str, list[str]] | None = None,
+                 host_overrides: dict[str, list[str]] | None = None) -> Profile:
+    """Read a profile.  ``config_override`` replaces the host config of a one-host profile;
+    ``extra_args[service]`` are appended to that service's command line;
+    ``host_overrides[host]`` are ``KEY=VALUE`` config overrides (``--set``) for every process
+    of that host, router included (how `zenav sim --isolated` moves every port)."""
     path = profile_path(name_or_file)
     try:
         data = tomllib.loads(path.read_text())
@@ -97,17 +106,22 @@ def load_profile(name_or_file: str, config_override: str | None = None,
     for h in hosts:
         hname = h["name"]
         cfg_path = Path(config_override) if config_override else (path.parent / h["config"]).resolve()
-        cfg = zconfig.load(cfg_path)
+        sets = list((host_overrides or {}).get(hname, []))
+        cfg = zconfig.load(cfg_path, sets)
+        set_args = [a for kv in sets for a in ("--set", kv)]
         if h.get("router", True):
-            children.append(ChildSpec(f"{hname}/router", hname, py + ["router", "--config", str(cfg_path)],
-                                      cfg_path, is_router=True, listen=list(cfg.router.get("listen", []))))
+            children.append(ChildSpec(f"{hname}/router", hname,
+                                      py + ["router", "--config", str(cfg_path)] + set_args,
+                                      cfg_path, is_router=True, listen=list(cfg.router.get("listen", [])),
+                                      overrides=sets))
         for svc in h.get("services", []):
             entry = registry.SERVICES.get(svc)
             if entry is None:
                 raise ProfileError(f"{path}: host {hname}: unknown service {svc!r}")
             missing = "" if registry.available(entry) else f"not implemented yet (issue {entry.issue})"
-            argv = py + ["run", svc, "--config", str(cfg_path)] + (extra_args or {}).get(svc, [])
-            children.append(ChildSpec(f"{hname}/{svc}", hname, argv, cfg_path, missing=missing))
+            argv = py + ["run", svc, "--config", str(cfg_path)] + set_args + (extra_args or {}).get(svc, [])
+            children.append(ChildSpec(f"{hname}/{svc}", hname, argv, cfg_path, missing=missing,
+                                      overrides=sets))
     return Profile(path.stem, data.get("description", ""), children)
 
 

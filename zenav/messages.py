@@ -657,7 +657,7 @@ class SimTruth(Message):
     yaw: float = spec(Float(-TWO_PI, TWO_PI))
     roll: float = spec(Float(-TWO_PI, TWO_PI), default=0.0)
     pitch: float = spec(Float(-TWO_PI, TWO_PI), default=0.0)
-    clearance_m: float = spec(Float(0.0, 1e6), default=1e6)
+    clearance_m: float = spec(Float(0.0, 1e6), default=1e6)   # airframe edge to nearest obstacle
     realtime_factor: float = spec(Float(0.0, 1e4), default=1.0)
 
 

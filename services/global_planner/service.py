@@ -8,7 +8,8 @@ and ``path/status`` (ok, or the precise refusal: goal outside the map, inside an
 unreachable, budget exhausted).
 
 Config ``[services.global_planner]`` (defaults):
-    planner = "modified_rrt_star_smart"   inflation_radius_m = 0.6   unknown_as = "free"
+    planner = "modified_rrt_star_smart"   inflation_radius_m = 1.05 (vehicle radius 0.55
+                                          + 0.5 m clearance)         unknown_as = "free"
     occupied_threshold = 50   budget_s = 0.5   seed = 0
     explore_margin_m = 15.0   a goal up to this far beyond the mapped area is planned towards
                               through unknown (= free) space; farther is "outside the map"
@@ -37,6 +38,10 @@ from zenav.gridsync import MapCopy
 from zenav.link import LinkMonitor
 from zenav.service import Service
 
+#: vehicle radius (Tarot S1000 class, 0.55 m) + the 0.5 m clearance the mission requires;
+#: the local planner's VFH keeps its own, larger margin (radius + 0.6 m)
+INFLATION_M = 1.05
+
 #: failures that are the goal's fault (refused) rather than the planner's (failed)
 REFUSALS = {REASON_GOAL_OUTSIDE, REASON_GOAL_BLOCKED, REASON_UNREACHABLE, REASON_START_OUTSIDE,
             REASON_START_BLOCKED}
@@ -46,7 +51,7 @@ WAITING = {REASON_NO_MAP, REASON_NO_POSE}
 def settings_from(cfg: dict[str, Any]) -> PlannerSettings:
     rp = dict(cfg.get("replan", {}))
     return PlannerSettings(planner=str(cfg.get("planner", "modified_rrt_star_smart")),
-                           inflation_radius_m=float(cfg.get("inflation_radius_m", 0.6)),
+                           inflation_radius_m=float(cfg.get("inflation_radius_m", INFLATION_M)),
                            unknown_as=cfg.get("unknown_as", "free"),
                            occupied_threshold=int(cfg.get("occupied_threshold", 50)),
                            budget=Budget(max_time_s=float(cfg.get("budget_s", 0.5))),

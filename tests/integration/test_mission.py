@@ -1,0 +1,34 @@
+"""The all-in-one sim mission, as `make sim` runs it: every service, both routers, the link,
+the simulator; success means goal reached, landed, no collision, clearance >= 0.5 m."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from zenav.testing import REPO
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
+
+@pytest.mark.parametrize("scenario", ["paper-truck", "popup"])
+def test_mission_flies_to_success(scenario, tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--scenario", scenario, "--isolated",
+                        "--vehicle", f"mt{os.getpid()}", "--out", str(out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=400, env=env)
+    report = json.loads((out / "report.json").read_text())
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((out / "logs").glob("*.log")))
+    assert r.returncode == 0 and report["success"], r.stdout[-3000:] + logs
+    assert report["reached_goal"] and report["goal_error_m"] < 0.6
+    assert report["collisions"] == 0
+    assert report["min_clearance_m"] >= 0.5
+    assert report["samples_lost"] == 0
+    assert (out / "trajectory.png").stat().st_size > 10_000 and (out / "map.png").exists()
+    if scenario == "popup":
+        assert report["replans"] >= 1          # the pop-up obstacle forced a new global path
