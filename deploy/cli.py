@@ -10,6 +10,7 @@
     zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, recorder)
     zenav record | replay FILE | export FILE | plot FILE    MCAP recordings
     zenav sim [--scenario NAME] [--seed N]  the all-in-one simulated mission
+    zenav chaos --scenario NAME|FILE        the mission under link faults; zenav faultproxy
 
 Every command takes --vehicle (default uav1), --config (a host TOML) and --set KEY=VALUE.
 """
@@ -295,6 +296,39 @@ def cmd_bench(args: argparse.Namespace, rest: list[str]) -> int:
     return int(fn(rest) or 0)
 
 
+def cmd_chaos(args: argparse.Namespace, rest: list[str]) -> int:
+    from deploy.chaos import run_chaos
+    try:
+        return run_chaos(args)
+    except ValueError as exc:
+        print(f"zenav chaos: {exc}", file=sys.stderr)
+        return 2
+
+
+def cmd_faultproxy(args: argparse.Namespace, rest: list[str]) -> int:
+    import logging
+    import signal as _signal
+    from deploy.faultproxy import FaultProxy, load_schedule
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    host, _, port = args.target.rpartition(":")
+    proxy = FaultProxy(("127.0.0.1", args.listen), (host or "127.0.0.1", int(port)),
+                       on_transition=lambda ev: print(json.dumps(ev), flush=True)).start()
+    done = threading.Event()
+    _signal.signal(_signal.SIGTERM, lambda *_: done.set())
+    _signal.signal(_signal.SIGINT, lambda *_: done.set())
+    try:
+        if args.mode:
+            proxy.set(args.mode)
+        if args.schedule:
+            t = proxy.run_schedule(load_schedule(args.schedule))
+            while t.is_alive() and not done.wait(0.2):
+                pass
+        done.wait()
+    finally:
+        proxy.close()
+    return 0
+
+
 def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
     from deploy.simcmd import run_sim
     return run_sim(args)
@@ -362,6 +396,24 @@ def build_parser() -> argparse.ArgumentParser:
                        add_help=False)   # --help goes to the benchmark itself
     s.add_argument("name")
     s.set_defaults(fn=cmd_bench, passthrough=True)
+
+    s = sub.add_parser("chaos", help="a sim mission under link faults (dropouts, flapping, kills)")
+    s.add_argument("--scenario", required=True,
+                   help="dropout-1s, dropout-5s, dropout-30s, flapping, degraded, ground-restart, "
+                        "kill-each, or a JSON/TOML scenario file")
+    s.add_argument("--mission", default="paper-truck", help="the sim world to fly")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--out", default="out/chaos")
+    s.add_argument("--timeout", type=float, default=240.0, help="flight time limit (s)")
+    _common(s)
+    s.set_defaults(fn=cmd_chaos)
+
+    s = sub.add_parser("faultproxy", help="a TCP fault proxy for the router link, on its own")
+    s.add_argument("--listen", type=int, required=True, help="port on 127.0.0.1 the onboard router connects to")
+    s.add_argument("--target", required=True, help="HOST:PORT of the ground router")
+    s.add_argument("--schedule", default=None, help="JSON/TOML schedule file; without: pass until Ctrl-C")
+    s.add_argument("--mode", default=None, help="a fixed mode instead (blackhole, reset, ...)")
+    s.set_defaults(fn=cmd_faultproxy)
 
     from services.recorder.cli import add_parsers as add_recorder_parsers
     add_recorder_parsers(sub)           # record, replay, export, plot

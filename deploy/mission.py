@@ -51,6 +51,8 @@ class Observations:
     slam: list[tuple[float, float, float, float]] = field(default_factory=list)         # t,x,y,yaw
     state: m.VehicleState | None = None
     state_seqs: list[int] = field(default_factory=list)
+    state_log: list[m.VehicleState] = field(default_factory=list)
+    pose_seqs: list[int] = field(default_factory=list)
     paths: list[m.Path] = field(default_factory=list)
     statuses: list[m.PlanStatus] = field(default_factory=list)
     events: list[m.SimEvent] = field(default_factory=list)
@@ -72,7 +74,7 @@ class Observer:
         bus.subscribe(keys.fc_state, m.VehicleState, self._on_state, recover=True)
         bus.subscribe(keys.sim_truth, m.SimTruth, self._on_truth)
         bus.subscribe(keys.sim_events, m.SimEvent, lambda e, k: self._add(o.events, e), recover=True)
-        bus.subscribe(keys.slam_pose, m.Pose, self._on_pose)
+        bus.subscribe(keys.slam_pose, m.Pose, self._on_pose, recover=True)
         bus.subscribe(keys.path, m.Path, lambda p, k: self._add(o.paths, p))
         bus.subscribe(keys.path_status, m.PlanStatus, lambda s, k: self._add(o.statuses, s))
         bus.subscribe(keys.setpoint, m.Setpoint,
@@ -86,6 +88,7 @@ class Observer:
         with self.obs.lock:
             self.obs.state = s
             self.obs.state_seqs.append(s.seq)
+            self.obs.state_log.append(s)
 
     def _on_truth(self, t: m.SimTruth, key: str) -> None:
         x, y, z = t.position
@@ -95,7 +98,9 @@ class Observer:
         self._add(self.obs.truth, (self.obs.now(), lx, ly, z, edge))
 
     def _on_pose(self, p: m.Pose, key: str) -> None:
-        self._add(self.obs.slam, (self.obs.now(), p.x, p.y, p.yaw))
+        with self.obs.lock:
+            self.obs.slam.append((self.obs.now(), p.x, p.y, p.yaw))
+            self.obs.pose_seqs.append(p.seq)
 
 
 class MissionFailed(RuntimeError):
@@ -182,7 +187,7 @@ class Mission:
     def fly_to_goal(self) -> None:
         self._set_phase(f"goal ({self.goal_local[0]:.1f}, {self.goal_local[1]:.1f}) sent")
         goal = m.Goal(goal_id=1, x=self.goal_local[0], y=self.goal_local[1], z=self.altitude)
-        pub = self.bus.publisher(self.keys.goal, m.Goal)
+        pub = self.bus.publisher(self.keys.goal, m.Goal, cache=1)   # a restarted planner gets it
         # The goal is re-sent until the planner answers it (a late subscriber misses one put);
         # "planning" (e.g. waiting for the first map) is not an answer yet.
         def answered() -> bool:

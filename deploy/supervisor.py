@@ -178,6 +178,7 @@ class Supervisor:
         self.clock = clock
         self.children = [Child(s) for s in profile.children]
         self.stopping = threading.Event()
+        self.held: set[str] = set()          # hosts whose children are not restarted for now
         self._lock = threading.Lock()
         self._logs: list[TextIO] = []
 
@@ -248,9 +249,15 @@ class Supervisor:
                 c.next_start = now + c.backoff
                 self._say(c, "backoff", f"exited with {rc}; restart in {c.backoff:.1f} s")
                 c.backoff = min(c.backoff * 2, BACKOFF_MAX_S)
-            elif c.state == "backoff" and now >= c.next_start and not self.stopping.is_set():
+            elif c.state == "backoff" and now >= c.next_start and not self.stopping.is_set() \
+                    and c.spec.host not in self.held:
                 c.restarts += 1
                 self._spawn(c)
+
+    def hold(self, host: str, held: bool) -> None:
+        """Keep a host's crashed children down (True) or let them restart (False): how the chaos
+        harness keeps a killed ground host away for a while."""
+        (self.held.add if held else self.held.discard)(host)
 
     def run(self, duration_s: float | None = None, period_s: float = 0.1) -> None:
         self.start()

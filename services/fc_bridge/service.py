@@ -21,6 +21,7 @@ from services.fc_bridge.bridge import BridgeConfig, FcBridge
 from services.fc_bridge.modes import is_landing
 from services.fc_bridge.setpoints import SetpointError
 from zenav import messages as msg
+from zenav.link import LinkMonitor, peer_of
 from zenav.service import Service
 
 
@@ -48,8 +49,12 @@ class FcBridgeService(Service):
         if not 10.0 <= self.state_hz <= 100.0:
             raise ValueError(f"state_hz must be in [10, 100], got {self.state_hz}")
         self.land_on_land_setpoint = bool(cfg.pop("land_on_land_setpoint", True))
+        peer = str(cfg.pop("peer", peer_of(self.host_cfg.host)))      # whose router is the ground link
         self.bridge_cfg = BridgeConfig.from_dict(cfg, base_dir=self.host_cfg.base_dir)
-        self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState)
+        # Recoverable: the ground gets every sample published while the link was down (60 s
+        # at 20 Hz), as DESIGN asks for telemetry that must not be lost.
+        self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState, cache=1200)
+        self.ground = LinkMonitor(self.bus, self.keys, peer, log=self.log)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)
         # Several workers: a land or hold must not wait behind a takeoff that waits for altitude.
         self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
@@ -101,7 +106,7 @@ class FcBridgeService(Service):
             try:
                 fields = self.bridge.vehicle_state()
                 seq += 1
-                self.state_pub.put(msg.VehicleState(seq=seq, **fields))
+                self.state_pub.put(msg.VehicleState(seq=seq, ground_link=self.ground.state, **fields))
             except Exception as exc:  # noqa: BLE001 - telemetry must keep flowing
                 self.count("state_error")
                 self.rlog(logging.ERROR, "state", "cannot publish fc/state", error=repr(exc))
@@ -120,3 +125,6 @@ class FcBridgeService(Service):
 
     def shutdown(self) -> None:
         self.bridge.stop()
+        ground = getattr(self, "ground", None)
+        if ground is not None:
+            ground.close()

@@ -64,7 +64,7 @@ class GlobalPlannerService(Service):
     def configure(self) -> None:
         self.settings = settings_from(self.cfg)
         self.core = GlobalPlannerCore(self.settings)
-        self.path_pub = self.bus.publisher(self.keys.path, msg.Path)
+        self.path_pub = self.bus.publisher(self.keys.path, msg.Path, cache=1)   # late joiners get the last
         self.status_pub = self.bus.publisher(self.keys.path_status, msg.PlanStatus)
         self.map = MapCopy()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1000)
@@ -85,7 +85,8 @@ class GlobalPlannerService(Service):
         else:
             raise ValueError(f"services.global_planner.pose_source {src!r}: use fc_state or slam")
         self.bus.subscribe(self.keys.map_grid, msg.GridDelta, lambda d, k: self._put("delta", d))
-        self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g))
+        # recover: a restarted planner fetches the operator's current goal from the publisher's cache
+        self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g), recover=True)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, lambda s, k: self._put("setpoint", s))
         self.link = LinkMonitor(self.bus, self.keys, str(self.cfg.get("peer", "onboard")),
                                 on_change=lambda up, t: up and self._put("link", None), log=self.log)

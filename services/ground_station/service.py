@@ -107,7 +107,7 @@ class GroundStationService(Service):
             self._last_goal_id = gid
             pub = self._goal_pubs.get(vehicle)
             if pub is None:
-                pub = self._goal_pubs[vehicle] = self.bus.publisher(Keys(vehicle).goal, msg.Goal)
+                pub = self._goal_pubs[vehicle] = self.bus.publisher(Keys(vehicle).goal, msg.Goal, cache=1)
         try:
             goal = proto.to_goal(req, gid, self.goal_z)
         except msg.MessageError as exc:

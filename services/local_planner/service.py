@@ -41,7 +41,8 @@ class LocalPlannerService(Service):
         self._seq = 0
         self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
         self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
-        self.bus.subscribe(self.keys.path, msg.Path, self.on_path)
+        # recover: a restarted local planner fetches the current path from the planner's cache
+        self.bus.subscribe(self.keys.path, msg.Path, self.on_path, recover=True)
         self.link = LinkMonitor(self.bus, self.keys, self.cfg.get("peer", peer_of(self.host_cfg.host)),
                                 on_change=self.on_link, log=self.log)
 

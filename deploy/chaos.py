@@ -1,0 +1,307 @@
+"""`zenav chaos --scenario NAME|FILE [--out DIR]`: a sim mission under link faults.
+
+The sim profile runs as in `zenav sim --isolated`, except that the onboard router reaches the
+ground router through a :class:`~deploy.faultproxy.FaultProxy`.  When the vehicle starts
+flying to the goal, the scenario's faults begin: a schedule on the proxy (dropouts, flapping,
+a degraded link), the ground host killed and restarted, or every service killed in turn.
+The mission (deploy/mission.py) keeps playing the operator throughout.
+
+``OUT/report.json``: ``faults`` (what was applied, with times), ``detect_delay_s`` (link
+cut -> the onboard fc_bridge reports ``ground_link`` lost, from the fc/state samples the
+ground recovers after the outage), ``brake_delay_s`` (a killed onboard service -> the
+vehicle's horizontal speed under 0.3 m/s), ``resume_delay_s`` (link back -> the ground sees
+the onboard router again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
+ground, plus unrecoverable misses), ``respawn_s`` (kill -> back on liveliness, per
+service), ``collisions`` and ``success``; plus ``timeline.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from deploy.faultproxy import FaultProxy, Step, load_schedule, parse_schedule
+
+#: built-in scenarios; ``at_s`` is the delay after the flight to the goal begins
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "dropout-1s": {"at_s": 4.0, "schedule": [{"mode": "blackhole", "duration_s": 1.0}]},
+    "dropout-5s": {"at_s": 4.0, "schedule": [{"mode": "blackhole", "duration_s": 5.0}]},
+    "dropout-30s": {"at_s": 4.0, "schedule": [{"mode": "blackhole", "duration_s": 30.0}]},
+    "flapping": {"at_s": 3.0, "schedule": [{"mode": "flap", "count": 10, "down_s": 1.0, "up_s": 1.0}]},
+    "degraded": {"at_s": 2.0, "schedule": [{"mode": "degraded", "delay_ms": 300, "jitter_ms": 50,
+                                             "rate_bps": 50_000, "duration_s": 20.0}]},
+    "ground-restart": {"at_s": 4.0, "kill_host": "ground", "down_s": 3.0},
+    "kill-each": {"at_s": 2.0, "kill_each": ["lidar", "local_planner", "fc_bridge", "mapper",
+                                             "global_planner", "recorder"], "gap_s": 4.0},
+}
+
+SPEED_BRAKED = 0.3          # m/s: "the vehicle brakes" means it gets slower than this
+
+
+@dataclass
+class Scenario:
+    name: str
+    at_s: float = 4.0
+    schedule: list[Step] = field(default_factory=list)
+    kill_host: str | None = None
+    down_s: float = 3.0
+    kill_each: list[str] = field(default_factory=list)
+    gap_s: float = 4.0
+
+
+def load_scenario(name_or_file: str) -> Scenario:
+    if name_or_file in SCENARIOS:
+        d, name = dict(SCENARIOS[name_or_file]), name_or_file
+    else:
+        p = Path(name_or_file)
+        if not p.exists():
+            raise ValueError(f"no chaos scenario {name_or_file!r} (built in: {', '.join(SCENARIOS)})")
+        d, name = json.loads(p.read_text()) if p.suffix == ".json" else _toml(p), p.stem
+        if "schedule" not in d and "kill_host" not in d and "kill_each" not in d:
+            d = {"schedule": load_schedule(p)}
+    steps = d.get("schedule", [])
+    if steps and isinstance(steps[0], dict):
+        steps = parse_schedule(steps)
+    return Scenario(name=name, at_s=float(d.get("at_s", 4.0)), schedule=list(steps),
+                    kill_host=d.get("kill_host"), down_s=float(d.get("down_s", 3.0)),
+                    kill_each=list(d.get("kill_each", [])), gap_s=float(d.get("gap_s", 4.0)))
+
+
+def _toml(p: Path) -> dict:
+    import tomllib
+    return tomllib.loads(p.read_text())
+
+
+class FaultDriver:
+    """Applies a scenario's faults once the mission is flying, and timestamps them."""
+
+    def __init__(self, sc: Scenario, proxy: FaultProxy, sup: Any, bus: Any, keys: Any):
+        self.sc, self.proxy, self.sup, self.bus, self.keys = sc, proxy, sup, bus, keys
+        self.faults: list[dict[str, Any]] = []
+        self.kills: list[dict[str, Any]] = []
+        self.alive_events: list[tuple[float, str, bool]] = []
+        self.done = threading.Event()
+        bus.watch_alive(keys.health_all, lambda k, a: self.alive_events.append((time.time(), k.rsplit("/", 1)[1], a)))
+
+    def run(self, mission: Any, stop: threading.Event) -> None:
+        while mission.phase != "flying" and not stop.is_set():
+            time.sleep(0.1)
+        if stop.wait(self.sc.at_s):
+            return
+        t0 = time.time()
+        if self.sc.schedule:
+            self.proxy.run_schedule(self.sc.schedule, block=True)
+        if self.sc.kill_host:
+            self._kill_host(self.sc.kill_host, stop)
+        for svc in self.sc.kill_each:
+            if stop.is_set():
+                break
+            self._kill(svc)
+            stop.wait(self.sc.gap_s)
+        self.faults += [{"t": tr["t"], "t_rel_s": round(tr["t"] - t0, 3), "mode": tr["mode"]}
+                        for tr in self.proxy.transitions if tr["t"] >= t0 - 0.01]
+        self.done.set()
+
+    def _children(self, pred) -> list[Any]:
+        return [c for c in self.sup.children if pred(c.spec) and c.proc is not None and c.proc.poll() is None]
+
+    def _kill(self, svc: str) -> None:
+        from deploy.simcmd import instance_names
+        for c in self._children(lambda s: s.name.split("/", 1)[1] == svc and not s.is_router):
+            t = time.time()
+            os.kill(c.proc.pid, signal.SIGKILL)
+            self.kills.append({"t": t, "service": c.spec.name, "instance": instance_names([c.spec])[0]})
+            self.faults.append({"t": t, "mode": f"kill -9 {c.spec.name}"})
+
+    def _kill_host(self, host: str, stop: threading.Event) -> None:
+        """kill -9 every process of a host, keep them down ``down_s``, let them come back."""
+        t = time.time()
+        self.faults.append({"t": t, "mode": f"kill -9 host {host}"})
+        self.sup.hold(host, True)
+        for c in self._children(lambda s: s.host == host):
+            os.kill(c.proc.pid, signal.SIGKILL)
+        stop.wait(self.sc.down_s)
+        self.sup.hold(host, False)
+        self.faults.append({"t": time.time(), "mode": f"restart host {host}"})
+
+    def respawn_times(self) -> dict[str, float | None]:
+        out: dict[str, float | None] = {}
+        for k in self.kills:
+            ups = [t for t, n, a in self.alive_events if a and n == k["instance"] and t > k["t"] + 0.05]
+            out[k["service"]] = round(min(ups) - k["t"], 3) if ups else None
+        return out
+
+
+def _link_cuts(faults: list[dict]) -> list[tuple[float, float | None]]:
+    """(cut time, restore time) of every proxy outage."""
+    cuts, start = [], None
+    for f in faults:
+        if f["mode"].startswith(("blackhole", "reset")) and start is None:
+            start = f["t"]
+        elif f["mode"].startswith("pass") and start is not None:
+            cuts.append((start, f["t"]))
+            start = None
+    if start is not None:
+        cuts.append((start, None))
+    return cuts
+
+
+def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
+    """The chaos metrics from what the ground saw (recovered samples included)."""
+    o = mission.obs
+    with o.lock:
+        states = list(o.state_log)
+        poses = [p for p in o.pose_seqs]
+    cuts = _link_cuts(driver.faults)
+    detect, resume = [], []
+    for cut, back in cuts:
+        lost = [s.stamp for s in states if s.ground_link == "lost" and s.stamp >= cut]
+        if lost:
+            detect.append(min(lost) - cut)
+        if back is not None:
+            ups = [t for t, n, a in driver.alive_events if a and n == "router-onboard" and t >= back]
+            if ups:
+                resume.append(min(ups) - back)
+    brake = []
+    for k in driver.kills:
+        if not k["service"].startswith("onboard/") or k["service"].endswith(("recorder", "lidar")):
+            continue
+        slow = [s.stamp for s in states if s.stamp >= k["t"] and math.hypot(*s.velocity[:2]) < SPEED_BRAKED]
+        if slow:
+            brake.append(min(slow) - k["t"])
+
+    def gaps(seqs: list[int]) -> int:
+        u = sorted(set(seqs))
+        return 0 if not u else sum(b - a - 1 for a, b in zip(u, u[1:]) if b > a + 1)
+
+    # a restarted publisher starts its sequence again: count gaps per run of increasing seqs
+    def gaps_runs(seqs: list[int]) -> int:
+        total, run = 0, []
+        for s in seqs:
+            if run and s < run[-1] - 5:
+                total += gaps(run)
+                run = []
+            run.append(s)
+        return total + gaps(run)
+
+    missing = gaps_runs([s.seq for s in states]) + gaps_runs(poses)
+    missing += sum(v for k, v in mission.bus.counters.items() if k.startswith("rx_missed."))
+    return {
+        "detect_delay_s": round(max(detect), 3) if detect else None,
+        "resume_delay_s": round(max(resume), 3) if resume else None,
+        "brake_delay_s": round(max(brake), 3) if brake else None,
+        "respawn_s": driver.respawn_times(),
+        "samples_missing": int(missing),
+        "link_cuts": len(cuts),
+    }
+
+
+def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    o = mission.obs
+    with o.lock:
+        states = list(o.state_log)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    if states:
+        t = np.array([s.stamp - t_ref for s in states])
+        sp = np.array([math.hypot(*s.velocity[:2]) for s in states])
+        ax1.plot(t, sp, "b-", label="horizontal speed (m/s)")
+        ax1.plot(t, [s.position[2] for s in states], "g-", label="altitude (m)")
+        ax2.plot(t, [1 if s.ground_link == "up" else 0 for s in states], "k-", drawstyle="steps-post",
+                 label="onboard: ground link up")
+    for f in driver.faults:
+        for ax in (ax1, ax2):
+            ax.axvline(f["t"] - t_ref, color="r", alpha=0.4, lw=1)
+        ax2.text(f["t"] - t_ref, 1.05, f["mode"][:18], rotation=60, fontsize=7, color="r")
+    ax1.legend(loc="upper right", fontsize=8)
+    ax2.set_ylim(-0.1, 1.6)
+    ax2.set_xlabel("time (s)")
+    ax2.legend(loc="lower right", fontsize=8)
+    ax1.set_title(f"chaos {driver.sc.name}: {mission.cfg.scenario}")
+    p = out / "timeline.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return p
+
+
+def run_chaos(args: argparse.Namespace) -> int:
+    from deploy.mission import Mission, MissionConfig, save_report, write_plots
+    from deploy.simcmd import host_overrides, instance_names
+    from deploy.supervisor import Supervisor, load_profile
+    from sim.world import load_world
+    from zenav import messages as m
+    from zenav.bus import Bus, BusConfig
+    from zenav.keys import Keys
+    from zenav.testing import free_port
+
+    sc = load_scenario(args.scenario)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    args.isolated = True
+    over = host_overrides(args, out)
+    ground_port = int(next(o for o in over["ground"] if o.startswith("router.listen")).rsplit(":", 1)[1][:-2])
+    proxy = FaultProxy(("127.0.0.1", free_port()), ("127.0.0.1", ground_port)).start()
+    over["onboard"] = [o for o in over["onboard"] if not o.startswith("router.connect")] + \
+        [f'router.connect=["tcp/127.0.0.1:{proxy.port}"]']
+    extra = {"sim": ["--scenario", args.mission, "--seed", str(args.seed)]}
+    profile = load_profile("sim", extra_args=extra, host_overrides=over)
+    if profile.missing:
+        print(f"zenav chaos: parts missing: {', '.join(c.name for c in profile.missing)}")
+        return 2
+    print(f"zenav chaos {sc.name}: mission {args.mission}, link through fault proxy :{proxy.port}")
+    sup = Supervisor(profile, log_dir=out / "logs")
+    t_sup = threading.Thread(target=sup.run, name="supervisor", daemon=True)
+    t_sup.start()
+    ground = next(c for c in profile.children if c.name == "ground/router")
+    cfg = ground.host_config()
+    keys = Keys(cfg.vehicle)
+    stop = threading.Event()
+    report: dict[str, Any] = {}
+    t_ref = time.time()
+    try:
+        time.sleep(0.5)
+        with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
+            mission = Mission(bus, keys, load_world(args.mission, seed=args.seed),
+                              MissionConfig(scenario=args.mission, seed=args.seed, flight_timeout_s=args.timeout))
+            driver = FaultDriver(sc, proxy, sup, bus, keys)
+            t_f = threading.Thread(target=driver.run, args=(mission, stop), name="faults", daemon=True)
+            t_f.start()
+            services = instance_names([c for c in profile.children if not c.is_router])
+            report = mission.run(services)
+            stop.set()
+            t_f.join(timeout=60)
+            time.sleep(1.0)                       # the last recovered samples
+            report.update(analyse(mission, driver))
+            report["faults"] = [{k: v for k, v in f.items() if k != "t"} | {"t_s": round(f["t"] - t_ref, 3)}
+                                for f in driver.faults]
+            report["chaos_scenario"] = sc.name
+            grids = bus.query(keys.map_grid, None, m.Grid, 5.0)
+            mission.link.close()
+            write_plots(out, mission, grids[0] if grids else None)
+            timeline_png(out, mission, driver, t_ref)
+    finally:
+        stop.set()
+        sup.stopping.set()
+        t_sup.join(timeout=60)
+        proxy.close()
+    report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
+    save_report(out, report)
+    keys_shown = ("success", "collisions", "detect_delay_s", "brake_delay_s", "resume_delay_s",
+                  "samples_missing", "respawn_s", "link_dropouts", "min_clearance_m")
+    print(f"zenav chaos {sc.name}: " + ("SUCCESS" if report.get("success") else "FAILED")
+          + (f" ({report['error']})" if report.get("error") else ""))
+    for k in keys_shown:
+        print(f"  {k:<16} {report.get(k)}")
+    print(f"zenav chaos: report {out / 'report.json'}, timeline {out / 'timeline.png'}")
+    return 0 if report.get("success") else 1
