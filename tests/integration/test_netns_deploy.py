@@ -331,16 +331,19 @@ def test_end_to_end_onboard_with_sim_and_ground_over_tls(deployment: Deployment)
     ground = [s for s in GROUND_SERVICES if have[s]]
     up_g = d.zenav("ground", "up", str(_profile(d, "ground", ground)), label="up")
     up_o = d.zenav("onboard", "up", str(_profile(d, "onboard", onboard)), label="up")
-    everyone = {"router-ground", "router-onboard", *onboard, *ground}
+    def instance(svc: str, host: str) -> str:     # services on every host carry the host name
+        return f"{svc}-{host}" if svc == "recorder" else svc
+
+    everyone = {"router-ground", "router-onboard", *(instance(s, "onboard") for s in onboard),
+                *(instance(s, "ground") for s in ground)}
     for host, up in (("ground", up_g), ("onboard", up_o)):
         rows = d.wait_status(host, everyone, 60.0)
         assert everyone <= set(rows), (host, sorted(rows), d.output(up)[-2000:])
-    # Both hosts run a recorder under the same service name: status shows one row per name,
-    # so check each host's own services by the host they report.
+    # Each host's own services report that host (the recorders as recorder-<host>).
     for host, names in (("ground", ground), ("onboard", onboard)):
         rows = d.status(host)
-        for n in set(names) - {"recorder"}:
-            assert rows[n]["host"] == host, (n, rows[n])
+        for n in names:
+            assert rows[instance(n, host)]["host"] == host, (n, rows[instance(n, host)])
 
     # Scans cross the link (bulk priority link) ...
     scan = d.zenav_run("ground", "echo", "lidar/scan", "--count", "2", "--json", "--timeout", "30",

@@ -38,7 +38,7 @@ def test_service_recording_survives_kill9(procs, router_port, bus_factory, tmp_p
                     "--set", f'services.recorder.out_dir="{out_dir}"',
                     "--set", "services.recorder.flush_period_s=0.2", name="recorder")
     bus = bus_factory(router_port)
-    assert wait_for(lambda: bus.alive(K.health("recorder"), 0.5), 20), procs.output(p)
+    assert wait_for(lambda: bus.alive(K.health("recorder-local"), 0.5), 20), procs.output(p)
     pubs = {K.fc_state: bus.publisher(K.fc_state, m.VehicleState),
             K.scan: bus.publisher(K.scan, m.Scan, bulk=True)}
     time.sleep(0.3)                    # the recorder's subscription reaches the router
@@ -60,7 +60,7 @@ def test_service_recording_survives_kill9(procs, router_port, bus_factory, tmp_p
         got = [m.decode_any(r.payload).seq for r in recs if r.key == key]
         want = [m.decode_any(b).seq for k, b in sent if k == key]
         assert got == want, key
-    assert any(r.key == K.health("recorder") for r in recs)   # its own heartbeat too
+    assert any(r.key == K.health("recorder-local") for r in recs)   # its own heartbeat too
 
 
 @pytest.mark.timeout(60)

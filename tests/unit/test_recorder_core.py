@@ -260,14 +260,10 @@ def test_replay_as_another_vehicle_and_bad_arguments(tmp_path) -> None:
 
 
 def test_sub_commands_wire_into_the_zenav_parser() -> None:
-    """What the lead does in deploy/cli.py: add_parsers on zenav's own sub-parsers."""
-    import argparse
-
+    """deploy/cli.py wires add_parsers into zenav's own sub-parsers: the commands parse."""
     from deploy.cli import build_parser
-    from services.recorder.cli import add_parsers, cmd_export, cmd_plot, cmd_replay
+    from services.recorder.cli import cmd_export, cmd_plot, cmd_replay
     p = build_parser()
-    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
-    add_parsers(sub)
     a = p.parse_args(["replay", "f.mcap", "--speed", "4", "--vehicle", "uav2", "--connect", "tcp/127.0.0.1:1"])
     assert a.fn is cmd_replay and a.speed == 4 and a.vehicle == "uav2"
     assert p.parse_args(["export", "f.mcap", "--key", "fc/state", "--csv", "o.csv"]).fn is cmd_export
