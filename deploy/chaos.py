@@ -170,6 +170,10 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
             ups = [t for t, n, a in driver.alive_events if a and n == "router-onboard" and t >= back]
             if ups:
                 resume.append(min(ups) - back)
+    # the onboard policy in the trajectory: how fast the vehicle went while the link was down
+    during = [math.hypot(*s.velocity[:2]) for cut, back in cuts for s in states
+              if s.stamp >= cut + 1.5 and (back is None or s.stamp <= back)]
+    during.sort()
     brake = []
     for k in driver.kills:
         if not k["service"].startswith("onboard/") or k["service"].endswith(("recorder", "lidar")):
@@ -200,6 +204,7 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         "brake_delay_s": round(max(brake), 3) if brake else None,
         "respawn_s": driver.respawn_times(),
         "samples_missing": int(missing),
+        "speed_while_link_down_mps": round(during[len(during) // 2], 3) if during else None,
         "link_cuts": len(cuts),
     }
 

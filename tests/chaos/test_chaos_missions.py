@@ -1,0 +1,51 @@
+"""Chaos scenarios in the suite (a CI-sized subset; the full set: `zenav chaos --scenario ...`).
+Each flies the sim mission with every real process, the onboard router behind the fault proxy."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from zenav.testing import REPO
+
+pytestmark = [pytest.mark.chaos, pytest.mark.slow, pytest.mark.timeout(480)]
+
+
+def chaos(scenario: str, tmp_path) -> dict:
+    out = tmp_path / "out"
+    env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "chaos", "--scenario", scenario,
+                        "--vehicle", f"ch{os.getpid()}", "--out", str(out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=460, env=env)
+    report = json.loads((out / "report.json").read_text())
+    report["_stdout"] = r.stdout[-3000:]
+    report["_rc"] = r.returncode
+    assert (out / "timeline.png").exists()
+    return report
+
+
+def test_dropout_5s_is_detected_survived_and_nothing_is_lost(tmp_path):
+    r = chaos("dropout-5s", tmp_path)
+    assert r["_rc"] == 0 and r["success"], r["_stdout"]
+    assert r["collisions"] == 0
+    assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5
+    assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0
+    assert r["samples_missing"] == 0
+    # policy "continue": the vehicle kept flying its path while the ground was away
+    assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3
+    assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"]
+
+
+def test_kill_each_service_comes_back_within_2s_and_the_vehicle_brakes(tmp_path):
+    r = chaos("kill-each", tmp_path)
+    assert r["_rc"] == 0 and r["success"], r["_stdout"]
+    assert r["collisions"] == 0
+    assert set(r["respawn_s"]) >= {"onboard/lidar", "onboard/local_planner", "onboard/fc_bridge",
+                                   "ground/mapper", "ground/global_planner"}
+    assert all(v is not None and v < 2.0 for v in r["respawn_s"].values()), r["respawn_s"]
+    assert r["brake_delay_s"] is not None and r["brake_delay_s"] < 2.0
+    assert r["samples_missing"] == 0
