@@ -38,6 +38,7 @@ BENCHES: dict[str, Entry] = {
     "lidar": Entry("services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
     "sim": Entry("sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
     "fc_bridge": Entry("services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
+    "missions": Entry("deploy.bench_missions", "main", 12, "the sim mission over random worlds"),
     "recorder": Entry("services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
 }
 

@@ -1,0 +1,73 @@
+"""`zenav bench missions --scenario forest --seeds N [--json OUT]`: the mission over N random
+worlds (seeds 1..N), one full sim run each (every process, both routers, isolated ports), with
+a progress bar; prints success rate, collisions, clearance and flight time."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+def _run(scenario: str, seed: int, out: Path, timeout_s: float) -> dict:
+    cmd = [sys.executable, "-m", "deploy.cli", "sim", "--scenario", scenario, "--seed", str(seed),
+           "--isolated", "--out", str(out)]
+    try:
+        subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"seed": seed, "success": False, "error": f"timed out after {timeout_s:.0f} s"}
+    try:
+        rep = json.loads((out / "report.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return {"seed": seed, "success": False, "error": f"no report ({exc})"}
+    rep["seed"] = seed
+    return rep
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="zenav bench missions", description=__doc__)
+    p.add_argument("--scenario", default="forest")
+    p.add_argument("--seeds", type=int, default=5, help="fly seeds 1..N")
+    p.add_argument("--first-seed", type=int, default=1)
+    p.add_argument("--out", default=None, help="keep every run's folder here")
+    p.add_argument("--json", default=None, help="write the per-seed results and the summary")
+    p.add_argument("--timeout", type=float, default=400.0, help="per mission (s)")
+    a = p.parse_args(argv)
+    base = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="zenav-bench-missions-"))
+    runs = []
+    bar = tqdm(range(a.first_seed, a.first_seed + a.seeds), desc=f"missions {a.scenario}", unit="flight")
+    for seed in bar:
+        r = _run(a.scenario, seed, base / f"seed{seed}", a.timeout)
+        runs.append(r)
+        ok = sum(1 for x in runs if x.get("success"))
+        bar.set_postfix(success=f"{ok}/{len(runs)}", collisions=sum(x.get("collisions") or 0 for x in runs))
+    ok = [r for r in runs if r.get("success")]
+    clear = [r["min_clearance_m"] for r in runs if r.get("min_clearance_m") is not None]
+    times = [r["flight_time_s"] for r in ok if r.get("flight_time_s") is not None]
+    summary = {
+        "scenario": a.scenario, "seeds": a.seeds,
+        "success_rate": len(ok) / max(1, len(runs)),
+        "collisions": sum(r.get("collisions") or 0 for r in runs),
+        "min_clearance_m_min": min(clear) if clear else None,
+        "min_clearance_m_median": statistics.median(clear) if clear else None,
+        "flight_time_s_median": statistics.median(times) if times else None,
+        "failures": [{"seed": r["seed"], "error": r.get("error", ""), "phase": r.get("phase")}
+                     for r in runs if not r.get("success")],
+    }
+    print(f"\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans |")
+    print("|---|---|---|---|---|---|---|")
+    for r in runs:
+        print(f"| {r['seed']} | {r.get('success')} | {r.get('collisions')} | {r.get('min_clearance_m')} | "
+              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} |")
+    print(f"\n{a.scenario}: {len(ok)}/{len(runs)} successful, {summary['collisions']} collisions, "
+          f"min clearance {summary['min_clearance_m_min']} m (median {summary['min_clearance_m_median']}), "
+          f"median flight {summary['flight_time_s_median']} s; runs in {base}")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"summary": summary, "runs": runs}, indent=2))
+    return 0 if len(ok) == len(runs) else 1
