@@ -1,12 +1,11 @@
 """The operator's page in headless Chromium against a running sim.
 
 Real processes through one real router: ``sim`` (pybullet vehicle, emulated ArduCopter,
-emulated RPLidar), ``lidar`` (source sim), ``fc_bridge`` (MAVLink to the sim's autopilot) and
-``ground_station``.  The mapper and global planner shells have not landed in this tree yet,
-so the test stands in for them through the router: it publishes the sim world's occupancy
-grid as ``GridDelta``s (mapper) and answers each ``Goal`` with a ``Path`` (global planner).
-The real ``local_planner`` follows that path (setpoints, VFH histogram), and a ``recorder``
-records the whole flight, which is then exported and plotted.
+emulated RPLidar), ``lidar`` (source sim), ``fc_bridge`` (MAVLink to the sim's autopilot),
+``mapper`` (the map the page shows, as deltas), ``global_planner`` (the path for the clicked
+goal, and the refusal of a goal inside the truck), ``local_planner`` (setpoints, VFH histogram,
+following the path), a ``recorder`` (the flight is then exported and plotted) and
+``ground_station``.
 
 Chromium is Debian's ``chromium`` driven by Debian's ``chromium-driver`` (Selenium); nothing
 is downloaded at test time.  The page is checked through its DOM and ``window.zenav`` state,
@@ -29,7 +28,6 @@ import pytest
 
 from services.recorder.export import extract_tracks, plot_png
 from services.recorder.mcapio import read_all
-from sim.world import load_world, rasterize
 from zenav import messages as m
 from zenav.keys import Keys
 from zenav.testing import free_port, stop_process, wait_for, wait_port
@@ -68,49 +66,14 @@ def browser(tmp_path: Path) -> Iterator[Any]:
             svc.stop()
 
 
-def _grid_deltas(res: float = 0.25) -> list[m.GridDelta]:
-    """The sim world at mission altitude as two deltas (west half, then the rest)."""
-    g = rasterize(load_world("paper-truck"), res)
-    cells = np.where(g.occupied, 100, 0).astype(np.int8)
-    h, w = cells.shape
-    T = 32
-    tiles = [(tx, ty, cells[ty * T:(ty + 1) * T, tx * T:(tx + 1) * T])
-             for ty in range(-(-h // T)) for tx in range(-(-w // T))]
-    west = [t for t in tiles if t[0] * T < w // 2]
-    east = [t for t in tiles if t[0] * T >= w // 2]
-    common = dict(resolution=res, origin=g.origin, shape=(h, w), tile=T)
-    return [m.GridDelta(seq=1, base_seq=0, tiles=west, **common),
-            m.GridDelta(seq=2, base_seq=1, tiles=east, **common)]
-
-
-class StandIns:
-    """Mapper and global planner stand-ins (their shells have not landed yet)."""
+class Watch:
+    """What the test needs to see on the bus besides the page: vehicle states and goals."""
 
     def __init__(self, bus: Any):
-        self.bus = bus
         self.states: list[m.VehicleState] = []
         self.goals: list[m.Goal] = []
-        self.stop = threading.Event()
-        self.path_pub = bus.publisher(K.path, m.Path)
-        self.status_pub = bus.publisher(K.path_status, m.PlanStatus)
-        self.map_pub = bus.publisher(K.map_grid, m.GridDelta, bulk=True)
         bus.subscribe(K.fc_state, m.VehicleState, lambda s, _k: self.states.append(s))
-        bus.subscribe(K.goal, m.Goal, self.on_goal)
-
-    def on_goal(self, g: m.Goal, _key: str) -> None:
-        self.goals.append(g)
-        here = self.states[-1].position if self.states else (0.0, 0.0, 0.0)
-        if g.y < -11:            # outside the world's bounds: refused, as the planner would
-            self.status_pub.put(m.PlanStatus(goal_id=g.goal_id, state="refused",
-                                             reason="goal outside the map"))
-            return
-        pts = np.array([[here[0], here[1]], [(here[0] + g.x) / 2, g.y], [g.x, g.y]])
-        self.path_pub.put(m.Path(seq=len(self.goals), goal_id=g.goal_id, points=pts, z=g.z,
-                                 planner="test-stand-in"))
-        self.status_pub.put(m.PlanStatus(goal_id=g.goal_id, state="ok", path_seq=len(self.goals)))
-
-    def close(self) -> None:
-        self.stop.set()
+        bus.subscribe(K.goal, m.Goal, lambda g, _k: self.goals.append(g))
 
 
 def _js(drv: Any, expr: str) -> Any:
@@ -137,86 +100,82 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     lidar = procs.start("run", "lidar", *connect, "--source", "sim", "--port", str(dev), name="lidar")
     lp = procs.start("run", "local_planner", *connect, name="local_planner")
     rec = procs.start("run", "recorder", *connect, "--out-dir", str(tmp_path / "rec"), name="recorder")
+    procs.start("run", "mapper", *connect, name="mapper")
+    procs.start("run", "global_planner", *connect, name="global_planner")
     gs = procs.start("run", "ground_station", *connect, "--port", str(web),
                      "--set", f'services.ground_station.vehicles=["{VEHICLE}", "uav9"]', name="gs")
     bus = bus_factory(router_port)
-    helpers = StandIns(bus)
-    try:
-        wait_port(web, 60)
-        assert wait_for(lambda: helpers.states and helpers.states[-1].fc_link == "up", 60), \
-            procs.output(fc)[-2000:] + procs.output(sim)[-2000:]
-        for d in _grid_deltas():
-            helpers.map_pub.put(d)
-            time.sleep(0.3)
+    helpers = Watch(bus)
+    wait_port(web, 60)
+    assert wait_for(lambda: helpers.states and helpers.states[-1].fc_link == "up", 60), \
+        procs.output(fc)[-2000:] + procs.output(sim)[-2000:]
 
-        browser.get(f"http://127.0.0.1:{web}/?vehicle={VEHICLE}")
-        # ---- the page is connected, shows the map (both deltas applied) and the state
-        assert wait_for(lambda: _js(browser, "window.zenav && window.zenav.S.map && window.zenav.S.map.seq") == 2, 20)
-        assert wait_for(lambda: browser.find_element("id", "fc_link").text == "up", 20)
-        assert browser.find_element("id", "conn").text == "connected"
-        opts = [o.text for o in browser.find_elements("css selector", "#vehicle option")]
-        assert {VEHICLE, "uav9"} <= set(opts)        # configured; the router's uav1 shows up too
-        assert wait_for(lambda: any(li.text.startswith("fc_bridge") for li in
-                                    browser.find_elements("css selector", "#health li.alive")), 15)
-        assert wait_for(lambda: (_js(browser, "window.zenav.S.scan ? window.zenav.S.scan.length : 0") or 0) > 50, 30), \
-            procs.output(lidar)[-2000:]
+    browser.get(f"http://127.0.0.1:{web}/?vehicle={VEHICLE}")
+    # ---- the page is connected, shows the mapper's map (built from deltas) and the state
+    assert wait_for(lambda: (_js(browser, "window.zenav && window.zenav.S.map && window.zenav.S.map.seq")
+                             or 0) >= 2, 40)
+    assert wait_for(lambda: browser.find_element("id", "fc_link").text == "up", 20)
+    assert browser.find_element("id", "conn").text == "connected"
+    opts = [o.text for o in browser.find_elements("css selector", "#vehicle option")]
+    assert {VEHICLE, "uav9"} <= set(opts)        # configured; the router's uav1 shows up too
+    assert wait_for(lambda: any(li.text.startswith("fc_bridge") for li in
+                                browser.find_elements("css selector", "#health li.alive")), 15)
+    assert wait_for(lambda: (_js(browser, "window.zenav.S.scan ? window.zenav.S.scan.length : 0") or 0) > 50, 30), \
+        procs.output(lidar)[-2000:]
 
-        # ---- arm and take off from the buttons (real fc_bridge -> sim autopilot)
-        _click(browser, "btn-arm")
-        assert wait_for(lambda: browser.find_element("id", "armed").text == "ARMED", 20), procs.output(fc)[-2000:]
-        _click(browser, "btn-takeoff")
-        assert wait_for(lambda: helpers.states[-1].position[2] > 1.5, 30)
-        assert wait_for(lambda: _log_has(browser, "takeoff: ok"), 20)
-        x0 = _js(browser, "window.zenav.S.pose.x")
+    # ---- arm and take off from the buttons (real fc_bridge -> sim autopilot)
+    _click(browser, "btn-arm")
+    assert wait_for(lambda: browser.find_element("id", "armed").text == "ARMED", 20), procs.output(fc)[-2000:]
+    _click(browser, "btn-takeoff")
+    assert wait_for(lambda: helpers.states[-1].position[2] > 1.5, 30)
+    assert wait_for(lambda: _log_has(browser, "takeoff: ok"), 20)
+    x0 = _js(browser, "window.zenav.S.pose.x")
 
-        # ---- click a goal on the map: a path is drawn, the vehicle moves along it
-        goal = (6.0, 4.0)
-        sx, sy = _js(browser, f"window.zenav.worldToScreen({goal[0]}, {goal[1]})")
-        cw, ch = _js(browser, "[document.getElementById('map').width, document.getElementById('map').height]")
-        from selenium.webdriver.common.action_chains import ActionChains
-        ActionChains(browser).move_to_element_with_offset(
-            browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
-        assert wait_for(lambda: helpers.goals, 10)
-        g = helpers.goals[-1]
-        assert math.hypot(g.x - goal[0], g.y - goal[1]) < 0.3          # the click became this goal
-        assert wait_for(lambda: _js(browser, "window.zenav.S.path && window.zenav.S.path.goal_id") == g.goal_id, 10)
-        assert wait_for(lambda: "ok" in browser.find_element("id", "plan").text, 10)
-        # the real local planner follows that path: setpoints, histogram, the vehicle moves
-        assert wait_for(lambda: _js(browser, "window.zenav.S.pose.x") - x0 > 1.5, 30), procs.output(lp)[-2000:]
-        assert _js(browser, "window.zenav.S.histogram && window.zenav.S.histogram.magnitudes.length") > 0
-        assert _js(browser, "window.zenav.S.setpoint && window.zenav.S.setpoint.mode") in ("follow", "avoid")
-        assert _js(browser, "window.zenav.S.trail.length") > 10
+    # ---- click a goal on the map: a path is drawn, the vehicle moves along it
+    goal = (6.0, 4.0)
+    sx, sy = _js(browser, f"window.zenav.worldToScreen({goal[0]}, {goal[1]})")
+    cw, ch = _js(browser, "[document.getElementById('map').width, document.getElementById('map').height]")
+    from selenium.webdriver.common.action_chains import ActionChains
+    ActionChains(browser).move_to_element_with_offset(
+        browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
+    assert wait_for(lambda: helpers.goals, 10)
+    g = helpers.goals[-1]
+    assert math.hypot(g.x - goal[0], g.y - goal[1]) < 0.3          # the click became this goal
+    assert wait_for(lambda: _js(browser, "window.zenav.S.path && window.zenav.S.path.goal_id") == g.goal_id, 10)
+    assert wait_for(lambda: "ok" in browser.find_element("id", "plan").text, 10)
+    # the real local planner follows that path: setpoints, histogram, the vehicle moves
+    assert wait_for(lambda: _js(browser, "window.zenav.S.pose.x") - x0 > 1.5, 30), procs.output(lp)[-2000:]
+    assert _js(browser, "window.zenav.S.histogram && window.zenav.S.histogram.magnitudes.length") > 0
+    assert _js(browser, "window.zenav.S.setpoint && window.zenav.S.setpoint.mode") in ("follow", "avoid")
+    assert _js(browser, "window.zenav.S.trail.length") > 10
 
-        # ---- a refused goal is shown
-        sx, sy = _js(browser, "window.zenav.worldToScreen(2.0, -11.8)")
-        ActionChains(browser).move_to_element_with_offset(
-            browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
-        assert wait_for(lambda: "refused" in browser.find_element("id", "plan").text, 10)
-        assert _log_has(browser, "goal outside the map")
-        helpers.close()
-        shot = Path(os.environ.get("ZENAV_SCREENSHOT", tmp_path / "ground_station.png"))
-        browser.save_screenshot(str(shot))
-        if os.environ.get("ZENAV_SCREENSHOT") is None:
-            shutil.copy(shot, tmp_path / "ground_station_flying.png")
+    # ---- a goal on the truck (mapped face at x = 9.25 m) is refused by the real planner
+    sx, sy = _js(browser, "window.zenav.worldToScreen(9.4, 0.0)")
+    ActionChains(browser).move_to_element_with_offset(
+        browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
+    assert wait_for(lambda: "refused" in browser.find_element("id", "plan").text, 15)
+    assert _log_has(browser, "goal_in_obstacle")
+    shot = Path(os.environ.get("ZENAV_SCREENSHOT", tmp_path / "ground_station.png"))
+    browser.save_screenshot(str(shot))
+    if os.environ.get("ZENAV_SCREENSHOT") is None:
+        shutil.copy(shot, tmp_path / "ground_station_flying.png")
 
-        # ---- select another vehicle by name and back: the page shows each one's own state
-        from selenium.webdriver.support.ui import Select
-        Select(browser.find_element("id", "vehicle")).select_by_visible_text("uav9")
-        assert wait_for(lambda: browser.find_element("id", "mode").text == "–", 10)
-        assert _js(browser, "window.zenav.S.map") is None
-        Select(browser.find_element("id", "vehicle")).select_by_visible_text(VEHICLE)
-        assert wait_for(lambda: browser.find_element("id", "mode").text == "GUIDED", 10)
-        assert wait_for(lambda: _js(browser, "window.zenav.S.map && window.zenav.S.map.seq") == 2, 10)
+    # ---- select another vehicle by name and back: the page shows each one's own state
+    from selenium.webdriver.support.ui import Select
+    Select(browser.find_element("id", "vehicle")).select_by_visible_text("uav9")
+    assert wait_for(lambda: browser.find_element("id", "mode").text == "–", 10)
+    assert _js(browser, "window.zenav.S.map") is None
+    Select(browser.find_element("id", "vehicle")).select_by_visible_text(VEHICLE)
+    assert wait_for(lambda: browser.find_element("id", "mode").text == "GUIDED", 10)
+    assert wait_for(lambda: (_js(browser, "window.zenav.S.map && window.zenav.S.map.seq") or 0) >= 2, 10)
 
-        # ---- land from the page: the autopilot's mode changes on the page
-        _click(browser, "btn-land")
-        assert wait_for(lambda: browser.find_element("id", "mode").text == "LAND", 20), procs.output(fc)[-2000:]
-        assert wait_for(lambda: _log_has(browser, "land: ok"), 30)
-        for p in (sim, fc, lidar, lp, gs):
-            assert p.poll() is None, procs.output(p)[-2000:]
-        assert not _js(browser, "window.zenav.S.counts.errors")
-    finally:
-        helpers.close()
+    # ---- land from the page: the autopilot's mode changes on the page
+    _click(browser, "btn-land")
+    assert wait_for(lambda: browser.find_element("id", "mode").text == "LAND", 20), procs.output(fc)[-2000:]
+    assert wait_for(lambda: _log_has(browser, "land: ok"), 30)
+    for p in (sim, fc, lidar, lp, gs):
+        assert p.poll() is None, procs.output(p)[-2000:]
+    assert not _js(browser, "window.zenav.S.counts.errors")
     # ---- the recording of that flight: complete, plotted
     stop_process(rec)
     assert rec.returncode == 0, procs.output(rec)[-2000:]
@@ -228,6 +187,6 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     tr = extract_tracks(recs)
     src, traj = tr.trajectory()
     assert src == m.VehicleState.TYPE and np.ptp(traj[:, 1]) > 1.5
-    assert tr.map.grid() is not None and tr.map.seq == 2
+    assert tr.map.grid() is not None and tr.map.seq >= 2
     plot = plot_png(tr, tmp_path / "flight.png")
     assert plot.stat().st_size > 20_000
