@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         "failures": [{"seed": r["seed"], "error": r.get("error", ""), "phase": r.get("phase")}
                      for r in runs if not r.get("success")],
     }
-    print(f"\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans |")
+    print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans |")
     print("|---|---|---|---|---|---|---|")
     for r in runs:
         print(f"| {r['seed']} | {r.get('success')} | {r.get('collisions')} | {r.get('min_clearance_m')} | "

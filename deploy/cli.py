@@ -22,7 +22,6 @@ import json
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np

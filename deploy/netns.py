@@ -19,7 +19,6 @@ touches a namespace that does not carry this harness's prefix.
 
 from __future__ import annotations
 
-import ctypes
 import ipaddress
 import itertools
 import os
@@ -32,6 +31,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Sequence
+
+from zenav.proc import child_setup, stop_group
 
 PREFIX = "zenavns"
 _NAME_RE = re.compile(rf"^{PREFIX}-(?P<pid>\d+)-(?P<seq>\d+)-(?P<host>[a-z0-9]+)$")
@@ -124,31 +125,7 @@ def sweep_stale() -> list[str]:
 
 # ----------------------------------------------------------------------------- processes
 
-def _child_setup() -> None:
-    """In the child before exec: own process group, die with the parent."""
-    os.setpgrp()
-    try:
-        ctypes.CDLL("libc.so.6").prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def stop_process(p: subprocess.Popen, grace_s: float = 5.0) -> None:
-    """SIGTERM the process group of ``p``, SIGKILL after ``grace_s``."""
-    if p.poll() is not None:
-        return
-    try:
-        os.killpg(p.pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return
-    try:
-        p.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(timeout=5)
+stop_process = stop_group            # the harness's name for it
 
 
 @dataclass
@@ -183,7 +160,7 @@ class Host:
         try:
             p = subprocess.Popen(self.exec_argv(argv), stdin=subprocess.DEVNULL, stdout=out,
                                  stderr=subprocess.STDOUT, cwd=cwd,
-                                 env={**os.environ, **(env or {})}, preexec_fn=_child_setup)
+                                 env={**os.environ, **(env or {})}, preexec_fn=child_setup)
         finally:
             if opened is not None:
                 opened.close()

@@ -18,7 +18,6 @@ process group, with PR_SET_PDEATHSIG so that it dies with the supervisor even af
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import socket
@@ -33,6 +32,7 @@ from typing import Callable, TextIO
 
 from deploy import registry
 from zenav import config as zconfig
+from zenav.proc import child_setup, stop_group
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 
@@ -125,16 +125,6 @@ def load_profile(name_or_file: str, config_override: str | None = None,
     return Profile(path.stem, data.get("description", ""), children)
 
 
-def _pdeathsig() -> None:
-    """Runs in the child before exec: die with the supervisor; own process group."""
-    os.setpgrp()
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
 def _endpoint_ready(ep: str, timeout_s: float) -> bool:
     """Wait until a tcp/HOST:PORT listen endpoint accepts connections."""
     if not ep.startswith(("tcp/", "tls/")):
@@ -206,7 +196,7 @@ class Supervisor:
             stdout = f
         child.proc = subprocess.Popen(child.spec.argv, stdin=subprocess.DEVNULL, stdout=stdout,
                                       stderr=subprocess.STDOUT, env=self.env,
-                                      preexec_fn=_pdeathsig)
+                                      preexec_fn=child_setup)
         if stdout is subprocess.PIPE:
             threading.Thread(target=self._relay, args=(child.spec.name, child.proc.stdout),
                              name=f"log:{child.spec.name}", daemon=True).start()
@@ -288,18 +278,7 @@ class Supervisor:
             if c.state in ("running", "backoff"):
                 self._say(c, "stopped")
             return
-        try:
-            os.killpg(p.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-        try:
-            p.wait(timeout=STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait(timeout=5)
+        stop_group(p, STOP_GRACE_S)
         self._say(c, "stopped", f"exit={p.returncode}")
 
     def pids(self) -> dict[str, int]:

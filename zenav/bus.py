@@ -17,7 +17,6 @@ import json
 import logging
 import queue
 import threading
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, Iterable, Sequence, TypeVar

@@ -7,14 +7,14 @@ Everything started through :class:`Procs` is stopped by PID (its process group) 
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from zenav.proc import child_setup, stop_group
 from typing import Callable
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,14 +28,6 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-def _child_setup() -> None:
-    os.setpgrp()
-    try:
-        ctypes.CDLL("libc.so.6").prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
 def wait_port(port: int, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -47,21 +39,7 @@ def wait_port(port: int, timeout_s: float = 10.0) -> None:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
 
 
-def stop_process(p: subprocess.Popen, grace_s: float = 5.0) -> None:
-    if p.poll() is not None:
-        return
-    try:
-        os.killpg(p.pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return
-    try:
-        p.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(timeout=5)
+stop_process = stop_group     # SIGTERM the group, SIGKILL after a grace
 
 
 class Procs:
@@ -79,7 +57,7 @@ class Procs:
         base_env = {**os.environ, "ZENAV_DATA": str(self.tmp / "data")}
         p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *args], cwd=REPO,
                              stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                             env={**base_env, **(env or {})}, preexec_fn=_child_setup)
+                             env={**base_env, **(env or {})}, preexec_fn=child_setup)
         p.log_path = Path(log.name)  # type: ignore[attr-defined]
         log.close()
         self.procs.append(p)

@@ -24,7 +24,6 @@ import json
 import threading
 from typing import Any
 
-import math
 import time
 
 from services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, level_scan

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from zenav.gridsync import embed   # one definition for the mapper and every map receiver
+
 
 @dataclass(frozen=True)
 class Tile:
@@ -57,21 +59,6 @@ def _check_grid(a: np.ndarray, name: str) -> np.ndarray:
     if arr.dtype != np.int8 or arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D int8 array, got {arr.dtype} {arr.shape}")
     return arr
-
-
-def embed(old: np.ndarray, old_origin: tuple[int, int], shape: tuple[int, int],
-          origin: tuple[int, int]) -> np.ndarray:
-    """The old grid placed into the frame (shape, origin) of another; -1 elsewhere."""
-    old = _check_grid(old, "old")
-    out = np.full(shape, -1, dtype=np.int8)
-    ox = int(old_origin[0]) - int(origin[0])       # column of old[.., 0] in new frame
-    oy = int(old_origin[1]) - int(origin[1])
-    ny, nx = old.shape
-    r0, r1 = max(0, oy), min(shape[0], oy + ny)
-    c0, c1 = max(0, ox), min(shape[1], ox + nx)
-    if r0 < r1 and c0 < c1:
-        out[r0:r1, c0:c1] = old[r0 - oy:r1 - oy, c0 - ox:c1 - ox]
-    return out
 
 
 def diff_tiles(old: np.ndarray | None, old_origin: tuple[int, int] | None,

@@ -16,7 +16,8 @@ import pytest
 from services.recorder.mcapio import McapRecorder, read_all
 from zenav import messages as m
 from zenav.keys import Keys
-from zenav.testing import REPO, _child_setup, stop_process, wait_for
+from zenav.proc import child_setup as _child_setup
+from zenav.testing import REPO, stop_process, wait_for
 
 K = Keys("uav1")
 
