@@ -142,11 +142,15 @@ class LevelConfig:
 
     ground_margin_m: float = 0.3      # a return this close to the ground is the ground
     z_band_m: float = 1.0             # |height above/below the sensor| kept
+    #: the attitude used is not the attitude of every beam (fc/state lags, the head sweeps for
+    #: 0.1 s while the airframe rotates): at range r the beam's height is uncertain by about
+    #: r * sin(attitude_error_rad), which widens the ground margin with range
+    attitude_error_rad: float = 0.08
     mount_height_m: float = 0.25      # sensor above the autopilot's reference point
     ground_z_m: float = -0.2          # ground height in the autopilot's frame (z at rest ~ 0)
 
     def __post_init__(self) -> None:
-        for name in ("ground_margin_m", "z_band_m", "mount_height_m", "ground_z_m"):
+        for name in ("ground_margin_m", "z_band_m", "mount_height_m", "ground_z_m", "attitude_error_rad"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")
         if self.z_band_m <= 0:
@@ -170,7 +174,8 @@ def level_scan(scan: Scan, roll: float, pitch: float, altitude: float,
     y = r * sa * cr
     z = r * (ca * sp + sa * sr * cp)                  # up, relative to the sensor
     height = altitude + cfg.mount_height_m + z - cfg.ground_z_m   # above the ground
-    keep = (r > 0) & (height > cfg.ground_margin_m) & (np.abs(z) <= cfg.z_band_m)
+    margin = cfg.ground_margin_m + r * math.sin(cfg.attitude_error_rad)
+    keep = (r > 0) & (height > margin) & (np.abs(z) <= cfg.z_band_m)
     dropped = int(np.count_nonzero(r > 0) - np.count_nonzero(keep))
     ranges = np.where(keep, np.hypot(x, y), 0.0).astype(np.float32)
     angles = np.where(keep, np.mod(np.arctan2(y, x), 2 * math.pi), a).astype(np.float32)

@@ -14,6 +14,7 @@ Config ``[services.lidar]`` (defaults in brackets):
                             and drop ground returns (see filters.LevelConfig; scans pass as they
                             are while no fresh attitude is known, counted as "unlevelled")
     ground_margin_m = 0.3   z_band_m = 1.0   mount_height_m = 0.25   ground_z_m = -0.2
+    attitude_error_rad = 0.08  (the ground margin grows by range x sin(this))
     attitude_timeout_s = 0.5
 """
 
@@ -78,7 +79,8 @@ class LidarService(Service):
         self.filter = ScanFilter(self.flt_cfg)
         self.level = bool(c.get("level", True))
         self.level_cfg = LevelConfig(**{k: float(c[k]) for k in ("ground_margin_m", "z_band_m",
-                                                                 "mount_height_m", "ground_z_m") if k in c})
+                                                                 "mount_height_m", "ground_z_m",
+                                                                 "attitude_error_rad") if k in c})
         self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
         self._attitude: tuple[float, float, float, float] | None = None    # roll, pitch, z, t
         if self.level:

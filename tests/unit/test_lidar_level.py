@@ -10,7 +10,8 @@ import pytest
 from services.lidar.filters import LevelConfig, level_scan
 from services.lidar.scan import Scan
 
-CFG = LevelConfig(ground_margin_m=0.3, z_band_m=1.0, mount_height_m=0.0, ground_z_m=0.0)
+CFG = LevelConfig(ground_margin_m=0.3, z_band_m=1.0, mount_height_m=0.0, ground_z_m=0.0,
+                  attitude_error_rad=0.0)
 
 
 def _ray_scan(roll: float, pitch: float, h: float, wall_x: float, n: int = 720) -> Scan:
@@ -55,3 +56,18 @@ def test_bad_attitude_is_refused():
     s = _ray_scan(0.0, 0.0, 1.8, 5.0)
     with pytest.raises(ValueError):
         level_scan(s, math.nan, 0.0, 1.0)
+
+
+def test_a_stale_attitude_does_not_turn_the_far_ground_into_a_wall():
+    """The scan was taken at 9 deg nose-down, the attitude known is 6 deg: with no allowance the
+    ground 11 m ahead looks like an obstacle 0.6 m above the ground; the range-dependent margin
+    drops it, and a wall at 5 m seen with the right attitude is kept."""
+    s = _ray_scan(0.0, math.radians(-9), 1.8, 40.0)          # only the ground ahead is in view
+    base = dict(ground_margin_m=0.3, z_band_m=5.0, mount_height_m=0.0, ground_z_m=0.0)
+    ghost, _ = level_scan(s, 0.0, math.radians(-6), 1.8, LevelConfig(**base, attitude_error_rad=0.0))
+    assert (ghost.ranges > 0).sum() > 0                       # ghosts survive without the allowance
+    out, _ = level_scan(s, 0.0, math.radians(-6), 1.8, LevelConfig(**base, attitude_error_rad=0.08))
+    assert (out.ranges > 0).sum() == 0
+    wall = _ray_scan(0.0, math.radians(-2), 1.8, 5.0)
+    kept, _ = level_scan(wall, 0.0, math.radians(-2), 1.8, LevelConfig(mount_height_m=0.0, ground_z_m=0.0))
+    assert (kept.ranges > 0).sum() > 100
