@@ -32,16 +32,25 @@ def test_shipped_cases_load_and_are_solvable():
 
 
 @pytest.mark.timeout(120)
-def test_bench_end_to_end_json_table_plot(tmp_path, capsys):
+def test_bench_end_to_end_json_table_plot(tmp_path):
+    """Through the real command (`zenav bench planners`), in its own process: OMPL's nanobind
+    bindings print leak warnings at interpreter exit, which belong to that process's stderr,
+    not to the end of the test run's output."""
+    import subprocess
+    import sys
+
+    from zenav.testing import REPO
     g = np.zeros((60, 100), np.int8)
     g[10:50, 45:55] = 100
     save_map(tmp_path / "tiny.yaml", GridMap(g, 0.1, (0.0, 0.0)))
     (tmp_path / "cases.json").write_text(json.dumps(
         [{"map_yaml": "tiny.yaml", "start": [1.0, 3.0], "goal": [9.0, 3.0], "inflate_m": 0.2}]))
     out_json, out_png = tmp_path / "r.json", tmp_path / "r.png"
-    rc = main(["--trials", "2", "--cases", str(tmp_path / "cases.json"), "--json", str(out_json),
-               "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02", "--equal-time"])
-    assert rc == 0
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "bench", "planners", "--trials", "2",
+                        "--cases", str(tmp_path / "cases.json"), "--json", str(out_json),
+                        "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02", "--equal-time"],
+                       cwd=REPO, capture_output=True, text=True, timeout=110)
+    assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads(out_json.read_text())
     assert list(data) == ["cases"] and len(data["cases"]) == 1
     case = data["cases"][0]
@@ -51,7 +60,7 @@ def test_bench_end_to_end_json_table_plot(tmp_path, capsys):
         assert set(s) == STAT_KEYS, name
         assert s["success_rate"] == 1.0, name
         assert s["cost_m_mean"] >= case["optimal_cost_m"] - 1e-6, name
-    table = capsys.readouterr().out
+    table = r.stdout[r.stdout.index("| case | planner |"):]
     assert table.startswith("| case | planner |") and "modified_rrt_star_smart" in table
     assert "rrt_star_smart@equal_time" in table  # second table, not in the JSON contract
     assert out_png.stat().st_size > 1000 and out_png.read_bytes()[:4] == b"\x89PNG"
