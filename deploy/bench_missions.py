@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} |")
     print(f"\n{a.scenario}: {len(ok)}/{len(runs)} successful, {summary['collisions']} collisions, "
           f"min clearance {summary['min_clearance_m_min']} m (median {summary['min_clearance_m_median']}), "
-          f"median flight {summary['flight_time_s_median']} s; runs in {base}")
+          f"median flight {summary['flight_time_s_median']:.1f} s; runs in {base}"
+          if summary["flight_time_s_median"] is not None else f"no flight completed; runs in {base}")
     if a.json:
         Path(a.json).write_text(json.dumps({"summary": summary, "runs": runs}, indent=2))
     return 0 if len(ok) == len(runs) else 1
