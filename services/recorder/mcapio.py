@@ -44,23 +44,31 @@ class RecordingError(ValueError):
     """A file that is not a readable zenav MCAP recording."""
 
 
-def peek_type(payload: bytes) -> str:
-    """The ``_t`` of a zenav payload without validating it ("_unknown" if it has none).
+_MISSING = object()
 
-    Only the map header is walked, so a large scan or grid is not copied."""
+
+def _peek_field(payload: bytes, name: str) -> object:
+    """One top-level field of a msgpack map without decoding the rest (``_MISSING`` when the
+    payload is not a map or has no such field): only the map header is walked, so a large
+    scan or grid is not copied."""
     try:
         up = msgpack.Unpacker(raw=False, max_bin_len=m.MAX_PAYLOAD_BYTES)
         up.feed(payload)
         n = up.read_map_header()
         for _ in range(min(n, 64)):
-            k = up.unpack()
-            if k == "_t":
-                v = up.unpack()
-                return v if isinstance(v, str) and v in m.REGISTRY else UNKNOWN_TYPE
+            if up.unpack() == name:
+                return up.unpack()
             up.skip()
-    except Exception:  # not msgpack / not a map: still recorded, as unknown
+    except Exception:  # not msgpack / not a map
         pass
-    return UNKNOWN_TYPE
+    return _MISSING
+
+
+def peek_type(payload: bytes) -> str:
+    """The ``_t`` of a zenav payload without validating it ("_unknown" if it has none);
+    a payload that is not msgpack is still recorded, as unknown."""
+    v = _peek_field(payload, "_t")
+    return v if isinstance(v, str) and v in m.REGISTRY else UNKNOWN_TYPE
 
 
 @dataclass(frozen=True)
@@ -198,20 +206,9 @@ class McapRecorder:
 
 def _stamp_ns(payload: bytes, default_ns: int) -> int:
     """The message's ``stamp`` (s) as ns; the default when absent or invalid."""
-    try:
-        up = msgpack.Unpacker(raw=False, max_bin_len=m.MAX_PAYLOAD_BYTES)
-        up.feed(payload)
-        n = up.read_map_header()
-        for _ in range(min(n, 64)):
-            k = up.unpack()
-            if k == "stamp":
-                v = up.unpack()
-                if isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1e11:
-                    return int(v * 1e9)
-                return default_ns
-            up.skip()
-    except Exception:
-        pass
+    v = _peek_field(payload, "stamp")
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1e11:
+        return int(v * 1e9)
     return default_ns
 
 
