@@ -14,8 +14,8 @@ Config ``[services.lidar]`` (defaults in brackets):
                             and drop ground returns (see filters.LevelConfig; scans pass as they
                             are while no fresh attitude is known, counted as "unlevelled")
     ground_margin_m = 0.3   z_band_m = 1.0   mount_height_m = 0.25   ground_z_m = -0.2
-    attitude_error_rad = 0.08  cap of the attitude error allowed for: the ground margin grows by
-                            range x sin(error), error = 0.01 rad + tilt rate x 0.15 s
+    attitude_error_rad = 0.08  attitude error allowed for in the air: the ground margin grows by
+                            range x sin(this) (none while landed)
     attitude_timeout_s = 0.5
 """
 
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import threading
 import time
 from dataclasses import replace
@@ -35,8 +34,7 @@ from zenav import messages as msg
 from zenav.service import Service
 
 SOURCES = ("rplidar", "sim", "replay")
-ATTITUDE_ERROR_FLOOR = 0.01     # rad: attitude known this well when the airframe is still
-ATTITUDE_LAG_S = 0.15           # s: sweep (0.1 s) + fc/state latency
+ATTITUDE_ERROR_GROUND = 0.0     # rad: on the ground the airframe is still
 
 
 def sim_device_path(vehicle: str) -> str:
@@ -86,8 +84,7 @@ class LidarService(Service):
                                                                  "mount_height_m", "ground_z_m",
                                                                  "attitude_error_rad") if k in c})
         self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
-        self._attitude: tuple[float, float, float, float] | None = None    # roll, pitch, z, t
-        self._tilt_rate = 0.0                                               # rad/s, smoothed
+        self._attitude: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
         if self.level:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(c)
@@ -135,23 +132,17 @@ class LidarService(Service):
             self.stopping.wait()
 
     def on_state(self, st: msg.VehicleState, key: str) -> None:
-        now = time.monotonic()
-        prev = self._attitude
-        rate = 0.0
-        if prev is not None and now - prev[3] > 1e-3:
-            rate = math.hypot(st.roll - prev[0], st.pitch - prev[1]) / (now - prev[3])
-        # low-pass the tilt rate: one noisy sample must not blind the sensor
-        self._tilt_rate = 0.7 * self._tilt_rate + 0.3 * rate
-        self._attitude = (st.roll, st.pitch, st.position[2], now)
+        self._attitude = (st.roll, st.pitch, st.position[2], time.monotonic(), st.landed == "in_air")
 
     def _levelled(self, scan: Scan) -> Scan:
         att = self._attitude
         if att is None or time.monotonic() - att[3] > self.attitude_timeout:
             self.count("unlevelled")
             return scan
-        # How wrong the attitude can be for this scan's beams: a floor, plus what the airframe
-        # turns during the sweep and the state's latency (about 0.15 s together).
-        err = min(self.level_cfg.attitude_error_rad, ATTITUDE_ERROR_FLOOR + self._tilt_rate * ATTITUDE_LAG_S)
+        # In the air the attitude applied is not every beam's (fc/state lags, the head sweeps
+        # while the airframe rotates): allow attitude_error_rad at range.  On the ground the
+        # airframe is still and the sensor only ~0.45 m up: that allowance would blind it.
+        err = self.level_cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
         out, dropped = level_scan(scan, att[0], att[1], att[2], replace(self.level_cfg, attitude_error_rad=err))
         self.count("levelled")
         self.count("dropped_ground_or_band", dropped)
