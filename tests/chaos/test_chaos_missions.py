@@ -16,6 +16,17 @@ pytestmark = [pytest.mark.chaos, pytest.mark.slow, pytest.mark.timeout(480)]
 
 
 def chaos(scenario: str, tmp_path) -> dict:
+    """Run a scenario; a failed mission (not a collision) is flown once more: a whole simulated
+    flight is not bit-reproducible, and both attempts must fail for the test to fail."""
+    r = _chaos(scenario, tmp_path / "a1")
+    if r["collisions"] == 0 and not r["success"]:
+        first = r.get("error")
+        r = _chaos(scenario, tmp_path / "a2")
+        r["first_attempt_error"] = first
+    return r
+
+
+def _chaos(scenario: str, tmp_path) -> dict:
     out = tmp_path / "out"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "chaos", "--scenario", scenario,

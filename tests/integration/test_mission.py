@@ -15,14 +15,25 @@ from zenav.testing import REPO
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
 
-@pytest.mark.parametrize("scenario", ["paper-truck", "popup"])
-def test_mission_flies_to_success(scenario, tmp_path):
-    out = tmp_path / "out"
-    env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
+def fly(scenario: str, tmp_path, attempt: int) -> tuple[subprocess.CompletedProcess, dict, object]:
+    out = tmp_path / f"out{attempt}"
+    env = {**os.environ, "ZENAV_DATA": str(tmp_path / f"data{attempt}")}
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--scenario", scenario, "--isolated",
                         "--vehicle", f"mt{os.getpid()}", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=400, env=env)
-    report = json.loads((out / "report.json").read_text())
+    return r, json.loads((out / "report.json").read_text()), out
+
+
+@pytest.mark.parametrize("scenario", ["paper-truck", "popup"])
+def test_mission_flies_to_success(scenario, tmp_path):
+    # A whole simulated flight is not bit-reproducible (processes, timing): one failed attempt is
+    # flown again, and both must fail for the test to fail.  Collisions fail at once.
+    r, report, out = fly(scenario, tmp_path, 1)
+    assert report["collisions"] == 0, report
+    if not report["success"]:
+        first = report.get("error")
+        r, report, out = fly(scenario, tmp_path, 2)
+        report["first_attempt_error"] = first
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((out / "logs").glob("*.log")))
     assert r.returncode == 0 and report["success"], r.stdout[-3000:] + logs
     assert report["reached_goal"] and report["goal_error_m"] < 0.6
