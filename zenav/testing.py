@@ -88,3 +88,19 @@ def wait_for(pred: Callable[[], object], timeout_s: float, period_s: float = 0.0
             return v
         time.sleep(period_s)
     return pred()
+
+
+#: an 8 m x 4 m room with the sensor off-centre: no rotational or mirror symmetry, so a wrong
+#: sweep direction or angle offset shows up as range errors of metres (lidar tests)
+ROOM_MIN = (-3.0, -1.5)
+ROOM_MAX = (5.0, 2.5)
+
+
+def room_range(a):
+    """Range from the sensor to the walls of the ROOM_MIN..ROOM_MAX room along CCW angle ``a`` (rad)."""
+    import numpy as np
+    c, s = np.cos(a), np.sin(a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(c > 0, ROOM_MAX[0] / c, np.where(c < 0, ROOM_MIN[0] / c, np.inf))
+        ty = np.where(s > 0, ROOM_MAX[1] / s, np.where(s < 0, ROOM_MIN[1] / s, np.inf))
+    return np.minimum(tx, ty)

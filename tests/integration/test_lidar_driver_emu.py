@@ -23,19 +23,7 @@ from sim.rplidar_emu import EmulatedRPLidar
 pytestmark = pytest.mark.timeout(60)
 
 BEAMS = 720
-#: an 8 m x 4 m room with the sensor off-centre: no rotational or mirror symmetry, so a
-#: wrong sweep direction or angle offset shows up as range errors of metres
-ROOM_MIN = (-3.0, -1.5)
-ROOM_MAX = (5.0, 2.5)
-
-
-def room_range(a: np.ndarray) -> np.ndarray:
-    """Range from the sensor to the room's walls along CCW angle ``a`` (rad)."""
-    c, s = np.cos(a), np.sin(a)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(c > 0, ROOM_MAX[0] / c, np.where(c < 0, ROOM_MIN[0] / c, np.inf))
-        ty = np.where(s > 0, ROOM_MAX[1] / s, np.where(s < 0, ROOM_MIN[1] / s, np.inf))
-    return np.minimum(tx, ty)
+from zenav.testing import room_range  # noqa: E402  (the asymmetric room, shared by the lidar tests)
 
 
 def room_source(beams: int = BEAMS):

@@ -27,16 +27,7 @@ from sim.rplidar_emu import DEFAULT_INFO, EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
 
-ROOM_MIN = (-3.0, -1.5)
-ROOM_MAX = (5.0, 2.5)
-
-
-def room_range(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(c > 0, ROOM_MAX[0] / c, np.where(c < 0, ROOM_MIN[0] / c, np.inf))
-        ty = np.where(s > 0, ROOM_MAX[1] / s, np.where(s < 0, ROOM_MIN[1] / s, np.inf))
-    return np.minimum(tx, ty)
+from zenav.testing import room_range  # noqa: E402  (the asymmetric room, shared by the lidar tests)
 
 
 def room_source(beams: int = 360):
