@@ -28,7 +28,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, level_scan
+from services.lidar.filters import AttitudeHistory, FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan
 from services.lidar.scan import Scan, ScanSource
 from zenav import messages as msg
 from zenav.service import Service
@@ -85,6 +85,7 @@ class LidarService(Service):
                                                                  "attitude_error_rad") if k in c})
         self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
         self._attitude: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
+        self._history = AttitudeHistory()       # per-beam attitude (fc/state stamps)
         if self.level:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(c)
@@ -133,6 +134,7 @@ class LidarService(Service):
 
     def on_state(self, st: msg.VehicleState, key: str) -> None:
         self._attitude = (st.roll, st.pitch, st.position[2], time.monotonic(), st.landed == "in_air")
+        self._history.add(st.stamp, st.roll, st.pitch, st.position[2])
 
     def _levelled(self, scan: Scan) -> Scan:
         att = self._attitude
@@ -143,7 +145,14 @@ class LidarService(Service):
         # while the airframe rotates): allow attitude_error_rad at range.  On the ground the
         # airframe is still and the sensor only ~0.45 m up: that allowance would blind it.
         err = self.level_cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
-        out, dropped = level_scan(scan, att[0], att[1], att[2], replace(self.level_cfg, attitude_error_rad=err))
+        roll, pitch, z = att[0], att[1], att[2]
+        newest = self._history.newest
+        if newest is not None and scan.duration > 0 and abs(scan.stamp - newest) < self.attitude_timeout:
+            # each beam with the attitude of its own time (a clock step between the hosts'
+            # stamps, e.g. a replayed log, falls back to the latest attitude for all beams)
+            roll, pitch, z = self._history.at(beam_times(scan))
+            self.count("levelled_per_beam")
+        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err))
         self.count("levelled")
         self.count("dropped_ground_or_band", dropped)
         return out

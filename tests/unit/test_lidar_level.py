@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.lidar.filters import LevelConfig, level_scan
+from services.lidar.filters import AttitudeHistory, LevelConfig, beam_times, level_scan
 from services.lidar.scan import Scan
 
 CFG = LevelConfig(ground_margin_m=0.3, z_band_m=1.0, mount_height_m=0.0, ground_z_m=0.0,
@@ -71,3 +71,55 @@ def test_a_stale_attitude_does_not_turn_the_far_ground_into_a_wall():
     wall = _ray_scan(0.0, math.radians(-2), 1.8, 5.0)
     kept, _ = level_scan(wall, 0.0, math.radians(-2), 1.8, LevelConfig(mount_height_m=0.0, ground_z_m=0.0))
     assert (kept.ranges > 0).sum() > 100
+
+
+def _sweep_scan(pitch_of_t, h: float, duration: float, n: int = 720) -> tuple[Scan, np.ndarray]:
+    """A sweep whose beams each see the ground at the pitch of their own time (an airframe
+    pitching while the head turns); open field, no wall.  Returns the scan and the pitches."""
+    t = np.arange(n) * duration / (n - 1)
+    pitches = pitch_of_t(t)
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    r = np.zeros(n)
+    for i in range(n):                                        # one beam at a time, its own attitude
+        r[i] = _ray_scan(0.0, float(pitches[i]), h, 1e9, n).ranges[i]
+    return Scan(stamp=100.0, angles=a.astype(np.float32), ranges=r.astype(np.float32),
+                intensities=np.zeros(n, np.float32), duration=duration), pitches
+
+
+def test_history_interpolates_extrapolates_a_little_and_refuses_junk():
+    h = AttitudeHistory(seconds=1.0, max_extrapolation_s=0.05)
+    with pytest.raises(LookupError):
+        h.at(np.array([0.0]))
+    assert h.add(10.0, 0.0, 0.0, 1.0) and h.add(10.1, 0.1, -0.2, 2.0)
+    assert not h.add(10.05, 9.0, 9.0, 9.0) and not h.add(10.2, math.nan, 0.0, 1.0)
+    roll, pitch, z = h.at(np.array([9.0, 10.05, 10.1, 10.13, 11.0]))
+    np.testing.assert_allclose(roll, [0.0, 0.05, 0.1, 0.13, 0.15])     # held, interp, extrapolated <= 50 ms
+    np.testing.assert_allclose(pitch, [0.0, -0.1, -0.2, -0.26, -0.3])
+    np.testing.assert_allclose(z, [1.0, 1.5, 2.0, 2.3, 2.5])
+    h.add(12.0, 0.0, 0.0, 1.0)
+    assert h.newest == 12.0 and len(h._samples) == 1                 # older than 1 s: forgotten
+
+
+def test_per_beam_attitude_keeps_a_pitching_sweep_free_of_ground_ghosts():
+    """The airframe pitches from -3 to -9 deg during one 0.1 s sweep (60 deg/s): with the
+    attitude of the sweep's start for every beam (a lagging fc/state), the ground seen by the
+    late beams survives as a wall at 11-20 m; with each beam's own attitude from the history
+    nothing is left."""
+    rate = math.radians(-60.0)
+    pitch_of_t = lambda t: math.radians(-3.0) + rate * t       # noqa: E731
+    s, pitches = _sweep_scan(pitch_of_t, 1.8, 0.1)
+    assert (s.ranges > 0).sum() > 100                          # the ground is in view
+    cfg = LevelConfig(ground_margin_m=0.3, z_band_m=5.0, mount_height_m=0.0, ground_z_m=0.0,
+                      attitude_error_rad=0.0)
+    one, _ = level_scan(s, 0.0, float(pitches[0]), 1.8, cfg)
+    assert (one.ranges > 0).sum() > 20                         # ghosts from the single attitude
+    h = AttitudeHistory()
+    for k in range(-5, 3):                                     # fc/state at 20 Hz around the sweep
+        t = 0.05 * k
+        h.add(100.0 + t, 0.0, pitch_of_t(t), 1.8)
+    roll, pitch, z = h.at(beam_times(s))
+    np.testing.assert_allclose(pitch, pitches, atol=1e-9)
+    per_beam, dropped = level_scan(s, roll, pitch, z, cfg)
+    assert (per_beam.ranges > 0).sum() == 0 and dropped == (s.ranges > 0).sum()
+    with pytest.raises(ValueError):
+        level_scan(s, roll[:10], pitch, z, cfg)                # one value or one per beam
