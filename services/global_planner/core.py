@@ -38,6 +38,12 @@ class PlannerSettings:
         replan: replanning thresholds.
         start_snap_m: a vehicle inside the inflated margin (close to a wall) plans from the
             nearest free cell within this distance; its real position stays the path's first point.
+        plan_slack_m: hysteresis between planning and the "blocked" test.  Plans keep
+            ``inflation_radius_m + plan_slack_m`` from obstacles where the map allows it (the
+            base inflation where it does not: narrow gaps), while a path counts as blocked only
+            when it enters the base inflation.  Without it a smoothed path hugs the inflated
+            edge, a cell of mapping noise on that edge "blocks" it, and each replan may pick the
+            other side of the obstacle (the vehicle zig-zags between homotopy classes).
         seed: base random seed; plan number k uses ``seed + k`` (reproducible logs).
     """
 
@@ -48,6 +54,7 @@ class PlannerSettings:
     budget: Budget = field(default_factory=lambda: Budget(max_time_s=0.5))
     replan: ReplanConfig = field(default_factory=ReplanConfig)
     start_snap_m: float = 1.0
+    plan_slack_m: float = 0.3
     seed: int = 0
 
 
@@ -77,6 +84,8 @@ class GlobalPlannerCore:
         self.seq = 0
         self.bad_maps = 0
         self._map: tuple[np.ndarray, float, tuple[float, float]] | None = None
+        self._slack_checker: ValidityChecker | None = None   # built lazily, per map
+        self.slack_fallbacks = 0
         self._pending = Reason.NONE
 
     # -- inputs ------------------------------------------------------------------------
@@ -91,6 +100,7 @@ class GlobalPlannerCore:
             return Decision(False, Reason.NONE, f"map refused ({exc}); keeping the previous map")
         self._map = (problem.grid, float(resolution), (float(origin[0]), float(origin[1])))
         self.checker = checker
+        self._slack_checker = None
         return self._remember(self.monitor.on_map(checker, stamp, changed_region))
 
     def set_goal(self, goal: tuple[float, float], stamp: float) -> Decision:
@@ -121,9 +131,11 @@ class GlobalPlannerCore:
             result = PlanResult.failure(reason)
         else:
             assert self._map is not None and self.checker is not None
-            start = self._start()
-            problem = self._problem(*self._map, start, goal_xy, self.settings.seed + self.seq)
-            result = self.planner.plan(problem, self.checker)
+            result, start = self._plan_with_slack(goal_xy)
+            if result is None:
+                start = self._start(self.checker, self.settings.start_snap_m)
+                problem = self._problem(*self._map, start, goal_xy, self.settings.seed + self.seq)
+                result = self.planner.plan(problem, self.checker)
             if result.success:
                 # watch the planned part; a snapped start's lead-in from the vehicle's real
                 # position (inside the margin by definition) must not count as "blocked"
@@ -150,17 +162,48 @@ class GlobalPlannerCore:
             return f"{REASON_NO_POSE}: vehicle position unknown"
         return ""
 
-    def _start(self) -> tuple[float, float]:
-        assert self.checker is not None and self.monitor.vehicle_xy is not None
+    def _plan_with_slack(self, goal_xy: tuple[float, float]) -> tuple[PlanResult | None, tuple[float, float]]:
+        """Plan with the wider ``plan_slack_m`` inflation; (None, _) when that is impossible.
+
+        The start snaps out of the wider margin as far as ``start_snap_m + plan_slack_m``; the
+        goal must be free under it.  Any failure (goal within the slack of an obstacle, a gap
+        only the base inflation passes) falls back to the base inflation in :meth:`plan`.
+        """
+        s = self.settings
+        if s.plan_slack_m <= 0:
+            return None, (math.nan, math.nan)
+        assert self._map is not None
+        if self._slack_checker is None:
+            grid, res, origin = self._map
+            p = self._problem(grid, res, origin, (0.0, 0.0), (0.0, 0.0), 0,
+                              inflation_m=s.inflation_radius_m + s.plan_slack_m)
+            self._slack_checker = ValidityChecker(p)
+        checker = self._slack_checker
+        if not checker.point_valid(*goal_xy):
+            self.slack_fallbacks += 1
+            return None, (math.nan, math.nan)
+        start = self._start(checker, s.start_snap_m + s.plan_slack_m)
+        problem = self._problem(*self._map, start, goal_xy, s.seed + self.seq,
+                                inflation_m=s.inflation_radius_m + s.plan_slack_m)
+        result = self.planner.plan(problem, checker)
+        if not result.success:
+            self.slack_fallbacks += 1
+            return None, start
+        return result, start
+
+    def _start(self, checker: ValidityChecker, snap_m: float) -> tuple[float, float]:
+        assert self.monitor.vehicle_xy is not None
         x, y = (float(v) for v in self.monitor.vehicle_xy)
-        snapped = nearest_free(self.checker, (x, y), self.settings.start_snap_m)
+        snapped = nearest_free(checker, (x, y), snap_m)
         return snapped if snapped is not None else (x, y)
 
     def _problem(self, grid: np.ndarray, resolution: float, origin: tuple[float, float],
-                 start: tuple[float, float], goal: tuple[float, float], seed: int) -> PlanningProblem:
+                 start: tuple[float, float], goal: tuple[float, float], seed: int,
+                 inflation_m: float | None = None) -> PlanningProblem:
         s = self.settings
+        inflation = s.inflation_radius_m if inflation_m is None else inflation_m
         return PlanningProblem(grid, float(resolution), (float(origin[0]), float(origin[1])), start, goal,
-                               inflation_radius_m=s.inflation_radius_m, unknown_as=s.unknown_as,
+                               inflation_radius_m=inflation, unknown_as=s.unknown_as,
                                occupied_threshold=s.occupied_threshold, budget=s.budget, seed=seed)
 
 

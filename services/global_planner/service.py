@@ -11,6 +11,8 @@ Config ``[services.global_planner]`` (defaults):
     planner = "modified_rrt_star_smart"   inflation_radius_m = 1.05 (vehicle radius 0.55
                                           + 0.5 m clearance)         unknown_as = "free"
     occupied_threshold = 50   budget_s = 0.5   seed = 0
+    plan_slack_m = 0.3        plans keep this much more than the inflation where they can; only
+                              entering the inflation itself counts as "blocked" (hysteresis)
     explore_margin_m = 15.0   a goal up to this far beyond the mapped area is planned towards
                               through unknown (= free) space; farther is "outside the map"
     explore_pad_m = 3.0       unknown space kept around the goal and the vehicle
@@ -55,6 +57,7 @@ def settings_from(cfg: dict[str, Any]) -> PlannerSettings:
                            unknown_as=cfg.get("unknown_as", "free"),
                            occupied_threshold=int(cfg.get("occupied_threshold", 50)),
                            budget=Budget(max_time_s=float(cfg.get("budget_s", 0.5))),
+                           plan_slack_m=float(cfg.get("plan_slack_m", 0.3)),
                            replan=ReplanConfig(**rp), seed=int(cfg.get("seed", 0)))
 
 

@@ -96,3 +96,42 @@ def test_nearest_free():
     assert snapped is not None and chk.point_valid(*snapped) and snapped[0] < 4.9
     assert nearest_free(chk, (5.5, 3.0), 0.3) is None
     assert nearest_free(chk, (-3.0, 3.0), 1.0) is None
+
+
+def _clearance(path: np.ndarray, g: np.ndarray) -> float:
+    """Smallest distance (m) from the path's densely sampled points to an occupied cell centre."""
+    rows, cols = np.nonzero(g >= 50)
+    cells = np.c_[(cols + 0.5) * RES, (rows + 0.5) * RES]
+    pts = np.vstack([np.linspace(a, b, 50) for a, b in zip(path[:-1], path[1:])])
+    return float(np.min(np.hypot(*(pts[:, None, :] - cells[None, :, :]).transpose(2, 0, 1))))
+
+
+def test_plans_keep_the_slack_and_noise_inside_it_does_not_block():
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget=Budget(max_time_s=2.0))
+    core = GlobalPlannerCore(settings)
+    g = grid((9.0, 10.0, 0.0, 7.0))             # a wall from the bottom, a 3 m gap at the top
+    core.set_map(g, RES, (0.0, 0.0), stamp=0.0)
+    core.set_pose((1.0, 5.0), stamp=0.0)
+    core.set_goal((18.0, 5.0), stamp=0.0)
+    out = core.plan(stamp=0.0)
+    assert out.success and core.slack_fallbacks == 0
+    # smoothing pulls the path tight against the *wider* margin, never the base one
+    assert _clearance(out.result.path, g) >= 0.6 - RES
+    # mapping noise: one more row of wall cells, within the slack but outside the base margin
+    noisy = g.copy()
+    noisy[70:72, 90:100] = 100
+    d = core.set_map(noisy, RES, (0.0, 0.0), stamp=5.0, changed_region=(9.0, 7.0, 10.0, 7.2))
+    assert not d.replan and d.reason == Reason.NONE
+
+
+def test_a_gap_only_the_base_inflation_passes_is_still_planned():
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget=Budget(max_time_s=2.0))
+    core = GlobalPlannerCore(settings)
+    g = grid((9.0, 10.0, 0.0, 4.5))
+    g[int(5.5 / RES):, 90:100] = 100            # a 1.0 m gap: passable with 0.3 m, not with 0.6 m
+    core.set_map(g, RES, (0.0, 0.0), stamp=0.0)
+    core.set_pose((1.0, 5.0), stamp=0.0)
+    core.set_goal((18.0, 5.0), stamp=0.0)
+    out = core.plan(stamp=0.0)
+    assert out.success and core.slack_fallbacks == 1
+    assert core.checker is not None and core.checker.path_valid(out.result.path)
