@@ -67,7 +67,7 @@ def to_csv(records: Iterable[Record], key: str, out: IO[str]) -> int:
     w = csv.DictWriter(out, fieldnames=cols, restval="", lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in r.items()})
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})  # round-trip exact: stamps need 16 digits
     return len(rows)
 
 

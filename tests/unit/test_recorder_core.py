@@ -210,6 +210,9 @@ def test_csv_of_a_key(tmp_path) -> None:
     head = lines[0].split(",")
     assert {"log_time", "seq", "mode", "position[0]", "position[2]", "armed"} <= set(head)
     assert lines[2].split(",")[head.index("seq")] == "1"
+    # stamps are epoch seconds: the CSV keeps every digit (microseconds matter for rates)
+    stamps = [float(ln.split(",")[head.index("stamp")]) for ln in lines[1:]]
+    assert stamps == [r.decode().stamp for r in recs if r.key == K.fc_state]
     out = io.StringIO()
     assert export.to_csv(recs, K.scan, out) == 4
     assert "ranges.len" in out.getvalue().splitlines()[0]
