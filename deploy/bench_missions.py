@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     ok = [r for r in runs if r.get("success")]
     clear = [r["min_clearance_m"] for r in runs if r.get("min_clearance_m") is not None]
     times = [r["flight_time_s"] for r in ok if r.get("flight_time_s") is not None]
+    ghosts = [r["map_ghost_m2"] for r in runs if r.get("map_ghost_m2") is not None]
+    paths = [r["path_length_m"] for r in ok if r.get("path_length_m") is not None]
     summary = {
         "scenario": a.scenario, "seeds": a.seeds,
         "success_rate": len(ok) / max(1, len(runs)),
@@ -57,17 +59,22 @@ def main(argv: list[str] | None = None) -> int:
         "min_clearance_m_min": min(clear) if clear else None,
         "min_clearance_m_median": statistics.median(clear) if clear else None,
         "flight_time_s_median": statistics.median(times) if times else None,
+        "path_length_m_median": statistics.median(paths) if paths else None,
+        "map_ghost_m2_median": statistics.median(ghosts) if ghosts else None,
+        "map_ghost_m2_max": max(ghosts) if ghosts else None,
         "failures": [{"seed": r["seed"], "error": r.get("error", ""), "phase": r.get("phase")}
                      for r in runs if not r.get("success")],
     }
-    print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans "
+          "| ghost map (m2) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in runs:
         print(f"| {r['seed']} | {r.get('success')} | {r.get('collisions')} | {r.get('min_clearance_m')} | "
-              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} |")
+              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} | {r.get('map_ghost_m2')} |")
     print(f"\n{a.scenario}: {len(ok)}/{len(runs)} successful, {summary['collisions']} collisions, "
           f"min clearance {summary['min_clearance_m_min']} m (median {summary['min_clearance_m_median']}), "
-          f"median flight {summary['flight_time_s_median']:.1f} s; runs in {base}"
+          f"median flight {summary['flight_time_s_median']:.1f} s, median path {summary['path_length_m_median']} m, "
+          f"ghost map median {summary['map_ghost_m2_median']} m2 (max {summary['map_ghost_m2_max']}); runs in {base}"
           if summary["flight_time_s_median"] is not None else f"no flight completed; runs in {base}")
     if a.json:
         Path(a.json).write_text(json.dumps({"summary": summary, "runs": runs}, indent=2))

@@ -290,6 +290,29 @@ class Mission:
         return rep
 
 
+def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
+                tolerance_m: float = 0.5) -> dict[str, float]:
+    """How true the mapper's grid is to the world: the area (m2) of occupied cells farther than
+    ``tolerance_m`` from every real obstacle (ghost walls: ground strikes, a diverged pose),
+    beside the area of all occupied cells.  The grid is in the mission's local frame (start at
+    the origin); the popup obstacle counts as real."""
+    from scipy import ndimage
+    from sim.world import rasterize
+    c = np.asarray(grid.cells)
+    occupied = c >= 50
+    res = float(grid.resolution)
+    h, w = c.shape
+    lo = (grid.origin[0] + start_world[0], grid.origin[1] + start_world[1])
+    truth = rasterize(world, res, bounds=(lo, (lo[0] + w * res, lo[1] + h * res)), include_popup=True)
+    t = truth.occupied[:h, :w]
+    if t.shape != occupied.shape:                      # ceil() may add nothing, never remove
+        t = np.pad(t, ((0, h - t.shape[0]), (0, w - t.shape[1])))
+    far = ndimage.distance_transform_edt(~t) * res > tolerance_m if t.any() else np.ones_like(t)
+    cell = res * res
+    return {"map_occupied_m2": round(float(occupied.sum()) * cell, 2),
+            "map_ghost_m2": round(float((occupied & far).sum()) * cell, 2)}
+
+
 def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     """map.png (the mapper's grid) and trajectory.png (truth, SLAM pose, paths, obstacles)."""
     import matplotlib

@@ -115,7 +115,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
-    from deploy.mission import Mission, MissionConfig, save_report, write_plots
+    from deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
     from sim.world import load_world
     from zenav import messages as m
 
@@ -131,6 +131,8 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
             mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed))
             report = mission.run(services)
             grids = bus.query(keys.map_grid, None, m.Grid, timeout_s=5.0)
+            if grids:
+                report.update(map_quality(grids[0], world, mission.start))
             mission.link.close()
             plots = write_plots(out, mission, grids[0] if grids else None)
     finally:
@@ -139,7 +141,8 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
     report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
     path = save_report(out, report)
     keys_shown = ("success", "reached_goal", "goal_error_m", "collisions", "min_clearance_m",
-                  "flight_time_s", "path_length_m", "replans", "link_dropouts", "samples_lost")
+                  "flight_time_s", "path_length_m", "replans", "link_dropouts", "samples_lost",
+                  "map_ghost_m2")
     print("zenav sim: " + ("SUCCESS" if report.get("success") else "FAILED")
           + (f" ({report['error']})" if report.get("error") else ""))
     for k in keys_shown:
