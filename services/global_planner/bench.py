@@ -9,8 +9,13 @@ default the median time Modified RRT*-Smart took on that case (``--ompl-time-s m
 
 Outputs: progress bar (stderr), markdown table (stdout), ``--json`` with the contract layout
 ``{"cases": [{"case", "optimal_cost_m", "planners": {NAME: {"success_rate", "time_s_mean",
-"time_s_median", "nodes_mean", "cost_m_mean"}}}]}`` and ``--plot`` with one path per planner
-per case.
+"time_s_median", "nodes_mean", "cost_m_mean"}}}]}`` (plus, per planner, the extra keys
+``first_solution_time_s_median`` and ``iterations_median``; None where a planner does not report
+them, as OMPL's) and ``--plot`` with one path per planner per case.
+
+The zenav planners all stop by the one rule of :mod:`.planners` (budget, convergence over a
+window of iterations after the first solution, or the straight-line bound), with the same
+parameters, so their times compare like for like.
 """
 
 from __future__ import annotations
@@ -71,18 +76,23 @@ class PlannerStats:
         return float(statistics.median(costs)) if costs else None
 
     def summary(self) -> dict[str, float | None]:
+        """The contract keys of the issue, then the extra keys (see the module docstring)."""
         ok = [r for r in self.results if r.success]
         times = [r.time_s for r in self.results]
 
         def mean(values: list[float]) -> float | None:
             return float(statistics.fmean(values)) if values else None
 
+        first = [r.first_solution_time_s for r in ok if math.isfinite(r.first_solution_time_s)]
+        iters = [r.iterations for r in self.results if r.iterations > 0]
         return {
             "success_rate": len(ok) / len(self.results) if self.results else 0.0,
             "time_s_mean": mean(times),
             "time_s_median": float(statistics.median(times)) if times else None,
             "nodes_mean": mean([float(r.nodes) for r in self.results]),
             "cost_m_mean": mean([r.cost for r in ok]),
+            "first_solution_time_s_median": float(statistics.median(first)) if first else None,
+            "iterations_median": float(statistics.median(iters)) if iters else None,
         }
 
 
@@ -174,9 +184,10 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
 def markdown_table(report: list[dict], budgets: list[dict[str, float]],
                    medians: list[dict[str, float | None]], cpus: list[dict[str, float | None]]) -> str:
     """The Table 1 layout, one row per case and planner."""
-    lines = ["| case | planner | success | time mean (ms) | time median (ms) | CPU median (ms) | nodes mean | "
+    lines = ["| case | planner | success | time mean (ms) | time median (ms) | CPU median (ms) | "
+             "first solution median (ms) | iterations median | nodes mean | "
              "cost mean (m) | cost mean / opt | cost median / opt | budget (ms) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-" if v is None else f"{v * scale:.{digits}f}"
@@ -188,6 +199,7 @@ def markdown_table(report: list[dict], budgets: list[dict[str, float]],
             mratio = None if med[name] is None or not opt else med[name] / opt
             lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
                          f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(cpu[name], 1e3)} | "
+                         f"{fmt(s['first_solution_time_s_median'], 1e3)} | {fmt(s['iterations_median'], digits=0)} | "
                          f"{fmt(s['nodes_mean'], digits=0)} | "
                          f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(mratio, digits=3)} | "
                          f"{fmt(bud[name], 1e3)} |")

@@ -14,11 +14,21 @@ One tree-growing loop (:class:`RRTStarPlanner`) whose options switch on each pap
   toward the goal (Eq. 4, read as ``u = unit(unit(x_rand - x_near) + w unit(x_goal - x_near))``);
   and the step is random, ``eta * U[1, 5]`` (Eq. 5).  Distance cost, Eq. 6, is the path length.
 
-Termination (the same rule for every planner): the problem's budget (time and/or iterations),
-``iterations_after_solution`` iterations past the first solution (optionally ``patience``
-iterations without a ``min_improvement`` gain), or a cost within ``1 + 1e-9`` of the straight-line lower
-bound (nothing shorter exists).  A final smoothing pass (:func:`smoothing.smooth`) is optional.
-Deterministic for ``problem.seed`` (all randomness from one ``numpy.random.Generator``).
+Termination: one rule, with the same parameters, for every planner of the registry
+(:data:`BASE_CONFIGS` sets none of them per planner).  A query stops at the first of
+
+1. the problem's budget (``max_time_s`` and/or ``max_iterations``), or the ``max_nodes`` cap;
+2. *convergence*: at least ``patience`` (K = 100) iterations have passed since the first
+   solution, and the best cost fell by less than ``min_improvement`` (eps = 1e-3, relative)
+   over the last K iterations, i.e. ``c(it) > (1 - eps) c(it - K)``;
+3. a cost within ``1 + 1e-9`` of the straight-line lower bound (nothing shorter exists).
+
+The window counts iterations, not milliseconds, so a run is deterministic for ``problem.seed``
+(all randomness from one ``numpy.random.Generator``) whatever the machine's load.  For
+experiments ``iterations_after_solution`` adds a hard stop N iterations after the first
+solution (off by default; ``zenav bench planners --after-solution N``), and
+``patience=None`` turns a planner into an anytime planner that runs for the whole budget.
+A final smoothing pass (:func:`smoothing.smooth`) is optional.
 """
 
 from __future__ import annotations
@@ -52,11 +62,12 @@ class RRTConfig:
         step_range: Modified Eq. 5, step multiplier drawn from U[lo, hi] (None = fixed step).
         smoothing: run the final smoothing pass (:func:`smoothing.smooth`).
         smoothing_tube_m: width of the tube around the path the smoothing pass may use.
-        iterations_after_solution: stop this many iterations after the first solution
-            (None = no such limit).
-        patience: after the first solution, stop once this many iterations passed without
-            the best cost improving by more than ``min_improvement`` (None = whole budget).
-        min_improvement: relative cost decrease that counts as an improvement.
+        iterations_after_solution: hard stop this many iterations after the first solution
+            (None = no such limit, the default; for experiments).
+        patience: convergence window K in iterations: stop once K iterations passed since the
+            first solution and the best cost fell by less than ``min_improvement`` over the last
+            K iterations (None = no convergence stop: anytime, runs for the whole budget).
+        min_improvement: relative cost decrease eps over the window that counts as progress.
         max_nodes: hard cap on the tree size.
         k_nearest: use the k-nearest neighbourhood (k = e (1 + 1/d) log n) instead of the radius.
     """
@@ -73,8 +84,8 @@ class RRTConfig:
     step_range: tuple[float, float] | None = None
     smoothing: bool = False
     smoothing_tube_m: float = 0.6
-    iterations_after_solution: int | None = 100
-    patience: int | None = None
+    iterations_after_solution: int | None = None
+    patience: int | None = 100
     min_improvement: float = 1e-3
     max_nodes: int = 50_000
     k_nearest: bool = False
@@ -88,6 +99,10 @@ class RRTConfig:
             raise ValueError(f"beacon_ratio must be >= 1, got {self.beacon_ratio!r}")
         if self.step_range is not None and not (0 < self.step_range[0] <= self.step_range[1]):
             raise ValueError(f"step_range must satisfy 0 < lo <= hi, got {self.step_range!r}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience!r}")
+        if not 0 <= self.min_improvement < 1:
+            raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement!r}")
 
 
 _K_RRT = math.e * 1.5  # k-nearest RRT* constant for d = 2
@@ -186,7 +201,8 @@ class _Search:
         self.tree_goal_cost = math.inf
         self.beacons: np.ndarray | None = None
         self.first_solution = -1
-        self.last_improvement = -1
+        self.first_solution_time = math.nan
+        self.history: list[float] = []  # best cost after each iteration from the first solution on
 
     # -- sampling and steering ------------------------------------------------------------
     def _sample(self, it: int) -> np.ndarray:
@@ -236,18 +252,23 @@ class _Search:
             after = self.cfg.iterations_after_solution
             if after is not None and it - self.first_solution >= after:
                 return True
-            patience = self.cfg.patience
-            if patience is not None and it - self.last_improvement >= patience:
-                return True
+            k = self.cfg.patience
+            if k is not None and len(self.history) > k and \
+                    self.history[-1] > self.history[-1 - k] * (1.0 - self.cfg.min_improvement):
+                return True  # converged: less than eps relative gain over the last K iterations
         return False
 
     def run(self) -> PlanResult:
         it = 0
         if self.checker.segment_valid(self.start, self.goal) and (self.cfg.straight_to_goal or self.lower_bound <= self.cfg.step_m):
             self._try_goal(0, it)
+        if self.first_solution >= 0:
+            self.history.append(self.best_cost)
         while not self._done(it):
             it += 1
             self._extend(it)
+            if self.first_solution >= 0:
+                self.history.append(self.best_cost)
         return self._result(it)
 
     def _extend(self, it: int) -> None:
@@ -336,12 +357,11 @@ class _Search:
             path = shortcut(path, self.checker)
             self.beacons = path[1:-1] if len(path) > 2 else path
         cost = path_length(path)
-        if cost < self.best_cost * (1.0 - self.cfg.min_improvement):
-            self.last_improvement = it
         if cost < self.best_cost:
             self.best_path, self.best_cost = path, cost
         if self.first_solution < 0:
             self.first_solution = it
+            self.first_solution_time = time.perf_counter() - self.t0
 
     def _result(self, it: int) -> PlanResult:
         elapsed = time.perf_counter() - self.t0
@@ -354,7 +374,7 @@ class _Search:
             path = smooth(path, self.checker, self.cfg.smoothing_tube_m)
         elapsed = time.perf_counter() - self.t0
         return PlanResult(True, path, path_length(path), self.tree.n, it, elapsed, "",
-                          self.first_solution)
+                          self.first_solution, self.first_solution_time)
 
 
 # -- registry -----------------------------------------------------------------------------

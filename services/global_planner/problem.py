@@ -122,6 +122,7 @@ class PlanResult:
         time_s: wall-clock seconds spent.
         reason: empty on success, else ``"<code>: <detail>"`` with a ``REASON_*`` code.
         first_solution_iteration: iteration of the first solution (-1 if none).
+        first_solution_time_s: wall-clock seconds to the first solution (NaN if none or unknown).
     """
 
     success: bool
@@ -132,6 +133,7 @@ class PlanResult:
     time_s: float
     reason: str = ""
     first_solution_iteration: int = -1
+    first_solution_time_s: float = math.nan
 
     @property
     def reason_code(self) -> str:

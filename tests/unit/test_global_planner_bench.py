@@ -15,6 +15,7 @@ from services.global_planner.problem import check_query
 CONTRACT_NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart", "ompl_rrtstar",
                   "ompl_informed_rrtstar", "ompl_bitstar"]
 STAT_KEYS = {"success_rate", "time_s_mean", "time_s_median", "nodes_mean", "cost_m_mean"}
+EXTRA_KEYS = {"first_solution_time_s_median", "iterations_median"}  # beyond the contract
 
 
 def test_planner_names_are_the_contract():
@@ -57,9 +58,14 @@ def test_bench_end_to_end_json_table_plot(tmp_path):
     assert set(case) == {"case", "optimal_cost_m", "planners"} and case["case"] == "tiny"
     assert list(case["planners"]) == CONTRACT_NAMES
     for name, s in case["planners"].items():
-        assert set(s) == STAT_KEYS, name
+        assert set(list(s)[:5]) == STAT_KEYS and set(list(s)[5:]) == EXTRA_KEYS, name
         assert s["success_rate"] == 1.0, name
         assert s["cost_m_mean"] >= case["optimal_cost_m"] - 1e-6, name
+        if name.startswith("ompl_"):  # OMPL reports neither
+            assert s["first_solution_time_s_median"] is None and s["iterations_median"] is None
+        else:
+            assert 0.0 < s["first_solution_time_s_median"] <= s["time_s_median"], name  # per trial too
+            assert s["iterations_median"] >= 1, name
     table = r.stdout[r.stdout.index("| case | planner |"):]
     assert table.startswith("| case | planner |") and "modified_rrt_star_smart" in table
     assert "rrt_star_smart@equal_time" in table  # second table, not in the JSON contract

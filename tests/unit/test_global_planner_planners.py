@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -107,8 +109,69 @@ def test_budget_exhausted_reason():
 
 def test_time_budget_is_honoured():
     prob = field_problem(budget=Budget(max_time_s=0.05))
-    r = make_planner("rrt_star", iterations_after_solution=None).plan(prob)
+    r = make_planner("rrt_star", patience=None).plan(prob)
     # anytime: it keeps improving until the budget runs out, then returns the best (or fails)
     assert r.time_s >= 0.05
     assert r.time_s < 5.0  # stops at the budget (bound generous for a busy machine)
     assert r.success or r.reason_code == REASON_BUDGET
+
+
+# -- termination: one rule, same parameters, for all three planners ------------------------
+def test_one_termination_rule_for_every_planner():
+    """No planner of the registry sets its own stop parameters: all use RRTConfig's defaults."""
+    defaults = RRTConfig()
+    for name in NAMES:
+        cfg = make_planner(name).config
+        assert (cfg.patience, cfg.min_improvement, cfg.iterations_after_solution) == (
+            defaults.patience, defaults.min_improvement, defaults.iterations_after_solution), name
+    assert defaults.patience is not None and defaults.iterations_after_solution is None
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_stops_once_converged_well_before_the_budget(name):
+    """Same rule for each planner: at least K iterations after the first solution, then stop as soon
+    as the best cost fell by less than eps over the last K iterations; never by the budget here."""
+    budget = Budget(max_time_s=None, max_iterations=20_000)
+    prob = field_problem(seed=3, budget=budget)
+    for k in (30, 100):
+        r = make_planner(name, patience=k).plan(prob)
+        assert r.success and r.first_solution_iteration >= 0
+        assert r.iterations - r.first_solution_iteration >= k  # the window is full
+        assert r.iterations < budget.max_iterations  # converged, not out of budget
+        assert 0.0 <= r.first_solution_time_s <= r.time_s
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_convergence_window_is_exactly_the_documented_rule(name):
+    """Replay the run iteration by iteration (max_iterations = i) and check the stop point: the
+    best cost at the stop fell by less than eps over the last K iterations, and at every earlier
+    iteration with a full window it had fallen by at least eps."""
+    k, eps = 25, 1e-3
+    prob = field_problem(seed=5, budget=Budget(max_time_s=None, max_iterations=20_000))
+    planner = make_planner(name, patience=k, min_improvement=eps, smoothing=False)
+    full = planner.plan(prob)
+    f, stop = full.first_solution_iteration, full.iterations
+    assert full.success and stop - f >= k
+
+    def best(i: int) -> float:  # best cost after i iterations (the search is deterministic)
+        return planner.plan(PlanningProblem(
+            **{**prob.__dict__, "budget": Budget(max_time_s=None, max_iterations=i)})).cost
+
+    assert best(stop) > (1 - eps) * best(stop - k)
+    for i in range(f + k, stop, max(1, (stop - f - k) // 6)):
+        assert best(i) <= (1 - eps) * best(i - k), i
+
+
+def test_anytime_without_convergence_stop_runs_to_the_budget():
+    prob = field_problem(seed=1, budget=Budget(max_time_s=None, max_iterations=1500))
+    for name in NAMES:  # the field's straight line is blocked, so the lower-bound stop never fires
+        r = make_planner(name, patience=None).plan(prob)
+        assert r.success and r.cost > math.dist(prob.start, prob.goal) and r.iterations == 1500, name
+
+
+def test_convergence_parameters_are_validated():
+    with pytest.raises(ValueError):
+        RRTConfig(patience=0)
+    with pytest.raises(ValueError):
+        RRTConfig(min_improvement=1.0)
+
