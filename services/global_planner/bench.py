@@ -34,7 +34,7 @@ import numpy as np
 
 from .maps import load_map
 from .optimal import optimal_path
-from .planners import make_planner, planner_names
+from .planners import FastChecker, make_planner, planner_names, warm_up
 from .problem import Budget, PlanningProblem, PlanResult, ValidityChecker
 
 DEFAULT_CASES = Path(__file__).resolve().parent / "cases" / "cases.json"
@@ -45,11 +45,20 @@ MATCH_PLANNER = "modified_rrt_star_smart"
 
 @dataclass
 class Case:
-    """One benchmark case loaded from a cases file."""
+    """One benchmark case loaded from a cases file.
+
+    ``checker`` is the reference :class:`ValidityChecker` (it vets every returned path);
+    ``fast`` wraps it with compiled segment checks (same answers) and is what every planner,
+    zenav's and OMPL's alike, plans with.
+    """
 
     name: str
     problem: PlanningProblem
     checker: ValidityChecker
+    fast: FastChecker = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.fast = FastChecker(self.checker)
 
 
 @dataclass
@@ -63,7 +72,7 @@ class PlannerStats:
     def run(self, planner, problem: PlanningProblem, case: Case) -> None:
         """One trial: plan, vet the path, record wall time (in the result) and process CPU time."""
         t0 = time.process_time()
-        result = planner.plan(problem, case.checker)
+        result = planner.plan(problem, case.fast)
         self.cpu_s.append(time.process_time() - t0)
         self.results.append(_vetted(result, case))
 
@@ -115,6 +124,7 @@ def load_cases(path: Path, budget_s: float) -> list[Case]:
         checker = ValidityChecker(problem)
         checker.convex_corners()  # per-map preprocessing, not charged to any planner
         cases.append(Case(str(e.get("name", Path(e["map_yaml"]).stem)), problem, checker))
+    warm_up()  # numba compile / cache load outside the timed trials
     return cases
 
 

@@ -38,11 +38,193 @@ import time
 from dataclasses import dataclass, replace
 from typing import Callable
 
+import numba as nb
 import numpy as np
 
-from .problem import (REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker, path_length,
-                      prepare)
+from .problem import (_TRACE_STEPS, REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker,
+                      path_length, prepare)
 from .smoothing import shortcut, smooth
+
+
+# -- compiled segment checks ------------------------------------------------------------------
+# The same algorithm as ValidityChecker.segment_valid (end-disc accept, sphere tracing along the
+# clearance field, exact cell traversal of what remains near obstacles), step for step and with
+# the same floating-point operations, compiled: a check costs about a microsecond instead of
+# tens.  tests/unit/test_global_planner_planners.py asserts that the answers are identical.
+
+_EXACT_PIECE = 64  # = problem._EXACT_CHUNK
+
+
+@nb.njit(cache=True)
+def _exact_piece(free, ax, ay, bx, by):  # pragma: no cover - compiled
+    h, w = free.shape
+    x0, x1 = (ax, bx) if ax <= bx else (bx, ax)
+    y0, y1 = (ay, by) if ay <= by else (by, ay)
+    kx0, ky0 = math.floor(x0) + 1, math.floor(y0) + 1
+    nx, ny = max(0, math.ceil(x1) - kx0), max(0, math.ceil(y1) - ky0)
+    if nx + ny == 0:
+        return free[min(int(ay), h - 1), min(int(ax), w - 1)]
+    dx, dy = bx - ax, by - ay
+    t = np.empty(nx + ny + 2)
+    t[0], t[1] = 0.0, 1.0
+    for i in range(nx):
+        t[2 + i] = (float(kx0 + i) - ax) / dx
+    for i in range(ny):
+        t[2 + nx + i] = (float(ky0 + i) - ay) / dy
+    t.sort()
+    for i in range(nx + ny + 1):
+        mid = 0.5 * (t[i] + t[i + 1])
+        col = min(int(ax + dx * mid), w - 1)
+        row = min(int(ay + dy * mid), h - 1)
+        if not free[row, col]:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _exact(free, ax, ay, bx, by):  # pragma: no cover - compiled
+    x0, x1 = (ax, bx) if ax <= bx else (bx, ax)
+    y0, y1 = (ay, by) if ay <= by else (by, ay)
+    n = max(0, math.ceil(x1) - (math.floor(x0) + 1)) + max(0, math.ceil(y1) - (math.floor(y0) + 1))
+    if n > 4_000_000:
+        return False
+    if n <= 2 * _EXACT_PIECE:
+        return _exact_piece(free, ax, ay, bx, by)
+    dx, dy = bx - ax, by - ay
+    k = n // _EXACT_PIECE + 1
+    for i in range(k):
+        f0, f1 = i / k, (i + 1) / k
+        if not _exact_piece(free, ax + dx * f0, ay + dy * f0, ax + dx * f1, ay + dy * f1):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _segment_free(free, clear, ox, oy, res, a0, a1, b0, b1):  # pragma: no cover - compiled
+    """ValidityChecker.segment_valid on the checker's arrays (ENU metres in)."""
+    ax, ay = (a0 - ox) / res, (a1 - oy) / res
+    bx, by = (b0 - ox) / res, (b1 - oy) / res
+    h, w = free.shape
+    if not (0.0 <= ax < w and 0.0 <= bx < w and 0.0 <= ay < h and 0.0 <= by < h):
+        return False  # also catches NaN
+    if not (free[int(ay), int(ax)] and free[int(by), int(bx)]):
+        return False
+    dx, dy = bx - ax, by - ay
+    length = math.hypot(dx, dy)
+    ta, tb = clear[int(ay), int(ax)], length - clear[int(by), int(bx)]
+    for _ in range(_TRACE_STEPS):
+        if ta >= tb:
+            return True
+        f = ta / length
+        r = clear[min(int(ay + dy * f), h - 1), min(int(ax + dx * f), w - 1)]
+        if r < 1.0:
+            break
+        ta += r
+        if ta >= tb:
+            return True
+        f = tb / length
+        r = clear[min(int(ay + dy * f), h - 1), min(int(ax + dx * f), w - 1)]
+        if r < 1.0:
+            break
+        tb -= r
+    if ta >= tb:
+        return True
+    fa, fb = ta / length, tb / length
+    return _exact(free, ax + dx * fa, ay + dy * fa, ax + dx * fb, ay + dy * fb)
+
+
+@nb.njit(cache=True)
+def _segments_free(free, clear, ox, oy, res, a, b):  # pragma: no cover - compiled
+    """Mask (M,) of free segments a[i] -> b[i] (a is (1, 2) or (M, 2), b is (M, 2))."""
+    m = b.shape[0]
+    out = np.empty(m, dtype=np.bool_)
+    one = a.shape[0] == 1
+    for i in range(m):
+        j = 0 if one else i
+        out[i] = _segment_free(free, clear, ox, oy, res, a[j, 0], a[j, 1], b[i, 0], b[i, 1])
+    return out
+
+
+@nb.njit(cache=True)
+def _first_free(free, clear, ox, oy, res, a0, a1, b, order):  # pragma: no cover - compiled
+    """Index into ``order`` of the first b[order[i]] with a free segment from (a0, a1), or -1."""
+    for i in range(order.shape[0]):
+        k = order[i]
+        if _segment_free(free, clear, ox, oy, res, a0, a1, b[k, 0], b[k, 1]):
+            return i
+    return -1
+
+
+class FastChecker:
+    """A :class:`~.problem.ValidityChecker` whose segment checks run compiled (same answers).
+
+    Everything else (point checks, corners, components, counters) is the wrapped checker's;
+    the arrays are shared, not copied, so it sees the same map.  Wrap with :meth:`of`.
+    """
+
+    def __init__(self, checker: ValidityChecker) -> None:
+        self.checker = checker
+        self._free = np.ascontiguousarray(checker.free, dtype=np.bool_)
+        self._clear = np.ascontiguousarray(checker.clearance_cells, dtype=np.float64)
+        self._o = (float(checker.origin[0]), float(checker.origin[1]), float(checker.resolution))
+
+    @staticmethod
+    def of(checker: "ValidityChecker | FastChecker") -> "FastChecker":
+        return checker if isinstance(checker, FastChecker) else FastChecker(checker)
+
+    def __getattr__(self, name: str):  # everything not overridden below
+        return getattr(self.checker, name)
+
+    def segment_valid(self, a, b) -> bool:
+        self.checker.segment_checks += 1
+        ox, oy, res = self._o
+        return bool(_segment_free(self._free, self._clear, ox, oy, res,
+                                  float(a[0]), float(a[1]), float(b[0]), float(b[1])))
+
+    def segments_valid(self, a, b, chunk_cells: int = 1_000_000) -> np.ndarray:
+        b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 2)
+        self.checker.segment_checks += len(b)
+        if len(b) == 0:
+            return np.zeros(0, dtype=bool)
+        ox, oy, res = self._o
+        a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 2)
+        if len(a) != 1 and len(a) != len(b):
+            a = np.repeat(a[:1], len(b), axis=0)
+        return _segments_free(self._free, self._clear, ox, oy, res, a, b)
+
+    def first_free(self, a: np.ndarray, b: np.ndarray, order: np.ndarray) -> int:
+        """Position in ``order`` of the first row of ``b`` with a free segment from ``a`` (-1: none)."""
+        ox, oy, res = self._o
+        i = int(_first_free(self._free, self._clear, ox, oy, res, float(a[0]), float(a[1]), b,
+                            np.ascontiguousarray(order, dtype=np.int64)))
+        self.checker.segment_checks += (i + 1) if i >= 0 else len(order)
+        return i
+
+    def path_valid(self, path: np.ndarray) -> bool:
+        p = np.asarray(path, dtype=float).reshape(-1, 2)
+        if len(p) < 2:
+            return self.checker.path_valid(p)
+        return bool(self.segments_valid(p[:-1], p[1:]).all())
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels, once per process, outside any timed loop.
+
+    Every :class:`RRTStarPlanner` calls it on construction, so a service pays it when it builds its
+    planner (about 0.3 s from the cache, seconds on the very first run), not in its first plan.
+    """
+    global _warm
+    if _warm:
+        return
+    free = np.ones((4, 4), dtype=np.bool_)
+    clear = np.zeros((4, 4))
+    b = np.array([[3.5, 3.5], [0.5, 3.9]])
+    _segments_free(free, clear, 0.0, 0.0, 1.0, np.array([[0.1, 0.2]]), b)
+    _first_free(free, clear, 0.0, 0.0, 1.0, 0.1, 0.2, b, np.arange(2))
+    _warm = True
 
 
 @dataclass(frozen=True)
@@ -161,6 +343,7 @@ class RRTStarPlanner:
     def __init__(self, name: str, config: RRTConfig) -> None:
         self.name = name
         self.config = config
+        warm_up()
 
     def plan(self, problem: PlanningProblem, checker: ValidityChecker | None = None) -> PlanResult:
         t0 = time.perf_counter()
@@ -169,7 +352,7 @@ class RRTStarPlanner:
             return PlanResult.failure(reason, time_s=time.perf_counter() - t0)
         assert checker is not None
         try:
-            return _Search(self.config, problem, checker, t0).run()
+            return _Search(self.config, problem, FastChecker.of(checker), t0).run()
         except (ValueError, FloatingPointError, IndexError, MemoryError) as exc:  # never kill the caller's loop
             return PlanResult.failure(f"{REASON_INTERNAL}: {type(exc).__name__}: {exc}",
                                       time_s=time.perf_counter() - t0)
@@ -178,7 +361,7 @@ class RRTStarPlanner:
 class _Search:
     """State of one planning query (kept off the planner so planners stay stateless)."""
 
-    def __init__(self, cfg: RRTConfig, problem: PlanningProblem, checker: ValidityChecker, t0: float):
+    def __init__(self, cfg: RRTConfig, problem: PlanningProblem, checker: FastChecker, t0: float):
         self.cfg = cfg
         self.problem = problem
         self.checker = checker
@@ -302,23 +485,9 @@ class _Search:
         self._try_goal(k, it)
 
     def _cheapest_free_parent(self, ranked: np.ndarray, new: np.ndarray) -> int:
-        """First node of ``ranked`` (cheapest first) with a free segment to ``new``, or -1.
-
-        Candidates are tested in growing batches (1, 4, 16, ...) so a blocked favourite costs a
-        few checks, not one per neighbour.
-        """
-        chk, xy = self.checker, self.tree.xy
-        if chk.segment_valid(xy[ranked[0]], new):
-            return int(ranked[0])
-        start, size = 1, 4
-        while start < len(ranked):
-            batch = ranked[start:start + size]
-            ok = np.flatnonzero(chk.segments_valid(new, xy[batch]))
-            if len(ok):
-                return int(batch[ok[0]])
-            start += size
-            size *= 4
-        return -1
+        """First node of ``ranked`` (cheapest first) with a free segment to ``new``, or -1."""
+        i = self.checker.first_free(new, self.tree.xy, ranked)
+        return int(ranked[i]) if i >= 0 else -1
 
     def _rewire(self, k: int, near: np.ndarray, dn: np.ndarray, parent: int) -> None:
         """Re-parent neighbours that get cheaper through the new node k (one batched check)."""
@@ -328,9 +497,7 @@ class _Search:
         cand = cand[ck + dn[cand] < tree.cost[cand] - 1e-12]
         if len(cand) == 0:
             return
-        free = chk.segments_valid(tree.xy[k], tree.xy[cand]) if len(cand) > 1 else np.array(
-            [chk.segment_valid(tree.xy[k], tree.xy[cand[0]])])
-        for j in cand[free]:
+        for j in cand[chk.segments_valid(tree.xy[k], tree.xy[cand])]:
             j = int(j)
             c = ck + dn[j]
             if c < tree.cost[j] - 1e-12:  # an earlier re-parent in this loop may have lowered it

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.global_planner.optimal import optimal_path
-from services.global_planner.planners import RRTConfig, make_planner, planner_names
+from services.global_planner.planners import FastChecker, RRTConfig, make_planner, planner_names
 from services.global_planner.problem import (REASON_BUDGET, REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE,
                                              REASON_UNREACHABLE, Budget, Planner, PlanningProblem,
                                              ValidityChecker, path_length)
@@ -175,3 +175,26 @@ def test_convergence_parameters_are_validated():
     with pytest.raises(ValueError):
         RRTConfig(min_improvement=1.0)
 
+
+def test_compiled_segment_checks_match_the_validity_checker():
+    """FastChecker (the planners' compiled segment checks) gives the checker's answers exactly."""
+    prob = field_problem()
+    chk = ValidityChecker(prob)
+    fast = FastChecker(chk)
+    rng = np.random.default_rng(0)
+    lo, hi = chk.bounds_min - 0.3, chk.bounds_max + 0.3
+    a = lo + (hi - lo) * rng.random((3000, 2))
+    b = lo + (hi - lo) * rng.random((3000, 2))
+    b[1500:] = a[1500:] + rng.normal(0.0, 1.0, (1500, 2))  # short ones too
+    b[-5:] = a[-5:]  # and degenerate ones
+    ref = np.array([chk.segment_valid(p, q) for p, q in zip(a, b)])
+    assert 0.2 < ref.mean() < 0.9
+    assert np.array_equal(ref, [fast.segment_valid(p, q) for p, q in zip(a, b)])
+    assert np.array_equal(chk.segments_valid(a, b), fast.segments_valid(a, b))
+    assert np.array_equal(chk.segments_valid(a[0], b), fast.segments_valid(a[0], b))
+    order = rng.permutation(len(b))
+    free_from_a0 = chk.segments_valid(a[0], b)
+    i = fast.first_free(a[0], b, order)
+    assert i == (int(np.flatnonzero(free_from_a0[order])[0]) if free_from_a0.any() else -1)
+    assert fast.point_valid(*prob.start) and fast.path_valid(np.array([prob.start, prob.start]))
+    assert FastChecker.of(fast) is fast and FastChecker.of(chk).checker is chk
