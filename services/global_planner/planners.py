@@ -57,6 +57,11 @@ _EXACT_PIECE = 64  # = problem._EXACT_CHUNK
 
 @nb.njit(cache=True)
 def _exact_piece(free, ax, ay, bx, by):  # pragma: no cover - compiled
+    """problem.ValidityChecker._exact_segment on one piece, without building and sorting the
+    parameter array: the border crossings along x and along y are each monotone in t, so the
+    four sorted streams {0}, x crossings, y crossings, {1} are merged on the fly; that visits the
+    same sorted values, hence the same piece midpoints and cells, and stops at the first blocked
+    cell."""
     h, w = free.shape
     x0, x1 = (ax, bx) if ax <= bx else (bx, ax)
     y0, y1 = (ay, by) if ay <= by else (by, ay)
@@ -65,19 +70,46 @@ def _exact_piece(free, ax, ay, bx, by):  # pragma: no cover - compiled
     if nx + ny == 0:
         return free[min(int(ay), h - 1), min(int(ax), w - 1)]
     dx, dy = bx - ax, by - ay
-    t = np.empty(nx + ny + 2)
-    t[0], t[1] = 0.0, 1.0
-    for i in range(nx):
-        t[2 + i] = (float(kx0 + i) - ax) / dx
-    for i in range(ny):
-        t[2 + nx + i] = (float(ky0 + i) - ay) / dy
-    t.sort()
-    for i in range(nx + ny + 1):
-        mid = 0.5 * (t[i] + t[i + 1])
-        col = min(int(ax + dx * mid), w - 1)
-        row = min(int(ay + dy * mid), h - 1)
-        if not free[row, col]:
-            return False
+    # crossing i of x (i = 0 .. nx-1) in increasing t: border kx0 + i if dx > 0, else from the top
+    ix, iy, z, o = 0, 0, 0, 0  # taken from each stream ({0} and {1} have one element each)
+    prev = 0.0
+    first = True
+    for _ in range(nx + ny + 2):
+        # candidates of the four streams (inf when exhausted); ties: any order, same values
+        cz = 0.0 if z == 0 else math.inf
+        cx = math.inf
+        if ix < nx:
+            k = kx0 + ix if dx > 0 else kx0 + nx - 1 - ix
+            cx = (float(k) - ax) / dx
+        cy = math.inf
+        if iy < ny:
+            k = ky0 + iy if dy > 0 else ky0 + ny - 1 - iy
+            cy = (float(k) - ay) / dy
+        co = 1.0 if o == 0 else math.inf
+        t = cz
+        which = 0
+        if cx < t:
+            t, which = cx, 1
+        if cy < t:
+            t, which = cy, 2
+        if co < t:
+            t, which = co, 3
+        if which == 0:
+            z = 1
+        elif which == 1:
+            ix += 1
+        elif which == 2:
+            iy += 1
+        else:
+            o = 1
+        if not first:
+            mid = 0.5 * (prev + t)
+            col = min(int(ax + dx * mid), w - 1)
+            row = min(int(ay + dy * mid), h - 1)
+            if not free[row, col]:
+                return False
+        first = False
+        prev = t
     return True
 
 
@@ -155,6 +187,235 @@ def _first_free(free, clear, ox, oy, res, a0, a1, b, order):  # pragma: no cover
     return -1
 
 
+@nb.njit(cache=True)
+def _shortcut_idx(path, free, clear, ox, oy, res):  # pragma: no cover - compiled
+    """smoothing.shortcut: indices of the kept nodes (from each kept node, the farthest visible)."""
+    last = path.shape[0] - 1
+    keep = np.empty(path.shape[0], dtype=np.int64)
+    keep[0] = 0
+    m, i = 1, 0
+    while i < last:
+        j = last
+        while j > i + 1 and not _segment_free(free, clear, ox, oy, res, path[i, 0], path[i, 1],
+                                               path[j, 0], path[j, 1]):
+            j -= 1
+        keep[m] = j
+        m += 1
+        i = j
+    return keep[:m]
+
+
+@nb.njit(cache=True)
+def _visibility_astar(nodes, signs, use_signs, bound, free, clear, ox, oy, res):  # pragma: no cover
+    """optimal.visibility_astar, compiled: (cost, node indices start..goal; empty if none).
+
+    Same search: nodes[0] -> nodes[1], Euclidean heuristic, the goal tested first from every
+    expanded node, edges tested lazily and only when they would improve a node below the limit,
+    bitangent rule with ``use_signs``.  The open set is scanned for its minimum (a few hundred
+    nodes at most here) instead of kept in a heap; ties go to the lower index, as the heap's do.
+    """
+    n = nodes.shape[0]
+    gx, gy = nodes[1, 0], nodes[1, 1]
+    h = np.empty(n)
+    for v in range(n):
+        h[v] = math.hypot(nodes[v, 0] - gx, nodes[v, 1] - gy)
+    h[1] = 0.0
+    g = np.full(n, math.inf)
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    is_open = np.zeros(n, dtype=np.bool_)
+    g[0] = 0.0
+    is_open[0] = True
+    while True:
+        u, fu = -1, math.inf
+        for v in range(n):
+            if is_open[v] and g[v] + h[v] < fu:
+                u, fu = v, g[v] + h[v]
+        if u < 0:
+            break
+        is_open[u] = False
+        closed[u] = True
+        if u == 1:
+            break
+        ux, uy = nodes[u, 0], nodes[u, 1]
+        d_goal = math.hypot(gx - ux, gy - uy)
+        if g[u] + d_goal < g[1] - 1e-12 and _segment_free(free, clear, ox, oy, res, ux, uy, gx, gy):
+            g[1] = g[u] + d_goal
+            parent[1] = u
+            is_open[1] = True
+        limit = min(bound, g[1])
+        for v in range(2, n):
+            if closed[v]:
+                continue
+            dx, dy = nodes[v, 0] - ux, nodes[v, 1] - uy
+            d = math.hypot(dx, dy)
+            if not (g[u] + d < g[v] - 1e-12 and g[u] + d + h[v] < limit - 1e-12):
+                continue
+            if use_signs:
+                cross = dx * dy
+                if signs[u] * cross > 1e-12 or signs[v] * cross > 1e-12:
+                    continue
+            if _segment_free(free, clear, ox, oy, res, ux, uy, nodes[v, 0], nodes[v, 1]):
+                g[v] = g[u] + d
+                parent[v] = u
+                is_open[v] = True
+    if not closed[1]:
+        return math.inf, np.empty(0, dtype=np.int64)
+    m, v = 1, 1
+    while v != 0:
+        v = parent[v]
+        m += 1
+    idx = np.empty(m, dtype=np.int64)
+    v = 1
+    for j in range(m - 1, -1, -1):
+        idx[j] = v
+        v = parent[v]
+    return g[1], idx
+
+
+# -- compiled RRT* growth step ------------------------------------------------------------------
+# One iteration of the loop of _Search._extend_py (nearest, steer with Eq. 4/5, choose-parent,
+# add, rewire with subtree cost shift, goal connection), on the tree's arrays.  Randomness stays
+# in Python (the sample and Eq. 5's multiplier are arguments), so runs remain deterministic for a
+# seed.  Children are singly linked lists: head[v] first child, nxt[c] next sibling (-1 = none).
+
+_K_RRT = math.e * 1.5  # k-nearest RRT* constant for d = 2
+
+# indices into the parameter vector of _grow
+_P_STEP, _P_W, _P_GAMMA, _P_RMAX, _P_KNN, _P_REACH, _P_STG, _P_GX, _P_GY, _P_OX, _P_OY, _P_RES = range(12)
+
+
+@nb.njit(cache=True)
+def _point_free(free, ox, oy, res, x, y):  # pragma: no cover - compiled
+    """ValidityChecker.point_valid."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return False
+    c = math.floor((x - ox) / res)
+    r = math.floor((y - oy) / res)
+    if r < 0 or c < 0 or r >= free.shape[0] or c >= free.shape[1]:
+        return False
+    return free[r, c]
+
+
+@nb.njit(cache=True)
+def _steer_nb(nx_, ny_, qx, qy, gx, gy, w, step):  # pragma: no cover - compiled
+    """_Search._steer: (ok, x, y) of the new node from (nx_, ny_) toward (qx, qy)."""
+    vx, vy = qx - nx_, qy - ny_
+    dist = math.hypot(vx, vy)
+    if dist < 1e-12:
+        return False, 0.0, 0.0
+    ux, uy = vx / dist, vy / dist
+    if w > 0:
+        ex, ey = gx - nx_, gy - ny_
+        gd = math.hypot(ex, ey)
+        if gd > 1e-12:
+            ux, uy = ux + w * ex / gd, uy + w * ey / gd
+            un = math.hypot(ux, uy)
+            if un < 1e-12:
+                return False, 0.0, 0.0
+            ux, uy = ux / un, uy / un
+    s = min(step, dist)
+    return True, nx_ + ux * s, ny_ + uy * s
+
+
+@nb.njit(cache=True)
+def _grow(xy, parent, cost, head, nxt, stack, dn, n, qx, qy, mult, goal_parent, best_cost, prm,
+          free, clear):  # pragma: no cover - compiled
+    """One RRT* extension; returns (new node index or -1, goal parent, tree's goal cost)."""
+    step, gx, gy = prm[_P_STEP], prm[_P_GX], prm[_P_GY]
+    ox, oy, res = prm[_P_OX], prm[_P_OY], prm[_P_RES]
+    i_near, best = 0, math.inf
+    for i in range(n):
+        dx, dy = xy[i, 0] - qx, xy[i, 1] - qy
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best, i_near = d2, i
+    ax, ay = xy[i_near, 0], xy[i_near, 1]
+    ok, x, y = _steer_nb(ax, ay, qx, qy, gx, gy, prm[_P_W], step * mult)
+    if ok and mult != 1.0 and not _point_free(free, ox, oy, res, x, y):
+        ok, x, y = _steer_nb(ax, ay, qx, qy, gx, gy, prm[_P_W], step)  # Eq. 5 step blocked: try eta
+    if not ok or not _point_free(free, ox, oy, res, x, y):
+        return -1, goal_parent, math.inf
+    for i in range(n):
+        dn[i] = math.hypot(xy[i, 0] - x, xy[i, 1] - y)
+    n1 = n + 1
+    if prm[_P_KNN] > 0:  # k-nearest RRT*: k = e (1 + 1/d) log n
+        k = min(n, int(math.ceil(_K_RRT * math.log(n1))))
+        near = np.argsort(dn[:n])[:k]
+    else:
+        radius = min(prm[_P_GAMMA] * math.sqrt(math.log(n1) / n1), prm[_P_RMAX])
+        near = np.flatnonzero(dn[:n] <= radius)
+    has = False
+    for i in near:
+        if i == i_near:
+            has = True
+            break
+    if not has:
+        near = np.append(near, i_near)
+    cand = np.empty(len(near))
+    for j in range(len(near)):
+        cand[j] = cost[near[j]] + dn[near[j]]
+    order = np.argsort(cand)
+    p = -1
+    for j in order:
+        v = near[j]
+        if _segment_free(free, clear, ox, oy, res, xy[v, 0], xy[v, 1], x, y):
+            p = v
+            break
+    if p < 0:
+        return -1, goal_parent, math.inf
+    # add node n under p
+    xy[n, 0], xy[n, 1] = x, y
+    parent[n] = p
+    ck = cost[p] + dn[p]
+    cost[n] = ck
+    head[n] = -1
+    nxt[n] = head[p]
+    head[p] = n
+    # rewire: neighbours that get cheaper through n, in the order of `near`
+    for j in near:
+        if j == p or j == 0:
+            continue
+        c = ck + dn[j]
+        if not c < cost[j] - 1e-12:
+            continue
+        if not _segment_free(free, clear, ox, oy, res, x, y, xy[j, 0], xy[j, 1]):
+            continue
+        old = parent[j]  # unlink j from its old parent's children
+        if head[old] == j:
+            head[old] = nxt[j]
+        else:
+            v = head[old]
+            while nxt[v] != j:
+                v = nxt[v]
+            nxt[v] = nxt[j]
+        parent[j] = n
+        nxt[j] = head[n]
+        head[n] = j
+        delta = c - cost[j]
+        top = 0
+        stack[0] = j
+        while top >= 0:  # shift the whole subtree of j
+            v = stack[top]
+            top -= 1
+            cost[v] += delta
+            ch = head[v]
+            while ch >= 0:
+                top += 1
+                stack[top] = ch
+                ch = nxt[ch]
+    # goal connection (_Search._try_goal)
+    tree_goal = math.inf
+    if goal_parent >= 0:
+        tree_goal = cost[goal_parent] + math.hypot(gx - xy[goal_parent, 0], gy - xy[goal_parent, 1])
+    dg = math.hypot(gx - x, gy - y)
+    reach = dg <= prm[_P_REACH] or prm[_P_STG] > 0
+    c = ck + dg
+    if reach and c < min(tree_goal, best_cost) - 1e-9 and _segment_free(free, clear, ox, oy, res, x, y, gx, gy):
+        goal_parent, tree_goal = n, c
+    return n, goal_parent, tree_goal
+
+
 class FastChecker:
     """A :class:`~.problem.ValidityChecker` whose segment checks run compiled (same answers).
 
@@ -206,6 +467,29 @@ class FastChecker:
             return self.checker.path_valid(p)
         return bool(self.segments_valid(p[:-1], p[1:]).all())
 
+    # compiled versions of smoothing.shortcut and optimal.visibility_astar, which use them when
+    # the checker they are given has them (same results; tests compare)
+    def shortcut(self, path: np.ndarray) -> np.ndarray:
+        """:func:`smoothing.shortcut` compiled."""
+        p = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+        if len(p) <= 2:
+            return p.copy()
+        ox, oy, res = self._o
+        return p[_shortcut_idx(p, self._free, self._clear, ox, oy, res)]
+
+    def visibility_astar(self, nodes: np.ndarray, bound: float = math.inf,
+                         signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """:func:`optimal.visibility_astar` compiled: ``(cost, path)``, ``(inf, empty)`` if none."""
+        nodes = np.ascontiguousarray(nodes, dtype=np.float64)
+        use = signs is not None
+        sg = np.ascontiguousarray(signs, dtype=np.float64) if use else np.zeros(len(nodes))
+        ox, oy, res = self._o
+        cost, idx = _visibility_astar(nodes, sg, use, float(bound), self._free, self._clear, ox, oy, res)
+        if len(idx) == 0:
+            return math.inf, np.zeros((0, 2))
+        path = nodes[idx]
+        return path_length(path), path
+
 
 _warm = False
 
@@ -224,6 +508,15 @@ def warm_up() -> None:
     b = np.array([[3.5, 3.5], [0.5, 3.9]])
     _segments_free(free, clear, 0.0, 0.0, 1.0, np.array([[0.1, 0.2]]), b)
     _first_free(free, clear, 0.0, 0.0, 1.0, 0.1, 0.2, b, np.arange(2))
+    _shortcut_idx(np.array([[0.5, 0.5], [1.5, 1.5], [2.5, 2.5]]), free, clear, 0.0, 0.0, 1.0)
+    for use in (False, True):
+        _visibility_astar(np.array([[0.5, 0.5], [2.5, 2.5], [1.5, 0.5]]), np.zeros(3), use, math.inf,
+                          free, clear, 0.0, 0.0, 1.0)
+    tree = _Tree(np.array([0.5, 0.5]), capacity=4)
+    prm = np.array([1.0, 0.5, 2.0, 3.0, 0.0, 1.0, 1.0, 3.5, 3.5, 0.0, 0.0, 1.0])
+    for knn in (0.0, 1.0):
+        prm[_P_KNN] = knn
+        tree.grow(2.5, 2.5, 1.0, -1, math.inf, prm, free, clear)
     _warm = True
 
 
@@ -287,46 +580,79 @@ class RRTConfig:
             raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement!r}")
 
 
-_K_RRT = math.e * 1.5  # k-nearest RRT* constant for d = 2
-
-
 class _Tree:
-    """Growable arrays of node positions, parents, costs and children lists."""
+    """Growable arrays: node positions, parents, costs, children as linked lists (see _grow)."""
 
     def __init__(self, root: np.ndarray, capacity: int = 1024) -> None:
         self.xy = np.empty((capacity, 2))
         self.parent = np.full(capacity, -1, dtype=np.int64)
         self.cost = np.zeros(capacity)
-        self.children: list[list[int]] = [[]]
+        self.head = np.full(capacity, -1, dtype=np.int64)  # first child
+        self.nxt = np.full(capacity, -1, dtype=np.int64)  # next sibling
+        self.stack = np.empty(capacity, dtype=np.int64)  # scratch for subtree walks
+        self.dn = np.empty(capacity)  # scratch: distances to the new node
         self.xy[0] = root
         self.n = 1
 
+    def _reserve(self) -> None:
+        if self.n < len(self.xy):
+            return
+        cap = 2 * len(self.xy)
+        self.xy = np.resize(self.xy, (cap, 2))
+        self.cost = np.resize(self.cost, cap)
+        for name in ("parent", "head", "nxt"):
+            setattr(self, name, np.concatenate([getattr(self, name), np.full(cap // 2, -1, dtype=np.int64)]))
+        self.stack = np.empty(cap, dtype=np.int64)
+        self.dn = np.empty(cap)
+
+    def grow(self, qx: float, qy: float, mult: float, goal_parent: int, best_cost: float,
+             prm: np.ndarray, free: np.ndarray, clear: np.ndarray) -> tuple[int, int, float]:
+        """One compiled RRT* extension toward (qx, qy); see :func:`_grow`."""
+        self._reserve()
+        k, gp, gc = _grow(self.xy, self.parent, self.cost, self.head, self.nxt, self.stack, self.dn,
+                          self.n, qx, qy, mult, goal_parent, best_cost, prm, free, clear)
+        if k >= 0:
+            self.n += 1
+        return int(k), int(gp), float(gc)
+
     def add(self, xy: np.ndarray, parent: int, cost: float) -> int:
-        if self.n == len(self.xy):
-            cap = 2 * len(self.xy)
-            self.xy = np.resize(self.xy, (cap, 2))
-            self.parent = np.resize(self.parent, cap)
-            self.cost = np.resize(self.cost, cap)
+        self._reserve()
         k = self.n
         self.xy[k] = xy
         self.parent[k] = parent
         self.cost[k] = cost
-        self.children.append([])
-        self.children[parent].append(k)
+        self.head[k] = -1
+        self.nxt[k] = self.head[parent]
+        self.head[parent] = k
         self.n += 1
         return k
 
+    def children(self, v: int) -> list[int]:
+        out, c = [], int(self.head[v])
+        while c >= 0:
+            out.append(c)
+            c = int(self.nxt[c])
+        return out
+
     def reparent(self, j: int, new_parent: int, new_cost: float) -> None:
         """Move node j under new_parent and shift the costs of its whole subtree."""
-        self.children[int(self.parent[j])].remove(j)
-        self.children[new_parent].append(j)
+        old = int(self.parent[j])
+        if self.head[old] == j:
+            self.head[old] = self.nxt[j]
+        else:
+            v = int(self.head[old])
+            while self.nxt[v] != j:
+                v = int(self.nxt[v])
+            self.nxt[v] = self.nxt[j]
         self.parent[j] = new_parent
+        self.nxt[j] = self.head[new_parent]
+        self.head[new_parent] = j
         delta = new_cost - self.cost[j]
         stack = [j]
         while stack:
             v = stack.pop()
             self.cost[v] += delta
-            stack.extend(self.children[v])
+            stack.extend(self.children(v))
 
     def branch(self, k: int) -> np.ndarray:
         """Positions from the root to node k."""
@@ -359,7 +685,14 @@ class RRTStarPlanner:
 
 
 class _Search:
-    """State of one planning query (kept off the planner so planners stay stateless)."""
+    """State of one planning query (kept off the planner so planners stay stateless).
+
+    Each iteration draws its randomness here (sample, Eq. 5 multiplier) and grows the tree with
+    the compiled :func:`_grow`; :meth:`_extend_reference` is the same step in numpy, kept as the
+    readable reference (``compiled = False``; a test asserts both give the same paths).
+    """
+
+    compiled = True
 
     def __init__(self, cfg: RRTConfig, problem: PlanningProblem, checker: FastChecker, t0: float):
         self.cfg = cfg
@@ -386,6 +719,12 @@ class _Search:
         self.first_solution = -1
         self.first_solution_time = math.nan
         self.history: list[float] = []  # best cost after each iteration from the first solution on
+        prm = np.zeros(12)
+        prm[[_P_STEP, _P_W, _P_GAMMA, _P_RMAX, _P_KNN, _P_REACH, _P_STG, _P_GX, _P_GY]] = (
+            cfg.step_m, cfg.goal_steering, self.gamma, self.max_radius, float(cfg.k_nearest),
+            max(cfg.step_m, problem.goal_tolerance_m), float(cfg.straight_to_goal), *self.goal)
+        prm[[_P_OX, _P_OY, _P_RES]] = checker._o
+        self.prm = prm
 
     # -- sampling and steering ------------------------------------------------------------
     def _sample(self, it: int) -> np.ndarray:
@@ -399,7 +738,12 @@ class _Search:
             return self.goal
         return self.lo + self.span * self.rng.random(2)
 
-    def _steer(self, near: np.ndarray, q: np.ndarray, random_step: bool = True) -> np.ndarray | None:
+    def _step_multiplier(self) -> float:
+        """Eq. 5: the step is eta * U[lo, hi] (1.0 with a fixed step)."""
+        r = self.cfg.step_range
+        return 1.0 if r is None else r[0] + (r[1] - r[0]) * self.rng.random()
+
+    def _steer(self, near: np.ndarray, q: np.ndarray, step: float) -> np.ndarray | None:
         cfg = self.cfg
         v = q - near
         dist = math.hypot(v[0], v[1])
@@ -415,9 +759,6 @@ class _Search:
                 if un < 1e-12:
                     return None
                 u = u / un
-        step = cfg.step_m
-        if cfg.step_range is not None and random_step:  # Eq. 5: random step in [lo, hi] x eta
-            step *= cfg.step_range[0] + (cfg.step_range[1] - cfg.step_range[0]) * self.rng.random()
         return near + u * min(step, dist)
 
     # -- main loop -----------------------------------------------------------------------
@@ -447,29 +788,40 @@ class _Search:
             self._try_goal(0, it)
         if self.first_solution >= 0:
             self.history.append(self.best_cost)
+        chk = self.checker
         while not self._done(it):
             it += 1
-            self._extend(it)
+            q = self._sample(it)
+            mult = self._step_multiplier()
+            if self.compiled:
+                k, gp, gc = self.tree.grow(float(q[0]), float(q[1]), mult, self.goal_parent, self.best_cost,
+                                           self.prm, chk._free, chk._clear)
+                if k >= 0:
+                    self.goal_parent, self.tree_goal_cost = gp, gc
+                    if gp >= 0 and gc < self.best_cost - 1e-9:
+                        self._improve(it)
+            else:
+                self._extend_reference(q, mult, it)
             if self.first_solution >= 0:
                 self.history.append(self.best_cost)
         return self._result(it)
 
-    def _extend(self, it: int) -> None:
+    def _extend_reference(self, q: np.ndarray, mult: float, it: int) -> None:
+        """One iteration in numpy: nearest, steer, choose-parent, rewire, goal (= :func:`_grow`)."""
         tree, chk = self.tree, self.checker
-        q = self._sample(it)
         xy = tree.xy[:tree.n]
         d2 = np.einsum("ij,ij->i", xy - q, xy - q)
         i_near = int(np.argmin(d2))
-        new = self._steer(xy[i_near], q)
-        if new is not None and not chk.point_valid(new[0], new[1]) and self.cfg.step_range is not None:
-            new = self._steer(xy[i_near], q, random_step=False)  # Eq. 5 step blocked: try eta
+        new = self._steer(xy[i_near], q, self.cfg.step_m * mult)
+        if new is not None and not chk.point_valid(new[0], new[1]) and mult != 1.0:
+            new = self._steer(xy[i_near], q, self.cfg.step_m)  # Eq. 5 step blocked: try eta
         if new is None or not chk.point_valid(new[0], new[1]):
             return
         dn = np.hypot(xy[:, 0] - new[0], xy[:, 1] - new[1])
         n = tree.n + 1
         if self.cfg.k_nearest:  # k-nearest RRT*: k = e (1 + 1/d) log n, as OMPL's default
             k = min(tree.n, int(math.ceil(_K_RRT * math.log(n))))
-            near = np.argpartition(dn, k - 1)[:k] if k < tree.n else np.arange(tree.n)
+            near = np.argsort(dn)[:k]
         else:
             radius = min(self.gamma * math.sqrt(math.log(n) / n), self.max_radius)
             near = np.flatnonzero(dn <= radius)

@@ -11,6 +11,10 @@
 * :func:`smooth` - the optional final pass: shortcut, pull_taut, shortcut, tube_shortest.  Every edge is
   segment-checked, so the result is collision-free whenever the input is, and its length
   never increases.
+
+A checker that has compiled ``shortcut(path)`` / ``visibility_astar(nodes, bound, signs)``
+methods (:class:`.planners.FastChecker`) gets them used in place of the numpy versions here
+and in :mod:`.optimal`; they return the same paths.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ from .problem import ValidityChecker, path_length
 
 def shortcut(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
     """Greedy triangle-inequality pruning: keep only nodes needed for line of sight."""
+    compiled = getattr(checker, "shortcut", None)
+    if compiled is not None:
+        return compiled(path)
     p = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(p) <= 2:
         return p.copy()
@@ -137,7 +144,11 @@ def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.
     nodes = np.vstack([p[0], p[-1], p[1:-1], corners])
     signs = np.concatenate([np.zeros(len(p)), signs])
     length = path_length(p)
-    cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9), signs=signs)
+    compiled = getattr(checker, "visibility_astar", None)
+    if compiled is not None:
+        cost, best = compiled(nodes, bound=length * (1.0 + 1e-9), signs=signs)
+    else:
+        cost, best = visibility_astar(nodes, checker, bound=length * (1.0 + 1e-9), signs=signs)
     if not np.isfinite(cost) or cost >= length:
         return p.copy()
     return best

@@ -198,3 +198,55 @@ def test_compiled_segment_checks_match_the_validity_checker():
     assert i == (int(np.flatnonzero(free_from_a0[order])[0]) if free_from_a0.any() else -1)
     assert fast.point_valid(*prob.start) and fast.path_valid(np.array([prob.start, prob.start]))
     assert FastChecker.of(fast) is fast and FastChecker.of(chk).checker is chk
+
+
+def test_compiled_segment_checks_on_cell_borders_and_corners():
+    """Segments along cell borders and through grid vertices, where a traversal is most fragile."""
+    prob = field_problem()
+    chk = ValidityChecker(prob)
+    fast = FastChecker(chk)
+    rng = np.random.default_rng(1)
+    a = np.round(rng.uniform(0.0, 12.0, (2000, 2)) / RES) * RES  # grid vertices
+    b = np.round(rng.uniform(0.0, 10.0, (2000, 2)) / RES) * RES
+    b[:500, 0] = a[:500, 0]  # vertical, on a border
+    b[500:1000, 1] = a[500:1000, 1]  # horizontal, on a border
+    b[1000:1500] = a[1000:1500] + rng.integers(-40, 40, (500, 1)) * RES  # diagonals through vertices
+    assert np.array_equal([chk.segment_valid(p, q) for p, q in zip(a, b)], fast.segments_valid(a, b))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_compiled_growth_step_matches_the_numpy_reference(name, monkeypatch):
+    """_grow (compiled) and _Search._extend_reference (numpy) grow the same trees."""
+    from services.global_planner import planners
+
+    prob = field_problem(budget=Budget(max_time_s=None, max_iterations=600))
+    chk = ValidityChecker(prob)
+    for seed in range(3):
+        for knn in (False, True):
+            planner = make_planner(name, k_nearest=knn)
+            fast = planner.plan(prob.with_seed(seed), chk)
+            monkeypatch.setattr(planners._Search, "compiled", False)
+            ref = planner.plan(prob.with_seed(seed), chk)
+            monkeypatch.setattr(planners._Search, "compiled", True)
+            assert fast.success and ref.success
+            assert (fast.nodes, fast.iterations, fast.first_solution_iteration) == (
+                ref.nodes, ref.iterations, ref.first_solution_iteration)
+            assert np.array_equal(fast.path, ref.path)
+
+
+def test_compiled_shortcut_and_tube_search_match_numpy():
+    from services.global_planner.smoothing import shortcut, tube_shortest
+
+    prob = field_problem()
+    chk = ValidityChecker(prob)
+    fast = FastChecker(chk)
+    for seed in range(4):
+        raw = make_planner("rrt_star", smoothing=False).plan(prob.with_seed(seed), chk).path
+        assert np.array_equal(shortcut(raw, chk), shortcut(raw, fast))
+        assert np.array_equal(tube_shortest(raw, chk), tube_shortest(raw, fast))
+    opt_cost, opt_path = optimal_path(prob, chk)
+    nodes = np.vstack([prob.start, prob.goal, chk.convex_corners()])
+    signs = np.concatenate([[0.0, 0.0], chk.corner_signs()])
+    cost, path = fast.visibility_astar(nodes, signs=signs)
+    assert cost == pytest.approx(opt_cost, abs=1e-9) and np.array_equal(path, opt_path)
+    assert fast.visibility_astar(nodes, bound=opt_cost * 0.99, signs=signs)[0] == math.inf
