@@ -206,6 +206,37 @@ def _shortcut_idx(path, free, clear, ox, oy, res):  # pragma: no cover - compile
 
 
 @nb.njit(cache=True)
+def _pull_taut(p, sweeps, steps, free, clear, ox, oy, res):  # pragma: no cover - compiled
+    """smoothing.pull_taut, compiled, in place on a copy ``p``."""
+    for _ in range(sweeps):
+        for i in range(1, p.shape[0] - 1):
+            ax, ay, bx, by, vx, vy = p[i - 1, 0], p[i - 1, 1], p[i + 1, 0], p[i + 1, 1], p[i, 0], p[i, 1]
+            abx, aby = bx - ax, by - ay
+            denom = abx * abx + aby * aby
+            t = 0.0 if denom < 1e-18 else min(1.0, max(0.0, ((vx - ax) * abx + (vy - ay) * aby) / denom))
+            mx, my = ax + t * abx - vx, ay + t * aby - vy
+            if mx * mx + my * my < 1e-12:
+                continue
+            qx, qy = vx + mx, vy + my
+            if _segment_free(free, clear, ox, oy, res, ax, ay, qx, qy) and \
+                    _segment_free(free, clear, ox, oy, res, qx, qy, bx, by):
+                p[i, 0], p[i, 1] = qx, qy
+                continue
+            lo, hi = 0.0, 1.0
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                qx, qy = vx + mid * mx, vy + mid * my
+                if _segment_free(free, clear, ox, oy, res, ax, ay, qx, qy) and \
+                        _segment_free(free, clear, ox, oy, res, qx, qy, bx, by):
+                    lo = mid
+                else:
+                    hi = mid
+            if lo > 0.0:
+                p[i, 0], p[i, 1] = vx + lo * mx, vy + lo * my
+    return p
+
+
+@nb.njit(cache=True)
 def _visibility_astar(nodes, signs, use_signs, bound, free, clear, ox, oy, res):  # pragma: no cover
     """optimal.visibility_astar, compiled: (cost, node indices start..goal; empty if none).
 
@@ -467,7 +498,7 @@ class FastChecker:
             return self.checker.path_valid(p)
         return bool(self.segments_valid(p[:-1], p[1:]).all())
 
-    # compiled versions of smoothing.shortcut and optimal.visibility_astar, which use them when
+    # compiled versions of smoothing.shortcut / pull_taut and optimal.visibility_astar, used when
     # the checker they are given has them (same results; tests compare)
     def shortcut(self, path: np.ndarray) -> np.ndarray:
         """:func:`smoothing.shortcut` compiled."""
@@ -476,6 +507,12 @@ class FastChecker:
             return p.copy()
         ox, oy, res = self._o
         return p[_shortcut_idx(p, self._free, self._clear, ox, oy, res)]
+
+    def pull_taut(self, path: np.ndarray, sweeps: int = 2, steps: int = 6) -> np.ndarray:
+        """:func:`smoothing.pull_taut` compiled."""
+        ox, oy, res = self._o
+        p = np.array(path, dtype=np.float64).reshape(-1, 2)
+        return _pull_taut(p, int(sweeps), int(steps), self._free, self._clear, ox, oy, res)
 
     def visibility_astar(self, nodes: np.ndarray, bound: float = math.inf,
                          signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
@@ -509,6 +546,7 @@ def warm_up() -> None:
     _segments_free(free, clear, 0.0, 0.0, 1.0, np.array([[0.1, 0.2]]), b)
     _first_free(free, clear, 0.0, 0.0, 1.0, 0.1, 0.2, b, np.arange(2))
     _shortcut_idx(np.array([[0.5, 0.5], [1.5, 1.5], [2.5, 2.5]]), free, clear, 0.0, 0.0, 1.0)
+    _pull_taut(np.array([[0.5, 0.5], [1.5, 2.5], [2.5, 0.5]]), 1, 2, free, clear, 0.0, 0.0, 1.0)
     for use in (False, True):
         _visibility_astar(np.array([[0.5, 0.5], [2.5, 2.5], [1.5, 0.5]]), np.zeros(3), use, math.inf,
                           free, clear, 0.0, 0.0, 1.0)

@@ -12,7 +12,8 @@
   segment-checked, so the result is collision-free whenever the input is, and its length
   never increases.
 
-A checker that has compiled ``shortcut(path)`` / ``visibility_astar(nodes, bound, signs)``
+A checker that has compiled ``shortcut(path)``, ``pull_taut(path, sweeps, steps)`` or
+``visibility_astar(nodes, bound, signs)``
 methods (:class:`.planners.FastChecker`) gets them used in place of the numpy versions here
 and in :mod:`.optimal`; they return the same paths.
 """
@@ -55,6 +56,9 @@ def pull_taut(path: np.ndarray, checker: ValidityChecker, sweeps: int = 2, steps
     around, where :func:`tube_shortest` finds that obstacle's corners.  Length never increases
     (the sum of distances to two fixed points is convex along the move and minimal on the chord).
     """
+    compiled = getattr(checker, "pull_taut", None)
+    if compiled is not None:
+        return compiled(path, sweeps, steps)
     p = np.asarray(path, dtype=float).reshape(-1, 2).copy()
     for _ in range(sweeps):
         for i in range(1, len(p) - 1):
@@ -108,18 +112,28 @@ def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
 
 
 def segment_clearance(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
-    """Smallest guaranteed clearance (m) along each segment of a path, sampled every 2 cells."""
+    """Smallest guaranteed clearance (m) along each segment of a path, sampled every 2 cells.
+
+    Segment i is sampled at ``n_i = max(2, ceil(len_i / step) + 1)`` evenly spaced points
+    (ends included); all segments at once.
+    """
     p = np.asarray(path, dtype=float).reshape(-1, 2)
-    out = np.empty(len(p) - 1)
+    m = len(p) - 1
+    if m <= 0:
+        return np.zeros(0)
     step = 2.0 * checker.resolution
-    for i in range(len(p) - 1):
-        n = max(2, int(np.ceil(np.hypot(*(p[i + 1] - p[i])) / step)) + 1)
-        pts = p[i] + (p[i + 1] - p[i]) * np.linspace(0.0, 1.0, n)[:, None]
-        row, col = checker.to_cells(pts)
-        row = np.clip(row, 0, checker.shape[0] - 1)
-        col = np.clip(col, 0, checker.shape[1] - 1)
-        out[i] = float(checker.clearance_cells[row, col].min()) * checker.resolution
-    return out
+    d = p[1:] - p[:-1]
+    n = np.maximum(2, np.ceil(np.hypot(d[:, 0], d[:, 1]) / step).astype(np.int64) + 1)
+    seg = np.repeat(np.arange(m), n)
+    first = np.cumsum(n) - n
+    frac = (np.arange(len(seg)) - first[seg]) / (n[seg] - 1)  # = np.linspace(0, 1, n_i) per segment
+    pts = p[:-1][seg] + d[seg] * frac[:, None]
+    row, col = checker.to_cells(pts)
+    row = np.clip(row, 0, checker.shape[0] - 1)
+    col = np.clip(col, 0, checker.shape[1] - 1)
+    out = np.full(m, np.inf)
+    np.minimum.at(out, seg, checker.clearance_cells[row, col])
+    return out * checker.resolution
 
 
 def tube_shortest(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:

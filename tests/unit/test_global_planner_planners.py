@@ -235,7 +235,7 @@ def test_compiled_growth_step_matches_the_numpy_reference(name, monkeypatch):
 
 
 def test_compiled_shortcut_and_tube_search_match_numpy():
-    from services.global_planner.smoothing import shortcut, tube_shortest
+    from services.global_planner.smoothing import pull_taut, shortcut, tube_shortest
 
     prob = field_problem()
     chk = ValidityChecker(prob)
@@ -244,6 +244,8 @@ def test_compiled_shortcut_and_tube_search_match_numpy():
         raw = make_planner("rrt_star", smoothing=False).plan(prob.with_seed(seed), chk).path
         assert np.array_equal(shortcut(raw, chk), shortcut(raw, fast))
         assert np.array_equal(tube_shortest(raw, chk), tube_shortest(raw, fast))
+        taut, taut_fast = pull_taut(raw, chk), pull_taut(raw, fast)  # numpy's 2-vector dot rounds
+        assert np.allclose(taut, taut_fast, rtol=0.0, atol=1e-9) and chk.path_valid(taut_fast)  # differently
     opt_cost, opt_path = optimal_path(prob, chk)
     nodes = np.vstack([prob.start, prob.goal, chk.convex_corners()])
     signs = np.concatenate([[0.0, 0.0], chk.corner_signs()])
