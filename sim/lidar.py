@@ -101,6 +101,24 @@ class Lidar:
         origins = positions[j] + rot @ np.asarray(cfg.mount_offset)
         return angles, self._cast(origins, dirs)
 
+    def revolution_angles(self) -> np.ndarray:
+        """The sample angles of one revolution (rad, [0, 2 pi), ascending; random phase)."""
+        return self._angles()[0]
+
+    def cast(self, angles: np.ndarray, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """Ranges of the given sensor-frame ``angles`` from one vehicle pose: what a spinning
+        head measures *now* for the samples it takes now (see :class:`sim.rplidar_emu.
+        EmulatedRPLidar`'s ``live_source``)."""
+        position = np.asarray(position, dtype=float)
+        rotation = np.asarray(rotation, dtype=float)
+        if position.shape != (3,) or rotation.shape != (3, 3) or not (
+                np.all(np.isfinite(position)) and np.all(np.isfinite(rotation))):
+            raise ValueError("cast needs a finite position (3,) and rotation (3, 3)")
+        a = np.asarray(angles, dtype=float).ravel()
+        dirs = self._body_dirs(a) @ rotation.T
+        origin = position + rotation @ np.asarray(self.config.mount_offset)
+        return self._cast(np.broadcast_to(origin, dirs.shape), dirs)
+
     def _angles(self) -> tuple[np.ndarray, int]:
         """Sample angles (random phase per revolution) and the index where the sweep starts."""
         phase = float(self._rng.uniform(0.0, self._step))

@@ -83,12 +83,19 @@ class EmulatedRPLidar:
                  express: bool = True, spinup_s: float = 0.05, quality: int = 47,
                  max_range_m: float = proto.MAX_DISTANCE_MM / 1000.0,
                  error_clears_on_reset: bool = False, write_period_s: float = 0.005,
-                 baudrate: int = 115200) -> None:
+                 baudrate: int = 115200,
+                 live_source: tuple[Callable[[], np.ndarray], Callable[[np.ndarray], np.ndarray]] | None = None
+                 ) -> None:
         if not (math.isfinite(rate_hz) and 0.5 <= rate_hz <= 50.0):
             raise ValueError(f"rate_hz must be in [0.5, 50], got {rate_hz}")
         if health_status not in (0, 1, 2):
             raise ValueError(f"health_status must be 0, 1 or 2, got {health_status}")
         self.scan_source = scan_source
+        #: (angles(), cast(angles) -> ranges): with it, each revolution takes its angles from
+        #: angles() and every batch of samples is measured by cast() when it is streamed, so
+        #: the stream has a real sensor's timing (no revolution of latency, samples in time
+        #: order); scan_source() is then unused
+        self.live_source = live_source
         self.rate_hz = float(rate_hz)
         self.info = info
         self.express_supported = express
@@ -407,7 +414,7 @@ class EmulatedRPLidar:
                 rev = self._rev = self._new_revolution(t0)
                 if rev is None:
                     break
-            due = rev.due(now)
+            due = self._due(rev, now)
             if due is not None:
                 out.append(due)
             if not rev.done:
@@ -418,9 +425,13 @@ class EmulatedRPLidar:
 
     def _new_revolution(self, t0: float) -> "_Revolution | None":
         try:
-            angles, ranges = self.scan_source()
-            a = np.asarray(angles, dtype=np.float64).ravel()
-            r = np.asarray(ranges, dtype=np.float64).ravel()
+            if self.live_source is not None:
+                a = np.asarray(self.live_source[0](), dtype=np.float64).ravel()
+                r = np.full(a.shape, np.nan)              # measured when streamed
+            else:
+                angles, ranges = self.scan_source()
+                a = np.asarray(angles, dtype=np.float64).ravel()
+                r = np.asarray(ranges, dtype=np.float64).ravel()
             if a.shape != r.shape or a.size == 0:
                 raise ValueError(f"scan_source gave {a.shape} angles, {r.shape} ranges")
         except Exception as exc:            # a broken source must not kill the device
@@ -430,16 +441,37 @@ class EmulatedRPLidar:
         cw = proto.angle_ccw_rad_to_cw_deg(a)
         order = np.argsort(cw, kind="stable")
         cw = cw[order]
-        r = r[order]
-        ok = np.isfinite(r) & (r > 0) & (r <= self.max_range_m)
-        dist = np.where(ok, r, 0.0) * 1000.0
-        qual = np.where(ok, self.quality, 0)
         start = np.zeros(cw.size, dtype=bool)
         start[0] = True
         self.stats.revolutions += 1
         self.stats.samples += cw.size
         self._beams = int(cw.size)
-        return _Revolution(t0, 1.0 / self.rate_hz, cw, dist, qual, start)
+        rev = _Revolution(t0, 1.0 / self.rate_hz, cw, *self._measure(r[order]), start)
+        if self.live_source is not None:
+            rev.ccw = a[order]
+        return rev
+
+    def _measure(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ranges (m) -> the device's distance (mm, 0 = no return) and quality columns."""
+        ok = np.isfinite(r) & (r > 0) & (r <= self.max_range_m)
+        return np.where(ok, r, 0.0) * 1000.0, np.where(ok, self.quality, 0)
+
+    def _due(self, rev: "_Revolution", now: float) -> tuple[np.ndarray, ...] | None:
+        sl = rev.due(now)
+        if sl is None:
+            return None
+        cw, dist, qual, start = (col[sl] for col in rev.cols)
+        if rev.ccw is not None:
+            try:
+                r = np.asarray(self.live_source[1](rev.ccw[sl]), dtype=np.float64).ravel()   # type: ignore[index]
+                if r.shape != cw.shape:
+                    raise ValueError(f"cast gave {r.shape} ranges for {cw.shape} angles")
+            except Exception as exc:        # a broken source must not kill the device
+                self.stats.source_errors += 1
+                log.warning("live lidar source failed: %s", exc)
+                r = np.zeros(cw.shape)
+            dist, qual = self._measure(r)
+        return cw, dist, qual, start
 
     def _emit_capsules(self) -> None:
         """Send every capsule whose 32 samples and successor's first sample exist."""
@@ -470,19 +502,21 @@ class _Revolution:
         self.n = cw.size
         self.dt = period / self.n
         self.cols = (cw, dist, qual, start)
+        self.ccw: np.ndarray | None = None       # live revolutions: angles to measure when due
         self.sent = 0
 
     @property
     def done(self) -> bool:
         return self.sent >= self.n
 
-    def due(self, now: float) -> tuple[np.ndarray, ...] | None:
+    def due(self, now: float) -> slice | None:
+        """The samples due by ``now`` and not yet sent (None: none)."""
         upto = min(self.n, math.floor((now - self.t0) / self.dt) + 1)
         if upto <= self.sent:
             return None
         sl = slice(self.sent, upto)
         self.sent = upto
-        return tuple(col[sl] for col in self.cols)
+        return sl
 
 
 def room_source(beams: int = 720, size: tuple[float, float] = (8.0, 4.0),

@@ -125,6 +125,7 @@ class SimRunner:
         from sim.rplidar_emu import EmulatedRPLidar  # written separately; imported on demand
 
         kwargs.setdefault("rate_hz", self.sim.lidar_config.rate_hz)
+        kwargs.setdefault("live_source", (self.sim.lidar_angles, self.sim.lidar_cast))
         emu = EmulatedRPLidar(self.sim.lidar_scan, **kwargs).start()
         self._devices.append(emu)
         self.rplidar = emu

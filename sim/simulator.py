@@ -257,6 +257,21 @@ class Simulator:
             rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
             return self._lidar.scan(s.position, rot)
 
+    def lidar_angles(self) -> np.ndarray:
+        """Sample angles of the next revolution (sensor frame, CCW from forward, [0, 2 pi))."""
+        with self._lock:
+            return self._lidar.revolution_angles()
+
+    def lidar_cast(self, angles: np.ndarray) -> np.ndarray:
+        """Ranges (m, 0.0 = no return) of ``angles`` from the vehicle's pose *now*: the
+        emulated RPLidar measures each batch of samples when it streams them, as a spinning
+        sensor does, so a sample's host timestamp is its measurement time.  Safe to call
+        from another thread."""
+        with self._lock:
+            s = self._state
+            rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
+            return self._lidar.cast(angles, s.position, rot)
+
     @property
     def spawned_obstacles(self) -> tuple[Obstacle, ...]:
         """Obstacles added during the run (the pop-up), as placed."""

@@ -80,6 +80,36 @@ def geometry_error(scan: Scan) -> np.ndarray:
 
 
 @pytest.mark.parametrize("mode", ["standard", "express"])
+def test_live_samples_are_stamped_at_their_measurement_time(mode: str) -> None:
+    """With a live source the emulator measures each batch when it streams it (a spinning
+    head, not a revolution rendered after the fact): the host's per-beam times
+    (stamp + i * duration / (n - 1)) then match the time each range was measured.  The
+    source here is a wall receding at 10 m/s, so a time error of dt shows as 10 * dt metres."""
+    speed, t_start = 10.0, time.time()
+    measured: list[tuple[float, float]] = []
+
+    def cast(angles: np.ndarray) -> np.ndarray:
+        t = time.time()
+        measured.append((t, len(angles)))
+        return np.full(len(angles), 2.0 + speed * (t - t_start))
+
+    emu = EmulatedRPLidar(room_source(), live_source=(lambda: np.arange(BEAMS) * (2 * math.pi / BEAMS), cast))
+    emu.start()
+    try:
+        scans = take(make_driver(emu, scan_mode=mode), 6)[1:]
+    finally:
+        emu.stop()
+    for sc in scans:
+        t = sc.stamp + np.arange(len(sc)) * (sc.duration / max(len(sc) - 1, 1))
+        ok = sc.ranges > 0
+        implied = 2.0 + speed * (t[ok] - t_start)
+        # express capsules carry 32 samples and go out when the next one has begun: ~6 ms
+        assert np.median(np.abs(sc.ranges[ok] - implied)) / speed < 0.015
+        assert sc.ranges[ok][-1] > sc.ranges[ok][0]             # measured in time order
+    assert len(measured) > 10 * len(scans)                      # many small batches per turn
+
+
+@pytest.mark.parametrize("mode", ["standard", "express"])
 def test_driver_reproduces_the_room(emulator: EmulatedRPLidar, mode: str) -> None:
     driver = make_driver(emulator, scan_mode=mode)
     assert isinstance(driver, ScanSource)
