@@ -158,12 +158,16 @@ class LevelConfig:
 
 
 def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, altitude: float | np.ndarray,
-               cfg: LevelConfig = LevelConfig()) -> tuple[Scan, int]:
+               cfg: LevelConfig = LevelConfig(), motion: np.ndarray | None = None) -> tuple[Scan, int]:
     """``scan`` (sensor frame: x forward, y left, angles CCW) seen in the level plane, given
     the attitude (aeronautical roll right-down +, pitch nose-up +, rad) and the altitude (m, z
-    of the autopilot's reference point): one value for the whole scan, or one per beam (what
-    :meth:`AttitudeHistory.at` gives for the beams' acquisition times).  Returns the new scan
-    and how many returns were dropped as ground or out of the height band."""
+    of the autopilot's reference point): one value for the whole scan, or one per beam (a
+    :class:`zenav.history.StampedHistory` read at :func:`beam_times`).  Returns the new scan
+    and how many returns were dropped as ground or out of the height band.
+
+    ``motion`` (n, 3), optional, deskews the sweep: beam i's sensor pose (dx, dy, dyaw) in the
+    level frame of the scan's stamp (see :func:`relative_motion`); every return is moved into
+    that one frame, so a scan taken while flying and turning is the scene seen from one pose."""
     n = len(scan)
     roll_a, pitch_a, alt_a = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) if np.ndim(v) else
                               np.full(n, float(v)) for v in (roll, pitch, altitude))
@@ -178,6 +182,12 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
     x = r * (ca * cp - sa * sr * sp)
     y = r * sa * cr
     z = r * (ca * sp + sa * sr * cp)                  # up, relative to the sensor
+    if motion is not None:
+        mo = np.asarray(motion, dtype=np.float64)
+        if mo.shape != (n, 3) or not np.isfinite(mo).all():
+            raise ValueError("motion must be finite, one (dx, dy, dyaw) per beam")
+        cy, sy = np.cos(mo[:, 2]), np.sin(mo[:, 2])
+        x, y = cy * x - sy * y + mo[:, 0], sy * x + cy * y + mo[:, 1]
     height = alt_a + cfg.mount_height_m + z - cfg.ground_z_m   # above the ground
     margin = cfg.ground_margin_m + r * math.sin(cfg.attitude_error_rad)
     keep = (r > 0) & (height > margin) & (np.abs(z) <= cfg.z_band_m)
@@ -189,54 +199,18 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
                    intensities=scan.intensities[order], frame=scan.frame + "_level"), dropped
 
 
-class AttitudeHistory:
-    """The last few seconds of (stamp, roll, pitch, altitude) samples, so each beam of a scan
-    is levelled with the attitude *at its own acquisition time*.
-
-    A 2-D lidar sweeps for ~0.1 s and the scan reaches the levelling step after the sweep; a
-    multirotor manoeuvring around an obstacle pitches at 45 deg/s (p95 of a paper-truck flight)
-    and more.  One attitude for the whole scan is off by several degrees for some beams, which
-    at 15 m range puts the ground 1 m inside the "kept" band: a phantom wall in the map.  Here
-    the attitude is interpolated per beam; beams newer than the newest sample are extrapolated
-    along the last rate for at most ``max_extrapolation_s`` and held beyond (older than the
-    oldest sample: held).  Stamps are the producer's wall-clock stamps (``fc/state.stamp``,
-    the scan's first-beam stamp), both taken on the onboard host.
-    """
-
-    def __init__(self, seconds: float = 2.0, max_extrapolation_s: float = 0.06) -> None:
-        self.seconds = float(seconds)
-        self.max_extrapolation_s = float(max_extrapolation_s)
-        self._samples: deque[tuple[float, float, float, float]] = deque()
-
-    def add(self, stamp: float, roll: float, pitch: float, altitude: float) -> bool:
-        """Append a sample; a non-finite one or one not newer than the last is ignored (False)."""
-        if not all(math.isfinite(v) for v in (stamp, roll, pitch, altitude)):
-            return False
-        if self._samples and stamp <= self._samples[-1][0]:
-            return False
-        self._samples.append((stamp, roll, pitch, altitude))
-        while self._samples and self._samples[0][0] < stamp - self.seconds:
-            self._samples.popleft()
-        return True
-
-    @property
-    def newest(self) -> float | None:
-        return self._samples[-1][0] if self._samples else None
-
-    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(roll, pitch, altitude) at each of ``times``; raises ``LookupError`` when empty."""
-        if not self._samples:
-            raise LookupError("no attitude sample yet")
-        h = np.asarray(self._samples, dtype=np.float64)
-        t = np.asarray(times, dtype=np.float64)
-        out = [np.interp(t, h[:, 0], h[:, k]) for k in (1, 2, 3)]
-        if len(h) >= 2:
-            dt = h[-1, 0] - h[-2, 0]
-            ahead = np.clip(t - h[-1, 0], 0.0, self.max_extrapolation_s)
-            if dt > 0 and np.any(ahead > 0):
-                for k in range(3):
-                    out[k] = out[k] + ahead * (h[-1, k + 1] - h[-2, k + 1]) / dt
-        return out[0], out[1], out[2]
+def relative_motion(poses: np.ndarray) -> np.ndarray:
+    """Per-beam sensor motion for :func:`level_scan`'s deskew: ``poses`` (n, 3) are world
+    (ENU x, y, yaw) poses at the beams' times, the first being the reference; returns (n, 3)
+    (dx, dy, dyaw) in the level frame of the first pose (x forward, y left)."""
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    c, s = math.cos(p[0, 2]), math.sin(p[0, 2])
+    d = p[:, :2] - p[0, :2]
+    out = np.empty_like(p)
+    out[:, 0] = c * d[:, 0] + s * d[:, 1]
+    out[:, 1] = -s * d[:, 0] + c * d[:, 1]
+    out[:, 2] = np.mod(p[:, 2] - p[0, 2] + math.pi, 2 * math.pi) - math.pi
+    return out
 
 
 def beam_times(scan: Scan) -> np.ndarray:

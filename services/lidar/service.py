@@ -17,6 +17,10 @@ Config ``[services.lidar]`` (defaults in brackets):
     attitude_error_rad = 0.08  attitude error allowed for in the air: the ground margin grows by
                             range x sin(this) (none while landed)
     attitude_timeout_s = 0.5
+    deskew = true           move every beam into the frame of the first beam's pose (fc/state
+                            position and yaw at each beam's time): a sweep taken while flying
+                            at 1.5 m/s and turning at 30 deg/s is otherwise smeared by 0.15 m
+                            and 3 deg (0.5 m at 10 m range)
 """
 
 from __future__ import annotations
@@ -28,8 +32,9 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from services.lidar.filters import AttitudeHistory, FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan
+from services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan, relative_motion
 from services.lidar.scan import Scan, ScanSource
+from zenav.history import StampedHistory
 from zenav import messages as msg
 from zenav.service import Service
 
@@ -85,7 +90,9 @@ class LidarService(Service):
                                                                  "attitude_error_rad") if k in c})
         self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
         self._attitude: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
-        self._history = AttitudeHistory()       # per-beam attitude (fc/state stamps)
+        # per-beam attitude and pose, by fc/state stamp: roll, pitch, z, x, y, yaw
+        self._history = StampedHistory(6, seconds=2.0, max_extrapolation_s=0.06, angular=(0, 1, 5))
+        self.deskew = bool(c.get("deskew", True))
         if self.level:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(c)
@@ -134,7 +141,7 @@ class LidarService(Service):
 
     def on_state(self, st: msg.VehicleState, key: str) -> None:
         self._attitude = (st.roll, st.pitch, st.position[2], time.monotonic(), st.landed == "in_air")
-        self._history.add(st.stamp, st.roll, st.pitch, st.position[2])
+        self._history.add(st.stamp, (st.roll, st.pitch, st.position[2], st.position[0], st.position[1], st.yaw))
 
     def _levelled(self, scan: Scan) -> Scan:
         att = self._attitude
@@ -145,14 +152,19 @@ class LidarService(Service):
         # while the airframe rotates): allow attitude_error_rad at range.  On the ground the
         # airframe is still and the sensor only ~0.45 m up: that allowance would blind it.
         err = self.level_cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
-        roll, pitch, z = att[0], att[1], att[2]
+        roll, pitch, z, motion = att[0], att[1], att[2], None
         newest = self._history.newest
         if newest is not None and scan.duration > 0 and abs(scan.stamp - newest) < self.attitude_timeout:
-            # each beam with the attitude of its own time (a clock step between the hosts'
-            # stamps, e.g. a replayed log, falls back to the latest attitude for all beams)
-            roll, pitch, z = self._history.at(beam_times(scan))
+            # each beam with the attitude of its own time, and moved into the frame of the
+            # first beam's pose (a scan whose stamp is far from fc/state's, e.g. a replayed
+            # log, falls back to the latest attitude for all beams and no deskew)
+            h = self._history.at(beam_times(scan))
+            roll, pitch, z = h[:, 0], h[:, 1], h[:, 2]
             self.count("levelled_per_beam")
-        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err))
+            if self.deskew:
+                motion = relative_motion(h[:, 3:6])
+                self.count("deskewed")
+        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err), motion)
         self.count("levelled")
         self.count("dropped_ground_or_band", dropped)
         return out

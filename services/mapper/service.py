@@ -37,11 +37,17 @@ from services.mapper.persist import export_map_server, export_png, load_state, s
 from services.mapper.slam import HectorSlam, SlamConfig
 from services.mapper.tiles import diff_tiles
 from zenav import messages as msg
+from zenav.history import StampedHistory
 from zenav.service import Service
 
 _SLAM_KEYS = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
 _SHELL_KEYS = {"use_odometry", "publish_period_s", "tile", "state_file", "resume", "save_period_s",
                "export_dir"}
+
+
+#: a scan stamped within this of the newest fc/state takes the odometry at its own stamp; a
+#: farther one (a replayed log, a clock step between producers) takes the newest fc/state
+ODOM_MATCH_S = 2.0
 
 
 def data_dir() -> Path:
@@ -91,6 +97,9 @@ class MapperService(Service):
         self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
         self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
         self._odom: tuple[float, float, float, float] | None = None      # x, y, yaw, stamp
+        # fc/state x, y, yaw by stamp: the prior is the autopilot's pose at the scan's stamp,
+        # not whatever fc/state came last (0.1-0.3 s later, jittered by the link)
+        self._odom_history = StampedHistory(3, seconds=5.0, max_extrapolation_s=0.1, angular=(2,))
         self._lock = threading.Lock()
         self._grid_lock = threading.Lock()
         self._published: tuple[int, np.ndarray, tuple[int, int]] | None = None   # seq, cells, origin
@@ -115,6 +124,7 @@ class MapperService(Service):
     def on_state(self, s: msg.VehicleState, key: str) -> None:
         with self._lock:
             self._odom = (s.position[0], s.position[1], s.yaw, s.stamp)
+            self._odom_history.add(s.stamp, (s.position[0], s.position[1], s.yaw))
 
     def on_grid_query(self, _req: None) -> msg.Grid | None:
         with self._grid_lock:
@@ -147,6 +157,10 @@ class MapperService(Service):
     def _process(self, s: msg.Scan) -> None:
         with self._lock:
             odom = self._odom
+            if odom is not None and abs(s.stamp - odom[3]) < ODOM_MATCH_S:
+                x, y, yaw = self._odom_history.at(s.stamp)
+                odom = (float(x), float(y), float(yaw), s.stamp)
+                self.count("odometry_at_scan_stamp")
         if self.slam is None:
             # The first scan defines the map frame: the autopilot's pose when it has one, so
             # the map, slam/pose, fc/state, goals and paths share one frame.

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.lidar.filters import AttitudeHistory, LevelConfig, beam_times, level_scan
+from services.lidar.filters import LevelConfig, beam_times, level_scan, relative_motion
+from zenav.history import StampedHistory
 from services.lidar.scan import Scan
 
 CFG = LevelConfig(ground_margin_m=0.3, z_band_m=1.0, mount_height_m=0.0, ground_z_m=0.0,
@@ -86,20 +87,6 @@ def _sweep_scan(pitch_of_t, h: float, duration: float, n: int = 720) -> tuple[Sc
                 intensities=np.zeros(n, np.float32), duration=duration), pitches
 
 
-def test_history_interpolates_extrapolates_a_little_and_refuses_junk():
-    h = AttitudeHistory(seconds=1.0, max_extrapolation_s=0.05)
-    with pytest.raises(LookupError):
-        h.at(np.array([0.0]))
-    assert h.add(10.0, 0.0, 0.0, 1.0) and h.add(10.1, 0.1, -0.2, 2.0)
-    assert not h.add(10.05, 9.0, 9.0, 9.0) and not h.add(10.2, math.nan, 0.0, 1.0)
-    roll, pitch, z = h.at(np.array([9.0, 10.05, 10.1, 10.13, 11.0]))
-    np.testing.assert_allclose(roll, [0.0, 0.05, 0.1, 0.13, 0.15])     # held, interp, extrapolated <= 50 ms
-    np.testing.assert_allclose(pitch, [0.0, -0.1, -0.2, -0.26, -0.3])
-    np.testing.assert_allclose(z, [1.0, 1.5, 2.0, 2.3, 2.5])
-    h.add(12.0, 0.0, 0.0, 1.0)
-    assert h.newest == 12.0 and len(h._samples) == 1                 # older than 1 s: forgotten
-
-
 def test_per_beam_attitude_keeps_a_pitching_sweep_free_of_ground_ghosts():
     """The airframe pitches from -3 to -9 deg during one 0.1 s sweep (60 deg/s): with the
     attitude of the sweep's start for every beam (a lagging fc/state), the ground seen by the
@@ -113,13 +100,44 @@ def test_per_beam_attitude_keeps_a_pitching_sweep_free_of_ground_ghosts():
                       attitude_error_rad=0.0)
     one, _ = level_scan(s, 0.0, float(pitches[0]), 1.8, cfg)
     assert (one.ranges > 0).sum() > 20                         # ghosts from the single attitude
-    h = AttitudeHistory()
+    h = StampedHistory(3, angular=(0, 1))
     for k in range(-5, 3):                                     # fc/state at 20 Hz around the sweep
         t = 0.05 * k
-        h.add(100.0 + t, 0.0, pitch_of_t(t), 1.8)
-    roll, pitch, z = h.at(beam_times(s))
+        h.add(100.0 + t, (0.0, pitch_of_t(t), 1.8))
+    roll, pitch, z = h.at(beam_times(s)).T
     np.testing.assert_allclose(pitch, pitches, atol=1e-9)
     per_beam, dropped = level_scan(s, roll, pitch, z, cfg)
     assert (per_beam.ranges > 0).sum() == 0 and dropped == (s.ranges > 0).sum()
     with pytest.raises(ValueError):
         level_scan(s, roll[:10], pitch, z, cfg)                # one value or one per beam
+
+
+def test_deskew_puts_a_sweep_taken_while_flying_and_turning_back_into_one_frame():
+    """The sensor flies east at 2 m/s and yaws at 60 deg/s during a 0.1 s sweep of a square
+    room (walls at x, y = +-6 m, world frame): raw, the returns smear off the walls by up to
+    0.5 m; deskewed with each beam's pose, every return lies on a wall as seen from the first
+    beam's pose."""
+    n, dur, v, w = 720, 0.1, 2.0, math.radians(60)
+    t = np.arange(n) * dur / (n - 1)
+    poses = np.stack([v * t, np.zeros(n), w * t], axis=1)      # world x, y, yaw per beam
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    world = a + poses[:, 2]                                    # beam direction in the world
+    c, s_ = np.cos(world), np.sin(world)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (6 - poses[:, 0]) / c, (-6 - poses[:, 0]) / c)
+        ty = np.where(s_ > 0, 6 / s_, -6 / s_)
+    r = np.minimum(np.abs(tx), np.abs(ty))
+    scan = Scan(stamp=5.0, angles=a.astype(np.float32), ranges=r.astype(np.float32),
+                intensities=np.zeros(n, np.float32), duration=dur)
+
+    def off_wall(out: Scan) -> float:
+        x = out.ranges * np.cos(out.angles)                    # first pose: origin, yaw 0
+        y = out.ranges * np.sin(out.angles)
+        return float(np.max(np.minimum(np.abs(np.abs(x) - 6), np.abs(np.abs(y) - 6))))
+
+    raw, _ = level_scan(scan, 0.0, 0.0, 1.8, CFG)
+    assert off_wall(raw) > 0.4
+    fixed, dropped = level_scan(scan, 0.0, 0.0, 1.8, CFG, motion=relative_motion(poses))
+    assert dropped == 0 and off_wall(fixed) < 0.01
+    with pytest.raises(ValueError):
+        level_scan(scan, 0.0, 0.0, 1.8, CFG, motion=relative_motion(poses)[:5])

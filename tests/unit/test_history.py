@@ -1,0 +1,42 @@
+"""StampedHistory: values read back at arbitrary times."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from zenav.history import StampedHistory
+
+
+def test_interpolates_extrapolates_a_little_holds_and_refuses_junk():
+    h = StampedHistory(3, seconds=1.0, max_extrapolation_s=0.05)
+    with pytest.raises(LookupError):
+        h.at([0.0])
+    assert h.add(10.0, (0.0, 0.0, 1.0)) and h.add(10.1, (0.1, -0.2, 2.0))
+    assert not h.add(10.05, (9.0, 9.0, 9.0))                  # not newer
+    assert not h.add(10.2, (math.nan, 0.0, 1.0)) and not h.add(10.2, (1.0, 2.0))
+    v = h.at([9.0, 10.05, 10.1, 10.13, 11.0])
+    np.testing.assert_allclose(v[:, 0], [0.0, 0.05, 0.1, 0.13, 0.15])   # held, interp, <= 50 ms ahead
+    np.testing.assert_allclose(v[:, 2], [1.0, 1.5, 2.0, 2.3, 2.5])
+    np.testing.assert_allclose(h.at(10.05), [0.05, -0.1, 1.5])           # a scalar time
+    h.add(12.0, (0.0, 0.0, 1.0))
+    assert h.newest == 12.0 and len(h) == 1                              # older than 1 s: forgotten
+
+
+def test_angles_interpolate_the_short_way_round():
+    h = StampedHistory(1, angular=(0,))
+    h.add(0.0, (math.pi - 0.1,))
+    h.add(1.0, (-math.pi + 0.1,))
+    assert h.at(0.5)[0] == pytest.approx(math.pi, abs=1e-9) or h.at(0.5)[0] == pytest.approx(-math.pi, abs=1e-9)
+    assert abs(h.at(0.25)[0] - (math.pi - 0.05)) < 1e-9
+
+
+def test_bad_construction():
+    with pytest.raises(ValueError):
+        StampedHistory(0)
+    with pytest.raises(ValueError):
+        StampedHistory(2, angular=(2,))
+    with pytest.raises(ValueError):
+        StampedHistory(2, seconds=0.0)
