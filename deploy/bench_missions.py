@@ -52,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     times = [r["flight_time_s"] for r in ok if r.get("flight_time_s") is not None]
     ghosts = [r["map_ghost_m2"] for r in runs if r.get("map_ghost_m2") is not None]
     paths = [r["path_length_m"] for r in ok if r.get("path_length_m") is not None]
+    errs = [r["slam_error_m_max"] for r in runs if r.get("slam_error_m_max") is not None]
     summary = {
         "scenario": a.scenario, "seeds": a.seeds,
         "success_rate": len(ok) / max(1, len(runs)),
@@ -62,19 +63,24 @@ def main(argv: list[str] | None = None) -> int:
         "path_length_m_median": statistics.median(paths) if paths else None,
         "map_ghost_m2_median": statistics.median(ghosts) if ghosts else None,
         "map_ghost_m2_max": max(ghosts) if ghosts else None,
+        "slam_error_m_max_median": statistics.median(errs) if errs else None,
+        "slam_error_m_max_max": max(errs) if errs else None,
         "failures": [{"seed": r["seed"], "error": r.get("error", ""), "phase": r.get("phase")}
                      for r in runs if not r.get("success")],
     }
     print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans "
-          "| ghost map (m2) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| ghost map (m2) | SLAM error max (m) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         print(f"| {r['seed']} | {r.get('success')} | {r.get('collisions')} | {r.get('min_clearance_m')} | "
-              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} | {r.get('map_ghost_m2')} |")
+              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} | {r.get('map_ghost_m2')} "
+              f"| {r.get('slam_error_m_max')} |")
     print(f"\n{a.scenario}: {len(ok)}/{len(runs)} successful, {summary['collisions']} collisions, "
           f"min clearance {summary['min_clearance_m_min']} m (median {summary['min_clearance_m_median']}), "
           f"median flight {summary['flight_time_s_median']:.1f} s, median path {summary['path_length_m_median']} m, "
-          f"ghost map median {summary['map_ghost_m2_median']} m2 (max {summary['map_ghost_m2_max']}); runs in {base}"
+          f"ghost map median {summary['map_ghost_m2_median']} m2 (max {summary['map_ghost_m2_max']}), "
+          f"worst SLAM error median {summary['slam_error_m_max_median']} m (max {summary['slam_error_m_max_max']}); "
+          f"runs in {base}"
           if summary["flight_time_s_median"] is not None else f"no flight completed; runs in {base}")
     if a.json:
         Path(a.json).write_text(json.dumps({"summary": summary, "runs": runs}, indent=2))

@@ -241,7 +241,7 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
 
 
 def run_chaos(args: argparse.Namespace) -> int:
-    from deploy.mission import Mission, MissionConfig, save_report, write_plots
+    from deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
     from deploy.simcmd import host_overrides, instance_names
     from deploy.supervisor import Supervisor, load_profile
     from sim.world import load_world
@@ -292,6 +292,8 @@ def run_chaos(args: argparse.Namespace) -> int:
                                 for f in driver.faults]
             report["chaos_scenario"] = sc.name
             grids = bus.query(keys.map_grid, None, m.Grid, 5.0)
+            if grids:
+                report.update(map_quality(grids[0], mission.world, mission.start))
             mission.link.close()
             write_plots(out, mission, grids[0] if grids else None)
             timeline_png(out, mission, driver, t_ref)

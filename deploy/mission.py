@@ -49,6 +49,10 @@ class Observations:
     t0: float = field(default_factory=time.monotonic)
     truth: list[tuple[float, float, float, float, float]] = field(default_factory=list)  # t,x,y,z,clear
     slam: list[tuple[float, float, float, float]] = field(default_factory=list)         # t,x,y,yaw
+    # the same by the producers' wall-clock stamps (truth: publish time; SLAM: its scan's
+    # stamp), to compare a pose with the truth of the moment it is the pose of
+    truth_at: list[tuple[float, float, float]] = field(default_factory=list)           # stamp,x,y
+    slam_at: list[tuple[float, float, float]] = field(default_factory=list)            # scan stamp,x,y
     state: m.VehicleState | None = None
     state_seqs: list[int] = field(default_factory=list)
     state_log: list[m.VehicleState] = field(default_factory=list)
@@ -95,11 +99,15 @@ class Observer:
         lx, ly = x - self.start[0], y - self.start[1]
         # the simulator's clearance is from the airframe's edge and counts popped-up obstacles
         edge = t.clearance_m
-        self._add(self.obs.truth, (self.obs.now(), lx, ly, z, edge))
+        with self.obs.lock:
+            self.obs.truth.append((self.obs.now(), lx, ly, z, edge))
+            self.obs.truth_at.append((t.stamp, lx, ly))
 
     def _on_pose(self, p: m.Pose, key: str) -> None:
         with self.obs.lock:
             self.obs.slam.append((self.obs.now(), p.x, p.y, p.yaw))
+            if p.scan_stamp > 0:
+                self.obs.slam_at.append((p.scan_stamp, p.x, p.y))
             self.obs.pose_seqs.append(p.seq)
 
 
@@ -268,6 +276,10 @@ class Mission:
             uniq = sorted(set(seqs))
             missing = (uniq[-1] - uniq[0] + 1) - len(uniq)
         link_drops = sum(1 for _, up in o.link if not up)
+        with o.lock:
+            truth_at = np.array(sorted(o.truth_at)) if o.truth_at else np.zeros((0, 3))
+            slam_at = np.array(o.slam_at) if o.slam_at else np.zeros((0, 3))
+        slam_err = slam_errors(truth_at, slam_at)
         rep = {
             "success": bool(reached and self.collisions() == 0 and self.phase == "done"),
             "reached_goal": bool(reached),
@@ -280,6 +292,8 @@ class Mission:
             "replans": max(0, len({p.seq for p in o.paths}) - 1),
             "link_dropouts": link_drops,
             "samples_lost": missing + int(self.bus.counters.get("rx_missed.fc/state", 0)),
+            "slam_error_m_median": round(float(np.median(slam_err)), 3) if len(slam_err) else None,
+            "slam_error_m_max": round(float(slam_err.max()), 3) if len(slam_err) else None,
             "phase": self.phase,
             "error": error,
             "scenario": self.cfg.scenario,
@@ -288,6 +302,18 @@ class Mission:
             "altitude_m": self.altitude,
         }
         return rep
+
+
+def slam_errors(truth: np.ndarray, slam: np.ndarray) -> np.ndarray:
+    """Horizontal distance (m) of every SLAM pose (t, x, y, ...) from the ground truth (t, x,
+    y, ...) interpolated at the pose's time (its scan's stamp); both in the local frame."""
+    if len(truth) < 2 or len(slam) == 0:
+        return np.zeros(0)
+    t = slam[:, 0]
+    inside = (t >= truth[0, 0]) & (t <= truth[-1, 0])
+    tx = np.interp(t[inside], truth[:, 0], truth[:, 1])
+    ty = np.interp(t[inside], truth[:, 0], truth[:, 2])
+    return np.hypot(slam[inside, 1] - tx, slam[inside, 2] - ty)
 
 
 def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
@@ -314,7 +340,9 @@ def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
 
 
 def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
-    """map.png (the mapper's grid) and trajectory.png (truth, SLAM pose, paths, obstacles)."""
+    """map.png (the mapper's grid) and trajectory.png (truth, SLAM pose, paths, obstacles);
+    also the grid itself as ROS map_server files (map.yaml + map.pgm), which
+    ``zenav bench planners --cases`` and the global planner's offline tools read."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -323,6 +351,9 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     o = mission.obs
     sx, sy = mission.start
     if grid is not None:
+        from services.global_planner.maps import GridMap, save_map
+        made.append(save_map(out / "map.yaml", GridMap(np.asarray(grid.cells), float(grid.resolution),
+                                                      (float(grid.origin[0]), float(grid.origin[1])))))
         fig, ax = plt.subplots(figsize=(7, 6))
         c = np.asarray(grid.cells, dtype=float)
         img = np.where(c < 0, 0.5, 1.0 - c / 100.0)

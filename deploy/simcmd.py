@@ -142,7 +142,7 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
     path = save_report(out, report)
     keys_shown = ("success", "reached_goal", "goal_error_m", "collisions", "min_clearance_m",
                   "flight_time_s", "path_length_m", "replans", "link_dropouts", "samples_lost",
-                  "map_ghost_m2")
+                  "slam_error_m_max", "map_ghost_m2")
     print("zenav sim: " + ("SUCCESS" if report.get("success") else "FAILED")
           + (f" ({report['error']})" if report.get("error") else ""))
     for k in keys_shown:

@@ -28,3 +28,11 @@ def test_a_true_map_has_no_ghosts_and_a_ground_strike_is_measured():
     ghost = cells.copy()
     ghost[100:120, 100:110] = 100                               # 1.0 m x 0.5 m at local (-5..-4.5, -5..-4)
     assert map_quality(_grid(ghost, lo, res), world, tuple(start))["map_ghost_m2"] == 0.5
+
+
+def test_slam_error_against_interpolated_truth():
+    from deploy.mission import slam_errors
+    truth = np.array([[0.0, 0.0, 0.0, 1.8, 5.0], [10.0, 10.0, 0.0, 1.8, 5.0]])   # 1 m/s east
+    slam = np.array([[5.0, 5.0, 0.3, 0.0], [8.0, 8.4, 0.0, 0.0], [12.0, 0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(slam_errors(truth, slam), [0.3, 0.4])                # outside: skipped
+    assert len(slam_errors(truth[:1], slam)) == 0
