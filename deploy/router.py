@@ -5,6 +5,18 @@ Its configuration is generated from the host config's ``[router]`` table by
 --print-config` shows it).  It declares a liveliness
 token ``zenav/<vehicle>/health/router-<host>`` so that `zenav status` on either host sees
 which routers (hence which hosts) are reachable.
+
+Split-link repair: Zenoh 1.x can leave the router-to-router link *split* after an outage
+about one lease long (eclipse-zenoh/zenoh#2806, seen here in `zenav chaos --scenario
+dropout-1s` about one run in six): one router expires the link and reconnects, the other
+merges the reconnect into its stale transport and never re-sends its declarations, and
+telemetry never crosses again although both TCP connections are up.  The router watches
+the other host's router (:class:`zenav.link.LinkMonitor`); when the peer's liveliness token
+stays alive without a heartbeat for ``router.split_repair_s`` (default 10 s on a router with
+no ``connect`` endpoints, i.e. the ground, which holds the accepted transport; 0 = off), it
+closes and reopens its Zenoh session: the peer sees the link drop, reconnects to a fresh
+transport, and both sides exchange their declarations again.  Local clients reconnect by
+themselves within a retry period.
 """
 
 from __future__ import annotations
@@ -23,6 +35,7 @@ from zenav import log as zlog
 from zenav import messages as msg
 from zenav.bus import Bus, BusConfig
 from zenav.keys import Keys
+from zenav.link import LinkMonitor, peer_of
 
 
 def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
@@ -51,27 +64,51 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    try:
-        bus = Bus(bc, log)
-    except Exception as exc:
-        log.error(zlog.kv("router failed to start", error=str(exc), listen=",".join(bc.listen)))
-        return 2
-    with bus:
-        keys = Keys(cfg.vehicle)
-        bus.token(keys.health(router_name(cfg)))
-        beat = bus.publisher(keys.health(router_name(cfg)), msg.Health)
-        log.info(zlog.kv("router up", host=cfg.host, listen=",".join(bc.listen) or "-",
-                         connect=",".join(bc.connect) or "-", lease_ms=bc.lease_ms,
-                         tls=routercfg.tls_files(cfg) is not None,
-                         access=f"{access.role}, peer {access.peer}" if access else "off"))
-        print(f"zenav router {cfg.host}: listening on {', '.join(bc.listen) or '(nothing)'}"
-              + (f", connecting to {', '.join(bc.connect)}" if bc.connect else ""), flush=True)
-        t0 = time.monotonic()
-        while not stop.is_set():
-            beat.put(msg.Health(service=router_name(cfg), host=cfg.host, pid=os.getpid(),
-                                uptime_s=time.monotonic() - t0,
-                                detail=f"listen {','.join(bc.listen) or '-'}"
-                                       + (f" connect {','.join(bc.connect)}" if bc.connect else "")))
-            stop.wait(1.0)
-        log.info("router stopping")
+    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 10.0))
+    keys = Keys(cfg.vehicle)
+    t0 = time.monotonic()
+    repairs = 0
+    first = True
+    while not stop.is_set():
+        try:
+            bus = Bus(bc, log)
+        except Exception as exc:
+            log.error(zlog.kv("router failed to start", error=str(exc), listen=",".join(bc.listen)))
+            if first:
+                return 2
+            stop.wait(1.0)                        # a reopen failed: try again
+            continue
+        with bus:
+            bus.token(keys.health(router_name(cfg)))
+            beat = bus.publisher(keys.health(router_name(cfg)), msg.Health)
+            if first:
+                log.info(zlog.kv("router up", host=cfg.host, listen=",".join(bc.listen) or "-",
+                                 connect=",".join(bc.connect) or "-", lease_ms=bc.lease_ms,
+                                 tls=routercfg.tls_files(cfg) is not None,
+                                 access=f"{access.role}, peer {access.peer}" if access else "off",
+                                 split_repair_s=repair_s))
+                print(f"zenav router {cfg.host}: listening on {', '.join(bc.listen) or '(nothing)'}"
+                      + (f", connecting to {', '.join(bc.connect)}" if bc.connect else ""), flush=True)
+                first = False
+            peer = LinkMonitor(bus, keys, peer_of(cfg.host), log=log) if repair_s > 0 else None
+            split = False
+            try:
+                while not stop.is_set():
+                    beat.put(msg.Health(service=router_name(cfg), host=cfg.host, pid=os.getpid(),
+                                        uptime_s=time.monotonic() - t0, counters={"split_repairs": repairs},
+                                        detail=f"listen {','.join(bc.listen) or '-'}"
+                                               + (f" connect {','.join(bc.connect)}" if bc.connect else "")))
+                    if peer is not None and peer.split_for() > repair_s:
+                        split = True
+                        break
+                    stop.wait(1.0)
+            finally:
+                if peer is not None:
+                    peer.close()
+        if split:
+            repairs += 1
+            log.error(zlog.kv("link split: the peer router's token is alive but its heartbeats stopped "
+                              "(eclipse-zenoh/zenoh#2806); reopening the router session", peer=peer_of(cfg.host),
+                              stale_s=round(repair_s, 1), repairs=repairs))
+    log.info("router stopping")
     return 0

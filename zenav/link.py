@@ -49,6 +49,18 @@ class LinkMonitor:
         self._thread = threading.Thread(target=self._watch_staleness, name="link-monitor", daemon=True)
         self._thread.start()
 
+    def split_for(self) -> float:
+        """Seconds the peer has looked *split*: its liveliness token still alive but no
+        heartbeat for longer than ``stale_s`` (0 otherwise).  A silent link loses the token
+        within about a lease; a token that outlives its heartbeats by seconds means the
+        routers disagree about the link (eclipse-zenoh/zenoh#2806: a reconnect merged into
+        a stale transport, so one side never re-sends its declarations)."""
+        with self._lock:
+            if not self._token or self._last_beat is None:
+                return 0.0
+            age = self.clock() - self._last_beat
+        return age if age > self.stale_s else 0.0
+
     @property
     def state(self) -> str:
         return {True: "up", False: "lost", None: "unknown"}[self.up]
@@ -74,8 +86,10 @@ class LinkMonitor:
         with self._lock:
             fresh = self._last_beat is not None and now - self._last_beat <= self.stale_s
             up = self._token and fresh
-            if up == self.up or (self.up is None and not up and not self._token and self._last_beat is None):
-                return      # no change (and "never seen" stays unknown until it is seen)
+            if up == self.up or (self.up is None and not up):
+                # no change; and "never seen" stays unknown until the link is up once: a
+                # heartbeat that arrives before the liveliness history answers is not a loss
+                return
             self.up, self.since = up, now
             self.transitions += 1
         if up:

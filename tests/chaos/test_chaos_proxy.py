@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 
+import numpy as np
 import pytest
 
 from deploy.faultproxy import Fault, FaultProxy, load_schedule, parse_schedule
@@ -196,3 +198,54 @@ def test_link_monitor_reports_loss_and_return(link):
         assert [c[0] for c in changes] == [True, False, True]
     finally:
         mon.close()
+
+
+@pytest.mark.timeout(180)
+def test_outages_about_one_lease_long_never_leave_the_link_split(link):
+    """A blackhole about as long as the lease lets one side expire the link while the other
+    keeps it (the bytes held in flight arrive just in time).  Zenoh 1.x can then merge the
+    reconnect into the stale transport and leave the link split (eclipse-zenoh/zenoh#2806;
+    seen in about one dropout-1s chaos mission in six): the ground never hears the onboard
+    router again.  Every outage here must end with traffic in both directions, by itself or
+    by the ground router's split repair (10 s)."""
+    from zenav.link import LinkMonitor
+    proxy, ob, gr, seen = link
+    up_ground = LinkMonitor(gr, K, "onboard")
+    up_onboard = LinkMonitor(ob, K, "ground")
+    got_ground: list[int] = []
+    got_onboard: list[int] = []
+    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: got_ground.append(s.seq))
+    ob.subscribe(K.goal, m.Goal, lambda g, k: got_onboard.append(g.goal_id))
+    to_ground = ob.publisher(K.fc_state, m.VehicleState)
+    to_onboard = gr.publisher(K.goal, m.Goal)
+    # bulk traffic as in flight (10 Hz scans up), on the bulk priority
+    scans = ob.publisher(K.scan, m.Scan, bulk=True)
+    stop = threading.Event()
+
+    def stream() -> None:
+        a = np.linspace(0, 6.2, 1600, dtype=np.float32)
+        while not stop.wait(0.1):
+            scans.put(m.Scan(angles=a, ranges=np.full(1600, 5.0, np.float32)))
+    t = threading.Thread(target=stream, daemon=True)
+    t.start()
+    try:
+        assert wait_for(lambda: up_ground.up and up_onboard.up, 10.0)
+        for i, outage_s in enumerate((0.8, 0.95, 1.0, 1.05, 1.2)):
+            proxy.set("blackhole")
+            time.sleep(outage_s)
+            proxy.set("pass")
+            n = len(got_ground), len(got_onboard)
+
+            def both_ways() -> bool:
+                to_ground.put(m.VehicleState(seq=i, mode="GUIDED"))
+                to_onboard.put(m.Goal(goal_id=i + 1, x=1.0, y=2.0, z=1.8))
+                return len(got_ground) > n[0] and len(got_onboard) > n[1] and bool(up_ground.up) \
+                    and bool(up_onboard.up)
+            assert wait_for(both_ways, 20.0, period_s=0.2), \
+                f"outage {outage_s} s: link split (ground sees onboard: {up_ground.up}, onboard sees ground: " \
+                f"{up_onboard.up})"
+    finally:
+        stop.set()
+        t.join(timeout=2)
+        up_ground.close()
+        up_onboard.close()
