@@ -64,6 +64,21 @@ class StampedHistory:
             self._samples.popleft()
         return True
 
+    def gap_at(self, t: float) -> float:
+        """Width (s) of the interval between the samples around ``t``: how far apart the
+        values an interpolation at ``t`` blends were taken (0 at or past the newest sample,
+        ``inf`` before the oldest or when empty).  A caller can refuse to interpolate across
+        an outage."""
+        if not self._samples:
+            return math.inf
+        stamps = [smp[0] for smp in self._samples]
+        if t >= stamps[-1]:
+            return 0.0
+        i = int(np.searchsorted(stamps, t, side="right"))
+        if i == 0:
+            return math.inf
+        return stamps[i] - stamps[i - 1]
+
     def at(self, times: np.ndarray | Sequence[float] | float) -> np.ndarray:
         """Values at ``times``: shape (len(times), fields) (or (fields,) for a scalar time).
         Raises ``LookupError`` when the history is empty."""

@@ -47,7 +47,10 @@ _SHELL_KEYS = {"use_odometry", "publish_period_s", "tile", "state_file", "resume
 
 #: a scan stamped within this of the newest fc/state takes the odometry at its own stamp; a
 #: farther one (a replayed log, a clock step between producers) takes the newest fc/state
-ODOM_MATCH_S = 2.0
+ODOM_MATCH_S = 10.0
+#: a scan newer than the newest fc/state by more than this (and less than ODOM_MATCH_S) is
+#: dropped: its prior would be where the vehicle was seconds ago
+ODOM_STALE_S = 0.3
 
 
 def data_dir() -> Path:
@@ -157,7 +160,18 @@ class MapperService(Service):
     def _process(self, s: msg.Scan) -> None:
         with self._lock:
             odom = self._odom
+            if self.use_odometry and odom is not None and self.slam is not None and \
+                    ODOM_STALE_S < s.stamp - odom[3] < ODOM_MATCH_S:
+                # a scan newer than any odometry (the first scans after a link outage can
+                # beat fc/state): its prior would be where the vehicle was, seconds ago
+                self.count("scans_without_fresh_odometry")
+                return
             if odom is not None and abs(s.stamp - odom[3]) < ODOM_MATCH_S:
+                if self.slam is not None and self._odom_history.gap_at(s.stamp) > ODOM_STALE_S:
+                    # a scan from inside a gap of fc/state (delivered late after an outage):
+                    # no odometry of its time to place it by
+                    self.count("scans_in_odometry_gap")
+                    return
                 x, y, yaw = self._odom_history.at(s.stamp)
                 odom = (float(x), float(y), float(yaw), s.stamp)
                 self.count("odometry_at_scan_stamp")

@@ -40,3 +40,12 @@ def test_bad_construction():
         StampedHistory(2, angular=(2,))
     with pytest.raises(ValueError):
         StampedHistory(2, seconds=0.0)
+
+
+def test_gap_at_tells_how_far_apart_the_blended_samples_are():
+    h = StampedHistory(1, seconds=10.0)
+    assert h.gap_at(1.0) == math.inf
+    for t in (0.0, 0.05, 0.1, 5.1, 5.15):
+        h.add(t, (t,))
+    assert h.gap_at(-1.0) == math.inf and h.gap_at(0.07) == pytest.approx(0.05)
+    assert h.gap_at(2.5) == pytest.approx(5.0) and h.gap_at(5.15) == 0.0 and h.gap_at(9.0) == 0.0
