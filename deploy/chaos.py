@@ -8,9 +8,9 @@ The mission (deploy/mission.py) keeps playing the operator throughout.
 
 ``OUT/report.json``: ``faults`` (what was applied, with times), ``detect_delay_s`` (link
 cut -> the onboard fc_bridge reports ``ground_link`` lost, from the fc/state samples the
-ground recovers after the outage), ``brake_delay_s`` (a killed onboard service -> the
-vehicle's horizontal speed under 0.3 m/s), ``resume_delay_s`` (link back -> the ground sees
-the onboard router again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
+ground recovers after the outage; the ground host killed counts as a cut), ``brake_delay_s``
+(a killed onboard service -> the vehicle's horizontal speed under 0.3 m/s),
+``resume_delay_s`` (link back -> the ground receives a live fc/state sample again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
 ground, plus unrecoverable misses), ``respawn_s`` (kill -> back on liveliness, per
 service), ``collisions`` and ``success``; plus ``timeline.png``.
 """
@@ -141,12 +141,13 @@ class FaultDriver:
 
 
 def _link_cuts(faults: list[dict]) -> list[tuple[float, float | None]]:
-    """(cut time, restore time) of every proxy outage."""
+    """(cut time, restore time) of every outage: proxy blackholes and resets, and the ground
+    host killed (its router is the other end of the link) until it is restarted."""
     cuts, start = [], None
     for f in faults:
-        if f["mode"].startswith(("blackhole", "reset")) and start is None:
+        if f["mode"].startswith(("blackhole", "reset", "kill -9 host ground")) and start is None:
             start = f["t"]
-        elif f["mode"].startswith("pass") and start is not None:
+        elif f["mode"].startswith(("pass", "restart host ground")) and start is not None:
             cuts.append((start, f["t"]))
             start = None
     if start is not None:
@@ -159,6 +160,7 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     o = mission.obs
     with o.lock:
         states = list(o.state_log)
+        rx = list(o.state_rx)
         poses = [p for p in o.pose_seqs]
     cuts = _link_cuts(driver.faults)
     detect, resume = [], []
@@ -167,9 +169,12 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         if lost:
             detect.append(min(lost) - cut)
         if back is not None:
-            ups = [t for t, n, a in driver.alive_events if a and n == "router-onboard" and t >= back]
-            if ups:
-                resume.append(min(ups) - back)
+            # resumed = the ground hears the vehicle live again: an fc/state sample stamped
+            # after the restore (recovered ones from the outage do not count); a link that
+            # rode out a short cut without dropping resumes as soon as its bytes flow
+            fresh = [t for s, t in zip(states, rx) if s.stamp >= back]
+            if fresh:
+                resume.append(max(0.0, min(fresh) - back))
     # the onboard policy in the trajectory: how fast the vehicle went while the link was down
     during = [math.hypot(*s.velocity[:2]) for cut, back in cuts for s in states
               if s.stamp >= cut + 1.5 and (back is None or s.stamp <= back)]

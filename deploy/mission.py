@@ -56,6 +56,7 @@ class Observations:
     state: m.VehicleState | None = None
     state_seqs: list[int] = field(default_factory=list)
     state_log: list[m.VehicleState] = field(default_factory=list)
+    state_rx: list[float] = field(default_factory=list)       # wall-clock receive time of each
     pose_seqs: list[int] = field(default_factory=list)
     paths: list[m.Path] = field(default_factory=list)
     statuses: list[m.PlanStatus] = field(default_factory=list)
@@ -93,6 +94,7 @@ class Observer:
             self.obs.state = s
             self.obs.state_seqs.append(s.seq)
             self.obs.state_log.append(s)
+            self.obs.state_rx.append(time.time())
 
     def _on_truth(self, t: m.SimTruth, key: str) -> None:
         x, y, z = t.position
