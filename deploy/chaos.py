@@ -9,7 +9,8 @@ The mission (deploy/mission.py) keeps playing the operator throughout.
 ``OUT/report.json``: ``faults`` (what was applied, with times), ``detect_delay_s`` (link
 cut -> the onboard fc_bridge reports ``ground_link`` lost, from the fc/state samples the
 ground recovers after the outage; the ground host killed counts as a cut), ``brake_delay_s``
-(a killed onboard service -> the vehicle's horizontal speed under 0.3 m/s),
+(a killed onboard service -> the vehicle's horizontal speed at most half its speed at the
+kill, or under 0.3 m/s),
 ``resume_delay_s`` (link back -> the ground receives a live fc/state sample again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
 ground, plus unrecoverable misses), ``respawn_s`` (kill -> back on liveliness, per
 service), ``collisions`` and ``success``; plus ``timeline.png``.
@@ -183,7 +184,12 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     for k in driver.kills:
         if not k["service"].startswith("onboard/") or k["service"].endswith(("recorder", "lidar")):
             continue
-        slow = [s.stamp for s in states if s.stamp >= k["t"] and math.hypot(*s.velocity[:2]) < SPEED_BRAKED]
+        # braked: the horizontal speed at most half what it was at the kill (or under
+        # SPEED_BRAKED): a service back in 0.5 s may resume before the vehicle is at rest
+        before = [math.hypot(*s.velocity[:2]) for s in states if s.stamp <= k["t"]]
+        v_kill = before[-1] if before else 0.0
+        limit = max(SPEED_BRAKED, 0.5 * v_kill)
+        slow = [s.stamp for s in states if s.stamp >= k["t"] and math.hypot(*s.velocity[:2]) < limit]
         if slow:
             brake.append(min(slow) - k["t"])
 

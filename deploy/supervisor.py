@@ -36,7 +36,7 @@ from zenav.proc import child_setup, stop_group
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 
-BACKOFF_INITIAL_S = 0.1     # first restart at once (systemd RestartSec=100ms); doubles per crash loop
+BACKOFF_INITIAL_S = 0.5
 BACKOFF_MAX_S = 10.0
 HEALTHY_RESET_S = 30.0      # a child up this long gets its back-off reset
 STOP_GRACE_S = 5.0
