@@ -147,6 +147,9 @@ class AutopilotConfig:
     land_detect_s: float = 1.0     # on the ground this long = landed
     land_disarm_s: float = 1.0     # ArduCopter LAND: disarm this long after landing is detected
     takeoff_tolerance: float = 0.1  # m: takeoff complete within this of the target altitude
+    #: parameter values loaded at boot over the personality's defaults (a param file, as a
+    #: real Pixhawk keeps them); unknown names are refused, values are clamped to the range
+    params: dict[str, float] = field(default_factory=dict)
     rates_hz: dict[str, float] = field(default_factory=lambda: {
         "HEARTBEAT": 1.0, "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 2.0, "ATTITUDE": 10.0,
         "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0})
@@ -329,6 +332,11 @@ class EmulatedAutopilot:
             raise ValueError(f"home must be a finite ENU point (3,), got {home!r}")
         self._origin = origin_lla
         self.params = px4_params() if self.px4 else arducopter_params()
+        for name, value in self.config.params.items():
+            if name not in self.params:
+                raise ValueError(f"autopilot parameter {name!r} is not one of this personality's")
+            p = self.params[name]
+            p.value = min(max(float(value), p.lo), p.hi)
         self._param_names = list(self.params)
         self.link = UdpLink(self.config.target, self.config.bind, self.config.system_id,
                             self.config.component_id, self.config.signing_key)

@@ -11,6 +11,8 @@ Config ``[services.sim]`` (defaults in brackets):
     scenario ["paper-truck"]  seed [0]  density (forest override)  time_scale [1.0]
     personality ["arducopter" | "px4"]  mavlink_target ["127.0.0.1:14550"]
     mavlink_bind ["127.0.0.1:0"]  signing_key (key file; signing then required)
+    autopilot_params [README's recommended values: ArduCopter GUID_TIMEOUT = 1.0]  (a table
+    name = value loaded over the personality's defaults, as the param file of a real Pixhawk)
     ekf_ready_s [8.0]  rplidar [true]  rplidar_device [/tmp/zenav-<vehicle>-rplidar]
     truth_hz [20.0]  goal_radius [1.0]
 """
@@ -33,6 +35,11 @@ from zenav import messages as msg
 from zenav.service import Service
 
 #: simulator event kinds -> (sim/events kind, detail prefix)
+#: the autopilot parameters README.md ("ArduPilot (Copter 4.x) parameters") tells users to
+#: set, so sim mode flies the configuration a real vehicle flies: a dead fc_bridge's last
+#: velocity target expires after 1 s, not ArduCopter's default 3 s
+RECOMMENDED_PARAMS: dict[str, dict[str, float]] = {"arducopter": {"GUID_TIMEOUT": 1.0}, "px4": {}}
+
 _EVENT_KINDS = {"collision": ("collision", "contact with"), "collision_end": ("collision", "contact ended with"),
                 "hard_landing": ("collision", "hard landing on"), "popup": ("popup", "appeared:")}
 
@@ -76,7 +83,9 @@ class SimService(Service):
                              target=parse_host_port(str(c.get("mavlink_target", "127.0.0.1:14550"))),
                              bind=parse_host_port(str(c.get("mavlink_bind", "127.0.0.1:0"))),
                              signing_key=load_signing_key(key_file) if key_file else None,
-                             ekf_ready_s=float(c.get("ekf_ready_s", 8.0)))
+                             ekf_ready_s=float(c.get("ekf_ready_s", 8.0)),
+                             params=dict(c.get("autopilot_params", RECOMMENDED_PARAMS.get(
+                                 c.get("personality", "arducopter"), {}))))
         self.scenario = str(c.get("scenario", "paper-truck"))
         self.seed = int(c.get("seed", 0))
         density = c.get("density")

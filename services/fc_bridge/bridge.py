@@ -213,6 +213,12 @@ class FcBridge:
             return
         self.gate.offer(velocity, yaw_rate, ttl_s, time.monotonic(), seq)
 
+    def drop_setpoint(self) -> None:
+        """Forget the current setpoint: the stream brakes (or idles) from the next tick, as
+        when its TTL runs out."""
+        self.gate.clear()
+        self.counters["setpoint_dropped"] += 1
+
     def command(self, action: str, *, altitude: float | None = None,
                 target: tuple[float, float, float] | None = None, timeout_s: float = 10.0) -> Result:
         """Run an operator command to completion (blocking the calling thread only)."""

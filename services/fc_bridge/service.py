@@ -2,6 +2,8 @@
 
 Keys (vehicle-relative, from zenav.keys):
   subscribes  local/setpoint  Setpoint        ENU velocity + yaw rate with a TTL
+  watches     health/local_planner (liveliness): the planner gone (crashed, killed) brakes at
+              once instead of after the setpoint's TTL
   publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz)
   queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto
 
@@ -60,6 +62,7 @@ class FcBridgeService(Service):
         self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
                            workers=4)
         self.bridge = FcBridge(self.bridge_cfg)
+        self.bus.watch_alive(self.keys.health("local_planner"), self.on_planner_alive)
         self._landing_thread: threading.Thread | None = None
         self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,
                       self.bridge_cfg.rate_hz, self.state_hz, ", MAVLink 2 signing" if self.bridge_cfg.signing_key else "")
@@ -74,6 +77,15 @@ class FcBridgeService(Service):
             self.bridge.offer_setpoint(sp.velocity, sp.yaw_rate, sp.ttl_s, sp.seq)
         except SetpointError as exc:
             self.reject("setpoint", str(exc))
+
+    def on_planner_alive(self, key: str, alive: bool) -> None:
+        """The local planner's liveliness token vanished: its last setpoint is nobody's
+        decision any more.  Drop it now, so the stream brakes within one tick (a crash shows
+        in milliseconds; the TTL would let the vehicle fly on blind for up to 0.5 s)."""
+        if not alive:
+            self.bridge.drop_setpoint()
+            self.count("planner_lost_brakes")
+            self.log.warning("local planner gone: braking now")
 
     def _autopilot_land(self, why: str) -> None:
         """The local planner decided to land (link-loss policy): hand it to the autopilot's

@@ -88,6 +88,20 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
         assert health[-1].counters.get("brake.setpoint_expired", 0) >= 1
         assert np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.3
 
+        # the local planner dies holding a long-lived setpoint: its liveliness token vanishes
+        # and the bridge brakes at once, not after the 2 s TTL
+        planner = bus_factory(router_port)
+        token = planner.token(keys.health("local_planner"))
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            pub.put(msg.Setpoint(velocity=(1.0, 0.0, 0.0), ttl_s=2.0, mode="follow"))
+            time.sleep(0.1)
+        token.undeclare()
+        gone = time.monotonic()
+        assert wait_for(lambda: np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.5, 3.0)
+        assert time.monotonic() - gone < 1.5                             # the TTL alone: >= 2 s
+        assert wait_for(lambda: health[-1].counters.get("planner_lost_brakes", 0) >= 1, 3.0)
+
         r = command("disarm")
         assert not r.success and r.reason.startswith("wrong state: vehicle is flying")
         r = command("land")
