@@ -12,11 +12,12 @@ dropout-1s` about one run in six): one router expires the link and reconnects, t
 merges the reconnect into its stale transport and never re-sends its declarations, and
 telemetry never crosses again although both TCP connections are up.  The router watches
 the other host's router (:class:`zenav.link.LinkMonitor`); when the peer's liveliness token
-stays alive without a heartbeat for ``router.split_repair_s`` (default 10 s on a router with
+stays alive without a heartbeat for ``router.split_repair_s`` (default 6 s on a router with
 no ``connect`` endpoints, i.e. the ground, which holds the accepted transport; 0 = off), it
-closes and reopens its Zenoh session: the peer sees the link drop, reconnects to a fresh
-transport, and both sides exchange their declarations again.  Local clients reconnect by
-themselves within a retry period.
+closes and reopens its Zenoh session (6 s: the degraded chaos link, 300 ms and 50 kB/s,
+delays heartbeats by up to ~4 s, and a false repair would cost a needless blip): the peer
+sees the link drop, reconnects to a fresh transport, and both sides exchange their
+declarations again.  Local clients reconnect by themselves within a retry period.
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 10.0))
+    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 6.0))
     keys = Keys(cfg.vehicle)
     t0 = time.monotonic()
     repairs = 0

@@ -9,7 +9,7 @@ traffic between the hosts is the router-to-router *link*, configured here from t
     connect = []                         # onboard: the ground router's link endpoint(s)
     lease_ms = 1000                      # a silent link is declared lost after ~lease
     priority_links = true                # control (prio 1-5) and bulk (6-7) on separate connections
-    split_repair_s = 10.0                # (default on a router without connect, 0 otherwise) see
+    split_repair_s = 6.0                 # (default on a router without connect, 0 otherwise) see
                                          # deploy/router.py: reopen the session on a split link
 
     [router.tls]                         # mutual TLS on the link (paths relative to this file)
