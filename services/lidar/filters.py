@@ -169,11 +169,15 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
     level frame of the scan's stamp (see :func:`relative_motion`); every return is moved into
     that one frame, so a scan taken while flying and turning is the scene seen from one pose."""
     n = len(scan)
-    roll_a, pitch_a, alt_a = (np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) if np.ndim(v) else
-                              np.full(n, float(v)) for v in (roll, pitch, altitude))
-    if not (np.isfinite(roll_a).all() and np.isfinite(pitch_a).all() and np.isfinite(alt_a).all()) or \
-            not all(np.ndim(v) == 0 or np.shape(v) == (n,) for v in (roll, pitch, altitude)):
-        raise ValueError("attitude and altitude must be finite, one value or one per beam")
+
+    def per_beam(v: float | np.ndarray) -> np.ndarray:
+        arr = np.asarray(v, dtype=np.float64)
+        if arr.ndim == 0:
+            arr = np.full(n, float(arr))
+        if arr.shape != (n,) or not np.isfinite(arr).all():
+            raise ValueError("attitude and altitude must be finite, one value or one per beam")
+        return arr
+    roll_a, pitch_a, alt_a = per_beam(roll), per_beam(pitch), per_beam(altitude)
     a = scan.angles.astype(np.float64)
     r = scan.ranges.astype(np.float64)
     ca, sa = np.cos(a), np.sin(a)
