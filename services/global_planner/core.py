@@ -130,12 +130,7 @@ class GlobalPlannerCore:
         if reason:
             result = PlanResult.failure(reason)
         else:
-            assert self._map is not None and self.checker is not None
-            result, start = self._plan_with_slack(goal_xy)
-            if result is None:
-                start = self._start(self.checker, self.settings.start_snap_m)
-                problem = self._problem(*self._map, start, goal_xy, self.settings.seed + self.seq)
-                result = self.planner.plan(problem, self.checker)
+            result, start = self._plan_in_margins(goal_xy)
             if result.success:
                 # watch the planned part; a snapped start's lead-in from the vehicle's real
                 # position (inside the margin by definition) must not count as "blocked"
@@ -162,34 +157,34 @@ class GlobalPlannerCore:
             return f"{REASON_NO_POSE}: vehicle position unknown"
         return ""
 
-    def _plan_with_slack(self, goal_xy: tuple[float, float]) -> tuple[PlanResult | None, tuple[float, float]]:
-        """Plan with the wider ``plan_slack_m`` inflation; (None, _) when that is impossible.
+    def _plan_in_margins(self, goal_xy: tuple[float, float]) -> tuple[PlanResult, tuple[float, float]]:
+        """Plan with the wider ``plan_slack_m`` inflation where it can work, else the base one.
 
-        The start snaps out of the wider margin as far as ``start_snap_m + plan_slack_m``; the
-        goal must be free under it.  Any failure (goal within the slack of an obstacle, a gap
-        only the base inflation passes) falls back to the base inflation in :meth:`plan`.
+        Under the wider margin the start snaps out as far as ``start_snap_m + plan_slack_m``
+        and the goal must be free; any failure there (goal within the slack of an obstacle, a
+        gap only the base inflation passes) is counted and planned again with the base margin.
         """
         s = self.settings
-        if s.plan_slack_m <= 0:
-            return None, (math.nan, math.nan)
+        assert self._map is not None and self.checker is not None
+        if s.plan_slack_m > 0:
+            wide = s.inflation_radius_m + s.plan_slack_m
+            if self._slack_checker is None:
+                self._slack_checker = ValidityChecker(self._problem(*self._map, (0.0, 0.0), (0.0, 0.0), 0,
+                                                                    inflation_m=wide))
+            if self._slack_checker.point_valid(*goal_xy):
+                result, start = self._attempt(self._slack_checker, wide, s.start_snap_m + s.plan_slack_m, goal_xy)
+                if result.success:
+                    return result, start
+            self.slack_fallbacks += 1
+        return self._attempt(self.checker, s.inflation_radius_m, s.start_snap_m, goal_xy)
+
+    def _attempt(self, checker: ValidityChecker, inflation_m: float, snap_m: float,
+                 goal_xy: tuple[float, float]) -> tuple[PlanResult, tuple[float, float]]:
+        """One plan from the (snapped) vehicle position under one inflation."""
         assert self._map is not None
-        if self._slack_checker is None:
-            grid, res, origin = self._map
-            p = self._problem(grid, res, origin, (0.0, 0.0), (0.0, 0.0), 0,
-                              inflation_m=s.inflation_radius_m + s.plan_slack_m)
-            self._slack_checker = ValidityChecker(p)
-        checker = self._slack_checker
-        if not checker.point_valid(*goal_xy):
-            self.slack_fallbacks += 1
-            return None, (math.nan, math.nan)
-        start = self._start(checker, s.start_snap_m + s.plan_slack_m)
-        problem = self._problem(*self._map, start, goal_xy, s.seed + self.seq,
-                                inflation_m=s.inflation_radius_m + s.plan_slack_m)
-        result = self.planner.plan(problem, checker)
-        if not result.success:
-            self.slack_fallbacks += 1
-            return None, start
-        return result, start
+        start = self._start(checker, snap_m)
+        problem = self._problem(*self._map, start, goal_xy, self.settings.seed + self.seq, inflation_m=inflation_m)
+        return self.planner.plan(problem, checker), start
 
     def _start(self, checker: ValidityChecker, snap_m: float) -> tuple[float, float]:
         assert self.monitor.vehicle_xy is not None
