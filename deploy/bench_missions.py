@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 
 def _run(scenario: str, seed: int, out: Path, timeout_s: float) -> dict:
-    cmd = [sys.executable, "-m", "deploy.cli", "sim", "--scenario", scenario, "--seed", str(seed),
+    cmd = [sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", scenario, "--seed", str(seed),
            "--isolated", "--out", str(out)]
     try:
         subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)

@@ -27,9 +27,9 @@ import datetime as dt
 import ipaddress
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 try:
     from cryptography import x509
@@ -89,7 +89,7 @@ def parse_sans(items: Sequence[str]) -> list[x509.GeneralName]:
 def _validity(days: int) -> tuple[dt.datetime, dt.datetime]:
     if days < 1:
         raise CertError(f"--days {days}: a certificate must be valid for at least one day")
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     return now - dt.timedelta(minutes=5), now + dt.timedelta(days=days)   # 5 min of clock skew
 
 
@@ -173,7 +173,7 @@ def load_ca(out: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey] | 
     if not isinstance(key, ec.EllipticCurvePrivateKey) or \
             key.public_key().public_numbers() != cert.public_key().public_numbers():
         raise CertError(f"{key_p} does not belong to {cert_p}")
-    if cert.not_valid_after_utc <= dt.datetime.now(dt.timezone.utc):
+    if cert.not_valid_after_utc <= dt.datetime.now(dt.UTC):
         raise CertError(f"{cert_p} has expired: move the folder away and issue a new CA")
     return cert, key
 

@@ -1,7 +1,7 @@
 """`zenav chaos --scenario NAME|FILE [--out DIR]`: a sim mission under link faults.
 
 The sim profile runs as in `zenav sim --isolated`, except that the onboard router reaches the
-ground router through a :class:`~deploy.faultproxy.FaultProxy`.  When the vehicle starts
+ground router through a :class:`~zenav.deploy.faultproxy.FaultProxy`.  When the vehicle starts
 flying to the goal, the scenario's faults begin: a schedule on the proxy (dropouts, flapping,
 a degraded link), the ground host killed and restarted, or every service killed in turn.
 The mission (deploy/mission.py) keeps playing the operator throughout.
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from deploy.faultproxy import FaultProxy, Step, load_schedule, parse_schedule
+from zenav.deploy.faultproxy import FaultProxy, Step, load_schedule, parse_schedule
 
 #: built-in scenarios; ``at_s`` is the delay after the flight to the goal begins
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -115,7 +115,7 @@ class FaultDriver:
         return [c for c in self.sup.children if pred(c.spec) and c.proc is not None and c.proc.poll() is None]
 
     def _kill(self, svc: str) -> None:
-        from deploy.simcmd import instance_names
+        from zenav.deploy.simcmd import instance_names
         for c in self._children(lambda s: s.name.split("/", 1)[1] == svc and not s.is_router):
             t = time.time()
             os.kill(c.proc.pid, signal.SIGKILL)
@@ -252,13 +252,13 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
 
 
 def run_chaos(args: argparse.Namespace) -> int:
-    from deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
-    from deploy.simcmd import host_overrides, instance_names
-    from deploy.supervisor import Supervisor, load_profile
-    from sim.world import load_world
     from zenav import messages as m
     from zenav.bus import Bus, BusConfig
+    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
+    from zenav.deploy.simcmd import host_overrides, instance_names
+    from zenav.deploy.supervisor import Supervisor, load_profile
     from zenav.keys import Keys
+    from zenav.sim.world import load_world
     from zenav.testing import free_port
 
     sc = load_scenario(args.scenario)

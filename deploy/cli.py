@@ -22,7 +22,8 @@ import json
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,7 @@ def _tool_bus(cfg: zconfig.HostConfig, timeout_ms: int = 3000):
 # ----------------------------------------------------------------------------- run / router / up
 
 def cmd_run(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy import registry
+    from zenav.deploy import registry
     from zenav.service import run_service
     try:
         cls = registry.load(registry.SERVICES, args.service)
@@ -79,22 +80,22 @@ def cmd_run(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_router(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy.router import run_router
+    from zenav.deploy.router import run_router
     cfg = _load_cfg(args)
     if args.print_config:
-        from deploy.routercfg import router_json5
+        from zenav.deploy.routercfg import router_json5
         print(router_json5(cfg, args.listen, args.router_connect), end="")
         return 0
     return run_router(cfg, args.listen, args.router_connect)
 
 
 def cmd_certs(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy import certs
+    from zenav.deploy import certs
     return certs.run(args)
 
 
 def cmd_up(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy.supervisor import ProfileError, run_profile
+    from zenav.deploy.supervisor import ProfileError, run_profile
     try:
         return run_profile(args.profile, args.config, args.duration, args.log_dir)
     except (ProfileError, zconfig.ConfigError) as exc:
@@ -106,7 +107,8 @@ def cmd_up(args: argparse.Namespace, rest: list[str]) -> int:
 
 def _health_snapshot(bus: Any, vehicle_expr: str, listen_s: float) -> dict[str, dict]:
     """Alive services from liveliness, enriched with their last heartbeat."""
-    from zenav import keys, messages as m
+    from zenav import keys
+    from zenav import messages as m
     beats: dict[str, m.Health] = {}
     expr = keys.all_vehicles("health/*") if vehicle_expr == "*" else keys.Keys(vehicle_expr).health_all
     bus.subscribe(expr, m.Health, lambda h, k: beats.__setitem__(k, h), name="status")
@@ -199,7 +201,8 @@ def format_message(key: str, msg: Any) -> str:
 
 
 def cmd_echo(args: argparse.Namespace, rest: list[str]) -> int:
-    from zenav import keys, messages as m
+    from zenav import keys
+    from zenav import messages as m
     cfg = _load_cfg(args)
     k = keys.Keys(cfg.vehicle)
     key = k.expand(args.key)
@@ -249,7 +252,8 @@ def cmd_echo(args: argparse.Namespace, rest: list[str]) -> int:
 # ----------------------------------------------------------------------------- cmd
 
 def cmd_cmd(args: argparse.Namespace, rest: list[str]) -> int:
-    from zenav import keys, messages as m
+    from zenav import keys
+    from zenav import messages as m
     cfg = _load_cfg(args)
     a = args.action
     vals = [float(v) for v in args.values]
@@ -286,7 +290,7 @@ def cmd_cmd(args: argparse.Namespace, rest: list[str]) -> int:
 # ----------------------------------------------------------------------------- bench / sim
 
 def cmd_bench(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy import registry
+    from zenav.deploy import registry
     try:
         fn = registry.load(registry.BENCHES, args.name)
     except registry.Missing as exc:
@@ -296,7 +300,7 @@ def cmd_bench(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_chaos(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy.chaos import run_chaos
+    from zenav.deploy.chaos import run_chaos
     try:
         return run_chaos(args)
     except ValueError as exc:
@@ -307,7 +311,8 @@ def cmd_chaos(args: argparse.Namespace, rest: list[str]) -> int:
 def cmd_faultproxy(args: argparse.Namespace, rest: list[str]) -> int:
     import logging
     import signal as _signal
-    from deploy.faultproxy import FaultProxy, load_schedule
+
+    from zenav.deploy.faultproxy import FaultProxy, load_schedule
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     host, _, port = args.target.rpartition(":")
     proxy = FaultProxy(("127.0.0.1", args.listen), (host or "127.0.0.1", int(port)),
@@ -329,7 +334,7 @@ def cmd_faultproxy(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
-    from deploy.simcmd import run_sim
+    from zenav.deploy.simcmd import run_sim
     return run_sim(args)
 
 
@@ -362,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_router)
 
     s = sub.add_parser("certs", help="create a CA and the onboard/ground certificates for TLS")
-    from deploy.certs import add_arguments as _certs_arguments
+    from zenav.deploy.certs import add_arguments as _certs_arguments
     _certs_arguments(s)
     s.set_defaults(fn=cmd_certs)
 
@@ -414,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mode", default=None, help="a fixed mode instead (blackhole, reset, ...)")
     s.set_defaults(fn=cmd_faultproxy)
 
-    from services.recorder.cli import add_parsers as add_recorder_parsers
+    from zenav.services.recorder.cli import add_parsers as add_recorder_parsers
     add_recorder_parsers(sub)           # record, replay, export, plot
 
     s = sub.add_parser("sim", help="the all-in-one simulated mission")

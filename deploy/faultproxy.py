@@ -34,9 +34,10 @@ import struct
 import threading
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 log = logging.getLogger("zenav.faultproxy")
 
@@ -169,7 +170,7 @@ class FaultProxy:
         self._record("pass", "start")
 
     # ------------------------------------------------------------------ control
-    def start(self) -> "FaultProxy":
+    def start(self) -> FaultProxy:
         self._thread = threading.Thread(target=self._loop, name="faultproxy", daemon=True)
         self._thread.start()
         log.info("fault proxy 127.0.0.1:%d -> %s:%d", self.port, *self.target)
@@ -213,7 +214,7 @@ class FaultProxy:
         self.lsock.close()
         self._sel.close()
 
-    def __enter__(self) -> "FaultProxy":
+    def __enter__(self) -> FaultProxy:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

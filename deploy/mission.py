@@ -19,9 +19,10 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -325,7 +326,8 @@ def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
     beside the area of all occupied cells.  The grid is in the mission's local frame (start at
     the origin); the popup obstacle counts as real."""
     from scipy import ndimage
-    from sim.world import rasterize
+
+    from zenav.sim.world import rasterize
     c = np.asarray(grid.cells)
     occupied = c >= 50
     res = float(grid.resolution)
@@ -348,12 +350,13 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from sim.world import rasterize
+
+    from zenav.sim.world import rasterize
     made = []
     o = mission.obs
     sx, sy = mission.start
     if grid is not None:
-        from services.global_planner.maps import GridMap, save_map
+        from zenav.services.global_planner.maps import GridMap, save_map
         made.append(save_map(out / "map.yaml", GridMap(np.asarray(grid.cells), float(grid.resolution),
                                                       (float(grid.origin[0]), float(grid.origin[1])))))
         fig, ax = plt.subplots(figsize=(7, 6))

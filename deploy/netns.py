@@ -1,7 +1,7 @@
 """Two hosts on one machine: Linux network namespaces joined by a veth pair (needs root).
 
     with TwoHosts() as net:                         # ground 10.250.0.1/30, onboard 10.250.0.2/30
-        p = net["ground"].spawn([sys.executable, "-m", "deploy.cli", "router", ...], log)
+        p = net["ground"].spawn([sys.executable, "-m", "zenav.deploy.cli", "router", ...], log)
         net.link_down()                             # `ip link set ... down`: the radio is gone
         net.link_up()
 
@@ -28,9 +28,10 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Sequence
+from typing import IO
 
 from zenav.proc import child_setup, stop_group
 
@@ -198,7 +199,7 @@ class TwoHosts:
     def __getitem__(self, name: str) -> Host:
         return self.hosts[name]
 
-    def __enter__(self) -> "TwoHosts":
+    def __enter__(self) -> TwoHosts:
         self.create()
         return self
 

@@ -21,25 +21,25 @@ class Entry:
 
 
 SERVICES: dict[str, Entry] = {
-    "lidar": Entry("services.lidar.service", "LidarService", 5, "RPLidar / sim / replay -> lidar/scan"),
-    "fc_bridge": Entry("services.fc_bridge.service", "FcBridgeService", 4, "MAVLink bridge to the autopilot"),
-    "local_planner": Entry("services.local_planner.service", "LocalPlannerService", 6, "VFH + path follower -> setpoints"),
-    "mapper": Entry("services.mapper.service", "MapperService", 8, "Hector-style SLAM -> slam/pose, map/grid"),
-    "global_planner": Entry("services.global_planner.service", "GlobalPlannerService", 7, "RRT*-Smart family -> path/global"),
-    "sim": Entry("sim.service", "SimService", 3, "pybullet vehicle, lidar, emulated autopilot"),
-    "ground_station": Entry("services.ground_station.service", "GroundStationService", 11, "web page for the operator"),
-    "recorder": Entry("services.recorder.service", "RecorderService", 11, "records every key to MCAP"),
+    "lidar": Entry("zenav.services.lidar.service", "LidarService", 5, "RPLidar / sim / replay -> lidar/scan"),
+    "fc_bridge": Entry("zenav.services.fc_bridge.service", "FcBridgeService", 4, "MAVLink bridge to the autopilot"),
+    "local_planner": Entry("zenav.services.local_planner.service", "LocalPlannerService", 6, "VFH + path follower -> setpoints"),
+    "mapper": Entry("zenav.services.mapper.service", "MapperService", 8, "Hector-style SLAM -> slam/pose, map/grid"),
+    "global_planner": Entry("zenav.services.global_planner.service", "GlobalPlannerService", 7, "RRT*-Smart family -> path/global"),
+    "sim": Entry("zenav.sim.service", "SimService", 3, "pybullet vehicle, lidar, emulated autopilot"),
+    "ground_station": Entry("zenav.services.ground_station.service", "GroundStationService", 11, "web page for the operator"),
+    "recorder": Entry("zenav.services.recorder.service", "RecorderService", 11, "records every key to MCAP"),
 }
 
 BENCHES: dict[str, Entry] = {
-    "vfh": Entry("services.local_planner.bench", "main", 6, "VFH decision time at 360/720/1600 beams"),
-    "planners": Entry("services.global_planner.bench", "main", 7, "the seed's Table 1 protocol + OMPL"),
-    "slam": Entry("services.mapper.bench", "main", 8, "SLAM scans/s and relations error on CARMEN logs"),
-    "lidar": Entry("services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
-    "sim": Entry("sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
-    "fc_bridge": Entry("services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
-    "missions": Entry("deploy.bench_missions", "main", 12, "the sim mission over random worlds"),
-    "recorder": Entry("services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
+    "vfh": Entry("zenav.services.local_planner.bench", "main", 6, "VFH decision time at 360/720/1600 beams"),
+    "planners": Entry("zenav.services.global_planner.bench", "main", 7, "the seed's Table 1 protocol + OMPL"),
+    "slam": Entry("zenav.services.mapper.bench", "main", 8, "SLAM scans/s and relations error on CARMEN logs"),
+    "lidar": Entry("zenav.services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
+    "sim": Entry("zenav.sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
+    "fc_bridge": Entry("zenav.services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
+    "missions": Entry("zenav.deploy.bench_missions", "main", 12, "the sim mission over random worlds"),
+    "recorder": Entry("zenav.services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
 }
 
 

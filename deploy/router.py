@@ -1,7 +1,7 @@
 """The per-host Zenoh router: a Python session in router mode (see notes/zenoh).
 
 Its configuration is generated from the host config's ``[router]`` table by
-:mod:`deploy.routercfg` (endpoints, link tuning, TLS, access control; `zenav router
+:mod:`zenav.deploy.routercfg` (endpoints, link tuning, TLS, access control; `zenav router
 --print-config` shows it).  It declares a liveliness
 token ``zenav/<vehicle>/health/router-<host>`` so that `zenav status` on either host sees
 which routers (hence which hosts) are reachable.
@@ -30,11 +30,11 @@ from typing import Any
 
 import zenoh
 
-from deploy import routercfg
 from zenav import config as zconfig
 from zenav import log as zlog
 from zenav import messages as msg
 from zenav.bus import Bus, BusConfig
+from zenav.deploy import routercfg
 from zenav.keys import Keys
 from zenav.link import LinkMonitor, peer_of
 

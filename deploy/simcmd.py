@@ -17,8 +17,8 @@ import threading
 import time
 from pathlib import Path
 
-from deploy.supervisor import Supervisor, load_profile
 from zenav.bus import Bus, BusConfig
+from zenav.deploy.supervisor import Supervisor, load_profile
 from zenav.keys import Keys
 
 
@@ -27,6 +27,7 @@ def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
     ``--vehicle`` renames the vehicle (and so its keys and lidar pty); ``--isolated`` takes
     free ports for both routers and the MAVLink link, so a sim runs beside another one."""
     import socket
+
     from zenav.testing import free_port
     rec = f"services.recorder.out_dir={json.dumps(str((out / 'recordings').resolve()))}"
     common = [rec] + ([f'host.vehicle="{args.vehicle}"'] if args.vehicle else [])
@@ -42,7 +43,7 @@ def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
 
 def instance_names(children: list) -> list[str]:
     """The health names the profile's processes appear under (per-host services carry the host)."""
-    from deploy import registry
+    from zenav.deploy import registry
     out = []
     for c in children:
         if c.is_router:
@@ -115,9 +116,9 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
-    from deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
-    from sim.world import load_world
     from zenav import messages as m
+    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
+    from zenav.sim.world import load_world
 
     ground = next(c for c in profile.children if c.name == "ground/router")
     cfg = ground.host_config()

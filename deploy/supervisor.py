@@ -12,7 +12,7 @@ A profile (``deploy/profiles/<name>.toml``) lists hosts; each host has a host co
     router = true
     services = ["lidar", "local_planner", "fc_bridge"]
 
-Every child is its own process (``python -m deploy.cli run NAME --config FILE``), in its own
+Every child is its own process (``python -m zenav.deploy.cli run NAME --config FILE``), in its own
 process group, with PR_SET_PDEATHSIG so that it dies with the supervisor even after a kill -9.
 """
 
@@ -26,12 +26,13 @@ import sys
 import threading
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
-from deploy import registry
 from zenav import config as zconfig
+from zenav.deploy import registry
 from zenav.proc import child_setup, stop_group
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
@@ -101,7 +102,7 @@ def load_profile(name_or_file: str, config_override: str | None = None,
         raise ProfileError(f"{path}: no [[host]] tables")
     if config_override and len(hosts) != 1:
         raise ProfileError(f"--config applies to one-host profiles; {path.stem} has {len(hosts)} hosts")
-    py = [sys.executable, "-m", "deploy.cli"]
+    py = [sys.executable, "-m", "zenav.deploy.cli"]
     children: list[ChildSpec] = []
     for h in hosts:
         hname = h["name"]

@@ -1,7 +1,7 @@
 """zenav simulator: pybullet world, multirotor, lidar, and an emulated autopilot and RPLidar
 at their real interfaces (MAVLink 2 over UDP, RPLidar protocol on a pty).  See README.md.
 
-Cores (no Zenoh): :mod:`sim.world`, :mod:`sim.control`, :mod:`sim.simulator`,
-:mod:`sim.lidar`, :mod:`sim.autopilot`, :mod:`sim.runner`; shell: :mod:`sim.service`;
-benchmark: :mod:`sim.bench`.
+Cores (no Zenoh): :mod:`zenav.sim.world`, :mod:`zenav.sim.control`, :mod:`zenav.sim.simulator`,
+:mod:`zenav.sim.lidar`, :mod:`zenav.sim.autopilot`, :mod:`zenav.sim.runner`; shell: :mod:`zenav.sim.service`;
+benchmark: :mod:`zenav.sim.bench`.
 """

@@ -32,17 +32,18 @@ import math
 import socket
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.control import ControlLimits, Setpoint, wrap_pi
-from sim.simulator import MotorState, Truth, VehicleCommand
+from zenav.sim.control import ControlLimits, Setpoint, wrap_pi
+from zenav.sim.simulator import MotorState, Truth, VehicleCommand
 
-log = logging.getLogger("sim.autopilot")
+log = logging.getLogger("zenav.sim.autopilot")
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4

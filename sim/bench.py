@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.autopilot import ACCEPTED, AutopilotConfig
-from sim.control import Setpoint
-from sim.lidar import LidarConfig
-from sim.runner import RunnerConfig, SimRunner, make_runner
-from sim.world import BUILTIN_WORLDS
+from zenav.sim.autopilot import ACCEPTED, AutopilotConfig
+from zenav.sim.control import Setpoint
+from zenav.sim.lidar import LidarConfig
+from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
+from zenav.sim.world import BUILTIN_WORLDS
 
 TARGET_HEADROOM = 3.0
 

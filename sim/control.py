@@ -34,7 +34,7 @@ class Setpoint:
     yaw_rate: float = math.nan   # rad/s CCW; NaN: none
 
     @staticmethod
-    def hold() -> "Setpoint":
+    def hold() -> Setpoint:
         """Hold the current position and yaw."""
         return Setpoint()
 

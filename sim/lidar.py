@@ -50,7 +50,7 @@ class LidarConfig:
 
 class Lidar:
     """Ray-casting scanner bound to one pybullet client.  Not thread-safe by itself (the
-    :class:`~sim.simulator.Simulator` serialises access)."""
+    :class:`~zenav.sim.simulator.Simulator` serialises access)."""
 
     def __init__(self, client_id: int, config: LidarConfig, rng: np.random.Generator,
                  collision_mask: int = -1) -> None:
@@ -107,7 +107,7 @@ class Lidar:
 
     def cast(self, angles: np.ndarray, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """Ranges of the given sensor-frame ``angles`` from one vehicle pose: what a spinning
-        head measures *now* for the samples it takes now (see :class:`sim.rplidar_emu.
+        head measures *now* for the samples it takes now (see :class:`zenav.sim.rplidar_emu.
         EmulatedRPLidar`'s ``live_source``)."""
         position = np.asarray(position, dtype=float)
         rotation = np.asarray(rotation, dtype=float)

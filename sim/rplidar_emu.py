@@ -1,11 +1,11 @@
 """An emulated Slamtec RPLidar (A2-like) on a pseudo-terminal, for the driver and its tests.
 
 The emulator owns the master side of a pty and serves the serial protocol of
-:mod:`services.lidar.rplidar_protocol`: GET_INFO, GET_HEALTH, GET_SAMPLERATE, SCAN /
+:mod:`zenav.services.lidar.rplidar_protocol`: GET_INFO, GET_HEALTH, GET_SAMPLERATE, SCAN /
 FORCE_SCAN, EXPRESS_SCAN (legacy capsules), STOP, RESET (with the boot banner a real unit
 prints) and SET_MOTOR_PWM.  Measurements come from ``scan_source()``, called once per
 revolution, which returns ``(angles_rad, ranges_m)``: counter-clockwise angles in
-[0, 2 pi) (zenav/ENU convention, as ``sim.lidar``'s ``scan()``) and ranges with 0 meaning
+[0, 2 pi) (zenav/ENU convention, as ``zenav.sim.lidar``'s ``scan()``) and ranges with 0 meaning
 no return.  The emulator turns them into the device's clockwise sweep and streams the
 samples paced at their real time (``rate_hz`` revolutions per second, samples evenly spread
 over each revolution), so the host sees the byte timing of a spinning sensor.
@@ -41,14 +41,14 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from services.lidar import rplidar_protocol as proto
-from services.lidar.rplidar_protocol import Cmd, DeviceHealth, DeviceInfo, HealthStatus
+from zenav.services.lidar import rplidar_protocol as proto
+from zenav.services.lidar.rplidar_protocol import Cmd, DeviceHealth, DeviceInfo, HealthStatus
 
 log = logging.getLogger("zenav.sim.rplidar_emu")
 
@@ -131,7 +131,7 @@ class EmulatedRPLidar:
         self._last_rx = 0.0                   # when the host last sent bytes
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> "EmulatedRPLidar":
+    def start(self) -> EmulatedRPLidar:
         if self._thread is not None:
             return self
         self._wake_r, self._wake_w = os.pipe()
@@ -154,7 +154,7 @@ class EmulatedRPLidar:
                 os.close(fd)
         self._wake_r = self._wake_w = -1
 
-    def __enter__(self) -> "EmulatedRPLidar":
+    def __enter__(self) -> EmulatedRPLidar:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -423,7 +423,7 @@ class EmulatedRPLidar:
             return None
         return tuple(np.concatenate(col) for col in zip(*out))
 
-    def _new_revolution(self, t0: float) -> "_Revolution | None":
+    def _new_revolution(self, t0: float) -> _Revolution | None:
         try:
             if self.live_source is not None:
                 a = np.asarray(self.live_source[0](), dtype=np.float64).ravel()
@@ -456,7 +456,7 @@ class EmulatedRPLidar:
         ok = np.isfinite(r) & (r > 0) & (r <= self.max_range_m)
         return np.where(ok, r, 0.0) * 1000.0, np.where(ok, self.quality, 0)
 
-    def _due(self, rev: "_Revolution", now: float) -> tuple[np.ndarray, ...] | None:
+    def _due(self, rev: _Revolution, now: float) -> tuple[np.ndarray, ...] | None:
         sl = rev.due(now)
         if sl is None:
             return None
@@ -542,7 +542,7 @@ def room_source(beams: int = 720, size: tuple[float, float] = (8.0, 4.0),
 def main(argv: list[str] | None = None) -> int:
     """Serve an emulated RPLidar in an analytic room until interrupted (manual testing)."""
     import argparse
-    ap = argparse.ArgumentParser(prog="python -m sim.rplidar_emu", description=main.__doc__)
+    ap = argparse.ArgumentParser(prog="python -m zenav.sim.rplidar_emu", description=main.__doc__)
     ap.add_argument("--path", default="/tmp/zenav-rplidar-emu", help="device symlink to create")
     ap.add_argument("--beams", type=int, default=720)
     ap.add_argument("--rate", type=float, default=10.0, help="revolutions per second")

@@ -1,13 +1,13 @@
 """Real-time loop of the simulator: physics + emulated autopilot + lidar, with hooks.
 
-:class:`SimRunner` steps the :class:`~sim.simulator.Simulator` in fixed ticks
-(``control_hz``), lets the :class:`~sim.autopilot.EmulatedAutopilot` read MAVLink and send
+:class:`SimRunner` steps the :class:`~zenav.sim.simulator.Simulator` in fixed ticks
+(``control_hz``), lets the :class:`~zenav.sim.autopilot.EmulatedAutopilot` read MAVLink and send
 telemetry every tick, paces itself to wall time (``time_scale`` simulation seconds per wall
 second; ``inf`` runs flat out) and logs the real-time factor.  A service shell stays thin
 by registering hooks:
 
 * ``on_truth(truth)`` at ``truth_hz`` (simulation time),
-* ``on_event(event)`` for every :class:`~sim.simulator.SimEvent`,
+* ``on_event(event)`` for every :class:`~zenav.sim.simulator.SimEvent`,
 * ``on_scan(stamp, angles, ranges)`` at the lidar rate (only if registered; the RPLidar
   emulator pulls scans itself through :meth:`Simulator.lidar_scan`),
 
@@ -15,7 +15,7 @@ plus :meth:`SimRunner.attach_rplidar` (the pty device fed by ``Simulator.lidar_s
 the thread-safe :meth:`SimRunner.request_popup`.  Hooks run on the loop thread: keep them
 short.  An exception in a hook is logged and counted, never fatal.
 
-Command line (``python -m sim.runner --scenario paper-truck --seed 0``): runs in real time
+Command line (``python -m zenav.sim.runner --scenario paper-truck --seed 0``): runs in real time
 and prints where its MAVLink UDP port and RPLidar pty are.
 """
 
@@ -28,17 +28,18 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-from sim.autopilot import AutopilotConfig, EmulatedAutopilot, Personality, load_signing_key
-from sim.lidar import LidarConfig
-from sim.simulator import SimEvent, Simulator, Truth
-from sim.world import load_world
+from zenav.sim.autopilot import AutopilotConfig, EmulatedAutopilot, Personality, load_signing_key
+from zenav.sim.lidar import LidarConfig
+from zenav.sim.simulator import SimEvent, Simulator, Truth
+from zenav.sim.world import load_world
 
-log = logging.getLogger("sim.runner")
+log = logging.getLogger("zenav.sim.runner")
 
 TruthHook = Callable[[Truth], None]
 EventHook = Callable[[SimEvent], None]
@@ -122,7 +123,7 @@ class SimRunner:
     def attach_rplidar(self, **kwargs: Any) -> Any:
         """Start the emulated RPLidar on a pty, fed by :meth:`Simulator.lidar_scan` at the
         lidar rate; it is stopped with the runner.  Returns the emulator (``.device_path``)."""
-        from sim.rplidar_emu import EmulatedRPLidar  # written separately; imported on demand
+        from zenav.sim.rplidar_emu import EmulatedRPLidar  # written separately; imported on demand
 
         kwargs.setdefault("rate_hz", self.sim.lidar_config.rate_hz)
         kwargs.setdefault("live_source", (self.sim.lidar_angles, self.sim.lidar_cast))
@@ -139,7 +140,7 @@ class SimRunner:
 
     # ------------------------------------------------------------------ running
 
-    def start(self, duration: float | None = None) -> "SimRunner":
+    def start(self, duration: float | None = None) -> SimRunner:
         """Run the loop in a background thread."""
         if self._thread is not None:
             raise RuntimeError("runner already started")
@@ -166,7 +167,7 @@ class SimRunner:
             self.autopilot.close()
         self.sim.close()
 
-    def __enter__(self) -> "SimRunner":
+    def __enter__(self) -> SimRunner:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -277,14 +278,14 @@ def parse_host_port(text: str) -> tuple[str, int]:
 
 
 def _default_rplidar_device() -> str:
-    from services.lidar.service import sim_device_path
     from zenav import DEFAULT_VEHICLE
+    from zenav.services.lidar.service import sim_device_path
 
     return sim_device_path(DEFAULT_VEHICLE)
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m sim.runner", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m zenav.sim.runner", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper-truck", help="built-in world name or a .toml/.json file")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--density", type=float, default=None, help="forest density override (trees per m^2)")

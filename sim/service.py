@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from services.lidar.service import sim_device_path
-from sim.autopilot import AutopilotConfig, Personality, load_signing_key
-from sim.runner import RunnerConfig, SimRunner, parse_host_port, make_runner
-from sim.simulator import SimEvent, Truth
-from sim.world import clearance
 from zenav import messages as msg
 from zenav.service import Service
+from zenav.services.lidar.service import sim_device_path
+from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key
+from zenav.sim.runner import RunnerConfig, SimRunner, make_runner, parse_host_port
+from zenav.sim.simulator import SimEvent, Truth
+from zenav.sim.world import clearance
 
 #: the autopilot parameters README.md ("ArduPilot (Copter 4.x) parameters") tells users to
 #: set, so sim mode flies the configuration a real vehicle flies: a dead fc_bridge's last

@@ -1,10 +1,10 @@
 """The steppable simulator core: a pybullet (DIRECT) scene built from a :class:`World`, a
 heavy octocopter rigid body driven by thrust and torques from the cascaded controllers of
-:mod:`sim.control`, contact detection reported as events, ground truth and the lidar.
+:mod:`zenav.sim.control`, contact detection reported as events, ground truth and the lidar.
 
-It knows nothing of MAVLink or Zenoh: the emulated autopilot (:mod:`sim.autopilot`) decides
+It knows nothing of MAVLink or Zenoh: the emulated autopilot (:mod:`zenav.sim.autopilot`) decides
 *what* the vehicle should do and hands it a :class:`VehicleCommand`; the runner
-(:mod:`sim.runner`) calls :meth:`Simulator.step` in real time.
+(:mod:`zenav.sim.runner`) calls :meth:`Simulator.step` in real time.
 
 Frames: ENU world (x east, y north, z up), FLU body.  The truth position is the body's
 centre of mass; standing on the ground it is ``rest_height`` above z = 0.
@@ -16,16 +16,23 @@ import enum
 import math
 import threading
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 import pybullet as pb
 
-from sim.control import (ControlGains, ControlLimits, PositionController, Setpoint, attitude_torque,
-                         desired_rotation, thrust_vector)
-from sim.lidar import Lidar, LidarConfig
-from sim.world import Box, Cylinder, Obstacle, World, moved_obstacle
+from zenav.sim.control import (
+    ControlGains,
+    ControlLimits,
+    PositionController,
+    Setpoint,
+    attitude_torque,
+    desired_rotation,
+    thrust_vector,
+)
+from zenav.sim.lidar import Lidar, LidarConfig
+from zenav.sim.world import Box, Cylinder, Obstacle, World, moved_obstacle
 
 #: Collision filter groups: rays see the world, never the vehicle itself.
 GROUP_WORLD = 1
@@ -313,7 +320,7 @@ class Simulator:
                 pb.disconnect(physicsClientId=self._cid)
                 self._cid = -1
 
-    def __enter__(self) -> "Simulator":
+    def __enter__(self) -> Simulator:
         return self
 
     def __exit__(self, *exc: object) -> None:

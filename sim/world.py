@@ -4,7 +4,7 @@ A world is a TOML (or JSON) file describing one scenario in the ENU world frame
 (x east, y north, z up; metres, radians).  Obstacles are boxes, vertical cylinders and
 walls (a wall is a thin box given by its two end points); a ``[forest]`` table adds
 seeded random cylinders; a ``[popup]`` table describes an obstacle that is absent at
-start and appears later (:meth:`sim.simulator.Simulator.spawn_popup`).
+start and appears later (:meth:`zenav.sim.simulator.Simulator.spawn_popup`).
 
 Built-in worlds live next to this module in ``sim/worlds/<name>.toml``;
 :func:`load_world` takes such a name or a path to a user's own file.
@@ -66,9 +66,10 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

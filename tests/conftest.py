@@ -6,8 +6,8 @@ test fails.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import pytest
 
@@ -31,7 +31,7 @@ def router_port(procs: Procs) -> int:
 
 
 @pytest.fixture
-def bus_factory() -> Iterator[Callable[..., "object"]]:
+def bus_factory() -> Iterator[Callable[..., object]]:
     from zenav.bus import Bus, BusConfig
     made: list[Bus] = []
 

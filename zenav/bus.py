@@ -18,8 +18,9 @@ import logging
 import queue
 import threading
 from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Generic, Iterable, Sequence, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 import zenoh.ext as zext
@@ -48,7 +49,7 @@ class BusConfig:
     extra: dict[str, Any] = field(default_factory=dict)   # raw "path": value json5 inserts
 
     @classmethod
-    def from_section(cls, sect: dict[str, Any], **kw: Any) -> "BusConfig":
+    def from_section(cls, sect: dict[str, Any], **kw: Any) -> BusConfig:
         args = {k: sect[k] for k in ("mode", "connect", "listen", "lease_ms", "shared_memory",
                                      "connect_timeout_ms") if k in sect}
         if "extra" in sect:
@@ -94,7 +95,7 @@ class Bus:
         self.session = zenoh.open(zenoh_config(cfg))
 
     # ------------------------------------------------------------------ lifecycle
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -119,7 +120,7 @@ class Bus:
 
     # ------------------------------------------------------------------ publish
     def publisher(self, key: str, msg_type: type[M], *, bulk: bool = False,
-                  express: bool | None = None, cache: int = 0) -> "Publisher[M]":
+                  express: bool | None = None, cache: int = 0) -> Publisher[M]:
         """A typed publisher.  ``cache > 0`` makes it a Zenoh advanced publisher that keeps the
         last ``cache`` samples and announces its sequence numbers (heartbeat), so a subscriber
         with ``recover=True`` gets every sample published while the link was down, in order,

@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from zenav import DEFAULT_VEHICLE
 from zenav.keys import check_name

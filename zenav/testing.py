@@ -12,10 +12,10 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from zenav.proc import child_setup, stop_group
-from typing import Callable
 
 REPO = Path(__file__).resolve().parents[1]
 # ../shared next to the checkout (data, notes), or wherever ZENAV_SHARED points.
@@ -43,7 +43,7 @@ stop_process = stop_group     # SIGTERM the group, SIGKILL after a grace
 
 
 class Procs:
-    """Starts zenav subprocesses (``python -m deploy.cli ...``) and stops them all."""
+    """Starts zenav subprocesses (``python -m zenav.deploy.cli ...``) and stops them all."""
 
     def __init__(self, tmp: Path):
         self.tmp = tmp
@@ -55,7 +55,7 @@ class Procs:
         log = open(self.tmp / f"{name or args[0]}-{self.n}.log", "w")
         # Services keep state (maps, recordings) under ZENAV_DATA: the test's own folder.
         base_env = {**os.environ, "ZENAV_DATA": str(self.tmp / "data")}
-        p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *args], cwd=REPO,
+        p = subprocess.Popen([sys.executable, "-m", "zenav.deploy.cli", *args], cwd=REPO,
                              stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                              env={**base_env, **(env or {})}, preexec_fn=child_setup)
         p.log_path = Path(log.name)  # type: ignore[attr-defined]

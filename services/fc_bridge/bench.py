@@ -24,15 +24,16 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from tqdm import tqdm
 
-from services.fc_bridge.bridge import BridgeConfig, FcBridge
-from services.fc_bridge.url import parse
+from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
+from zenav.services.fc_bridge.url import parse
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -91,7 +92,7 @@ def _free_udp() -> int:
 @contextlib.contextmanager
 def emulator_process(port: int) -> Iterator[subprocess.Popen]:
     """The emulated ArduCopter in its own process (as in deployment: no shared GIL)."""
-    p = subprocess.Popen([sys.executable, "-m", "sim.runner", "--scenario", "paper-room", "--no-rplidar",
+    p = subprocess.Popen([sys.executable, "-m", "zenav.sim.runner", "--scenario", "paper-room", "--no-rplidar",
                           "--ekf-ready", "0.5", "--mavlink-target", f"127.0.0.1:{port}", "--log-level", "WARNING"],
                          cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:

@@ -3,10 +3,10 @@
 Two threads and the caller's:
 
 * ``fc-rx``: opens the link (reconnecting with back-off when it breaks or stays silent),
-  decodes every message into :class:`~services.fc_bridge.telemetry.Telemetry`, feeds the
-  heartbeat-based :class:`~services.fc_bridge.link.LinkMonitor`;
+  decodes every message into :class:`~zenav.services.fc_bridge.telemetry.Telemetry`, feeds the
+  heartbeat-based :class:`~zenav.services.fc_bridge.link.LinkMonitor`;
 * ``fc-tx``: at ``rate_hz`` (20 Hz) streams the target chosen by
-  :func:`~services.fc_bridge.setpoints.decide` as SET_POSITION_TARGET_LOCAL_NED, sends the
+  :func:`~zenav.services.fc_bridge.setpoints.decide` as SET_POSITION_TARGET_LOCAL_NED, sends the
   bridge's own HEARTBEAT at 1 Hz, asks for telemetry streams when the link comes up, and
   re-asserts GUIDED on the ground (ArduPilot boot fall-back);
 * the caller: :meth:`offer_setpoint` (from ``local/setpoint``), :meth:`vehicle_state` (for
@@ -27,16 +27,16 @@ from typing import Any
 
 import numpy as np
 
-from services.fc_bridge import modes
-from services.fc_bridge.commands import Commander, Result, Timing
-from services.fc_bridge.connection import FcConnection, LinkError
-from services.fc_bridge.frames import wrap_pi
-from services.fc_bridge.link import LinkMonitor
-from services.fc_bridge.modes import Autopilot, ModeKeeper, ModeRequest, StreamWatch
-from services.fc_bridge.setpoints import Limits, SetpointGate, VehicleView, decide
-from services.fc_bridge.signing import SigningClock, load_key
-from services.fc_bridge.telemetry import Telemetry
-from services.fc_bridge.url import FcUrl, parse
+from zenav.services.fc_bridge import modes
+from zenav.services.fc_bridge.commands import Commander, Result, Timing
+from zenav.services.fc_bridge.connection import FcConnection, LinkError
+from zenav.services.fc_bridge.frames import wrap_pi
+from zenav.services.fc_bridge.link import LinkMonitor
+from zenav.services.fc_bridge.modes import Autopilot, ModeKeeper, ModeRequest, StreamWatch
+from zenav.services.fc_bridge.setpoints import Limits, SetpointGate, VehicleView, decide
+from zenav.services.fc_bridge.signing import SigningClock, load_key
+from zenav.services.fc_bridge.telemetry import Telemetry
+from zenav.services.fc_bridge.url import FcUrl, parse
 
 log = logging.getLogger("fc_bridge")
 
@@ -94,7 +94,7 @@ class BridgeConfig:
             raise ValueError("enu_offset must be 3 finite numbers")
 
     @classmethod
-    def from_dict(cls, cfg: dict[str, Any], base_dir: Any = None) -> "BridgeConfig":
+    def from_dict(cls, cfg: dict[str, Any], base_dir: Any = None) -> BridgeConfig:
         """From a ``[services.fc_bridge]`` table (see README for the keys)."""
         from pathlib import Path
         known = {"fc", "rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s", "source_system",
@@ -159,7 +159,7 @@ class FcBridge:
         self.telemetry.on_heartbeat(lambda _s: self._on_autopilot_heartbeat())
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> "FcBridge":
+    def start(self) -> FcBridge:
         for name, fn in (("fc-rx", self._rx_loop), ("fc-tx", self._tx_loop)):
             t = threading.Thread(target=fn, name=name, daemon=True)
             t.start()
@@ -174,7 +174,7 @@ class FcBridge:
         if self._clock is not None:
             self._clock.save()
 
-    def __enter__(self) -> "FcBridge":
+    def __enter__(self) -> FcBridge:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

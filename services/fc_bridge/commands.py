@@ -10,7 +10,7 @@ position), and returns a :class:`Result` with a reason an operator can act on:
 ``aborted: ...`` (the mode changed, the link dropped or the vehicle disarmed while waiting).
 
 The :class:`Commander` talks to the vehicle only through the small :class:`Ops` protocol
-implemented by :class:`services.fc_bridge.bridge.FcBridge`.
+implemented by :class:`zenav.services.fc_bridge.bridge.FcBridge`.
 """
 
 from __future__ import annotations
@@ -18,13 +18,21 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from services.fc_bridge.modes import Autopilot, ModeRequest, is_landing, is_offboard, land_request, offboard_request
-from services.fc_bridge.telemetry import Snapshot, StatusText, Telemetry
+from zenav.services.fc_bridge.modes import (
+    Autopilot,
+    ModeRequest,
+    is_landing,
+    is_offboard,
+    land_request,
+    offboard_request,
+)
+from zenav.services.fc_bridge.telemetry import Snapshot, StatusText, Telemetry
 
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_LAND = 21
@@ -47,11 +55,11 @@ class Result:
     reason: str
 
     @staticmethod
-    def ok(reason: str) -> "Result":
+    def ok(reason: str) -> Result:
         return Result(True, reason)
 
     @staticmethod
-    def refuse(reason: str) -> "Result":
+    def refuse(reason: str) -> Result:
         return Result(False, reason)
 
 

@@ -1,7 +1,7 @@
 """The MAVLink transport on pymavlink: open by URL, MAVLink 2 (optionally signed), thread-safe
 sends, non-blocking receive with counted garbage, and a clear error when the link breaks.
 
-The caller (:class:`services.fc_bridge.bridge.FcBridge`) owns the reconnect policy: on
+The caller (:class:`zenav.services.fc_bridge.bridge.FcBridge`) owns the reconnect policy: on
 :class:`LinkError` it closes and reopens with back-off.
 """
 
@@ -16,8 +16,8 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from services.fc_bridge.signing import SigningClock
-from services.fc_bridge.url import FcUrl
+from zenav.services.fc_bridge.signing import SigningClock
+from zenav.services.fc_bridge.url import FcUrl
 
 log = logging.getLogger("fc_bridge.connection")
 

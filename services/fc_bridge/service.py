@@ -19,12 +19,12 @@ import json
 import logging
 import threading
 
-from services.fc_bridge.bridge import BridgeConfig, FcBridge
-from services.fc_bridge.modes import is_landing
-from services.fc_bridge.setpoints import SetpointError
 from zenav import messages as msg
 from zenav.link import LinkMonitor, peer_of
 from zenav.service import Service
+from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
+from zenav.services.fc_bridge.modes import is_landing
+from zenav.services.fc_bridge.setpoints import SetpointError
 
 
 class FcBridgeService(Service):

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.fc_bridge.targets import LocalNedTarget, brake_target, position_target, velocity_target
+from zenav.services.fc_bridge.targets import LocalNedTarget, brake_target, position_target, velocity_target
 
 
 class SetpointError(ValueError):

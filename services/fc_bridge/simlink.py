@@ -7,10 +7,10 @@ sending to ``udpin:127.0.0.1:<port>`` like ArduCopter SITL's ``--serial0 udpclie
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator
+from collections.abc import Iterator
 
-from sim.autopilot import AutopilotConfig, Personality
-from sim.runner import RunnerConfig, SimRunner, make_runner
+from zenav.sim.autopilot import AutopilotConfig, Personality
+from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
 
 
 @contextlib.contextmanager

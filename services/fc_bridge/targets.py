@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.fc_bridge.frames import FrameError, enu_to_ned, yaw_enu_to_ned, yaw_rate_enu_to_ned
+from zenav.services.fc_bridge.frames import FrameError, enu_to_ned, yaw_enu_to_ned, yaw_rate_enu_to_ned
 
 MAV_FRAME_LOCAL_NED = 1
 

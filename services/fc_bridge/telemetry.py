@@ -13,11 +13,18 @@ import collections
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Callable
+from typing import Any
 
-from services.fc_bridge.frames import wrap_pi, ned_to_enu, yaw_ned_to_enu, yaw_rate_ned_to_enu
-from services.fc_bridge.modes import MAV_AUTOPILOT_INVALID, MAV_MODE_FLAG_SAFETY_ARMED, Autopilot, detect, mode_name
+from zenav.services.fc_bridge.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu, yaw_rate_ned_to_enu
+from zenav.services.fc_bridge.modes import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    Autopilot,
+    detect,
+    mode_name,
+)
 
 LANDED = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 NON_AUTOPILOT_TYPES = {6, 18, 26, 27}   # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB

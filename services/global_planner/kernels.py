@@ -17,7 +17,6 @@ import math
 import numba as nb
 import numpy as np
 
-
 _EXACT_PIECE = 64  # cell crossings per piece when a long exact traversal is split
 TRACE_STEPS = 12  # sphere-tracing steps per end before the exact traversal takes over
 

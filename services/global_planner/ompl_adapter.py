@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .problem import PlanningProblem, PlanResult, REASON_BUDGET, ValidityChecker, path_length, prepare
+from .problem import REASON_BUDGET, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
 
 #: zenav benchmark name -> OMPL geometric planner class name
 OMPL_PLANNERS = {

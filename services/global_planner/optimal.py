@@ -18,7 +18,6 @@ import numpy as np
 from .problem import PlanningProblem, ValidityChecker, path_length, prepare
 
 
-
 def convex_corners(checker: ValidityChecker) -> np.ndarray:
     """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space."""
     return checker.convex_corners()
@@ -53,7 +52,7 @@ def visibility_astar(nodes: np.ndarray, checker: ValidityChecker, bound: float =
     considered: an edge must not cut into the blocked cell at either of its corner ends.  Returns ``(inf, empty)`` if no path
     (shorter than ``bound``) exists.
     """
-    start, goal = nodes[0], nodes[1]
+    goal = nodes[1]
     n = len(nodes)
     h = np.hypot(*(nodes - goal).T)
     g = np.full(n, math.inf)

@@ -38,16 +38,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numba as nb
 import numpy as np
 
-from .problem import (REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker,
-                      path_length, prepare)
 from . import kernels
 from .kernels import point_free, segment_free
+from .problem import REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
 from .smoothing import shortcut, smooth
 
 
@@ -362,7 +361,7 @@ class FastChecker:
         self.checker = checker
 
     @staticmethod
-    def of(checker: "ValidityChecker | FastChecker") -> "FastChecker":
+    def of(checker: ValidityChecker | FastChecker) -> FastChecker:
         return checker if isinstance(checker, FastChecker) else FastChecker(checker)
 
     def __getattr__(self, name: str):  # everything not defined below, the arrays (_free, ...) too

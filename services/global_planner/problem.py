@@ -103,15 +103,15 @@ class PlanningProblem:
     seed: int = 0
     goal_tolerance_m: float = 1e-6
 
-    def with_goal(self, goal: tuple[float, float]) -> "PlanningProblem":
+    def with_goal(self, goal: tuple[float, float]) -> PlanningProblem:
         """Same problem with another goal."""
         return replace(self, goal=(float(goal[0]), float(goal[1])))
 
-    def with_start(self, start: tuple[float, float]) -> "PlanningProblem":
+    def with_start(self, start: tuple[float, float]) -> PlanningProblem:
         """Same problem with another start."""
         return replace(self, start=(float(start[0]), float(start[1])))
 
-    def with_seed(self, seed: int) -> "PlanningProblem":
+    def with_seed(self, seed: int) -> PlanningProblem:
         """Same problem with another random seed."""
         return replace(self, seed=int(seed))
 
@@ -148,7 +148,7 @@ class PlanResult:
         return self.reason.split(":", 1)[0]
 
     @staticmethod
-    def failure(reason: str, nodes: int = 0, iterations: int = 0, time_s: float = 0.0) -> "PlanResult":
+    def failure(reason: str, nodes: int = 0, iterations: int = 0, time_s: float = 0.0) -> PlanResult:
         """A failed result with an empty path and infinite cost."""
         return PlanResult(False, np.zeros((0, 2)), math.inf, nodes, iterations, time_s, reason)
 
@@ -159,7 +159,7 @@ class Planner(Protocol):
 
     name: str
 
-    def plan(self, problem: PlanningProblem, checker: "ValidityChecker | None" = None) -> PlanResult:
+    def plan(self, problem: PlanningProblem, checker: ValidityChecker | None = None) -> PlanResult:
         """Solve ``problem``; never raises on an unsolvable query (returns a failed result)."""
         ...
 

@@ -32,15 +32,21 @@ from typing import Any
 
 import numpy as np
 
-from services.global_planner.core import REASON_NO_MAP, REASON_NO_POSE, GlobalPlannerCore, PlannerSettings
-from services.global_planner.problem import (REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE, REASON_START_BLOCKED,
-                                             REASON_START_OUTSIDE, REASON_UNREACHABLE, Budget)
-from services.global_planner.replan import Reason, ReplanConfig
 from zenav import config as zconfig
 from zenav import messages as msg
 from zenav.gridsync import MapCopy
 from zenav.link import LinkMonitor
 from zenav.service import Service
+from zenav.services.global_planner.core import REASON_NO_MAP, REASON_NO_POSE, GlobalPlannerCore, PlannerSettings
+from zenav.services.global_planner.problem import (
+    REASON_GOAL_BLOCKED,
+    REASON_GOAL_OUTSIDE,
+    REASON_START_BLOCKED,
+    REASON_START_OUTSIDE,
+    REASON_UNREACHABLE,
+    Budget,
+)
+from zenav.services.global_planner.replan import Reason, ReplanConfig
 
 #: vehicle radius (Tarot S1000 class, 0.55 m) + the 0.5 m clearance the mission requires;
 #: the local planner's VFH keeps its own, larger margin (radius + 0.6 m)

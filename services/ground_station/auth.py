@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hmac
 import secrets
-from typing import Mapping
+from collections.abc import Mapping
 from urllib.parse import urlsplit
 
 TOKEN_FREE_HOSTS = ("127.0.0.1", "::1", "localhost")

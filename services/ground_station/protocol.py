@@ -13,7 +13,7 @@ non-finite or out-of-range numbers, bad vehicle names raise :class:`ProtocolErro
 readable reason, which the server sends back as ``{"t": "reply", "id": .., "ok": false,
 "error": reason}`` (``id`` echoed when it could be read).
 
-Server -> page: ``{"t": <kind>, "vehicle": <name>, ...}``; see :mod:`services.ground_station.view`.
+Server -> page: ``{"t": <kind>, "vehicle": <name>, ...}``; see :mod:`zenav.services.ground_station.view`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 from zenav import keys as zkeys
 from zenav import messages as m
@@ -71,7 +71,7 @@ class Ping:
     id: int
 
 
-Request = Union[Select, GoalReq, CommandReq, MapFull, Ping]
+Request = Select | GoalReq | CommandReq | MapFull | Ping
 
 _FIELDS: dict[str, tuple[set[str], set[str]]] = {      # op -> (required, optional)
     "select": ({"vehicle"}, set()),

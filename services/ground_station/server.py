@@ -14,15 +14,16 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Awaitable, Callable, Protocol
+from typing import Any, Protocol
 
 from aiohttp import WSMsgType, web
 
-from services.ground_station import auth
-from services.ground_station import protocol as proto
-from services.ground_station.view import Outbox, VehicleView
+from zenav.services.ground_station import auth
+from zenav.services.ground_station import protocol as proto
+from zenav.services.ground_station.view import Outbox, VehicleView
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_CLIENTS = 32
@@ -153,7 +154,7 @@ class PageServer:
                     self._queue_full_map(c)
 
     def _queue_full_map(self, c: Client) -> None:
-        from services.ground_station.view import full_map_event
+        from zenav.services.ground_station.view import full_map_event
         with self.backend.lock():
             ev = full_map_event(c.vehicle, self.backend.view(c.vehicle).map)
         c.outbox.need_full_map = False

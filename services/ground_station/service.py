@@ -30,11 +30,10 @@ from zenav import messages as msg
 from zenav.bus import Publisher
 from zenav.keys import Keys
 from zenav.service import Service
-
-from services.ground_station import protocol as proto
-from services.ground_station.auth import AuthError
-from services.ground_station.server import PageServer
-from services.ground_station.view import VehicleView
+from zenav.services.ground_station import protocol as proto
+from zenav.services.ground_station.auth import AuthError
+from zenav.services.ground_station.server import PageServer
+from zenav.services.ground_station.view import VehicleView
 
 MAP_RETRY_S = 5.0
 
@@ -222,7 +221,7 @@ class GroundStationService(Service):
                 applied = bool(grids) and view is not None and view.set_full_map(grids[-1])
                 ev = None
                 if applied and view is not None:
-                    from services.ground_station.view import full_map_event
+                    from zenav.services.ground_station.view import full_map_event
                     ev = full_map_event(vehicle, view.map)
             if ev is not None:
                 self.count("map_full_fetched")

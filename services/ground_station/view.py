@@ -33,8 +33,7 @@ from typing import Any
 import numpy as np
 
 from zenav import messages as m
-
-from services.ground_station.mapstate import MapState
+from zenav.services.ground_station.mapstate import MapState
 
 MAX_SCAN_POINTS = 720
 TRAIL_LEN = 2000

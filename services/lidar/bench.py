@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from services.lidar import rplidar_protocol as proto
-from services.lidar.driver import RevolutionAssembler
-from services.lidar.filters import FilterConfig, ScanFilter
+from zenav.services.lidar import rplidar_protocol as proto
+from zenav.services.lidar.driver import RevolutionAssembler
+from zenav.services.lidar.filters import FilterConfig, ScanFilter
 
 TARGET_MS = 1.0
 
@@ -101,7 +101,7 @@ def run_once(stream: bytes, mode: str, chunk: int) -> RunResult:
 def run_pty(mode: str, beams: int, revolutions: int, poll_period: float) -> float:
     """CPU ms per scan of the driver thread reading the emulator over a real pty.
 
-    The emulator runs as its own process (``python -m sim.rplidar_emu``), so only the
+    The emulator runs as its own process (``python -m zenav.sim.rplidar_emu``), so only the
     driver's work is counted: serial reads (system calls included), decode, assembly and
     filtering (``time.thread_time`` of the consuming thread).
     """
@@ -110,11 +110,11 @@ def run_pty(mode: str, beams: int, revolutions: int, poll_period: float) -> floa
     import sys
     import tempfile
 
-    from services.lidar.driver import RPLidarConfig, RPLidarDriver
+    from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
 
     link = os.path.join(tempfile.gettempdir(), f"zenav-rplidar-bench-{os.getpid()}")
     repo = Path(__file__).resolve().parents[2]
-    proc = subprocess.Popen([sys.executable, "-m", "sim.rplidar_emu", "--path", link,
+    proc = subprocess.Popen([sys.executable, "-m", "zenav.sim.rplidar_emu", "--path", link,
                              "--beams", str(beams)], cwd=str(repo),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

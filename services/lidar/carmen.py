@@ -16,9 +16,9 @@ ROBOTLASER1 laser_type start_angle fov angular_res max_range accuracy remission_
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -95,7 +95,7 @@ def iter_log(path: str | Path, *, default_max_range: float | None = None
     seen in the first laser line that is >= 50 m is taken, else 81.9.
     """
     max_r = default_max_range
-    with open(path, "r", encoding="ascii", errors="replace") as fh:
+    with open(path, encoding="ascii", errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
             if not line or line[0] == "#":
                 continue
@@ -134,7 +134,7 @@ class Relation:
 def read_relations(path: str | Path) -> list[Relation]:
     """``t1 t2 x y z roll pitch yaw`` lines (Kuemmerle et al. 2009)."""
     out: list[Relation] = []
-    with open(path, "r", encoding="ascii") as fh:
+    with open(path, encoding="ascii") as fh:
         for line in fh:
             tok = line.split()
             if len(tok) < 8 or line.startswith("#"):

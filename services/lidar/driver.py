@@ -4,9 +4,9 @@ Why pyserial and our own protocol module rather than the PyPI ``rplidar`` librar
 library (0.9.2, unmaintained since 2017) raises on the first malformed node instead of
 resynchronising, has no express scan, no reconnect, no GET_SAMPLERATE (so no per-beam
 timing), blocks on unbounded reads, and crashes on ports without modem lines.  Here the
-byte-level protocol lives in :mod:`services.lidar.rplidar_protocol` (shared with the
+byte-level protocol lives in :mod:`zenav.services.lidar.rplidar_protocol` (shared with the
 emulator), and this module owns the serial port, the session state machine and the
-assembly of measurements into :class:`~services.lidar.scan.Scan` revolutions.
+assembly of measurements into :class:`~zenav.services.lidar.scan.Scan` revolutions.
 
 Session::
 
@@ -31,17 +31,25 @@ import os
 import select
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Literal
+from typing import Literal
 
 import numpy as np
 import serial
 
-from services.lidar import rplidar_protocol as proto
-from services.lidar.rplidar_protocol import (
-    Cmd, Descriptor, DeviceHealth, DeviceInfo, HealthStatus, NodeBatch, ProtocolError,
-    SampleRate)
-from services.lidar.scan import Scan
+from zenav.services.lidar import rplidar_protocol as proto
+from zenav.services.lidar.rplidar_protocol import (
+    Cmd,
+    Descriptor,
+    DeviceHealth,
+    DeviceInfo,
+    HealthStatus,
+    NodeBatch,
+    ProtocolError,
+    SampleRate,
+)
+from zenav.services.lidar.scan import Scan
 
 log = logging.getLogger("zenav.lidar.rplidar")
 
@@ -211,7 +219,7 @@ class _Stall(Exception):
 
 
 class RPLidarDriver:
-    """A :class:`~services.lidar.scan.ScanSource` for a Slamtec RPLidar A1/A2/A3.
+    """A :class:`~zenav.services.lidar.scan.ScanSource` for a Slamtec RPLidar A1/A2/A3.
 
     ``scans()`` runs the session loop in the caller's thread; ``close()`` from any thread
     makes it return within about ``read_timeout``.
@@ -279,7 +287,7 @@ class RPLidarDriver:
             except (serial.SerialException, OSError):
                 pass
 
-    def __enter__(self) -> "RPLidarDriver":
+    def __enter__(self) -> RPLidarDriver:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -549,8 +557,7 @@ class RPLidarDriver:
                 last_data = time.monotonic()
             elif time.monotonic() - last_data > self.config.stall_timeout:
                 raise _Stall()           # bytes, but nothing decodable: garbage only
-            for scan in self.assembler.push(batch, t_last, dt):
-                yield scan
+            yield from self.assembler.push(batch, t_last, dt)
 
     # ------------------------------------------------------------------ health
     def decoder_stats(self) -> proto.DecoderStats:

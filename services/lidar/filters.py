@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from services.lidar.scan import Scan
+from zenav.services.lidar.scan import Scan
 
 _TWO_PI = 2.0 * math.pi
 

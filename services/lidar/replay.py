@@ -12,17 +12,17 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Generator, Iterator
 from pathlib import Path
-from typing import Callable, Generator, Iterator
 
 import numpy as np
 
-from services.lidar.carmen import LaserRecord, iter_log
-from services.lidar.scan import Scan
+from zenav.services.lidar.carmen import LaserRecord, iter_log
+from zenav.services.lidar.scan import Scan
 
 
 class CarmenReplay:
-    """A :class:`~services.lidar.scan.ScanSource` over a CARMEN ``.clf`` log."""
+    """A :class:`~zenav.services.lidar.scan.ScanSource` over a CARMEN ``.clf`` log."""
 
     def __init__(self, path: str | Path, *, speed: float = 1.0, loop: bool = False,
                  restamp: bool = False, default_max_range: float | None = None,
@@ -98,7 +98,7 @@ class CarmenReplay:
 
 
 class RecordingReplay:
-    """A :class:`~services.lidar.scan.ScanSource` over a zenav MCAP recording: the
+    """A :class:`~zenav.services.lidar.scan.ScanSource` over a zenav MCAP recording: the
     ``lidar/scan`` samples of one vehicle, paced by their recorded arrival times
     (``speed`` as for :class:`CarmenReplay`), re-stamped on the wall clock when asked.
 
@@ -109,8 +109,8 @@ class RecordingReplay:
                  loop: bool = False, restamp: bool = False,
                  clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time) -> None:
-        from services.recorder.replay import check_speed
         from zenav.keys import Keys
+        from zenav.services.recorder.replay import check_speed
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(self.path)
@@ -131,9 +131,9 @@ class RecordingReplay:
                 "invalid_samples": self._invalid, "passes": self._passes}
 
     def scans(self) -> Iterator[Scan]:
-        from services.recorder.mcapio import read_records
-        from services.recorder.replay import schedule
         from zenav import messages as m
+        from zenav.services.recorder.mcapio import read_records
+        from zenav.services.recorder.replay import schedule
         while not self._stop.is_set():
             t_run0, wall0 = self._clock(), self._wall()
             records = (r for r in read_records(self.path) if r.key == self.key)

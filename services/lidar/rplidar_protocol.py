@@ -1,6 +1,6 @@
 """Slamtec RPLidar A-series serial protocol, as pure functions and stream decoders.
 
-Shared by the driver (``services.lidar.driver``) and the emulator (``sim.rplidar_emu``), so
+Shared by the driver (``zenav.services.lidar.driver``) and the emulator (``zenav.sim.rplidar_emu``), so
 both sides speak one definition.  No I/O here: bytes in, numpy arrays / dataclasses out.
 
 Reference: Slamtec "RPLIDAR Interface Protocol and Application Notes" and the Slamtec SDK
@@ -339,7 +339,7 @@ class NodeBatch(NamedTuple):
     start: np.ndarray       # bool, first measurement of a new revolution
 
     @staticmethod
-    def empty() -> "NodeBatch":
+    def empty() -> NodeBatch:
         return NodeBatch(np.empty(0, np.float32), np.empty(0, np.float32),
                          np.empty(0, np.uint8), np.empty(0, bool))
 

@@ -32,11 +32,11 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan, relative_motion
-from services.lidar.scan import Scan, ScanSource
-from zenav.history import StampedHistory
 from zenav import messages as msg
+from zenav.history import StampedHistory
 from zenav.service import Service
+from zenav.services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan, relative_motion
+from zenav.services.lidar.scan import Scan, ScanSource
 
 SOURCES = ("rplidar", "sim", "replay")
 ATTITUDE_ERROR_GROUND = 0.0     # rad: on the ground the airframe is still
@@ -105,7 +105,7 @@ class LidarService(Service):
 
     def _make_source(self, c: dict[str, Any]) -> ScanSource:
         if self.source_kind == "replay":
-            from services.lidar.replay import CarmenReplay, RecordingReplay
+            from zenav.services.lidar.replay import CarmenReplay, RecordingReplay
             if "file" not in c:
                 raise ValueError("services.lidar.file is required for source = replay")
             path = self.host_cfg.resolve(c["file"])
@@ -113,7 +113,7 @@ class LidarService(Service):
             if path.suffix == ".mcap":                  # a zenav recording
                 return RecordingReplay(path, vehicle=str(c.get("recording_vehicle", self.keys.vehicle)), **kw)
             return CarmenReplay(path, **kw)             # a CARMEN log (.clf)
-        from services.lidar.driver import RPLidarConfig, RPLidarDriver
+        from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
         default_port = sim_device_path(self.keys.vehicle) if self.source_kind == "sim" else "/dev/ttyUSB0"
         return RPLidarDriver(RPLidarConfig(
             port=str(c.get("port", default_port)), baudrate=int(c.get("baudrate", 115200)),
@@ -125,7 +125,7 @@ class LidarService(Service):
         # close() from another thread makes scans() return: wire it to the stop request.
         threading.Thread(target=lambda: (self.stopping.wait(), self.source.close()),
                          name="lidar-stop", daemon=True).start()
-        from services.lidar.driver import LidarHealthError
+        from zenav.services.lidar.driver import LidarHealthError
         try:
             for scan in self.source.scans():
                 if self.stopping.is_set():

@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 
-from services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
 from zenav import messages as msg
 from zenav.link import LinkMonitor, peer_of
 from zenav.service import Service
+from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
 
 SHELL_KEYS = ("tick_hz", "peer")
 

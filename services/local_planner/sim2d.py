@@ -2,7 +2,7 @@
 
 A point vehicle with acceleration and yaw-rate limits flies in a 2-D world of circles and
 axis-aligned boxes, seen by a ray-cast 360 degree lidar.  Tests and the benchmark use it to
-close the loop around :class:`services.local_planner.planner.LocalPlanner` quickly and
+close the loop around :class:`zenav.services.local_planner.planner.LocalPlanner` quickly and
 deterministically; the pybullet simulator (``sim/``) is the full-fidelity counterpart.
 
 Clearance convention used everywhere here: *surface clearance* = distance from the vehicle
@@ -13,8 +13,9 @@ vehicle's circumscribed circle (props included) and the obstacle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray

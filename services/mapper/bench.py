@@ -25,12 +25,18 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from services.lidar.carmen import LaserRecord, read_lasers, read_relations
-from services.mapper.evaluate import relation_errors
-from services.mapper.persist import export_png
-from services.mapper.slam import HectorSlam, SlamConfig
-from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
-                                       loop_trajectory, office_world, transform_poses)
+from zenav.services.lidar.carmen import LaserRecord, read_lasers, read_relations
+from zenav.services.mapper.evaluate import relation_errors
+from zenav.services.mapper.persist import export_png
+from zenav.services.mapper.slam import HectorSlam, SlamConfig
+from zenav.services.mapper.synthetic import (
+    OFFICE_PLACEMENT,
+    beam_angles,
+    cast_scan,
+    loop_trajectory,
+    office_world,
+    transform_poses,
+)
 
 TARGET_1600_BEAMS = 40.0
 

@@ -13,12 +13,12 @@ the mean and standard deviation over all relations whose two stamps match a scan
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 
-from services.mapper.slam import compose, inverse, relative
+from zenav.services.mapper.slam import compose, inverse, relative
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ Conventions
   at the cell *centre* by the bilinear interpolation (Kohlbrecher et al. 2011, Eq. 4-6), so a
   wall is seen where it was hit, at every resolution, with no half-cell bias.
 * ``origin / resolution`` stays an integer through growth (cells never move), which keeps the
-  cell lattice aligned over time and across tiles (see :mod:`services.mapper.tiles`).
+  cell lattice aligned over time and across tiles (see :mod:`zenav.services.mapper.tiles`).
 * A log-odds value of exactly 0 means "never observed" (exported as -1).
 
 The heavy loops (ray tracing and interpolation) are numba kernels with a plain-array
@@ -321,7 +321,7 @@ class OccupancyGrid:
     @classmethod
     def from_array(cls, logodds_arr: np.ndarray, resolution: float,
                    origin_cells: tuple[int, int], params: GridParams | None = None,
-                   grow_chunk: int = 64, max_cells: int = 64_000_000) -> "OccupancyGrid":
+                   grow_chunk: int = 64, max_cells: int = 64_000_000) -> OccupancyGrid:
         """Rebuild a grid from its log-odds array and integer origin (persistence)."""
         a = np.asarray(logodds_arr, dtype=np.float32)
         if a.ndim != 2 or min(a.shape) < 2:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from services.mapper.grid import MultiResGrid, OccupancyGrid, interp_point
+from zenav.services.mapper.grid import MultiResGrid, OccupancyGrid, interp_point
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ class MatchResult:
         return self.score * self.known_fraction
 
 
-def _better(a: "MatchResult", b: "MatchResult", margin: float = 0.0) -> bool:
+def _better(a: MatchResult, b: MatchResult, margin: float = 0.0) -> bool:
     """Is ``a`` a good match that beats ``b`` (which may be a bad one)?"""
     return a.ok and (not b.ok or a.support > b.support + margin)
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.mapper.grid import OccupancyGrid
-from services.mapper.slam import HectorSlam, SlamConfig
+from zenav.services.mapper.grid import OccupancyGrid
+from zenav.services.mapper.slam import HectorSlam, SlamConfig
 
 STATE_VERSION = 1
 

@@ -31,14 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from services.mapper.grid import GridParams
-from services.mapper.matcher import MatcherConfig
-from services.mapper.persist import export_map_server, export_png, load_state, save_state
-from services.mapper.slam import HectorSlam, SlamConfig
-from services.mapper.tiles import diff_tiles
 from zenav import messages as msg
 from zenav.history import StampedHistory
 from zenav.service import Service
+from zenav.services.mapper.grid import GridParams
+from zenav.services.mapper.matcher import MatcherConfig
+from zenav.services.mapper.persist import export_map_server, export_png, load_state, save_state
+from zenav.services.mapper.slam import HectorSlam, SlamConfig
+from zenav.services.mapper.tiles import diff_tiles
 
 _SLAM_KEYS = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
 _SHELL_KEYS = {"use_odometry", "publish_period_s", "tile", "state_file", "resume", "save_period_s",

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.mapper.grid import GridLimitError, GridParams, MultiResGrid
-from services.mapper.matcher import MatcherConfig, MatchResult, ScanMatcher, wrap_angle
+from zenav.services.mapper.grid import GridLimitError, GridParams, MultiResGrid
+from zenav.services.mapper.matcher import MatcherConfig, MatchResult, ScanMatcher, wrap_angle
 
 
 class ScanRejected(ValueError):

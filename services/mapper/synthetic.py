@@ -23,7 +23,7 @@ class World:
         if seg.ndim != 2 or seg.shape[1] != 4 or not np.all(np.isfinite(seg)):
             raise ValueError("segments must be a finite (M, 4) array")
 
-    def transformed(self, pose: tuple[float, float, float]) -> "World":
+    def transformed(self, pose: tuple[float, float, float]) -> World:
         """The world moved by the rigid transform ``pose`` (x, y, yaw)."""
         seg = np.asarray(self.segments, dtype=np.float64)
         p0 = transform_points(pose, seg[:, :2])

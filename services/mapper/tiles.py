@@ -2,7 +2,7 @@
 
 A grid here is an int8 array ``[iy, ix]`` (-1 unknown, 0..100) with an integer origin
 ``(cx, cy)`` in cells (``origin_m = origin_cells * resolution``, see
-:class:`services.mapper.grid.OccupancyGrid`).  Tiles are aligned to the *new* grid's
+:class:`zenav.services.mapper.grid.OccupancyGrid`).  Tiles are aligned to the *new* grid's
 array (tile ``(ty, tx)`` covers rows ``ty*T .. ty*T+T`` and columns ``tx*T ..``, clipped at
 the edges).  :func:`diff_tiles` lists the tiles of the new grid that differ from the old
 grid placed into the new frame (cells the old grid did not cover count as unknown);
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zenav.gridsync import embed   # one definition for the mapper and every map receiver
+from zenav.gridsync import embed  # one definition for the mapper and every map receiver
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@
     zenav plot FILE --out PNG                           map + trajectory, setpoints, link state
     zenav record --info FILE                            what a recording holds
 
-Also runnable as ``python -m services.recorder.cli ...``.
+Also runnable as ``python -m zenav.services.recorder.cli ...``.
 """
 
 from __future__ import annotations
@@ -18,22 +18,23 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from zenav import keys as zkeys
 
 
 def _deploy_cli() -> Any:
-    from deploy import cli as dcli
+    from zenav.deploy import cli as dcli
     return dcli
 
 
 # ------------------------------------------------------------------------------ record
 
 def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
-    from services.recorder.live import LiveRecorder, default_path
-    from services.recorder.mcapio import McapRecorder
+    from zenav.services.recorder.live import LiveRecorder, default_path
+    from zenav.services.recorder.mcapio import McapRecorder
     dcli = _deploy_cli()
     cfg = dcli._load_cfg(args)
     out = Path(args.out) if args.out else default_path("recordings", cfg.vehicle, cfg.host)
@@ -62,7 +63,7 @@ def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_info(path: str) -> int:
-    from services.recorder.mcapio import RecordingError, read_all, summarize
+    from zenav.services.recorder.mcapio import RecordingError, read_all, summarize
     try:
         recs, res = read_all(path)
     except (RecordingError, OSError) as exc:
@@ -78,9 +79,10 @@ def cmd_info(path: str) -> int:
 
 def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
     import zenoh
-    from services.recorder.mcapio import read_all
-    from services.recorder.replay import check_speed, replay
+
     from zenav.bus import BULK, CONTROL
+    from zenav.services.recorder.mcapio import read_all
+    from zenav.services.recorder.replay import check_speed, replay
     dcli = _deploy_cli()
     try:
         check_speed(args.speed)
@@ -163,8 +165,8 @@ def _progress(total: int, quiet: bool) -> Any:
 # ------------------------------------------------------------------------------ export / plot
 
 def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
-    from services.recorder import export
-    from services.recorder.mcapio import RecordingError, read_all
+    from zenav.services.recorder import export
+    from zenav.services.recorder.mcapio import RecordingError, read_all
     if not args.csv and not args.png:
         print("zenav export: give --csv OUT (with --key K) and/or --png OUT", file=sys.stderr)
         return 2
@@ -194,8 +196,8 @@ def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_plot(args: argparse.Namespace, rest: list[str]) -> int:
-    from services.recorder import export
-    from services.recorder.mcapio import RecordingError, read_all
+    from zenav.services.recorder import export
+    from zenav.services.recorder.mcapio import RecordingError, read_all
     try:
         recs, res = read_all(args.file)
     except (RecordingError, OSError) as exc:

@@ -12,16 +12,16 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Iterable
+from typing import IO, Any
 
 import numpy as np
 
 from zenav import messages as m
-
-from services.ground_station.mapstate import MapState
-from services.recorder.mcapio import Record
+from zenav.services.ground_station.mapstate import MapState
+from zenav.services.recorder.mcapio import Record
 
 LINK_LEVEL = {"up": 1.0, "unknown": 0.5, "lost": 0.0}
 # trajectory sources, best first: the autopilot's estimate, SLAM, the sim's ground truth
@@ -156,7 +156,7 @@ def _draw_map(ax: Any, tr: Tracks) -> None:
         ax.plot(traj[:, 1], traj[:, 2], "-", color="tab:blue", lw=1.5, label=f"trajectory ({src})")
         ax.plot(traj[0, 1], traj[0, 2], "o", color="tab:green", label="start")
         ax.plot(traj[-1, 1], traj[-1, 2], "s", color="tab:red", label="end")
-    for i, p in enumerate(tr.paths[-1:]):
+    for p in tr.paths[-1:]:
         ax.plot(p[:, 0], p[:, 1], "--", color="tab:orange", lw=1.2, label="last global path")
     if tr.goals:
         g = np.array(tr.goals)

@@ -13,13 +13,13 @@ import os
 import queue
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from services.recorder.mcapio import McapRecorder
+from zenav.services.recorder.mcapio import McapRecorder
 
 
 def default_dir() -> Path:
@@ -31,7 +31,7 @@ def default_dir() -> Path:
 
 def default_path(out_dir: str | Path, vehicle: str, host: str) -> Path:
     """``<out_dir>/<vehicle>-<host>-<UTC time>.mcap``."""
-    ts = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    ts = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     return Path(out_dir) / f"{vehicle}-{host}-{ts}.mcap"
 
 

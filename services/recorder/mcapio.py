@@ -20,9 +20,10 @@ from __future__ import annotations
 import os
 import struct
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterator
+from typing import BinaryIO
 
 import msgpack
 from mcap import records as mr
@@ -32,8 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from zenav import __version__ as ZENAV_VERSION  # noqa: N812
 from zenav import messages as m
-
-from services.recorder.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
+from zenav.services.recorder.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
 
 PROFILE = "zenav"
 UNKNOWN_TYPE = "_unknown"
@@ -197,7 +197,7 @@ class McapRecorder:
             os.fsync(self._fh.fileno())
             self._fh.close()
 
-    def __enter__(self) -> "McapRecorder":
+    def __enter__(self) -> McapRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:

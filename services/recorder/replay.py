@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator
 
-from services.recorder.mcapio import Record
+from zenav.services.recorder.mcapio import Record
 
 
 def check_speed(speed: float) -> float:

@@ -15,9 +15,8 @@ from __future__ import annotations
 import argparse
 
 from zenav.service import Service
-
-from services.recorder.live import LiveRecorder, default_dir, default_path
-from services.recorder.mcapio import McapRecorder
+from zenav.services.recorder.live import LiveRecorder, default_dir, default_path
+from zenav.services.recorder.mcapio import McapRecorder
 
 
 class RecorderService(Service):

@@ -18,18 +18,17 @@ import math
 import os
 import shutil
 import socket
-import threading
-import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 
-from services.recorder.export import extract_tracks, plot_png
-from services.recorder.mcapio import read_all
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.services.recorder.export import extract_tracks, plot_png
+from zenav.services.recorder.mcapio import read_all
 from zenav.testing import free_port, stop_process, wait_for, wait_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(240)]

@@ -29,7 +29,7 @@ def chaos(scenario: str, tmp_path) -> dict:
 def _chaos(scenario: str, tmp_path) -> dict:
     out = tmp_path / "out"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "chaos", "--scenario", scenario,
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "chaos", "--scenario", scenario,
                         "--vehicle", f"ch{os.getpid()}", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=460, env=env)
     report = json.loads((out / "report.json").read_text())

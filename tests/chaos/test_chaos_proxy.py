@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from deploy.faultproxy import Fault, FaultProxy, load_schedule, parse_schedule
 from zenav import messages as m
+from zenav.deploy.faultproxy import Fault, FaultProxy, load_schedule, parse_schedule
 from zenav.keys import Keys
 from zenav.testing import free_port, wait_for
 

@@ -23,7 +23,7 @@ def replay_service(procs, port: int, *extra: str):
 
 
 def zenav(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "zenav.deploy.cli", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
 
 

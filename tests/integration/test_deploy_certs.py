@@ -12,7 +12,7 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from deploy import certs
+from zenav.deploy import certs
 from zenav.testing import REPO
 
 
@@ -85,7 +85,7 @@ def test_a_half_present_ca_is_refused(tmp_path: Path):
 
 def test_zenav_certs_command(tmp_path: Path):
     out = tmp_path / "cli"
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "certs", "--out", str(out), "--days", "7",
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "certs", "--out", str(out), "--days", "7",
                         "--onboard", "10.1.0.2", "--ground", "10.1.0.1,laptop.local",
                         "--host", "ground2=10.1.0.3"],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -93,6 +93,6 @@ def test_zenav_certs_command(tmp_path: Path):
     assert "CN=ground SAN=ground,laptop.local,10.1.0.1" in r.stdout
     assert {p.name for p in out.iterdir()} == {"ca.pem", "ca.key", "onboard.pem", "onboard.key",
                                                "ground.pem", "ground.key", "ground2.pem", "ground2.key"}
-    again = subprocess.run([sys.executable, "-m", "deploy.cli", "certs", "--out", str(out)],
+    again = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "certs", "--out", str(out)],
                            cwd=REPO, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "--force" in again.stderr

@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from deploy import certs, routercfg as rc
 from zenav import config as zconfig
+from zenav.deploy import certs
+from zenav.deploy import routercfg as rc
 from zenav.keys import Keys
 from zenav.testing import REPO
 
@@ -177,7 +178,7 @@ def test_print_config_is_loadable_json5_with_the_access_rules(tmp_path, cert_dir
                         f'listen = ["tcp/127.0.0.1:7447", "tls/10.42.0.1:7448"]\n'
                         f'[router.tls]\nca = "{cert_dir}/ca.pem"\ncert = "{cert_dir}/ground.pem"\n'
                         f'key = "{cert_dir}/ground.key"\n[router.access]\nenabled = true\n')
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "router", "--config", str(cfg_path),
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "router", "--config", str(cfg_path),
                         "--print-config"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "router.json5"
@@ -186,7 +187,7 @@ def test_print_config_is_loadable_json5_with_the_access_rules(tmp_path, cert_dir
     acl = get(c, "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert get(c, "listen/endpoints") == ["tcp/127.0.0.1:7447", "tls/10.42.0.1:7448"]
-    bad = subprocess.run([sys.executable, "-m", "deploy.cli", "router", "--print-config",
+    bad = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "router", "--print-config",
                           "--set", 'router.listen=["tls/127.0.0.1:7448"]'],
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "[router.tls]" in bad.stderr

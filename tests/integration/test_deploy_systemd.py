@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from deploy.cli import build_parser
-from deploy.supervisor import load_profile
+from zenav.deploy.cli import build_parser
+from zenav.deploy.supervisor import load_profile
 from zenav.testing import REPO
 
 UNITS = REPO / "deploy/systemd"

@@ -11,14 +11,14 @@ import math
 import os
 import socket
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
-from services.fc_bridge.bridge import BridgeConfig, FcBridge
-from services.fc_bridge.simlink import emulated_autopilot
-from services.fc_bridge.url import parse
+from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
+from zenav.services.fc_bridge.simlink import emulated_autopilot
+from zenav.services.fc_bridge.url import parse
 from zenav.testing import free_port, wait_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]

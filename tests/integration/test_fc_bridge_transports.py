@@ -11,13 +11,13 @@ import socket
 import threading
 import time
 import tty
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
-from services.fc_bridge.bridge import BridgeConfig, FcBridge
-from services.fc_bridge.simlink import emulated_autopilot
-from services.fc_bridge.url import parse
+from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
+from zenav.services.fc_bridge.simlink import emulated_autopilot
+from zenav.services.fc_bridge.url import parse
 from zenav.testing import free_port, wait_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]

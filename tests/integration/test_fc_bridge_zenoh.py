@@ -13,16 +13,16 @@ import time
 import numpy as np
 import pytest
 
-from services.fc_bridge.simlink import emulated_autopilot
 from zenav import messages as msg
 from zenav.keys import Keys
+from zenav.services.fc_bridge.simlink import emulated_autopilot
 from zenav.testing import REPO, free_port, wait_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def zenav(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "zenav.deploy.cli", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
 
 

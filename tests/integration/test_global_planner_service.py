@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.global_planner.problem import PlanningProblem, ValidityChecker
-from services.mapper.tiles import diff_tiles
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker
+from zenav.services.mapper.tiles import diff_tiles
 from zenav.testing import wait_for
 
 K = Keys("uav1")

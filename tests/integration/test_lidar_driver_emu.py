@@ -10,15 +10,15 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import closing
-from typing import Iterator
 
 import numpy as np
 import pytest
 
-from services.lidar.driver import LidarHealthError, RPLidarConfig, RPLidarDriver
-from services.lidar.scan import Scan, ScanSource
-from sim.rplidar_emu import EmulatedRPLidar
+from zenav.services.lidar.driver import LidarHealthError, RPLidarConfig, RPLidarDriver
+from zenav.services.lidar.scan import Scan, ScanSource
+from zenav.sim.rplidar_emu import EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -27,7 +27,7 @@ from zenav.testing import room_range  # noqa: E402  (the asymmetric room, shared
 
 
 def room_source(beams: int = BEAMS):
-    """Analytic source (sim.lidar's signature): CCW angles in [0, 2 pi), ranges in m."""
+    """Analytic source (zenav.sim.lidar's signature): CCW angles in [0, 2 pi), ranges in m."""
     def source() -> tuple[np.ndarray, np.ndarray]:
         a = np.arange(beams) * (2 * math.pi / beams)
         return a, room_range(a)

@@ -8,18 +8,18 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import closing
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pytest
 import serial
 
-from services.lidar import rplidar_protocol as proto
-from services.lidar.driver import RPLidarConfig, RPLidarDriver
-from services.lidar.scan import Scan
-from sim.rplidar_emu import EmulatedRPLidar
+from zenav.services.lidar import rplidar_protocol as proto
+from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
+from zenav.services.lidar.scan import Scan
+from zenav.sim.rplidar_emu import EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
 REPO = Path(__file__).resolve().parents[2]
@@ -57,7 +57,7 @@ class Runner:
         except BaseException as exc:  # noqa: BLE001 - reported to the test
             self.error = exc
 
-    def __enter__(self) -> "Runner":
+    def __enter__(self) -> Runner:
         self.thread.start()
         return self
 
@@ -187,7 +187,7 @@ def test_emulator_stop_is_clean_even_while_streaming(emulator: EmulatedRPLidar) 
 
 def test_emulator_as_a_separate_process(tmp_path) -> None:
     link = tmp_path / "rplidar"
-    proc = subprocess.Popen([sys.executable, "-m", "sim.rplidar_emu", "--path", str(link),
+    proc = subprocess.Popen([sys.executable, "-m", "zenav.sim.rplidar_emu", "--path", str(link),
                              "--beams", "360"], cwd=str(REPO),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

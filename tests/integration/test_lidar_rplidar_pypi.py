@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import errno
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 import serial
 from rplidar import RPLidar, RPLidarException
 
-from sim.rplidar_emu import DEFAULT_INFO, EmulatedRPLidar
+from zenav.sim.rplidar_emu import DEFAULT_INFO, EmulatedRPLidar
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -8,18 +8,18 @@ World: the vehicle resting at the origin, facing east, and one wall whose near f
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from contextlib import closing
-from typing import Iterator
 
 import numpy as np
 import pytest
 
-from services.lidar.driver import RPLidarConfig, RPLidarDriver
-from services.lidar.scan import Scan
-from sim.lidar import LidarConfig
-from sim.rplidar_emu import EmulatedRPLidar
-from sim.simulator import Simulator
-from sim.world import parse_world
+from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
+from zenav.services.lidar.scan import Scan
+from zenav.sim.lidar import LidarConfig
+from zenav.sim.rplidar_emu import EmulatedRPLidar
+from zenav.sim.simulator import Simulator
+from zenav.sim.world import parse_world
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 def fly(scenario: str, tmp_path, attempt: int) -> tuple[subprocess.CompletedProcess, dict, object]:
     out = tmp_path / f"out{attempt}"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / f"data{attempt}")}
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--scenario", scenario, "--isolated",
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", scenario, "--isolated",
                         "--vehicle", f"mt{os.getpid()}", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=400, env=env)
     return r, json.loads((out / "report.json").read_text()), out

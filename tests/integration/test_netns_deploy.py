@@ -14,12 +14,13 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 
-from deploy import certs, netns, registry
+from zenav.deploy import certs, netns, registry
 from zenav.testing import REPO, SHARED, wait_for
 
 # Every test here starts routers in fresh namespaces: several seconds each.
@@ -116,11 +117,11 @@ class Deployment:
 
     def zenav(self, host: str, *args: str, label: str = "zenav") -> subprocess.Popen:
         h = self.net[host]
-        return h.spawn([sys.executable, "-m", "deploy.cli", *args], self.log(f"{host}-{label}"),
+        return h.spawn([sys.executable, "-m", "zenav.deploy.cli", *args], self.log(f"{host}-{label}"),
                        cwd=REPO)
 
     def zenav_run(self, host: str, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-        return self.net[host].run([sys.executable, "-m", "deploy.cli", *args], timeout=timeout,
+        return self.net[host].run([sys.executable, "-m", "zenav.deploy.cli", *args], timeout=timeout,
                                   cwd=REPO)
 
     def router(self, host: str) -> subprocess.Popen:

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from deploy import netns
+from zenav.deploy import netns
 from zenav.testing import wait_for
 
 pytestmark = [pytest.mark.netns, pytest.mark.timeout(120)]

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.recorder.mcapio import McapRecorder, read_all
 from zenav import messages as m
 from zenav.keys import Keys
 from zenav.proc import child_setup as _child_setup
+from zenav.services.recorder.mcapio import McapRecorder, read_all
 from zenav.testing import REPO, stop_process, wait_for
 
 K = Keys("uav1")
@@ -77,7 +77,7 @@ def test_replay_reproduces_messages_in_order(router_port, bus_factory, tmp_path:
     bus.session.declare_subscriber(K.everything, lambda s: got.append(
         (str(s.key_expr), s.payload.to_bytes())) if str(s.key_expr) in wanted else None)
     time.sleep(0.3)
-    p = subprocess.Popen([sys.executable, "-m", "services.recorder.cli", "replay", str(f),
+    p = subprocess.Popen([sys.executable, "-m", "zenav.services.recorder.cli", "replay", str(f),
                           "--speed", "2", "--quiet", "--connect", f"tcp/127.0.0.1:{router_port}"],
                          cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          preexec_fn=_child_setup)
@@ -94,7 +94,7 @@ def test_replay_reproduces_messages_in_order(router_port, bus_factory, tmp_path:
 @pytest.mark.timeout(60)
 def test_record_command_with_duration(router_port, bus_factory, tmp_path: Path) -> None:
     out = tmp_path / "cli.mcap"
-    p = subprocess.Popen([sys.executable, "-m", "services.recorder.cli", "record", "--out", str(out),
+    p = subprocess.Popen([sys.executable, "-m", "zenav.services.recorder.cli", "record", "--out", str(out),
                           "--duration", "3", "--connect", f"tcp/127.0.0.1:{router_port}"],
                          cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          preexec_fn=_child_setup)

@@ -9,8 +9,6 @@ serving its local clients.
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from zenav import messages as m

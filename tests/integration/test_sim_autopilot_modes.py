@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from sim.autopilot import AutopilotConfig, Personality, load_signing_key, px4_custom_mode
-from sim.runner import RunnerConfig, make_runner
+from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key, px4_custom_mode
+from zenav.sim.runner import RunnerConfig, make_runner
 
 mavlink = mavutil.mavlink
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4

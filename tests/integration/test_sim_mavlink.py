@@ -12,15 +12,16 @@ import socket
 import struct
 import threading
 import time
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from sim.autopilot import AutopilotConfig, Personality, load_signing_key
-from sim.runner import RunnerConfig, SimRunner, make_runner
-from sim.simulator import SimEvent
+from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key
+from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
+from zenav.sim.simulator import SimEvent
 
 mavlink = mavutil.mavlink
 VELOCITY_ONLY, POSITION_ONLY = 3527, 3576

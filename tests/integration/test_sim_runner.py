@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.runner import RunnerConfig, make_runner
+from zenav.sim.runner import RunnerConfig, make_runner
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(90)
@@ -23,7 +23,7 @@ def test_runner_command_line_prints_its_mavlink_port_and_logs_the_real_time_fact
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     sink.settimeout(10)
-    proc = subprocess.Popen([sys.executable, "-m", "sim.runner", "--scenario", "corridor", "--duration", "3",
+    proc = subprocess.Popen([sys.executable, "-m", "zenav.sim.runner", "--scenario", "corridor", "--duration", "3",
                              "--time-scale", "3", "--no-rplidar", "--mavlink-target",
                              f"127.0.0.1:{sink.getsockname()[1]}"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
@@ -42,7 +42,7 @@ def test_runner_command_line_prints_its_mavlink_port_and_logs_the_real_time_fact
 
 
 def test_attached_rplidar_serves_the_simulated_scans(tmp_path: Path) -> None:
-    from services.lidar.driver import RPLidarConfig, RPLidarDriver
+    from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
 
     world = tmp_path / "wall.json"
     world.write_text(json.dumps({

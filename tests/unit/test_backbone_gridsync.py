@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.mapper.tiles import diff_tiles
 from zenav import messages as m
 from zenav.gridsync import MapCopy
+from zenav.services.mapper.tiles import diff_tiles
 
 RES = 0.05
 

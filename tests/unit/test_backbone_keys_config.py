@@ -112,7 +112,7 @@ def test_config_errors_are_clear(tmp_path):
 
 
 def test_shipped_host_configs_and_profiles_load():
-    from deploy.supervisor import load_profile
+    from zenav.deploy.supervisor import load_profile
     for name in ("onboard", "ground", "sim"):
         prof = load_profile(name)
         routers = [c for c in prof.children if c.is_router]
@@ -128,9 +128,9 @@ def test_shipped_host_configs_and_profiles_load():
 
 
 SERVICE_CLASSES = [
-    ("services.lidar.service", "LidarService"), ("services.ground_station.service", "GroundStationService"),
-    ("services.recorder.service", "RecorderService"), ("sim.service", "SimService"),
-    ("services.global_planner.service", "GlobalPlannerService"),
+    ("zenav.services.lidar.service", "LidarService"), ("zenav.services.ground_station.service", "GroundStationService"),
+    ("zenav.services.recorder.service", "RecorderService"), ("zenav.sim.service", "SimService"),
+    ("zenav.services.global_planner.service", "GlobalPlannerService"),
 ]
 
 
@@ -153,7 +153,7 @@ def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
 
 
 def test_global_planner_replan_table_is_checked():
-    from services.global_planner.service import settings_from
+    from zenav.services.global_planner.service import settings_from
 
     assert settings_from({"replan": {"deviation_m": 3.0}}).replan.deviation_m == 3.0
     with pytest.raises(zconfig.ConfigError, match="replan.*deviaton_m"):
@@ -164,10 +164,10 @@ def test_shipped_host_configs_pass_every_service_check():
     """Every [services.*] table of deploy/hosts/*.toml is accepted by its service."""
     import logging
 
-    from services.fc_bridge.bridge import BridgeConfig
-    from services.local_planner.planner import LocalPlannerConfig
-    from services.local_planner.service import SHELL_KEYS
-    from services.mapper.service import slam_config
+    from zenav.services.fc_bridge.bridge import BridgeConfig
+    from zenav.services.local_planner.planner import LocalPlannerConfig
+    from zenav.services.local_planner.service import SHELL_KEYS
+    from zenav.services.mapper.service import slam_config
     from zenav.testing import REPO
 
     classes = {c.name: c for c in (_service_class(m, n) for m, n in SERVICE_CLASSES)}
@@ -199,7 +199,7 @@ def test_zenav_run_reports_a_typo_before_it_opens_the_bus():
     from zenav.testing import REPO, free_port
 
     port = free_port()  # nothing listens there
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "run", "recorder",
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "run", "recorder",
                         "--set", f'bus.connect=["tcp/127.0.0.1:{port}"]', "--set", "services.recorder.flush_period=1"],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr[-2000:]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from deploy.chaos import _link_cuts
+from zenav.deploy.chaos import _link_cuts
 
 
 def test_cuts_come_from_the_proxy_and_from_the_ground_host_going_down():

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from services.fc_bridge.bridge import BridgeConfig
-from services.fc_bridge.signing import SigningError
+from zenav.services.fc_bridge.bridge import BridgeConfig
+from zenav.services.fc_bridge.signing import SigningError
 
 
 def test_defaults_and_overrides(tmp_path: Path) -> None:

@@ -7,11 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
-from services.fc_bridge import commands, frames, modes, setpoints, targets, url
-from services.fc_bridge.link import LinkMonitor
-from services.fc_bridge.telemetry import StatusText
+from zenav.services.fc_bridge import commands, frames, modes, setpoints, targets, url
+from zenav.services.fc_bridge.link import LinkMonitor
+from zenav.services.fc_bridge.telemetry import StatusText
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
 
@@ -225,8 +226,8 @@ def test_state_is_stamped_when_the_attitude_was_measured():
     to the publish time."""
     from dataclasses import replace
 
-    from services.fc_bridge.bridge import MEASUREMENT_MAX_AGE_S, measurement_time
-    from services.fc_bridge.telemetry import Snapshot
+    from zenav.services.fc_bridge.bridge import MEASUREMENT_MAX_AGE_S, measurement_time
+    from zenav.services.fc_bridge.telemetry import Snapshot
 
     s = replace(Snapshot(), position=(1.0, 2.0, 3.0), velocity=(2.0, 0.0, -1.0),
                 attitude_stamp=100.00, position_stamp=99.98)

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from services.fc_bridge import signing
-from services.fc_bridge.modes import Autopilot
-from services.fc_bridge.telemetry import Telemetry
+from zenav.services.fc_bridge import signing
+from zenav.services.fc_bridge.modes import Autopilot
+from zenav.services.fc_bridge.telemetry import Telemetry
 
 
 class Clock:
@@ -119,7 +119,7 @@ def test_key_file_formats(tmp_path: Path) -> None:
 
 
 def test_key_is_compatible_with_the_emulator(tmp_path: Path) -> None:
-    from sim.autopilot import load_signing_key
+    from zenav.sim.autopilot import load_signing_key
     (tmp_path / "k").write_text("zenav test key")
     assert signing.load_key(tmp_path / "k") == load_signing_key(tmp_path / "k")
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from services.global_planner.bench import ALL_PLANNERS, DEFAULT_CASES, load_cases, main
-from services.global_planner.maps import GridMap, save_map
-from services.global_planner.problem import check_query
+from zenav.services.global_planner.bench import ALL_PLANNERS, DEFAULT_CASES, load_cases, main
+from zenav.services.global_planner.maps import GridMap, save_map
+from zenav.services.global_planner.problem import check_query
 
 CONTRACT_NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart", "ompl_rrtstar",
                   "ompl_informed_rrtstar", "ompl_bitstar"]
@@ -47,7 +46,7 @@ def test_bench_end_to_end_json_table_plot(tmp_path):
     (tmp_path / "cases.json").write_text(json.dumps(
         [{"map_yaml": "tiny.yaml", "start": [1.0, 3.0], "goal": [9.0, 3.0], "inflate_m": 0.2}]))
     out_json, out_png = tmp_path / "r.json", tmp_path / "r.png"
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "bench", "planners", "--trials", "2",
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "bench", "planners", "--trials", "2",
                         "--cases", str(tmp_path / "cases.json"), "--json", str(out_json),
                         "--plot", str(out_png), "--budget-s", "0.5", "--ompl-time-s", "0.02", "--equal-time"],
                        cwd=REPO, capture_output=True, text=True, timeout=110)

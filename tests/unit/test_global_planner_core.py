@@ -7,10 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from services.global_planner.core import GlobalPlannerCore, PlannerSettings, nearest_free
-from services.global_planner.problem import (REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE, REASON_UNREACHABLE,
-                                             Budget, PlanningProblem, ValidityChecker)
-from services.global_planner.replan import Reason
+from zenav.services.global_planner.core import GlobalPlannerCore, PlannerSettings, nearest_free
+from zenav.services.global_planner.problem import (
+    REASON_GOAL_BLOCKED,
+    REASON_GOAL_OUTSIDE,
+    REASON_UNREACHABLE,
+    Budget,
+    PlanningProblem,
+    ValidityChecker,
+)
+from zenav.services.global_planner.replan import Reason
 
 RES = 0.1
 SETTINGS = PlannerSettings(inflation_radius_m=0.3, budget=Budget(max_time_s=2.0))

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.global_planner.maps import GridMap, MapFormatError, load_map, parse_map_yaml, save_map
+from zenav.services.global_planner.maps import GridMap, MapFormatError, load_map, parse_map_yaml, save_map
 
 
 def write(tmp_path, yaml: str, img: np.ndarray, name: str = "m.pgm", ascii_pgm: bool = False):
     h, w = img.shape
     if ascii_pgm:
-        body = "P2\n# a comment\n%d %d\n255\n%s\n" % (w, h, " ".join(str(int(v)) for v in img.ravel()))
+        pixels = " ".join(str(int(v)) for v in img.ravel())
+        body = f"P2\n# a comment\n{w} {h}\n255\n{pixels}\n"
         (tmp_path / name).write_text(body)
     else:
         (tmp_path / name).write_bytes(b"P5\n# made by a test\n%d %d\n255\n" % (w, h) + img.astype(np.uint8).tobytes())

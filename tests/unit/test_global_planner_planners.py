@@ -8,11 +8,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.global_planner.optimal import optimal_path
-from services.global_planner.planners import FastChecker, RRTConfig, make_planner, planner_names
-from services.global_planner.problem import (REASON_BUDGET, REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE,
-                                             REASON_UNREACHABLE, Budget, Planner, PlanningProblem,
-                                             ValidityChecker, path_length)
+from zenav.services.global_planner.optimal import optimal_path
+from zenav.services.global_planner.planners import FastChecker, RRTConfig, make_planner, planner_names
+from zenav.services.global_planner.problem import (
+    REASON_BUDGET,
+    REASON_GOAL_BLOCKED,
+    REASON_GOAL_OUTSIDE,
+    REASON_UNREACHABLE,
+    Budget,
+    Planner,
+    PlanningProblem,
+    ValidityChecker,
+    path_length,
+)
 
 RES = 0.05
 NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart"]
@@ -75,7 +83,7 @@ def test_modified_finds_open_corridor_path_with_very_few_nodes():
 def paper_like():
     """The benchmark's paper-like case (the seed's world: start and goal ~15 m apart, a few
     obstacles), its checker and its optimal cost."""
-    from services.global_planner.bench import DEFAULT_CASES, load_cases
+    from zenav.services.global_planner.bench import DEFAULT_CASES, load_cases
 
     case = next(c for c in load_cases(DEFAULT_CASES, budget_s=2.0) if c.name == "paper-like")
     return case.problem, case.fast, optimal_path(case.problem, case.checker)[0]
@@ -207,7 +215,7 @@ def test_convergence_parameters_are_validated():
 @pytest.mark.parametrize("name", NAMES)
 def test_compiled_growth_step_matches_the_numpy_reference(name, monkeypatch):
     """_grow (compiled) and _Search._extend_reference (numpy) grow the same trees."""
-    from services.global_planner import planners
+    from zenav.services.global_planner import planners
 
     prob = field_problem(budget=Budget(max_time_s=None, max_iterations=600))
     chk = ValidityChecker(prob)
@@ -225,8 +233,13 @@ def test_compiled_growth_step_matches_the_numpy_reference(name, monkeypatch):
 
 
 def test_compiled_shortcut_and_tube_search_match_numpy():
-    from services.global_planner.smoothing import (pull_taut, segment_clearance, segment_distances, shortcut,
-                                                   tube_shortest)
+    from zenav.services.global_planner.smoothing import (
+        pull_taut,
+        segment_clearance,
+        segment_distances,
+        shortcut,
+        tube_shortest,
+    )
 
     prob = field_problem()
     chk = ValidityChecker(prob)

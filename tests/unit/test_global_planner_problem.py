@@ -9,10 +9,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.global_planner.planners import FastChecker
-from services.global_planner.problem import (REASON_BAD_PROBLEM, REASON_GOAL_BLOCKED, REASON_GOAL_OUTSIDE,
-                                             REASON_START_BLOCKED, REASON_UNREACHABLE, Budget, PlanningProblem,
-                                             ValidityChecker, check_query, path_length, prepare)
+from zenav.services.global_planner.planners import FastChecker
+from zenav.services.global_planner.problem import (
+    REASON_BAD_PROBLEM,
+    REASON_GOAL_BLOCKED,
+    REASON_GOAL_OUTSIDE,
+    REASON_START_BLOCKED,
+    REASON_UNREACHABLE,
+    Budget,
+    PlanningProblem,
+    ValidityChecker,
+    check_query,
+    path_length,
+    prepare,
+)
 
 RES = 0.1
 

@@ -7,10 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from services.global_planner.planners import make_planner
-from services.global_planner.problem import PlanningProblem, ValidityChecker
-from services.global_planner.replan import (Decision, Reason, ReplanConfig, ReplanMonitor, decide,
-                                            path_blocked, project_on_path, remaining_path)
+from zenav.services.global_planner.planners import make_planner
+from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker
+from zenav.services.global_planner.replan import (
+    Decision,
+    Reason,
+    ReplanConfig,
+    ReplanMonitor,
+    decide,
+    path_blocked,
+    project_on_path,
+    remaining_path,
+)
 
 RES = 0.1
 GOAL = np.array([18.0, 5.0])

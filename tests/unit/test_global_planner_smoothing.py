@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.global_planner.optimal import optimal_path
-from services.global_planner.planners import make_planner
-from services.global_planner.problem import PlanningProblem, ValidityChecker, path_length
-from services.global_planner.smoothing import shortcut, smooth, tube_shortest
+from zenav.services.global_planner.optimal import optimal_path
+from zenav.services.global_planner.planners import make_planner
+from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker, path_length
+from zenav.services.global_planner.smoothing import shortcut, smooth, tube_shortest
 
 
 def square_problem(inflate: float = 0.0) -> PlanningProblem:

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.ground_station import auth
-from services.ground_station import protocol as proto
-from services.ground_station.mapstate import MapState
-from services.ground_station.view import MAX_SCAN_POINTS, Outbox, VehicleView, scan_points
 from zenav import messages as m
+from zenav.services.ground_station import auth
+from zenav.services.ground_station import protocol as proto
+from zenav.services.ground_station.mapstate import MapState
+from zenav.services.ground_station.view import MAX_SCAN_POINTS, Outbox, VehicleView, scan_points
 
 # ------------------------------------------------------------------------------ protocol
 

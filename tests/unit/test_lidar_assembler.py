@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.lidar.driver import RevolutionAssembler, RPLidarConfig
-from services.lidar.rplidar_protocol import NodeBatch
+from zenav.services.lidar.driver import RevolutionAssembler, RPLidarConfig
+from zenav.services.lidar.rplidar_protocol import NodeBatch
 
 
 def batch(angles_cw: list[float], starts: list[int] | None = None, dist: float = 1000.0) -> NodeBatch:

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.lidar.filters import FilterConfig, RateMeter, ScanFilter
-from services.lidar.replay import CarmenReplay
-from services.lidar.scan import Scan, ScanSource
+from zenav.services.lidar.filters import FilterConfig, RateMeter, ScanFilter
+from zenav.services.lidar.replay import CarmenReplay
+from zenav.services.lidar.scan import Scan, ScanSource
 
 CSAIL = Path("/work/shared/data/slam/mit-csail.clf")
 
@@ -107,7 +107,8 @@ def test_flaser_beam_spacing_follows_the_beam_count():
     """361 beams: 0.5 deg over the closed half circle (MIT CSAIL); 180 beams: 1 deg from -90 deg
     without the last beam (ACES, per the data README)."""
     import math
-    from services.lidar.carmen import _flaser_angles
+
+    from zenav.services.lidar.carmen import _flaser_angles
     a = _flaser_angles(361)
     assert math.degrees(a[0]) == pytest.approx(-90) and math.degrees(a[-1]) == pytest.approx(90)
     assert math.degrees(a[1] - a[0]) == pytest.approx(0.5, abs=1e-4)

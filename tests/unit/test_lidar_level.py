@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from services.lidar.filters import LevelConfig, beam_times, level_scan, relative_motion
 from zenav.history import StampedHistory
-from services.lidar.scan import Scan
+from zenav.services.lidar.filters import LevelConfig, beam_times, level_scan, relative_motion
+from zenav.services.lidar.scan import Scan
 
 CFG = LevelConfig(ground_margin_m=0.3, z_band_m=1.0, mount_height_m=0.0, ground_z_m=0.0,
                   attitude_error_rad=0.0)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.lidar import rplidar_protocol as p
+from zenav.services.lidar import rplidar_protocol as p
 
 
 def test_requests_match_the_documented_bytes() -> None:

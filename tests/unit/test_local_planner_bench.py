@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from services.local_planner import bench
+from zenav.services.local_planner import bench
 
 
 def test_bench_main_writes_json_list(tmp_path: Path) -> None:

@@ -14,9 +14,9 @@ import math
 import numpy as np
 import pytest
 
-from services.local_planner.planner import LocalPlanner, LocalPlannerConfig
-from services.local_planner.policy import PolicyConfig
-from services.local_planner.sim2d import (
+from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig
+from zenav.services.local_planner.policy import PolicyConfig
+from zenav.services.local_planner.sim2d import (
     Box,
     Circle,
     ClosedLoopResult,
@@ -168,7 +168,7 @@ def test_u_trap_reports_a_stall_and_stays_safe() -> None:
     world = World2D(trap)
     lidar = Lidar2D(n_beams=720)
 
-    from services.local_planner.planner import ScanData, VehicleState
+    from zenav.services.local_planner.planner import ScanData, VehicleState
 
     for i in range(400):
         t = i * 0.1

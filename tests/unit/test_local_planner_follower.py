@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.local_planner.follower import FollowerConfig, PathFollower, validate_path
+from zenav.services.local_planner.follower import FollowerConfig, PathFollower, validate_path
 
 STRAIGHT = np.array([[0.0, 0.0], [10.0, 0.0]])
 

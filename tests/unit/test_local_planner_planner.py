@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
-from services.local_planner.policy import Mode, PolicyConfig
-from services.local_planner.sim2d import Circle, Lidar2D, World2D
-from services.local_planner.vfh import VfhStatus
+from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
+from zenav.services.local_planner.policy import Mode, PolicyConfig
+from zenav.services.local_planner.sim2d import Circle, Lidar2D, World2D
+from zenav.services.local_planner.vfh import VfhStatus
 
 PATH = np.array([[0.0, 0.0], [20.0, 0.0]])
 LIDAR = Lidar2D(n_beams=360)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.local_planner.policy import LinkLostAction, Mode, PolicyConfig, SafetyPolicy
+from zenav.services.local_planner.policy import LinkLostAction, Mode, PolicyConfig, SafetyPolicy
 
 
 def fresh(policy: SafetyPolicy, now: float, *, has_path: bool = True, goal_reached: bool = False):

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from services.local_planner.planner import LocalPlanner, ScanData, VehicleState
-from services.local_planner.policy import Mode
-from services.local_planner.vfh import VectorFieldHistogram, VfhConfig, VfhStatus
+from zenav.services.local_planner.planner import LocalPlanner, ScanData, VehicleState
+from zenav.services.local_planner.policy import Mode
+from zenav.services.local_planner.vfh import VectorFieldHistogram, VfhConfig, VfhStatus
 
 CFG = VfhConfig()
 N = 180

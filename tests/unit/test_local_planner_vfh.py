@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.local_planner.sim2d import Box, Circle, Lidar2D, World2D
-from services.local_planner.vfh import (
+from zenav.services.local_planner.sim2d import Box, Circle, Lidar2D, World2D
+from zenav.services.local_planner.vfh import (
     VectorFieldHistogram,
     VfhConfig,
     VfhStatus,

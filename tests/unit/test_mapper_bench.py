@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.lidar.carmen import Relation
-from services.mapper import bench
-from services.mapper.evaluate import relation_errors
-from services.mapper.slam import compose, relative
-from services.mapper.synthetic import (OFFICE_PLACEMENT, cast_scan, loop_trajectory,
-                                       office_world, transform_poses)
+from zenav.services.lidar.carmen import Relation
+from zenav.services.mapper import bench
+from zenav.services.mapper.evaluate import relation_errors
+from zenav.services.mapper.slam import compose, relative
+from zenav.services.mapper.synthetic import OFFICE_PLACEMENT, cast_scan, loop_trajectory, office_world, transform_poses
 
 pytestmark = pytest.mark.timeout(120)
 

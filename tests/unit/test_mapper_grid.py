@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.mapper.grid import GridParams, MultiResGrid, OccupancyGrid, logodds
+from zenav.services.mapper.grid import GridParams, MultiResGrid, OccupancyGrid, logodds
 
 pytestmark = pytest.mark.timeout(60)
 

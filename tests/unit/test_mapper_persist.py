@@ -7,12 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.mapper import persist
-from services.mapper.persist import (export_map_server, export_png, load_state, read_pgm,
-                                     save_state)
-from services.mapper.slam import HectorSlam, SlamConfig
-from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
-                                       loop_trajectory, office_world, transform_poses)
+from zenav.services.mapper import persist
+from zenav.services.mapper.persist import export_map_server, export_png, load_state, read_pgm, save_state
+from zenav.services.mapper.slam import HectorSlam, SlamConfig
+from zenav.services.mapper.synthetic import (
+    OFFICE_PLACEMENT,
+    beam_angles,
+    cast_scan,
+    loop_trajectory,
+    office_world,
+    transform_poses,
+)
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -7,10 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from services.mapper.matcher import MatcherConfig, ScanMatcher
-from services.mapper.slam import HectorSlam, SlamConfig, compose, inverse, relative
-from services.mapper.synthetic import (OFFICE_PLACEMENT, beam_angles, cast_scan,
-                                       loop_trajectory, office_world, transform_poses)
+from zenav.services.mapper.matcher import MatcherConfig, ScanMatcher
+from zenav.services.mapper.slam import HectorSlam, SlamConfig, compose, inverse, relative
+from zenav.services.mapper.synthetic import (
+    OFFICE_PLACEMENT,
+    beam_angles,
+    cast_scan,
+    loop_trajectory,
+    office_world,
+    transform_poses,
+)
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -209,7 +215,7 @@ def test_unexplored_space_is_mapped_after_a_run_of_rejections() -> None:
     slam = HectorSlam(cfg, initial_pose=tuple(truth[0]))
     slam.process(_scan(truth[0]), ANGLES, 0.0, odom_prior=(0.0, 0.0, 0.0), max_range=30.0)
     # a hall 40 m east, 6 x 4 m with one pillar; odometry says the vehicle went there
-    from services.mapper.synthetic import World
+    from zenav.services.mapper.synthetic import World
     hall = [(37.0, -2.0, 43.0, -2.0), (43.0, -2.0, 43.0, 2.0), (43.0, 2.0, 37.0, 2.0),
             (37.0, 2.0, 37.0, -2.0), (40.5, 0.5, 41.0, 0.5), (41.0, 0.5, 41.0, 1.0)]
     other = World(np.array(hall))

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.mapper.grid import OccupancyGrid
-from services.mapper.tiles import GridDelta, Tile, apply_delta, diff_tiles, embed
+from zenav.services.mapper.grid import OccupancyGrid
+from zenav.services.mapper.tiles import GridDelta, Tile, apply_delta, diff_tiles, embed
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -75,9 +75,9 @@ def test_delta_roundtrip_is_exact_for_any_growth_or_shift(
 def test_corrupt_deltas_raise() -> None:
     g = np.zeros((10, 10), dtype=np.int8)
     bad = GridDelta((10, 10), (0, 0), 8, (Tile(0, 0, 8, 8, b"not zlib"),))
-    with pytest.raises(Exception):
-        apply_delta(g, (0, 0), bad)
     import zlib
+    with pytest.raises(zlib.error):
+        apply_delta(g, (0, 0), bad)
     outside = GridDelta((10, 10), (0, 0), 8, (Tile(5, 0, 8, 8, zlib.compress(bytes(64))),))
     with pytest.raises(ValueError):
         apply_delta(g, (0, 0), outside)
@@ -86,7 +86,7 @@ def test_corrupt_deltas_raise() -> None:
 
 
 def test_delta_tracker_replays_a_growing_map_exactly() -> None:
-    from services.mapper.tiles import DeltaTracker
+    from zenav.services.mapper.tiles import DeltaTracker
 
     g = OccupancyGrid(0.05, size_m=2.0, grow_chunk=32)
     tracker = DeltaTracker(tile=32)

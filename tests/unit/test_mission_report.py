@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from deploy.mission import map_quality
-from sim.world import load_world, rasterize
 from zenav import messages as m
+from zenav.deploy.mission import map_quality
+from zenav.sim.world import load_world, rasterize
 
 
 def _grid(cells: np.ndarray, origin: tuple[float, float], res: float) -> m.Grid:
@@ -31,7 +31,7 @@ def test_a_true_map_has_no_ghosts_and_a_ground_strike_is_measured():
 
 
 def test_slam_error_against_interpolated_truth():
-    from deploy.mission import slam_errors
+    from zenav.deploy.mission import slam_errors
     truth = np.array([[0.0, 0.0, 0.0, 1.8, 5.0], [10.0, 10.0, 0.0, 1.8, 5.0]])   # 1 m/s east
     slam = np.array([[5.0, 5.0, 0.3, 0.0], [8.0, 8.4, 0.0, 0.0], [12.0, 0.0, 0.0, 0.0]])
     np.testing.assert_allclose(slam_errors(truth, slam), [0.3, 0.4])                # outside: skipped

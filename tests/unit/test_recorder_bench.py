@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from services.recorder.bench import main, synthetic_flight
+from zenav.services.recorder.bench import main, synthetic_flight
 
 
 def test_synthetic_flight_rates() -> None:

@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.recorder import export
-from services.recorder.cli import main as cli_main
-from services.recorder.mcapio import (McapRecorder, Record, RecordingError, peek_type,
-                                      read_all)
-from services.recorder.replay import check_speed, replay, schedule
-from services.recorder.schemas import json_schema
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.services.recorder import export
+from zenav.services.recorder.cli import main as cli_main
+from zenav.services.recorder.mcapio import McapRecorder, Record, RecordingError, peek_type, read_all
+from zenav.services.recorder.replay import check_speed, replay, schedule
+from zenav.services.recorder.schemas import json_schema
 
 K = Keys("uav1")
 
@@ -252,7 +251,7 @@ def test_cli_export_and_plot(tmp_path, capsys) -> None:
 
 
 def test_replay_as_another_vehicle_and_bad_arguments(tmp_path) -> None:
-    from services.recorder.cli import _retarget
+    from zenav.services.recorder.cli import _retarget
     assert _retarget(K.fc_state, "uav7") == Keys("uav7").fc_state
     assert _retarget(K.fc_state, None) == K.fc_state
     f = tmp_path / "r.mcap"
@@ -264,8 +263,8 @@ def test_replay_as_another_vehicle_and_bad_arguments(tmp_path) -> None:
 
 def test_sub_commands_wire_into_the_zenav_parser() -> None:
     """deploy/cli.py wires add_parsers into zenav's own sub-parsers: the commands parse."""
-    from deploy.cli import build_parser
-    from services.recorder.cli import cmd_export, cmd_plot, cmd_replay
+    from zenav.deploy.cli import build_parser
+    from zenav.services.recorder.cli import cmd_export, cmd_plot, cmd_replay
     p = build_parser()
     a = p.parse_args(["replay", "f.mcap", "--speed", "4", "--vehicle", "uav2", "--connect", "tcp/127.0.0.1:1"])
     assert a.fn is cmd_replay and a.speed == 4 and a.vehicle == "uav2"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from sim.bench import main
+from zenav.sim.bench import main
 
 
 def test_bench_prints_real_time_factors_and_writes_json_and_png(tmp_path, capsys) -> None:

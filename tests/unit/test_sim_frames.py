@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.autopilot import enu_to_ned, ned_to_enu, px4_custom_mode, yaw_enu_to_ned, yaw_ned_to_enu
-from sim.runner import RunnerConfig, parse_host_port
-from sim.world import clearance, load_world, parse_world, rasterize
+from zenav.sim.autopilot import enu_to_ned, ned_to_enu, px4_custom_mode, yaw_enu_to_ned, yaw_ned_to_enu
+from zenav.sim.runner import RunnerConfig, parse_host_port
+from zenav.sim.world import clearance, load_world, parse_world, rasterize
 
 
 def test_enu_ned_conversions_are_inverse_and_swap_axes() -> None:

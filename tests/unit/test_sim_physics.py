@@ -8,10 +8,10 @@ import threading
 import numpy as np
 import pytest
 
-from sim.control import Setpoint, sqrt_controller
-from sim.lidar import LidarConfig
-from sim.simulator import MotorState, Simulator, VehicleCommand
-from sim.world import load_world, parse_world
+from zenav.sim.control import Setpoint, sqrt_controller
+from zenav.sim.lidar import LidarConfig
+from zenav.sim.simulator import MotorState, Simulator, VehicleCommand
+from zenav.sim.world import load_world, parse_world
 
 
 def _world(**extra: object):
@@ -202,7 +202,7 @@ def test_the_position_hold_rejects_steady_wind_and_gusts_are_seeded() -> None:
 
 
 def test_vehicle_config_is_validated() -> None:
-    from sim.simulator import VehicleConfig
+    from zenav.sim.simulator import VehicleConfig
     for kwargs in ({"mass": 0.0}, {"radius": float("nan")}, {"physics_hz": 10.0}, {"idle_thrust": 1.5},
                    {"drag_linear": -1.0}):
         with pytest.raises(ValueError, match="VehicleConfig"):

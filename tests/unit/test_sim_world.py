@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.world import (BUILTIN_WORLDS, Box, Cylinder, WorldError, load_world, parse_world,
-                       rasterize)
+from zenav.sim.world import BUILTIN_WORLDS, Box, Cylinder, WorldError, load_world, parse_world, rasterize
 
 
 def _minimal(**extra: object) -> dict:

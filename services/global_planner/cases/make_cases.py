@@ -1,12 +1,12 @@
 """Regenerate the benchmark's default cases from the simulator's worlds.
 
-Each case is a world rasterised by :func:`sim.world.rasterize` at the flight altitude and
+Each case is a world rasterised by :func:`zenav.sim.world.rasterize` at the flight altitude and
 saved as a ROS map_server YAML + PGM next to this script, plus one entry in ``cases.json``
 ({"name", "map_yaml", "start", "goal", "inflate_m"}).  The paper-like case comes from
 ``paper-like.toml`` in this folder (the seed's Gazebo test redrawn), the others from the
 simulator's built-in scenarios.
 
-Run: ``.venv/bin/python -m services.global_planner.cases.make_cases``
+Run: ``.venv/bin/python -m zenav.services.global_planner.cases.make_cases``
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.global_planner.maps import GridMap, save_map
-from sim.world import load_world, rasterize
+from zenav.services.global_planner.maps import GridMap, save_map
+from zenav.sim.world import load_world, rasterize
 
 HERE = Path(__file__).resolve().parent
 RESOLUTION_M = 0.05
