@@ -1,11 +1,16 @@
 # zenav: the two commands a user needs.  `make sim` flies the simulated mission,
-# `make test` runs the whole suite.  Both create .venv from scratch when it is missing.
+# `make test` lints and runs the whole suite.  Both set up what they need on a fresh Debian
+# machine: the system packages first (deploy/system-deps.sh: installed when run as root,
+# otherwise the exact apt-get command is printed), then .venv from PyPI when it is missing
+# or older than pyproject.toml.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sim test venv clean bench
+.PHONY: sim test venv clean system-deps-sim system-deps-test
+# the system packages must be there before the venv is built
+.NOTPARALLEL:
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -13,12 +18,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
-venv: $(STAMP)
+system-deps-sim:
+	@PYTHON=$(PYTHON) sh deploy/system-deps.sh sim
 
-sim: $(STAMP)
+system-deps-test:
+	@PYTHON=$(PYTHON) sh deploy/system-deps.sh test
+
+venv: system-deps-sim $(STAMP)
+
+sim: system-deps-sim $(STAMP)
 	$(VENV)/bin/zenav sim --scenario paper-truck --out out/sim
 
-test: $(STAMP)
+test: system-deps-test $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest tests
 
 clean:

@@ -18,8 +18,10 @@ from pathlib import Path
 from zenav.proc import child_setup, stop_group
 
 REPO = Path(__file__).resolve().parents[1]
-# ../shared next to the checkout (data, notes), or wherever ZENAV_SHARED points.
-SHARED = Path(os.environ.get("ZENAV_SHARED", REPO.parent / "shared"))
+# Real lidar logs in the repository: compressed excerpts (tests/data/slam/README.md).
+SLAM_DATA = REPO / "tests" / "data" / "slam"
+CSAIL = SLAM_DATA / "mit-csail-600.clf.gz"         # 600 scans of 361 beams
+CSAIL_SCANS = 600
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:

@@ -1,13 +1,13 @@
 """CARMEN log reader (FLASER, ROBOTLASER1, ODOM lines) and relations files.
 
 Pure core: no Zenoh.  Used by the lidar service's replay source and by the mapper's
-benchmark.  Format reference: CARMEN ``carmen/src/logger`` and ../shared/data/slam/README.md.
+benchmark.  Format reference: CARMEN ``carmen/src/logger`` and tests/data/slam/README.md.
 
 FLASER n r1..rn x y theta odom_x odom_y odom_theta ipc_timestamp hostname logger_timestamp
     beams start at -90 deg (CARMEN's front laser).  An odd count (181, 361) covers the
     closed half circle, angle_i = -pi/2 + i * pi / (n - 1) (MIT CSAIL: 0.5 deg); an even
     count (180, 360) is 1 / 0.5 deg apart without the last beam, angle_i = -pi/2 + i * pi / n
-    (ACES: 180 beams, 1 deg from -90 deg, per ../shared/data/slam/README.md).
+    (ACES: 180 beams, 1 deg from -90 deg, per tests/data/slam/README.md).
 ROBOTLASER1 laser_type start_angle fov angular_res max_range accuracy remission_mode
     n r1..rn m rem1..remm laser_x laser_y laser_theta robot_x robot_y robot_theta
     tv rv forward_safety side_safety turn_axis ipc_timestamp hostname logger_timestamp
@@ -15,10 +15,12 @@ ROBOTLASER1 laser_type start_angle fov angular_res max_range accuracy remission_
 
 from __future__ import annotations
 
+import gzip
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -86,6 +88,14 @@ def _parse_robotlaser1(tok: list[str]) -> LaserRecord:
     return LaserRecord(stamp, angles, ranges, max_range, (rx, ry, rth), (lx, ly, lth))
 
 
+def open_text(path: str | Path, errors: str = "strict") -> TextIO:
+    """An ASCII log or relations file, read through gzip when its name ends in ``.gz``
+    (the suite's excerpts in tests/data/slam are compressed)."""
+    if str(path).endswith(".gz"):
+        return gzip.open(path, "rt", encoding="ascii", errors=errors)
+    return open(path, encoding="ascii", errors=errors)
+
+
 def iter_log(path: str | Path, *, default_max_range: float | None = None
              ) -> Iterator[LaserRecord | OdomRecord]:
     """Yield laser and odometry records in file order.
@@ -95,7 +105,7 @@ def iter_log(path: str | Path, *, default_max_range: float | None = None
     seen in the first laser line that is >= 50 m is taken, else 81.9.
     """
     max_r = default_max_range
-    with open(path, encoding="ascii", errors="replace") as fh:
+    with open_text(path, errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
             if not line or line[0] == "#":
                 continue
@@ -134,7 +144,7 @@ class Relation:
 def read_relations(path: str | Path) -> list[Relation]:
     """``t1 t2 x y z roll pitch yaw`` lines (Kuemmerle et al. 2009)."""
     out: list[Relation] = []
-    with open(path, encoding="ascii") as fh:
+    with open_text(path) as fh:
         for line in fh:
             tok = line.split()
             if len(tok) < 8 or line.startswith("#"):

@@ -3,11 +3,11 @@
 For each ground-truth relation ``(t1, t2, rel)`` the estimated relative pose
 ``est = inverse(pose(t1)) ∘ pose(t2)`` is compared as ``err = est ∘ inverse(rel)``:
 translational error ``|(err.x, err.y)|`` (m), rotational ``|err.yaw|`` (deg), as
-../shared/data/slam/README.md states it (the other order, ``inverse(rel) ∘ est``, is kept
+tests/data/slam/README.md states it (the other order, ``inverse(rel) ∘ est``, is kept
 as ``trans_in_t2`` for comparison: it does not charge a heading error at t2 as
 translation); the metric is
 the mean and standard deviation over all relations whose two stamps match a scan
-(within ``tol`` seconds, see ../shared/data/slam/README.md).
+(within ``tol`` seconds, see tests/data/slam/README.md).
 """
 
 from __future__ import annotations

@@ -12,9 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from zenav.testing import REPO, SHARED, free_port, wait_for
-
-CSAIL = SHARED / "data/slam/mit-csail.clf"
+from zenav.testing import CSAIL, REPO, free_port, wait_for
 
 
 def replay_service(procs, port: int, *extra: str):

@@ -1,4 +1,4 @@
-"""The lidar service publishing a real log: every scan of mit-csail.clf reaches a subscriber."""
+"""The lidar service publishing a real log: every scan of the mit-csail excerpt reaches a subscriber."""
 
 from __future__ import annotations
 
@@ -6,27 +6,27 @@ import pytest
 
 from zenav import messages as m
 from zenav.keys import Keys
-from zenav.testing import SHARED, wait_for
+from zenav.testing import CSAIL, CSAIL_SCANS, wait_for
 
 K = Keys("uav1")
 
 
 @pytest.mark.slow
-def test_replay_of_mit_csail_publishes_1988_scans_of_361_beams(procs, router_port, bus_factory):
+def test_replay_of_mit_csail_publishes_every_scan_of_361_beams(procs, router_port, bus_factory):
     bus = bus_factory(router_port)
     scans: list[m.Scan] = []
     health: list[m.Health] = []
     bus.subscribe(K.scan, m.Scan, lambda s, k: scans.append(s))
     bus.subscribe(K.health("lidar"), m.Health, lambda h, k: health.append(h))
-    svc = procs.start("run", "lidar", "--source", "replay", "--file", str(SHARED / "data/slam/mit-csail.clf"),
+    svc = procs.start("run", "lidar", "--source", "replay", "--file", str(CSAIL),
                       "--speed", "25", "--set", "services.lidar.max_range=100.0",
                       "--connect", f"tcp/127.0.0.1:{router_port}", name="lidar")
-    assert wait_for(lambda: health and health[-1].counters.get("published", 0) >= 1988, 120.0, 0.5), \
+    assert wait_for(lambda: health and health[-1].counters.get("published", 0) >= CSAIL_SCANS, 120.0, 0.5), \
         procs.output(svc)
-    assert wait_for(lambda: len(scans) == 1988, 5.0), len(scans)
+    assert wait_for(lambda: len(scans) == CSAIL_SCANS, 5.0), len(scans)
     c = health[-1].counters
     # 361 beams per log line; the shared filter drops CARMEN's max-range "no return" readings.
-    assert c["beams_in"] == 1988 * 361
+    assert c["beams_in"] == CSAIL_SCANS * 361
     assert c["beams_out"] == sum(len(s.ranges) for s in scans)
     assert c["beams_in"] - c["beams_out"] == c["dropped_no_return"]
     assert all(len(s.angles) == len(s.ranges) <= 361 for s in scans)

@@ -8,7 +8,7 @@ import pytest
 from zenav import messages as m
 from zenav.gridsync import MapCopy
 from zenav.keys import Keys
-from zenav.testing import SHARED, wait_for
+from zenav.testing import CSAIL, wait_for
 
 K = Keys("uav1")
 pytestmark = pytest.mark.slow
@@ -29,7 +29,7 @@ def test_mapper_maps_a_replayed_log_serves_the_grid_and_resumes(procs, router_po
                          "--set", "services.mapper.publish_period_s=0.5", env=env, name="mapper")
     assert wait_for(lambda: health, 30.0), procs.output(mapper)
     lidar = procs.start("run", "lidar", "--source", "replay", "--file",
-                        str(SHARED / "data/slam/mit-csail.clf"), "--speed", "4",
+                        str(CSAIL), "--speed", "4",
                         "--set", "services.lidar.max_range=80.0", *connect, name="lidar")
     assert wait_for(lambda: len(poses) >= 150, 90.0, 0.5), procs.output(mapper)[-2000:]
     # the vehicle moved, and every pose came with a quality

@@ -21,12 +21,11 @@ from typing import Any
 import pytest
 
 from zenav.deploy import certs, netns, registry
-from zenav.testing import REPO, SHARED, wait_for
+from zenav.testing import CSAIL, REPO, wait_for
 
 # Every test here starts routers in fresh namespaces: several seconds each.
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(180)]
 
-CSAIL = SHARED / "data/slam/mit-csail.clf"
 PROBE = REPO / "tests/netns/probe.py"
 LOCAL_PORT = 7447          # each namespace has its own loopback: both hosts use the same port
 LINK_PORT = 7448           # the ground router's TLS listener for the link

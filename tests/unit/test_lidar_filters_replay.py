@@ -12,8 +12,7 @@ import pytest
 from zenav.services.lidar.filters import FilterConfig, RateMeter, ScanFilter
 from zenav.services.lidar.replay import CarmenReplay
 from zenav.services.lidar.scan import Scan, ScanSource
-
-CSAIL = Path("/work/shared/data/slam/mit-csail.clf")
+from zenav.testing import CSAIL, CSAIL_SCANS
 
 
 def _scan(ranges: list[float], stamp: float = 0.0) -> Scan:
@@ -60,17 +59,17 @@ def test_rate_meter() -> None:
     assert m.rate_hz == pytest.approx(10.0)
 
 
-def test_replay_of_mit_csail_yields_1988_scans_of_361_beams() -> None:
+def test_replay_of_mit_csail_yields_every_scan_of_361_beams() -> None:
     src = CarmenReplay(CSAIL, speed=math.inf)
     assert isinstance(src, ScanSource)
     scans = list(src.scans())
-    assert len(scans) == 1988
+    assert len(scans) == CSAIL_SCANS
     assert all(len(s) == 361 for s in scans)
     s0 = scans[0]
     assert s0.angles[0] == pytest.approx(-math.pi / 2) and s0.angles[-1] == pytest.approx(math.pi / 2)
     assert s0.ranges[0] == pytest.approx(1.40) and s0.ranges[24] == 0.0   # 81.91 = no return
     stamps = np.array([s.stamp for s in scans])
-    assert np.all(np.diff(stamps) >= 0) and src.health()["scans"] == 1988
+    assert np.all(np.diff(stamps) >= 0) and src.health()["scans"] == CSAIL_SCANS
 
 
 def test_replay_paces_at_scaled_speed(tmp_path: Path) -> None:
@@ -98,9 +97,9 @@ def test_replay_close_stops_a_looping_source() -> None:
     n = 0
     for _ in src.scans():
         n += 1
-        if n == 2500:
+        if n == CSAIL_SCANS + 100:
             src.close()
-    assert n == 2500 and src.health()["passes"] == 1
+    assert n == CSAIL_SCANS + 100 and src.health()["passes"] == 1
 
 
 def test_flaser_beam_spacing_follows_the_beam_count():
