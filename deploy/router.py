@@ -1,4 +1,4 @@
-"""The per-host Zenoh router: a Python session in router mode (see notes/zenoh).
+"""The per-host Zenoh router: a Python session in router mode (see docs/zenoh.md).
 
 Its configuration is generated from the host config's ``[router]`` table by
 :mod:`zenav.deploy.routercfg` (endpoints, link tuning, TLS, access control; `zenav router

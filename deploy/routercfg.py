@@ -5,7 +5,7 @@ traffic between the hosts is the router-to-router *link*, configured here from t
 
     [router]
     listen = ["tcp/127.0.0.1:7447"]      # services of this host (loopback, plain TCP); the ground
-                                         # router also listens for the link, e.g. "tls/10.42.0.1:7447"
+                                         # router also listens for the link, e.g. "tls/10.42.0.1:7448"
     connect = []                         # onboard: the ground router's link endpoint(s)
     lease_ms = 1000                      # a silent link is declared lost after ~lease
     priority_links = true                # control (prio 1-5) and bulk (6-7) on separate connections
@@ -34,7 +34,7 @@ What the generated configuration does:
 - ``priority_links``: each connect endpoint becomes two, ``?prio=1-5`` (control: state,
   setpoints, goals, paths, commands at ``INTERACTIVE_HIGH``) and ``?prio=6-7`` (bulk: scans and
   maps at ``DATA_LOW``), and ``transport/unicast/max_links = 2``, so a map burst never queues a
-  command behind it (notes/zenoh: 150-265 ms -> 0.36 ms median).
+  command behind it (docs/zenoh.md: 150-265 ms -> 0.36 ms median).
 - ``[router.tls]``: the router presents its host certificate both as a server (listeners) and as a
   client (connects), requires the peer's certificate (mTLS) and validates it against the CA.
 - ``[router.access]``: ``default_permission = deny``.  Each face of the router gets a role: the

@@ -1,5 +1,5 @@
 """zenav simulator: pybullet world, multirotor, lidar, and an emulated autopilot and RPLidar
-at their real interfaces (MAVLink 2 over UDP, RPLidar protocol on a pty).  See README.md.
+at their real interfaces (MAVLink 2 over UDP, RPLidar protocol on a pty).  See sim/README.md.
 
 Cores (no Zenoh): :mod:`zenav.sim.world`, :mod:`zenav.sim.control`, :mod:`zenav.sim.simulator`,
 :mod:`zenav.sim.lidar`, :mod:`zenav.sim.autopilot`, :mod:`zenav.sim.runner`; shell: :mod:`zenav.sim.service`;

@@ -11,7 +11,7 @@ Config ``[services.sim]`` (defaults in brackets):
     scenario ["paper-truck"]  seed [0]  density (forest override)  time_scale [1.0]
     personality ["arducopter" | "px4"]  mavlink_target ["127.0.0.1:14550"]
     mavlink_bind ["127.0.0.1:0"]  signing_key (key file; signing then required)
-    autopilot_params [README's recommended values: ArduCopter GUID_TIMEOUT = 1.0]  (a table
+    autopilot_params [docs/autopilots.md's recommended values: ArduCopter GUID_TIMEOUT = 1.0]  (a table
     name = value loaded over the personality's defaults, as the param file of a real Pixhawk)
     ekf_ready_s [8.0]  rplidar [true]  rplidar_device [/tmp/zenav-<vehicle>-rplidar]
     truth_hz [20.0]  goal_radius [1.0]
@@ -34,7 +34,7 @@ from zenav.sim.runner import RunnerConfig, SimRunner, make_runner, parse_host_po
 from zenav.sim.simulator import SimEvent, Truth
 from zenav.sim.world import clearance
 
-#: the autopilot parameters README.md ("ArduPilot (Copter 4.x) parameters") tells users to
+#: the autopilot parameters docs/autopilots.md ("ArduPilot (Copter 4.x)") tells users to
 #: set, so sim mode flies the configuration a real vehicle flies: a dead fc_bridge's last
 #: velocity target expires after 1 s, not ArduCopter's default 3 s
 RECOMMENDED_PARAMS: dict[str, dict[str, float]] = {"arducopter": {"GUID_TIMEOUT": 1.0}, "px4": {}}

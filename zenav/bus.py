@@ -7,7 +7,7 @@
   queries and queryables (served on a worker thread, so a slow handler never blocks Zenoh's
   callback thread), liveliness tokens and liveliness subscriptions.
 
-Exceptions raised in Zenoh callbacks are swallowed by Zenoh (see notes/zenoh): every callback
+Exceptions raised in Zenoh callbacks are swallowed by Zenoh (see docs/zenoh.md): every callback
 zenav installs catches, counts and logs its own errors.
 """
 

@@ -1,9 +1,9 @@
 """Every zenav key expression: ``zenav/<vehicle>/<area>/<name>``.
 
 No other file spells a key string: services build keys with :class:`Keys`, and
-:data:`TABLE` (also rendered into README.md) says what travels on each key, who
+:data:`TABLE` (also rendered into docs/architecture.md) says what travels on each key, who
 publishes it, on which host, and whether it is control or bulk traffic (the two go
-on separate links between the hosts, see DESIGN.md).
+on separate links between the hosts, see docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def info(key: str) -> KeyInfo:
 
 
 def markdown_table() -> str:
-    """The key-expression table of README.md."""
+    """The key-expression table of docs/architecture.md."""
     rows = ["| key (`zenav/<vehicle>/...`) | message | kind | producer | host | traffic | content |",
             "|---|---|---|---|---|---|---|"]
     for k in TABLE:

@@ -95,7 +95,7 @@ class BridgeConfig:
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any], base_dir: Any = None) -> BridgeConfig:
-        """From a ``[services.fc_bridge]`` table (see README for the keys)."""
+        """From a ``[services.fc_bridge]`` table (docs/autopilots.md lists the keys)."""
         from pathlib import Path
         known = {"fc", "rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s", "source_system",
                  "source_component", "mav_type", "target_system", "signing_key_file", "signing_timestamp_file",

@@ -54,7 +54,7 @@ class FcBridgeService(Service):
         peer = str(cfg.pop("peer", peer_of(self.host_cfg.host)))      # whose router is the ground link
         self.bridge_cfg = BridgeConfig.from_dict(cfg, base_dir=self.host_cfg.base_dir)
         # Recoverable: the ground gets every sample published while the link was down (60 s
-        # at 20 Hz), as DESIGN asks for telemetry that must not be lost.
+        # at 20 Hz): telemetry that must not be lost (docs/architecture.md, "Key expressions").
         self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState, cache=1200)
         self.ground = LinkMonitor(self.bus, self.keys, peer, log=self.log)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)

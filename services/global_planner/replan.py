@@ -2,7 +2,7 @@
 
 :func:`decide` looks at the current path, the goal, the vehicle position, the (possibly changed)
 map and the link events, and returns a :class:`Decision`: replan or not, and why.  Triggers, in
-priority order (DESIGN.md "Ground"): a new goal, no path yet, the link to the vehicle returned,
+priority order (docs/architecture.md, "Data flow"): a new goal, no path yet, the link to the vehicle returned,
 a map change blocks the remaining path, the vehicle strayed more than ``deviation_m`` from the
 path.  A goal already reached never triggers.  :class:`ReplanMonitor` adds the little state a
 shell needs: the path it published, and a minimum interval between replans for the

@@ -68,7 +68,7 @@ class LocalPlannerConfig:
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     setpoint_ttl_s: float = 0.5
-    """A setpoint older than this is void: fc_bridge brakes (DESIGN: onboard safety)."""
+    """A setpoint older than this is void: fc_bridge brakes (docs/architecture.md, "Safety rules")."""
     land_descent_speed: float = 0.5
     """Vertical speed (m/s, downwards) sent in ``land`` mode, for a bridge without a LAND mode."""
     hold_gain: float = 0.5

@@ -25,7 +25,7 @@ from zenav.services.mapper.slam import compose, inverse, relative
 class RelationErrors:
     """Per-relation errors and their summary."""
 
-    trans: np.ndarray       # m, one per used relation (README: est ∘ inverse(rel))
+    trans: np.ndarray       # m, one per used relation (tests/data/slam/README.md: est ∘ inverse(rel))
     rot_deg: np.ndarray     # deg
     unmatched: int          # relations with a stamp that matched no scan
     trans_in_t2: np.ndarray  # m, the other order inverse(rel) ∘ est (for comparison)

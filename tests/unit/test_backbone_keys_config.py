@@ -49,8 +49,8 @@ def test_names_with_key_syntax_are_refused(bad):
 
 
 def test_no_other_source_file_spells_a_key_string():
-    """DESIGN: one module defines every key expression.  Flags string literals (not docstrings)
-    that look like zenav keys anywhere in the shipped packages."""
+    """docs/architecture.md: one module defines every key expression.  Flags string literals
+    (not docstrings) that look like zenav keys anywhere in the shipped packages."""
     suffixes = {e.suffix for e in keys.TABLE if "*" not in e.suffix}
     offenders = []
     for pkg in ("zenav", "services", "sim", "deploy"):
@@ -71,9 +71,9 @@ def test_no_other_source_file_spells_a_key_string():
     assert not offenders, "key strings outside zenav/keys.py:\n" + "\n".join(offenders)
 
 
-def test_readme_key_table_is_the_generated_one():
-    readme = (REPO / "README.md").read_text()
-    assert keys.markdown_table() in readme
+def test_architecture_doc_key_table_is_the_generated_one():
+    doc = (REPO / "docs" / "architecture.md").read_text()
+    assert keys.markdown_table() in doc
 
 
 def test_config_defaults_file_and_overrides(tmp_path):
@@ -142,7 +142,8 @@ def _service_class(module: str, name: str):
 
 @pytest.mark.parametrize("module,cls_name", SERVICE_CLASSES)
 def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
-    """README: unknown service settings are refused, not silently replaced by their defaults."""
+    """docs/configuration.md: unknown service settings are refused, not silently replaced by
+    their defaults."""
     import logging
 
     cls = _service_class(module, cls_name)

@@ -104,7 +104,7 @@ def test_replay_close_stops_a_looping_source() -> None:
 
 def test_flaser_beam_spacing_follows_the_beam_count():
     """361 beams: 0.5 deg over the closed half circle (MIT CSAIL); 180 beams: 1 deg from -90 deg
-    without the last beam (ACES, per the data README)."""
+    without the last beam (ACES, per tests/data/slam/README.md)."""
     import math
 
     from zenav.services.lidar.carmen import _flaser_angles

@@ -40,7 +40,7 @@ def test_relation_errors_are_zero_for_the_truth_and_measure_an_offset() -> None:
     assert e.used == 3 and e.unmatched == 1
     assert np.allclose(e.trans, 0.0, atol=1e-9) and np.allclose(e.rot_deg, 0.0, atol=1e-7)
     # the last pose turned by 1 deg about itself: that relation errs by 1 deg and, in the
-    # README's convention err = est ∘ inverse(rel), by |t - R(1 deg) t| in translation
+    # tests/data/slam/README.md's convention err = est ∘ inverse(rel), by |t - R(1 deg) t| in translation
     bad = poses.copy()
     bad[19] = compose(bad[19], np.array([0.0, 0.0, math.radians(1.0)]))
     e = relation_errors(stamps, bad, rels[:3])
