@@ -8,7 +8,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sim test venv clean system-deps-sim system-deps-test
+.PHONY: sim test venv clean system-deps-sim system-deps-test bytecode
 # the system packages must be there before the venv is built
 .NOTPARALLEL:
 
@@ -26,10 +26,15 @@ system-deps-test:
 
 venv: system-deps-sim $(STAMP)
 
-sim: system-deps-sim $(STAMP)
+# Byte-compile what changed: where PYTHONDONTWRITEBYTECODE is set, every service start (and
+# every restart after a crash) would otherwise compile zenav's sources again.
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q zenav services sim deploy
+
+sim: system-deps-sim $(STAMP) bytecode
 	$(VENV)/bin/zenav sim --scenario paper-truck --out out/sim
 
-test: system-deps-test $(STAMP)
+test: system-deps-test $(STAMP) bytecode
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest tests
 

@@ -91,7 +91,7 @@ def cmd_router(args: argparse.Namespace, rest: list[str]) -> int:
 
 def cmd_certs(args: argparse.Namespace, rest: list[str]) -> int:
     from zenav.deploy import certs
-    return certs.run(args)
+    return certs.main(rest)
 
 
 def cmd_up(args: argparse.Namespace, rest: list[str]) -> int:
@@ -366,10 +366,11 @@ def build_parser() -> argparse.ArgumentParser:
     _common(s)
     s.set_defaults(fn=cmd_router)
 
-    s = sub.add_parser("certs", help="create a CA and the onboard/ground certificates for TLS")
-    from zenav.deploy.certs import add_arguments as _certs_arguments
-    _certs_arguments(s)
-    s.set_defaults(fn=cmd_certs)
+    # certs parses its own options (and --help), like bench: building this parser must not
+    # import cryptography, since every service process starts through it
+    s = sub.add_parser("certs", help="create a CA and the onboard/ground certificates for TLS",
+                       add_help=False)
+    s.set_defaults(fn=cmd_certs, passthrough=True)
 
     s = sub.add_parser("status", help="which services are alive on which host")
     s.add_argument("--watch", action="store_true", help="print services appearing / disappearing")

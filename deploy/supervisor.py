@@ -37,7 +37,12 @@ from zenav.proc import child_setup, stop_group
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 
-BACKOFF_INITIAL_S = 0.5
+#: First restart after 0.1 s (systemd's RestartSec=100ms), doubling per crash loop (0.1, 0.2,
+#: 0.4 ... 10 s).  7539f8d held it at 0.5 s because a local planner back within the setpoint
+#: TTL left the vehicle flying on its last setpoint; since d8a10fa fc_bridge brakes the moment
+#: the planner's liveliness token goes, however soon a new one comes back, and an fc_bridge
+#: back sooner than GUID_TIMEOUT resumes streaming before the autopilot would brake.
+BACKOFF_INITIAL_S = 0.1
 BACKOFF_MAX_S = 10.0
 HEALTHY_RESET_S = 30.0      # a child up this long gets its back-off reset
 STOP_GRACE_S = 5.0
@@ -250,7 +255,14 @@ class Supervisor:
         harness keeps a killed ground host away for a while."""
         (self.held.add if held else self.held.discard)(host)
 
-    def run(self, duration_s: float | None = None, period_s: float = 0.1) -> None:
+    def next_restart_in(self) -> float | None:
+        """Seconds until the earliest scheduled restart (None: none is scheduled)."""
+        due = [c.next_start for c in self.children if c.state == "backoff" and c.spec.host not in self.held]
+        return max(0.0, min(due) - self.clock()) if due else None
+
+    def run(self, duration_s: float | None = None, period_s: float = 0.05) -> None:
+        """Supervise: an exit is noticed within ``period_s``, a restart happens when its
+        back-off is over (not at the next poll after it)."""
         self.start()
         t_end = None if duration_s is None else self.clock() + duration_s
         try:
@@ -258,7 +270,8 @@ class Supervisor:
                 self.poll()
                 if t_end is not None and self.clock() >= t_end:
                     break
-                self.stopping.wait(period_s)
+                due = self.next_restart_in()
+                self.stopping.wait(period_s if due is None else min(period_s, due))
         finally:
             self.stop()
 

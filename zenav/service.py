@@ -13,10 +13,13 @@ at the top of ``configure()``, and is run by ``zenav run NAME`` (see deploy/regi
             while not self.stopping.is_set():
                 ...
 
-Lifecycle: configure -> token + heartbeat -> run -> (SIGTERM/SIGINT sets ``stopping``) ->
-shutdown() -> bus closed.  The liveliness token ``zenav/<vehicle>/health/<name>`` exists
-while the process is up (Zenoh removes it within milliseconds of a crash or kill -9); a
-``Health`` heartbeat on the same key every second carries state and counters.
+Lifecycle: configure -> token + heartbeat -> load -> run -> (SIGTERM/SIGINT sets
+``stopping``) -> shutdown() -> bus closed.  The liveliness token
+``zenav/<vehicle>/health/<name>`` exists while the process is up (Zenoh removes it within
+milliseconds of a crash or kill -9); a ``Health`` heartbeat on the same key every second
+carries state and counters.  A restarted service is back as soon as its inputs are declared:
+what is slow to start (compiled kernels, a saved map) goes in ``load()``, after the token,
+while the heartbeat says ``starting`` and the inputs queue.
 """
 
 from __future__ import annotations
@@ -88,6 +91,12 @@ class Service:
 
     def configure(self) -> None:
         """Declare publishers, subscribers, queryables.  Raise to refuse to start."""
+
+    def load(self) -> None:
+        """What start-up must do but the liveliness token need not wait for: importing and
+        warming compiled kernels, building a heavy core, resuming saved state.  Called after
+        the token, on the thread that then calls run(); the inputs configure() declared queue
+        meanwhile, and the heartbeat says ``starting``.  Raise to stop (a failed exit)."""
 
     def run(self) -> None:
         """The main loop.  Default: event-driven services just wait for stop."""
@@ -166,10 +175,13 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
             svc.stopping.set()
         svc.configure()
         bus.token(svc.keys.health(svc.instance))
-        svc.state = "running"
         hb = threading.Thread(target=svc._heartbeat_loop, name="heartbeat", daemon=True)
         hb.start()
-        log.info(zlog.kv("running", service=svc.instance, health=svc.keys.health(svc.instance)))
+        log.info(zlog.kv("alive", service=svc.instance, health=svc.keys.health(svc.instance)))
+        t_load = time.monotonic()
+        svc.load()
+        svc.state = "running"
+        log.info(zlog.kv("running", service=svc.instance, load_s=f"{time.monotonic() - t_load:.3f}"))
         svc.run()
     except Exception as exc:
         log.exception(zlog.kv("service failed", service=cls.name, error=repr(exc)))

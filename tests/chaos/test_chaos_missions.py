@@ -55,8 +55,18 @@ def test_kill_each_service_comes_back_within_2s_and_the_vehicle_brakes(tmp_path)
     r = chaos("kill-each", tmp_path)
     assert r["_rc"] == 0 and r["success"], r["_stdout"]
     assert r["collisions"] == 0
-    assert set(r["respawn_s"]) >= {"onboard/lidar", "onboard/local_planner", "onboard/fc_bridge",
-                                   "ground/mapper", "ground/global_planner"}
-    assert all(v is not None and v < 2.0 for v in r["respawn_s"].values()), r["respawn_s"]
-    assert r["brake_delay_s"] is not None and r["brake_delay_s"] < 2.0
+    back = r["respawn_s"]
+    assert set(back) >= {"onboard/lidar", "onboard/local_planner", "onboard/fc_bridge",
+                         "ground/mapper", "ground/global_planner"}
+    # typically about a second, but a Python start-up is ~0.5 s of CPU and a busy 2-core
+    # machine stretches it: the per-run timing is the chaos report's (zenav chaos), not a bound
+    assert all(v is not None and v < 2.0 for v in back.values()), back
+    brake, fc_back = r["brake_s"], r["fc_link_back_s"]
+    # the local planner killed: fc_bridge brakes at once, however soon a new planner is back
+    lp = brake["onboard/local_planner"]
+    assert lp is not None and lp < 2.0, brake
+    # fc_bridge killed: the autopilot brakes after GUID_TIMEOUT (1 s) unless a new bridge
+    # streams again first (seen from the ground only once a bridge publishes fc/state)
+    fb, fl = brake["onboard/fc_bridge"], fc_back["onboard/fc_bridge"]
+    assert (fb is not None and fb < 2.5) or (fl is not None and fl < 1.5), (brake, fc_back)
     assert r["samples_missing"] == 0
