@@ -1,6 +1,7 @@
 """`zenav bench missions --scenario forest --seeds N [--json OUT]`: the mission over N random
 worlds (seeds 1..N), one full sim run each (every process, both routers, isolated ports), with
-a progress bar; prints success rate, collisions, clearance and flight time."""
+a progress bar; prints success rate, collisions, clearance, flight time, the flown path against
+the optimal one (path ratio) and the simulator's real-time factor."""
 
 from __future__ import annotations
 
@@ -30,6 +31,20 @@ def _run(scenario: str, seed: int, out: Path, timeout_s: float) -> dict:
     return rep
 
 
+def mission_budget_s(scenario: str, seed: int, margin_s: float = 120.0) -> float:
+    """Wall seconds one `zenav sim` may take: the mission's phase time limits (the flight's
+    following the world's optimal route) plus ``margin_s`` for start-up and shut-down."""
+    from zenav.deploy.mission import MissionConfig, default_cruise_speed, flight_timeout, optimal_route
+    from zenav.sim.world import load_world
+    cfg = MissionConfig(scenario=scenario, seed=seed)
+    try:
+        length: float | None = optimal_route(load_world(scenario, seed=seed))[0]
+    except Exception:  # noqa: BLE001 - the mission itself says what is wrong with the world
+        length = None
+    flight = cfg.flight_timeout_s or flight_timeout(length, default_cruise_speed())
+    return cfg.services_timeout_s + cfg.arm_timeout_s + cfg.takeoff_timeout_s + flight + cfg.land_timeout_s + margin_s
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="zenav bench missions", description=__doc__)
     p.add_argument("--scenario", default="forest")
@@ -37,13 +52,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--out", default=None, help="keep every run's folder here")
     p.add_argument("--json", default=None, help="write the per-seed results and the summary")
-    p.add_argument("--timeout", type=float, default=400.0, help="per mission (s)")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="per mission (s); default: the mission's own time limits for the world plus 120 s")
     a = p.parse_args(argv)
     base = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="zenav-bench-missions-"))
     runs = []
     bar = tqdm(range(a.first_seed, a.first_seed + a.seeds), desc=f"missions {a.scenario}", unit="flight")
     for seed in bar:
-        r = _run(a.scenario, seed, base / f"seed{seed}", a.timeout)
+        r = _run(a.scenario, seed, base / f"seed{seed}", a.timeout or mission_budget_s(a.scenario, seed))
         runs.append(r)
         ok = sum(1 for x in runs if x.get("success"))
         bar.set_postfix(success=f"{ok}/{len(runs)}", collisions=sum(x.get("collisions") or 0 for x in runs))
@@ -53,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     ghosts = [r["map_ghost_m2"] for r in runs if r.get("map_ghost_m2") is not None]
     paths = [r["path_length_m"] for r in ok if r.get("path_length_m") is not None]
     errs = [r["slam_error_m_max"] for r in runs if r.get("slam_error_m_max") is not None]
+    ratios = [r["path_ratio"] for r in ok if r.get("path_ratio") is not None]
+    rtfs = [r["realtime_factor"] for r in runs if r.get("realtime_factor") is not None]
     summary = {
         "scenario": a.scenario, "seeds": a.seeds,
         "success_rate": len(ok) / max(1, len(runs)),
@@ -65,21 +83,28 @@ def main(argv: list[str] | None = None) -> int:
         "map_ghost_m2_max": max(ghosts) if ghosts else None,
         "slam_error_m_max_median": round(statistics.median(errs), 3) if errs else None,
         "slam_error_m_max_max": max(errs) if errs else None,
+        "path_ratio_median": round(statistics.median(ratios), 3) if ratios else None,
+        "path_ratio_max": max(ratios) if ratios else None,
+        "realtime_factor_median": round(statistics.median(rtfs), 3) if rtfs else None,
+        "realtime_factor_min": min(rtfs) if rtfs else None,
         "failures": [{"seed": r["seed"], "error": r.get("error", ""), "phase": r.get("phase")}
                      for r in runs if not r.get("success")],
     }
-    print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | replans "
-          "| ghost map (m2) | SLAM error max (m) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| seed | success | collisions | min clearance (m) | flight time (s) | path (m) | optimal (m) "
+          "| path ratio | replans | ghost map (m2) | SLAM error max (m) | RTF | error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         print(f"| {r['seed']} | {r.get('success')} | {r.get('collisions')} | {r.get('min_clearance_m')} | "
-              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('replans')} | {r.get('map_ghost_m2')} "
-              f"| {r.get('slam_error_m_max')} |")
+              f"{r.get('flight_time_s')} | {r.get('path_length_m')} | {r.get('optimal_length_m')} | "
+              f"{r.get('path_ratio')} | {r.get('replans')} | {r.get('map_ghost_m2')} "
+              f"| {r.get('slam_error_m_max')} | {r.get('realtime_factor')} | {(r.get('error') or '')[:60]} |")
     print(f"\n{a.scenario}: {len(ok)}/{len(runs)} successful, {summary['collisions']} collisions, "
           f"min clearance {summary['min_clearance_m_min']} m (median {summary['min_clearance_m_median']}), "
           f"median flight {summary['flight_time_s_median']:.1f} s, median path {summary['path_length_m_median']} m, "
           f"ghost map median {summary['map_ghost_m2_median']} m2 (max {summary['map_ghost_m2_max']}), "
-          f"worst SLAM error median {summary['slam_error_m_max_median']} m (max {summary['slam_error_m_max_max']}); "
+          f"worst SLAM error median {summary['slam_error_m_max_median']} m (max {summary['slam_error_m_max_max']}), "
+          f"path ratio median {summary['path_ratio_median']} (max {summary['path_ratio_max']}), "
+          f"real-time factor median {summary['realtime_factor_median']} (min {summary['realtime_factor_min']}); "
           f"runs in {base}"
           if summary["flight_time_s_median"] is not None else f"no flight completed; runs in {base}")
     if a.json:

@@ -8,9 +8,11 @@ The mission (deploy/mission.py) keeps playing the operator throughout.
 
 ``OUT/report.json``: ``faults`` (what was applied, with times), ``detect_delay_s`` (link
 cut -> the onboard fc_bridge reports ``ground_link`` lost, from the fc/state samples the
-ground recovers after the outage; the ground host killed counts as a cut), ``brake_delay_s``
-(a killed onboard service -> the vehicle's horizontal speed at most half its speed at the
-kill, or under 0.3 m/s),
+ground recovers after the outage; the ground host killed counts as a cut), ``brake_s`` (per
+killed local planner or fc_bridge: kill -> the vehicle's horizontal speed at most half its
+speed at the kill, or under 0.3 m/s, before the next fault; None: it did not brake),
+``brake_delay_s`` (the longest of them), ``fc_link_back_s`` (a killed fc_bridge -> fc/state
+from a new bridge that talks to the autopilot: it streams setpoints again),
 ``resume_delay_s`` (link back -> the ground receives a live fc/state sample again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
 ground, plus unrecoverable misses), ``respawn_s`` (kill -> back on liveliness, per
 service), ``collisions`` and ``success``; plus ``timeline.png``.
@@ -141,6 +143,23 @@ class FaultDriver:
         return out
 
 
+def braked_after(states: list[Any], t_kill: float, until: float = math.inf) -> float | None:
+    """Seconds from a kill to the vehicle braked: its horizontal speed at most half what it was
+    at the kill, or under SPEED_BRAKED (a service back within a second may resume before the
+    vehicle is at rest), at a sample stamped before ``until``.  None: it did not brake."""
+    last = max((s for s in states if s.stamp <= t_kill), key=lambda s: s.stamp, default=None)
+    limit = max(SPEED_BRAKED, 0.5 * math.hypot(*last.velocity[:2])) if last is not None else SPEED_BRAKED
+    slow = [s.stamp for s in states if t_kill <= s.stamp < until and math.hypot(*s.velocity[:2]) < limit]
+    return min(slow) - t_kill if slow else None
+
+
+def fc_link_back_after(states: list[Any], t_kill: float, until: float = math.inf) -> float | None:
+    """Seconds from an fc_bridge kill to the first fc/state of a bridge with the autopilot link
+    up again (it streams the local planner's setpoints from then on).  None: not before ``until``."""
+    up = [s.stamp for s in states if t_kill < s.stamp < until and s.fc_link == "up"]
+    return min(up) - t_kill if up else None
+
+
 def _link_cuts(faults: list[dict]) -> list[tuple[float, float | None]]:
     """(cut time, restore time) of every outage: proxy blackholes and resets, and the ground
     host killed (its router is the other end of the link) until it is restarted."""
@@ -180,18 +199,19 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     during = [math.hypot(*s.velocity[:2]) for cut, back in cuts for s in states
               if s.stamp >= cut + 1.5 and (back is None or s.stamp <= back)]
     during.sort()
-    brake = []
-    for k in driver.kills:
-        if not k["service"].startswith("onboard/") or k["service"].endswith(("recorder", "lidar")):
+    # each killed control service is judged on what the vehicle did before the next fault
+    brake_s: dict[str, float | None] = {}
+    fc_back_s: dict[str, float | None] = {}
+    kills = sorted(driver.kills, key=lambda k: k["t"])
+    for i, k in enumerate(kills):
+        svc = k["service"]
+        if not svc.startswith("onboard/") or svc.endswith(("recorder", "lidar")):
             continue
-        # braked: the horizontal speed at most half what it was at the kill (or under
-        # SPEED_BRAKED): a service back in 0.5 s may resume before the vehicle is at rest
-        before = [math.hypot(*s.velocity[:2]) for s in states if s.stamp <= k["t"]]
-        v_kill = before[-1] if before else 0.0
-        limit = max(SPEED_BRAKED, 0.5 * v_kill)
-        slow = [s.stamp for s in states if s.stamp >= k["t"] and math.hypot(*s.velocity[:2]) < limit]
-        if slow:
-            brake.append(min(slow) - k["t"])
+        until = kills[i + 1]["t"] if i + 1 < len(kills) else math.inf
+        brake_s[svc] = braked_after(states, k["t"], until)
+        if svc.endswith("/fc_bridge"):
+            fc_back_s[svc] = fc_link_back_after(states, k["t"], until)
+    brake = [v for v in brake_s.values() if v is not None]
 
     def gaps(seqs: list[int]) -> int:
         u = sorted(set(seqs))
@@ -213,6 +233,8 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         "detect_delay_s": round(max(detect), 3) if detect else None,
         "resume_delay_s": round(max(resume), 3) if resume else None,
         "brake_delay_s": round(max(brake), 3) if brake else None,
+        "brake_s": {k: None if v is None else round(v, 3) for k, v in brake_s.items()},
+        "fc_link_back_s": {k: None if v is None else round(v, 3) for k, v in fc_back_s.items()},
         "respawn_s": driver.respawn_times(),
         "samples_missing": int(missing),
         "speed_while_link_down_mps": round(during[len(during) // 2], 3) if during else None,
@@ -252,11 +274,11 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
 
 
 def run_chaos(args: argparse.Namespace) -> int:
-    from zenav import messages as m
     from zenav.bus import Bus, BusConfig
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
     from zenav.deploy.simcmd import host_overrides, instance_names
     from zenav.deploy.supervisor import Supervisor, load_profile
+    from zenav.gridsync import fetch_copy
     from zenav.keys import Keys
     from zenav.sim.world import load_world
     from zenav.testing import free_port
@@ -302,11 +324,11 @@ def run_chaos(args: argparse.Namespace) -> int:
             report["faults"] = [{k: v for k, v in f.items() if k != "t"} | {"t_s": round(f["t"] - t_ref, 3)}
                                 for f in driver.faults]
             report["chaos_scenario"] = sc.name
-            grids = bus.query(keys.map_grid, None, m.Grid, 5.0)
-            if grids:
-                report.update(map_quality(grids[0], mission.world, mission.start))
+            grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
+            if grid is not None:
+                report.update(map_quality(grid, mission.world, mission.start))
             mission.link.close()
-            write_plots(out, mission, grids[0] if grids else None)
+            write_plots(out, mission, grid)
             timeline_png(out, mission, driver, t_ref)
     finally:
         stop.set()
@@ -315,7 +337,7 @@ def run_chaos(args: argparse.Namespace) -> int:
         proxy.close()
     report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
     save_report(out, report)
-    keys_shown = ("success", "collisions", "detect_delay_s", "brake_delay_s", "resume_delay_s",
+    keys_shown = ("success", "collisions", "detect_delay_s", "brake_s", "fc_link_back_s", "resume_delay_s",
                   "samples_missing", "respawn_s", "link_dropouts", "min_clearance_m")
     print(f"zenav chaos {sc.name}: " + ("SUCCESS" if report.get("success") else "FAILED")
           + (f" ({report['error']})" if report.get("error") else ""))

@@ -40,8 +40,106 @@ class MissionConfig:
     services_timeout_s: float = 120.0
     arm_timeout_s: float = 90.0
     takeoff_timeout_s: float = 40.0
-    flight_timeout_s: float = 240.0
+    flight_timeout_s: float | None = None    # None: follows the route (flight_timeout())
     land_timeout_s: float = 60.0
+    inflation_m: float | None = None         # the planner's; None: its default (optimal route)
+    cruise_speed_mps: float | None = None    # the local planner's; None: its default
+
+
+#: the flight timeout when the route is short or unknown, and how generous it is: seconds
+#: allowed per second of the optimal route flown at cruise speed
+FLIGHT_TIMEOUT_MIN_S = 240.0
+FLIGHT_TIME_FACTOR = 2.5
+#: cell size (m) of the world's truth rasterised for the optimal route
+OPTIMAL_RESOLUTION_M = 0.2
+
+
+def flight_timeout(optimal_m: float | None, cruise_mps: float, factor: float = FLIGHT_TIME_FACTOR,
+                   floor_s: float = FLIGHT_TIMEOUT_MIN_S) -> float:
+    """Seconds allowed from the goal's acceptance to its arrival: ``factor`` times the optimal
+    route at cruise speed, never less than ``floor_s`` (nor when the route is unknown)."""
+    if optimal_m is None or not math.isfinite(optimal_m) or not cruise_mps > 0:
+        return floor_s
+    return max(floor_s, factor * optimal_m / cruise_mps)
+
+
+def optimal_route(world: Any, altitude: float | None = None, inflation_m: float | None = None,
+                  resolution: float = OPTIMAL_RESOLUTION_M) -> tuple[float, np.ndarray]:
+    """Length (m) and way-points ((N, 2), world frame) of the shortest route from the world's
+    start to its goal on the simulator's truth: the obstacles cut at the flight ``altitude``,
+    rasterised, and inflated as the global planner inflates its map (``inflation_m``, default
+    the planner's), solved by the planner's exact visibility-graph search.  ``(inf, empty)``
+    when there is none."""
+    from zenav.services.global_planner.optimal import optimal_path
+    from zenav.services.global_planner.problem import PlanningProblem
+    from zenav.sim.world import rasterize
+    if inflation_m is None:
+        inflation_m = planner_inflation()
+    grid = rasterize(world, resolution, altitude=altitude)
+    problem = PlanningProblem(grid=np.where(grid.occupied, 100, 0).astype(np.int8), resolution=resolution,
+                              origin=grid.origin, start=tuple(world.start_xy), goal=tuple(world.goal_xy),
+                              inflation_radius_m=float(inflation_m))
+    return optimal_path(problem)
+
+
+def planner_inflation() -> float:
+    """The global planner's default inflation radius (m): vehicle radius + mission clearance."""
+    from zenav.services.global_planner.settings import PlannerSettings
+    return float(PlannerSettings.inflation_radius_m)
+
+
+def default_cruise_speed() -> float:
+    """The local planner's default cruise speed (m/s)."""
+    from zenav.services.local_planner.follower import FollowerConfig
+    return FollowerConfig().cruise_speed
+
+
+#: mapper health counters the report reads, when the mapper publishes them: its CPU per scan
+#: (a median over recent scans) and the size of its map.  Counters are integers, so the unit
+#: is in the name; the first name present wins.
+MAPPER_CPU_COUNTERS = (("scan_cpu_us_median", 1e-3), ("cpu_us_per_scan_median", 1e-3),
+                       ("scan_cpu_ms_median", 1.0), ("cpu_ms_per_scan_median", 1.0))
+MAPPER_MAP_BYTES_COUNTERS = ("map_bytes", "grid_bytes", "map_memory_bytes")
+
+
+def mapper_health_figures(counters: dict[str, int] | None) -> dict[str, float | None]:
+    """``mapper_cpu_ms_per_scan`` and ``mapper_map_mb`` from the mapper's health counters
+    (any ``slam.``/``mapper.`` prefix accepted); None for a figure it does not publish."""
+    flat: dict[str, int] = {}
+    for k, v in (counters or {}).items():
+        flat.setdefault(k.rsplit(".", 1)[-1], v)
+    cpu = next((flat[k] * scale for k, scale in MAPPER_CPU_COUNTERS if k in flat), None)
+    size = next((flat[k] for k in MAPPER_MAP_BYTES_COUNTERS if k in flat), None)
+    return {"mapper_cpu_ms_per_scan": None if cpu is None else round(float(cpu), 2),
+            "mapper_map_mb": None if size is None else round(float(size) / 1e6, 2)}
+
+
+def realtime_factors(clock: np.ndarray, window_s: float = 10.0) -> tuple[float | None, float | None]:
+    """Real-time factor of the simulator over (host time, sim time) samples (N, 2): simulated
+    over wall seconds end to end, and the lowest over any ``window_s`` of wall time."""
+    if len(clock) < 2 or clock[-1, 0] - clock[0, 0] <= 0:
+        return None, None
+    t, sim = clock[:, 0], clock[:, 1]
+    whole = float((sim[-1] - sim[0]) / (t[-1] - t[0]))
+    if t[-1] - t[0] < window_s:
+        return whole, whole
+    j = np.searchsorted(t, t + window_s)
+    ok = j < len(t)
+    i, j = np.flatnonzero(ok), j[ok]
+    worst = float(np.min((sim[j] - sim[i]) / (t[j] - t[i])))
+    return whole, worst
+
+
+def process_figures(pid: int | None) -> tuple[float | None, float | None]:
+    """(CPU seconds, resident MB) of a local process from /proc; (None, None) if unreadable."""
+    import os
+    try:
+        fields = Path(f"/proc/{int(pid)}/stat").read_text().rsplit(")", 1)[1].split()  # type: ignore[arg-type]
+        cpu = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        rss = int(fields[21]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+        return cpu, rss
+    except (OSError, ValueError, IndexError, TypeError):
+        return None, None
 
 
 @dataclass
@@ -54,6 +152,8 @@ class Observations:
     # stamp), to compare a pose with the truth of the moment it is the pose of
     truth_at: list[tuple[float, float, float]] = field(default_factory=list)           # stamp,x,y
     slam_at: list[tuple[float, float, float]] = field(default_factory=list)            # scan stamp,x,y
+    sim_clock: list[tuple[float, float]] = field(default_factory=list)                 # t, sim time
+    health: dict[str, list[tuple[float, m.Health]]] = field(default_factory=dict)      # service -> (t, beat)
     state: m.VehicleState | None = None
     state_seqs: list[int] = field(default_factory=list)
     state_log: list[m.VehicleState] = field(default_factory=list)
@@ -63,6 +163,7 @@ class Observations:
     statuses: list[m.PlanStatus] = field(default_factory=list)
     events: list[m.SimEvent] = field(default_factory=list)
     setpoint_modes: list[tuple[float, str, str]] = field(default_factory=list)   # t, mode, reason
+    scans: list[tuple[float, int]] = field(default_factory=list)    # t, returns in the lidar/scan
     link: list[tuple[float, bool]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -85,6 +186,17 @@ class Observer:
         bus.subscribe(keys.path_status, m.PlanStatus, lambda s, k: self._add(o.statuses, s))
         bus.subscribe(keys.setpoint, m.Setpoint,
                       lambda s, k: self._add(o.setpoint_modes, (o.now(), s.mode, s.reason)))
+        bus.subscribe(keys.scan, m.Scan,   # a no-return beam is +inf: the others are returns
+                      lambda s, k: self._add(o.scans, (o.now(), int(np.isfinite(s.ranges).sum()))))
+        for name in self.HEALTH_OF:
+            bus.subscribe(keys.health(name), m.Health, self._on_health)
+
+    #: services whose heartbeats the report reads (the sim's tick counters, the mapper's figures)
+    HEALTH_OF = ("sim", "mapper")
+
+    def _on_health(self, h: m.Health, key: str) -> None:
+        with self.obs.lock:
+            self.obs.health.setdefault(h.service, []).append((self.obs.now(), h))
 
     def _add(self, lst: list, item: Any) -> None:
         with self.obs.lock:
@@ -105,6 +217,7 @@ class Observer:
         with self.obs.lock:
             self.obs.truth.append((self.obs.now(), lx, ly, z, edge))
             self.obs.truth_at.append((t.stamp, lx, ly))
+            self.obs.sim_clock.append((self.obs.now(), t.sim_time))
 
     def _on_pose(self, p: m.Pose, key: str) -> None:
         with self.obs.lock:
@@ -134,6 +247,33 @@ class Mission:
         self.phase = "starting"
         self.t_takeoff: float | None = None
         self.t_landed: float | None = None
+        self.optimal_m: float | None = None
+        self.optimal_inflation_m: float | None = None
+        self.optimal_path = np.zeros((0, 2))       # local frame
+        self.flight_timeout_s = cfg.flight_timeout_s or FLIGHT_TIMEOUT_MIN_S
+        self.mapper_at_takeoff: tuple[float | None, int | None] = (None, None)   # CPU s, scans
+
+    def plan_reference(self) -> None:
+        """The optimal route on the truth (for the report's path ratio) and the flight timeout
+        that follows from it."""
+        from zenav.sim.simulator import VehicleConfig
+        t0 = time.monotonic()
+        # the planner's inflation; a world too tight for it (a 2 m door) is judged against the
+        # route that only keeps the airframe clear.  The reference never fails the mission.
+        try:
+            for inflation in (self.cfg.inflation_m or planner_inflation(), VehicleConfig().radius):
+                length, path = optimal_route(self.world, self.altitude, inflation)
+                if math.isfinite(length):
+                    self.optimal_m, self.optimal_inflation_m = length, inflation
+                    self.optimal_path = path - np.asarray(self.start)
+                    break
+        except Exception as exc:  # noqa: BLE001 - report without a reference rather than not fly
+            self.say(f"  no optimal route: {exc!r}")
+        cruise = self.cfg.cruise_speed_mps or default_cruise_speed()
+        self.flight_timeout_s = self.cfg.flight_timeout_s or flight_timeout(self.optimal_m, cruise)
+        self.say(f"[{self.obs.now():6.1f} s] optimal route on the truth "
+                 f"{'none' if self.optimal_m is None else f'{self.optimal_m:.1f} m'} "
+                 f"({time.monotonic() - t0:.1f} s); flight timeout {self.flight_timeout_s:.0f} s")
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -194,6 +334,17 @@ class Mission:
         if not r.success:
             raise MissionFailed(f"takeoff refused: {r.reason}")
         self.t_takeoff = self.obs.now()
+        self.mapper_at_takeoff = self._mapper_process()
+
+    def _mapper_process(self) -> tuple[float | None, int | None]:
+        """The mapper process's CPU seconds (from /proc: sim mode runs it on this machine) and
+        its scans processed, from its latest heartbeat."""
+        with self.obs.lock:
+            beats = list(self.obs.health.get("mapper", []))
+        if not beats:
+            return None, None
+        h = beats[-1][1]
+        return process_figures(h.pid)[0], h.counters.get("scans_processed")
 
     def fly_to_goal(self) -> None:
         self._set_phase(f"goal ({self.goal_local[0]:.1f}, {self.goal_local[1]:.1f}) sent")
@@ -210,7 +361,7 @@ class Mission:
         if st.state in ("refused", "failed"):
             raise MissionFailed(f"goal {st.state}: {st.reason}")
         self._set_phase("flying")
-        deadline = time.monotonic() + self.cfg.flight_timeout_s
+        deadline = time.monotonic() + self.flight_timeout_s
         last_print = 0.0
         while time.monotonic() < deadline:
             d = self.distance_to_goal()
@@ -227,7 +378,7 @@ class Mission:
                          f"local planner {mode}, paths {len(self.obs.paths)}, "
                          f"collisions {self.collisions()}")
             time.sleep(0.1)
-        raise MissionFailed(f"goal not reached within {self.cfg.flight_timeout_s:.0f} s")
+        raise MissionFailed(f"goal not reached within {self.flight_timeout_s:.0f} s")
 
     def land(self) -> None:
         self._set_phase("landing")
@@ -245,6 +396,7 @@ class Mission:
     def run(self, services: list[str]) -> dict[str, Any]:
         error = ""
         try:
+            self.plan_reference()
             self.wait_for_services(services)
             self.arm()
             self.takeoff()
@@ -297,6 +449,8 @@ class Mission:
             "samples_lost": missing + int(self.bus.counters.get("rx_missed.fc/state", 0)),
             "slam_error_m_median": round(float(np.median(slam_err)), 3) if len(slam_err) else None,
             "slam_error_m_max": round(float(slam_err.max()), 3) if len(slam_err) else None,
+            "scans_without_returns_fraction": no_return_fraction(o.scans, self.t_takeoff, self.t_landed),
+            **self.scale_figures(path_len if reached else None),
             "phase": self.phase,
             "error": error,
             "scenario": self.cfg.scenario,
@@ -305,6 +459,57 @@ class Mission:
             "altitude_m": self.altitude,
         }
         return rep
+
+    def scale_figures(self, flown_m: float | None) -> dict[str, Any]:
+        """The route against the optimal one, the simulator's real-time factor over the flight
+        and the mapper's cost at its end."""
+        o = self.obs
+        t0 = self.t_takeoff if self.t_takeoff is not None else 0.0
+        t1 = self.t_landed if self.t_landed is not None else math.inf
+        with o.lock:
+            clock = np.array([c for c in o.sim_clock if t0 <= c[0] <= t1]).reshape(-1, 2)
+            sim_beats = [h for t, h in o.health.get("sim", []) if t0 <= t <= t1]
+            mapper_beats = list(o.health.get("mapper", []))
+        rtf, rtf_min = realtime_factors(clock)
+        overruns = (sim_beats[-1].counters.get("sim.overruns", 0) - sim_beats[0].counters.get("sim.overruns", 0)
+                    if sim_beats else None)
+        out: dict[str, Any] = {
+            "optimal_length_m": None if self.optimal_m is None else round(self.optimal_m, 2),
+            "optimal_inflation_m": self.optimal_inflation_m,
+            "path_ratio": (round(flown_m / self.optimal_m, 3)
+                           if flown_m is not None and self.optimal_m else None),
+            "realtime_factor": None if rtf is None else round(rtf, 3),
+            "realtime_factor_min_10s": None if rtf_min is None else round(rtf_min, 3),
+            "sim_overruns": overruns,
+            "flight_timeout_s": round(self.flight_timeout_s, 1),
+        }
+        last = mapper_beats[-1][1] if mapper_beats else None
+        out.update(mapper_health_figures(last.counters if last else None))
+        # the mapper's CPU per scan is a median over its recent scans: its median over the
+        # heartbeats of the flight (a vehicle on the ground after landing scans cheaply)
+        during = [mapper_health_figures(h.counters)["mapper_cpu_ms_per_scan"]
+                  for t, h in mapper_beats if t0 <= t <= t1]
+        during = [v for v in during if v is not None]
+        if during:
+            out["mapper_cpu_ms_per_scan"] = round(float(np.median(during)), 2)
+        cpu1, rss = process_figures(last.pid) if last else (None, None)
+        cpu0, scans0 = self.mapper_at_takeoff
+        scans1 = last.counters.get("scans_processed") if last else None
+        per_scan = None
+        if None not in (cpu0, cpu1, scans0, scans1) and scans1 > scans0:  # type: ignore[operator]
+            per_scan = round((cpu1 - cpu0) / (scans1 - scans0) * 1e3, 2)  # type: ignore[operator]
+        out["mapper_process_cpu_ms_per_scan"] = per_scan
+        out["mapper_rss_mb"] = None if rss is None else round(rss, 1)
+        return out
+
+
+def no_return_fraction(scans: list[tuple[float, int]], t0: float | None, t1: float | None) -> float | None:
+    """Of the lidar scans between takeoff ``t0`` and landing ``t1`` (t, returns), the fraction
+    with no return at all (nothing within the lidar's range: open ground)."""
+    if t0 is None:
+        return None
+    n = [r for t, r in list(scans) if t0 <= t <= (math.inf if t1 is None else t1)]
+    return round(sum(1 for r in n if r == 0) / len(n), 3) if n else None
 
 
 def slam_errors(truth: np.ndarray, slam: np.ndarray) -> np.ndarray:
@@ -372,18 +577,30 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
         fig.savefig(out / "map.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
         made.append(out / "map.png")
-    fig, ax = plt.subplots(figsize=(9, 7))
-    occ = rasterize(mission.world, 0.1, altitude=mission.altitude, include_popup=True)
+    # the figure follows the world's shape; a large world gets a larger, sharper figure so a
+    # 0.3 m tree still shows at 200 m across
+    span = np.subtract(mission.world.bounds_max, mission.world.bounds_min)
+    big = float(span.max()) > 60.0
+    width = 14.0 if big else 9.0
+    fig, ax = plt.subplots(figsize=(width, max(4.0, min(width, width * span[1] / span[0]) + 1.0)))
+    res = 0.1
+    occ = rasterize(mission.world, res, altitude=mission.altitude, include_popup=True)
     ny, nx = occ.occupied.shape
     ax.imshow(np.where(occ.occupied, 0.2, 1.0), origin="lower", cmap="gray", vmin=0, vmax=1,
-              extent=(occ.origin[0] - sx, occ.origin[0] - sx + nx * 0.1,
-                      occ.origin[1] - sy, occ.origin[1] - sy + ny * 0.1))
+              extent=(occ.origin[0] - sx, occ.origin[0] - sx + nx * res,
+                      occ.origin[1] - sy, occ.origin[1] - sy + ny * res))
+    if len(mission.optimal_path):
+        op = mission.optimal_path
+        ax.plot(op[:, 0], op[:, 1], "-", color="orange", lw=1.2, alpha=0.9,
+                label=f"optimal on the truth ({mission.optimal_m:.0f} m)")
     for i, p in enumerate(o.paths):
         pts = np.asarray(p.points)
-        ax.plot(pts[:, 0], pts[:, 1], "--", lw=1, label=f"global path #{p.seq}" if i < 6 else None)
+        last = i == len(o.paths) - 1
+        ax.plot(pts[:, 0], pts[:, 1], "--", lw=1, alpha=1.0 if last or i < 6 else 0.4,
+                label=f"global path #{p.seq}" if i < 5 or last else None)
     if o.truth:
         t = np.array(o.truth)
-        ax.plot(t[:, 1], t[:, 2], "b-", lw=2, label="truth")
+        ax.plot(t[:, 1], t[:, 2], "b-", lw=1.5 if big else 2, label="truth")
     if o.slam:
         s = np.array(o.slam)
         ax.plot(s[:, 1], s[:, 2], "g:", lw=1.5, label="SLAM pose")
@@ -392,12 +609,30 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     for e in o.events:
         if e.kind == "collision" and e.position is not None:
             ax.plot([e.position[0] - sx], [e.position[1] - sy], "rx", ms=12)
+    # the world and the true flight set the view: a diverged SLAM pose must not shrink the map
+    lo = np.asarray(mission.world.bounds_min, float) - (sx, sy)
+    hi = np.asarray(mission.world.bounds_max, float) - (sx, sy)
+    if o.truth:
+        t = np.array(o.truth)
+        lo, hi = np.minimum(lo, t[:, 1:3].min(axis=0)), np.maximum(hi, t[:, 1:3].max(axis=0))
+    pad = 0.03 * float((hi - lo).max())
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m, local)")
     ax.set_ylabel("y north (m, local)")
-    ax.set_title(f"{mission.cfg.scenario} (seed {mission.cfg.seed})")
-    ax.legend(loc="best", fontsize=8)
-    fig.savefig(out / "trajectory.png", dpi=110, bbox_inches="tight")
+    title = f"{mission.cfg.scenario} (seed {mission.cfg.seed})"
+    if o.truth and mission.optimal_m:
+        t = np.array(o.truth)
+        flown = float(np.sum(np.hypot(np.diff(t[:, 1]), np.diff(t[:, 2]))))
+        title += f": flown {flown:.0f} m, optimal {mission.optimal_m:.0f} m"
+    ax.set_title(title)
+    if big:
+        ax.grid(True, lw=0.3, alpha=0.5)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    else:
+        ax.legend(loc="best", fontsize=8)
+    fig.savefig(out / "trajectory.png", dpi=130 if big else 110, bbox_inches="tight")
     plt.close(fig)
     made.append(out / "trajectory.png")
     return made

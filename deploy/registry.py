@@ -35,6 +35,7 @@ BENCHES: dict[str, Entry] = {
     "vfh": Entry("zenav.services.local_planner.bench", "main", 6, "VFH decision time at 360/720/1600 beams"),
     "planners": Entry("zenav.services.global_planner.bench", "main", 7, "the seed's Table 1 protocol + OMPL"),
     "slam": Entry("zenav.services.mapper.bench", "main", 8, "SLAM scans/s and relations error on CARMEN logs"),
+    "maplink": Entry("zenav.services.mapper.bench_link", "main", 8, "map bytes/s on the link, mapper memory, over a long flight"),
     "lidar": Entry("zenav.services.lidar.bench", "main", 5, "CPU time per 1600-beam revolution"),
     "sim": Entry("zenav.sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
     "fc_bridge": Entry("zenav.services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),

@@ -116,37 +116,43 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
-    from zenav import messages as m
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
+    from zenav.gridsync import fetch_copy
     from zenav.sim.world import load_world
 
     ground = next(c for c in profile.children if c.name == "ground/router")
     cfg = ground.host_config()
     keys = Keys(cfg.vehicle)
     world = load_world(args.scenario, seed=args.seed)
+    onboard = next(c for c in profile.children if c.name == "onboard/router").host_config()
+    inflation = cfg.service("global_planner").get("inflation_radius_m")      # None: the planner's default
+    cruise = onboard.service("local_planner").get("follower", {}).get("cruise_speed")
     services = instance_names([c for c in profile.children if not c.is_router])
     report: dict = {}
     try:
         time.sleep(0.5)
         with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
-            mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed))
+            mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed,
+                                                              inflation_m=inflation, cruise_speed_mps=cruise))
             report = mission.run(services)
-            grids = bus.query(keys.map_grid, None, m.Grid, timeout_s=5.0)
-            if grids:
-                report.update(map_quality(grids[0], world, mission.start))
+            grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
+            if grid is not None:
+                report.update(map_quality(grid, world, mission.start))
             mission.link.close()
-            plots = write_plots(out, mission, grids[0] if grids else None)
+            plots = write_plots(out, mission, grid)
     finally:
         sup.stopping.set()
         t.join(timeout=60)
     report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
     path = save_report(out, report)
     keys_shown = ("success", "reached_goal", "goal_error_m", "collisions", "min_clearance_m",
-                  "flight_time_s", "path_length_m", "replans", "link_dropouts", "samples_lost",
-                  "slam_error_m_max", "map_ghost_m2")
+                  "flight_time_s", "path_length_m", "optimal_length_m", "path_ratio", "replans",
+                  "link_dropouts", "samples_lost", "slam_error_m_max", "map_ghost_m2", "realtime_factor",
+                  "realtime_factor_min_10s", "sim_overruns", "mapper_cpu_ms_per_scan", "mapper_map_mb",
+                  "mapper_process_cpu_ms_per_scan", "mapper_rss_mb")
     print("zenav sim: " + ("SUCCESS" if report.get("success") else "FAILED")
           + (f" ({report['error']})" if report.get("error") else ""))
     for k in keys_shown:
-        print(f"  {k:<16} {report.get(k)}")
+        print(f"  {k:<30} {report.get(k)}")
     print(f"zenav sim: report {path}; plots {', '.join(str(p) for p in plots)}; logs {out / 'logs'}")
     return 0 if report.get("success") else 1

@@ -41,6 +41,32 @@ GROUP_VEHICLE = 2
 CYLINDER_SIDES = 32
 
 
+def _obstacle_mesh(obs: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame vertices (V, 3) and outward-wound triangles (T, 3) of an obstacle: a box,
+    or a cylinder as a :data:`CYLINDER_SIDES`-sided prism (radial error <= 0.5 % of r)."""
+    if isinstance(obs, Box):
+        hx, hy, hz = (v / 2.0 for v in obs.size)
+        ring = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        c, s = math.cos(obs.yaw), math.sin(obs.yaw)
+        ring = ring @ np.array([[c, s], [-s, c]]) + np.asarray(obs.center[:2])
+        z0, z1 = obs.center[2] - hz, obs.center[2] + hz
+    elif isinstance(obs, Cylinder):
+        a = np.arange(CYLINDER_SIDES) * (2.0 * math.pi / CYLINDER_SIDES)
+        ring = np.column_stack([obs.radius * np.cos(a), obs.radius * np.sin(a)]) + np.asarray(obs.center)
+        z0, z1 = obs.base, obs.base + obs.height
+    else:  # pragma: no cover - the world loader only builds the two kinds
+        raise TypeError(f"unknown obstacle {obs!r}")
+    n = len(ring)                       # ring counter-clockwise seen from above
+    verts = np.vstack([np.column_stack([ring, np.full(n, z0)]), np.column_stack([ring, np.full(n, z1)])])
+    i = np.arange(n)
+    j = (i + 1) % n
+    sides = np.concatenate([np.column_stack([i, j, n + j]), np.column_stack([i, n + j, n + i])])
+    k = np.arange(1, n - 1)
+    caps = np.concatenate([np.column_stack([np.zeros_like(k), k + 1, k]),          # bottom, facing down
+                           np.column_stack([np.full_like(k, n), n + k, n + k + 1])])  # top, facing up
+    return verts, np.concatenate([sides, caps]).astype(np.int64)
+
+
 class MotorState(enum.Enum):
     """What the motors do: stopped (disarmed), idling on the ground, or under control."""
 
@@ -136,7 +162,7 @@ class Simulator:
         self._remainder = 0.0
         self._events: list[SimEvent] = []
         self._bodies: dict[int, str] = {}
-        self._contacts: set[int] = set()
+        self._contacts: set[str] = set()   # names of the obstacles touched
         self._ground_contact = False
         self._popup_body: int | None = None
         self._spawned: list[Obstacle] = []
@@ -148,8 +174,7 @@ class Simulator:
         pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=self._cid)
         pb.setTimeStep(self._dt, physicsClientId=self._cid)
         self._ground = self._create_ground()
-        for obs in world.obstacles:
-            self._add_obstacle(obs)
+        self._static = self._add_static(world.obstacles)
         self._vehicle_id = self._create_vehicle()
         self.rest_height = self.vehicle.height / 2.0
         self._inertia = np.array(pb.getDynamicsInfo(self._vehicle_id, -1, physicsClientId=self._cid)[2])
@@ -190,6 +215,28 @@ class Simulator:
         body = pb.createMultiBody(0.0, shape, basePosition=pos, baseOrientation=orn, physicsClientId=self._cid)
         pb.setCollisionFilterGroupMask(body, -1, GROUP_WORLD, GROUP_WORLD | GROUP_VEHICLE, physicsClientId=self._cid)
         self._bodies[body] = obs.name
+        return body
+
+    def _add_static(self, obstacles: Sequence[Obstacle]) -> int | None:
+        """All of the world's obstacles as one static triangle mesh (a BVH): a ray or contact
+        test then costs about the same for 200 obstacles as for one, where separate bodies
+        cost pybullet's batch ray test and the broadphase in proportion to their number.
+        A contact with it is named after the obstacle nearest to the contact point."""
+        verts: list[np.ndarray] = []
+        tris: list[np.ndarray] = []
+        base = 0
+        for obs in obstacles:
+            v, t = _obstacle_mesh(obs)
+            verts.append(v)
+            tris.append(t + base)
+            base += len(v)
+        if not verts:
+            return None
+        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=np.vstack(verts).tolist(),
+                                        indices=np.concatenate(tris).ravel().tolist(),
+                                        flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=self._cid)
+        body = pb.createMultiBody(0.0, shape, physicsClientId=self._cid)
+        pb.setCollisionFilterGroupMask(body, -1, GROUP_WORLD, GROUP_WORLD | GROUP_VEHICLE, physicsClientId=self._cid)
         return body
 
     def _create_vehicle(self) -> int:
@@ -410,20 +457,23 @@ class Simulator:
         return rot[:, 2] * thrust, tq
 
     def _update_contacts(self, speed: float, vz: float) -> None:
-        now: set[int] = set()
+        now: set[str] = set()
         ground = False
         for c in pb.getContactPoints(bodyA=self._vehicle_id, physicsClientId=self._cid):
             other = c[2]
             if other == self._ground:
                 ground = True
+            elif other == self._static:
+                i = self.world.footprints.nearest(c[6])   # the contact point on the mesh
+                now.add(self.world.obstacles[i].name)
             elif other in self._bodies:
-                now.add(other)
+                now.add(self._bodies[other])
         p = self._state.position
         pos = (float(p[0]), float(p[1]), float(p[2]))
-        for body in sorted(now - self._contacts):
-            self._events.append(SimEvent(self._time, "collision", self._bodies[body], pos, speed))
-        for body in sorted(self._contacts - now):
-            self._events.append(SimEvent(self._time, "collision_end", self._bodies[body], pos, speed))
+        for name in sorted(now - self._contacts):
+            self._events.append(SimEvent(self._time, "collision", name, pos, speed))
+        for name in sorted(self._contacts - now):
+            self._events.append(SimEvent(self._time, "collision_end", name, pos, speed))
         if ground and not self._ground_contact and -vz > self.HARD_LANDING_SPEED:
             self._events.append(SimEvent(self._time, "hard_landing", "ground", pos, speed))
         self._contacts, self._ground_contact = now, ground

@@ -3,8 +3,10 @@
 A world is a TOML (or JSON) file describing one scenario in the ENU world frame
 (x east, y north, z up; metres, radians).  Obstacles are boxes, vertical cylinders and
 walls (a wall is a thin box given by its two end points); a ``[forest]`` table adds
-seeded random cylinders; a ``[popup]`` table describes an obstacle that is absent at
-start and appears later (:meth:`zenav.sim.simulator.Simulator.spawn_popup`).
+seeded random cylinders, a ``[campus]`` or ``[orchard]`` table a seeded layout at real scale
+that keeps a route from start to goal (re-drawn until it does, see :func:`route_problem`);
+a ``[popup]`` table describes an obstacle that is absent at start and appears later
+(:meth:`zenav.sim.simulator.Simulator.spawn_popup`).
 
 Built-in worlds live next to this module in ``sim/worlds/<name>.toml``;
 :func:`load_world` takes such a name or a path to a user's own file.
@@ -53,6 +55,18 @@ File format (every length in metres, angles in radians)::
     mean = [2.0, 0.0, 0.0]            # ENU m/s
     gust_std = 0.5                    # m/s per axis
     gust_tau = 2.0                    # s, gust correlation time
+    [campus]                          # seeded campus (_campus_layout): a street grid; lots
+    lots = [4, 3]                     # (columns, rows) with buildings, car parks with vans
+    street_width = [12.0, 16.0]       # and trucks, lawns with trees; avenue trees
+    route_clearance = 1.3             # every seed keeps a route this clear (m; required)
+    require_turns = true              # ... and blocks the straight line
+    [orchard]                         # seeded orchard (_orchard_layout): rows along x
+    rows = 8                          # with missing trees and cross alleys
+    first_row = [15.0, 10.0]          # first tree of the southmost row
+    row_length = 120.0
+    row_spacing = 7.0
+    tree_spacing = 3.5
+    route_clearance = 1.3
     [popup]
     shape = "box"                     # or "cylinder" (then radius, height)
     size = [1.0, 4.0, 3.0]
@@ -68,13 +82,15 @@ import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
-BUILTIN_WORLDS: tuple[str, ...] = ("paper-truck", "paper-room", "forest", "popup", "corridor")
+BUILTIN_WORLDS: tuple[str, ...] = ("paper-truck", "paper-room", "forest", "popup", "corridor", "campus",
+                                  "orchard", "open-field")
 
 #: Default geodetic origin (the PX4/ArduPilot SITL default near Zurich).
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
@@ -163,6 +179,54 @@ class World:
     def goal(self) -> np.ndarray:
         """Goal position at mission altitude, ENU, shape (3,)."""
         return np.array([self.goal_xy[0], self.goal_xy[1], self.mission_altitude])
+
+    @cached_property
+    def footprints(self) -> Footprints:
+        """The obstacles packed for vectorised distances (built on first use)."""
+        return Footprints(self.obstacles)
+
+
+class Footprints:
+    """Obstacle footprints packed in arrays: one vectorised distance for all of them.
+
+    A box is its centre, yaw and half extents; a cylinder is a box of no extent grown by its
+    radius, so one formula serves both (exactly :func:`_footprint_distance`)."""
+
+    def __init__(self, obstacles: Sequence[Obstacle]) -> None:
+        self.obstacles = tuple(obstacles)
+        n = len(self.obstacles)
+        self.center = np.zeros((n, 2))
+        self.cos, self.sin = np.ones(n), np.zeros(n)
+        self.half = np.zeros((n, 2))
+        self.radius = np.zeros(n)
+        self.z = np.zeros((n, 2))
+        for i, o in enumerate(self.obstacles):
+            self.center[i] = o.center[:2]
+            self.z[i] = o.z_range
+            if isinstance(o, Cylinder):
+                self.radius[i] = o.radius
+            else:
+                self.cos[i], self.sin[i] = math.cos(o.yaw), math.sin(o.yaw)
+                self.half[i] = (o.size[0] / 2.0, o.size[1] / 2.0)
+
+    def distances(self, xy: Sequence[float]) -> np.ndarray:
+        """Horizontal distance (M,) from the point ``xy`` to every footprint (0 inside)."""
+        d = np.asarray(xy, dtype=float)[:2] - self.center
+        u = np.abs(d[:, 0] * self.cos + d[:, 1] * self.sin) - self.half[:, 0]
+        v = np.abs(-d[:, 0] * self.sin + d[:, 1] * self.cos) - self.half[:, 1]
+        return np.maximum(np.hypot(np.maximum(u, 0.0), np.maximum(v, 0.0)) - self.radius, 0.0)
+
+    def covering(self, z: float) -> np.ndarray:
+        """Boolean (M,): obstacles whose vertical extent covers ``z``."""
+        return (self.z[:, 0] <= z) & (z <= self.z[:, 1])
+
+    def nearest(self, xyz: Sequence[float]) -> int:
+        """Index of the obstacle nearest to a point (those covering its z first; -1: none)."""
+        if not self.obstacles:
+            return -1
+        d = self.distances(xyz[:2])
+        d = np.where(self.covering(float(xyz[2])), d, d + 1e6)
+        return int(np.argmin(d))
 
 
 @dataclass(frozen=True)
@@ -298,6 +362,252 @@ def _generate_forest(t: Mapping[str, Any], start: np.ndarray, goal: np.ndarray, 
     return trees
 
 
+# --------------------------------------------------------------------------- seeded layouts at real scale
+
+#: layouts drawn per seed before a world with no route is refused
+MAX_LAYOUT_DRAWS = 25
+
+
+def _pair(t: Mapping[str, Any], key: str, what: str, default: tuple[float, float],
+          positive: bool = True) -> tuple[float, float]:
+    """A ``[lo, hi]`` range (lo <= hi; both > 0 when ``positive``)."""
+    lo, hi = _floats(t.get(key, list(default)), 2, f"{what}.{key}")
+    if lo > hi or (positive and lo <= 0):
+        raise WorldError(f"{what}.{key}: need {'0 < ' if positive else ''}min <= max, got {[lo, hi]}")
+    return lo, hi
+
+
+def _count(t: Mapping[str, Any], key: str, what: str, default: int, minimum: int = 0) -> int:
+    v = t.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        raise WorldError(f"{what}.{key}: expected an integer >= {minimum}, got {v!r}")
+    return v
+
+
+def _counts(t: Mapping[str, Any], key: str, what: str, default: tuple[int, int], minimum: int = 0) -> tuple[int, int]:
+    """Two integers >= ``minimum`` (``[a, b]``)."""
+    v = t.get(key, list(default))
+    if (not isinstance(v, (list, tuple)) or len(v) != 2
+            or any(isinstance(x, bool) or not isinstance(x, int) or x < minimum for x in v)):
+        raise WorldError(f"{what}.{key}: expected two integers >= {minimum}, got {v!r}")
+    return int(v[0]), int(v[1])
+
+
+def _rect_box(name: str, x0: float, y0: float, x1: float, y1: float, height: float) -> Box:
+    """An axis-aligned box standing on the ground over the rectangle [x0, x1] x [y0, y1]."""
+    return Box(name=name, center=((x0 + x1) / 2.0, (y0 + y1) / 2.0, height / 2.0),
+               size=(x1 - x0, y1 - y0, height))
+
+
+def _far_from(obs: Obstacle, others: Sequence[Obstacle], gap: float) -> bool:
+    """True when ``obs``'s footprint (a cylinder here) keeps ``gap`` from every other one."""
+    if not others or not isinstance(obs, Cylinder):
+        return True
+    pt = np.asarray(obs.center, dtype=float).reshape(1, 2)
+    return all(_footprint_distance(o, pt)[0] > obs.radius + gap for o in others)
+
+
+def _building(rng: np.random.Generator, name: str, x0: float, y0: float, x1: float, y1: float,
+              heights: tuple[float, float]) -> list[Box]:
+    """One building on a lot: a block, an L, a U (three wings) or a pair with a passage."""
+    sb = float(rng.uniform(2.0, 5.0))                       # setback from the lot's edge
+    x0, y0, x1, y1 = x0 + sb, y0 + sb, x1 - sb, y1 - sb
+    w, d = x1 - x0, y1 - y0
+    h = float(rng.uniform(*heights))
+    shape = rng.choice(["block", "L", "U", "pair"], p=[0.35, 0.3, 0.15, 0.2])
+    if min(w, d) < 20.0 and shape != "block":
+        shape = "block"
+    a = float(rng.uniform(8.0, max(8.0, min(14.0, 0.4 * min(w, d)))))  # wing depth
+    if shape == "block":
+        bw, bd = w * float(rng.uniform(0.55, 1.0)), d * float(rng.uniform(0.55, 1.0))
+        u, v = float(rng.uniform(0.0, w - bw)), float(rng.uniform(0.0, d - bd))
+        rects = [(u, v, u + bw, v + bd)]
+    elif shape == "L":
+        rects = [(0.0, 0.0, w, a), (0.0, a, a, d * float(rng.uniform(0.7, 1.0)))]
+    elif shape == "U":
+        rects = [(0.0, 0.0, w, a), (0.0, a, a, d), (w - a, a, w, d * float(rng.uniform(0.6, 1.0)))]
+    else:                                                   # two wings with a passage between
+        g = float(rng.uniform(8.0, 12.0))
+        if w >= d:
+            half = (w - g) / 2.0
+            rects = [(0.0, 0.0, half, d * float(rng.uniform(0.6, 1.0))),
+                     (w - half, d * float(rng.uniform(0.0, 0.4)), w, d)]
+        else:
+            half = (d - g) / 2.0
+            rects = [(0.0, 0.0, w * float(rng.uniform(0.6, 1.0)), half),
+                     (w * float(rng.uniform(0.0, 0.4)), d - half, w, d)]
+    flip_x, flip_y = bool(rng.integers(2)), bool(rng.integers(2))
+    out = []
+    for k, (u0, v0, u1, v1) in enumerate(rects):
+        if flip_x:
+            u0, u1 = w - u1, w - u0
+        if flip_y:
+            v0, v1 = d - v1, d - v0
+        out.append(_rect_box(f"{name}{'abc'[k]}", x0 + u0, y0 + v0, x0 + u1, y0 + v1,
+                             h * float(rng.uniform(0.8, 1.0)) if k else h))
+    return out
+
+
+def _parking(rng: np.random.Generator, name: str, x0: float, y0: float, x1: float, y1: float,
+             van_height: tuple[float, float], truck_height: tuple[float, float]) -> list[Box]:
+    """A car park: rows of bays 3 m wide with vans (2.0 x 5.2 m) and box trucks (2.4 x 7 m)
+    nose to the row line, aisles of 7.5 m between the rows; about a third of the bays empty."""
+    sb, bay, depth, aisle = 2.5, 3.0, 7.0, 7.5
+    x0, y0, x1, y1 = x0 + sb, y0 + sb, x1 - sb, y1 - sb
+    out: list[Box] = []
+    y = y0
+    while y + depth <= y1:
+        for k in range(int((x1 - x0) // bay)):
+            if rng.random() < 0.35:
+                continue
+            truck = rng.random() < 0.3
+            width, length = (2.4, 7.0) if truck else (2.0, 5.2)
+            height = float(rng.uniform(*(truck_height if truck else van_height)))
+            cx = x0 + (k + 0.5) * bay
+            out.append(Box(name=f"{name}{'truck' if truck else 'van'}{len(out)}",
+                           center=(cx, y + length / 2.0, height / 2.0), size=(width, length, height)))
+        y += depth + aisle
+    return out
+
+
+def _scatter_trees(rng: np.random.Generator, name: str, lo: np.ndarray, hi: np.ndarray, count: int,
+                   radius: tuple[float, float], height: tuple[float, float], spacing: float,
+                   avoid: Sequence[Obstacle] = ()) -> list[Cylinder]:
+    trees: list[Cylinder] = []
+    for _ in range(count * 20):
+        if len(trees) >= count:
+            break
+        p = rng.uniform(lo, hi)
+        tree = Cylinder(name=f"{name}{len(trees)}", center=(float(p[0]), float(p[1])),
+                        radius=float(rng.uniform(*radius)), height=float(rng.uniform(*height)))
+        if _far_from(tree, trees, spacing) and _far_from(tree, avoid, 1.5):
+            trees.append(tree)
+    return trees
+
+
+def _campus_layout(t: Mapping[str, Any], lo: np.ndarray, hi: np.ndarray,
+                   rng: np.random.Generator) -> list[Obstacle]:
+    """A street grid over the region; each lot between the streets holds a building (block, L,
+    U or a pair), a car park or a lawn with trees, and avenue trees line the streets."""
+    what = "campus"
+    cols, rows = _counts(t, "lots", what, (4, 3), minimum=1)
+    widths = _pair(t, "street_width", what, (12.0, 16.0))
+    jitter = _number(t, "street_jitter", what, 3.0)
+    p_building = _number(t, "building_share", what, 0.6)
+    p_parking = _number(t, "parking_share", what, 0.2)
+    if not (0 <= p_building and 0 <= p_parking and p_building + p_parking <= 1):
+        raise WorldError(f"{what}: building_share + parking_share must lie in [0, 1]")
+    b_height = _pair(t, "building_height", what, (6.0, 20.0))
+    van_h, truck_h = _pair(t, "van_height", what, (2.7, 3.0)), _pair(t, "truck_height", what, (3.2, 3.8))
+    t_radius, t_height = _pair(t, "tree_radius", what, (0.3, 0.6)), _pair(t, "tree_height", what, (6.0, 12.0))
+    avenue = _number(t, "avenue_spacing", what, 10.0, positive=True)
+
+    def lines(a: float, b: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        w = rng.uniform(*widths, n + 1)
+        c = np.linspace(a + w[0] / 2.0, b - w[-1] / 2.0, n + 1)
+        c[1:-1] += rng.uniform(-jitter, jitter, n - 1)
+        return c, w
+
+    xc, xw = lines(float(lo[0]), float(hi[0]), cols)
+    yc, yw = lines(float(lo[1]), float(hi[1]), rows)
+    kinds = rng.choice(["building", "parking", "lawn"], size=(rows, cols),
+                       p=[p_building, p_parking, 1.0 - p_building - p_parking])
+    out: list[Obstacle] = []
+    for j in range(rows):
+        for i in range(cols):
+            x0, x1 = xc[i] + xw[i] / 2.0, xc[i + 1] - xw[i + 1] / 2.0
+            y0, y1 = yc[j] + yw[j] / 2.0, yc[j + 1] - yw[j + 1] / 2.0
+            if x1 - x0 < 12.0 or y1 - y0 < 12.0:
+                continue
+            lot = f"lot{j}{i}-"
+            kind = kinds[j, i]
+            if kind == "building":
+                here: list[Obstacle] = list(_building(rng, lot + "building", x0, y0, x1, y1, b_height))
+            elif kind == "parking":
+                here = list(_parking(rng, lot, x0, y0, x1, y1, van_h, truck_h))
+            else:
+                here = list(_scatter_trees(rng, lot + "tree", np.array([x0 + 3.0, y0 + 3.0]),
+                                           np.array([x1 - 3.0, y1 - 3.0]), int(rng.integers(3, 10)),
+                                           t_radius, t_height, 5.0))
+            # avenue trees 1.5 m inside the lot's edges, about every `avenue` metres
+            for (ax, ay), (bx, by) in (((x0, y0), (x1, y0)), ((x0, y1), (x1, y1)),
+                                       ((x0, y0), (x0, y1)), ((x1, y0), (x1, y1))):
+                length = math.hypot(bx - ax, by - ay)
+                inward = np.array([np.sign((x0 + x1) / 2.0 - ax) if ax == bx else 0.0,
+                                   np.sign((y0 + y1) / 2.0 - ay) if ay == by else 0.0]) * 1.5
+                for s in np.arange(avenue / 2.0, length - 2.0, avenue):
+                    if rng.random() < 0.4:
+                        continue
+                    p = np.array([ax, ay]) + (np.array([bx, by]) - np.array([ax, ay])) * (s / length) + inward
+                    tree = Cylinder(name=f"{lot}avenue{len(here)}", center=(float(p[0]), float(p[1])),
+                                    radius=float(rng.uniform(*t_radius)), height=float(rng.uniform(*t_height)))
+                    if _far_from(tree, here, 1.5):
+                        here.append(tree)
+            out.extend(here)
+    return out
+
+
+def _orchard_layout(t: Mapping[str, Any], lo: np.ndarray, hi: np.ndarray,
+                    rng: np.random.Generator) -> list[Obstacle]:
+    """Rows of trees along x; trees are missing at random and cross alleys cut every row."""
+    what = "orchard"
+    rows = _count(t, "rows", what, 8, minimum=1)
+    x0, y0 = _floats(t.get("first_row"), 2, f"{what}.first_row")
+    length = _number(t, "row_length", what, positive=True)
+    row_spacing = _number(t, "row_spacing", what, 7.0, positive=True)
+    spacing = _number(t, "tree_spacing", what, 3.5, positive=True)
+    radius, height = _pair(t, "canopy_radius", what, (0.9, 1.2)), _pair(t, "height", what, (3.0, 4.5))
+    missing = _number(t, "missing", what, 0.08)
+    a_lo, a_hi = _counts(t, "alleys", what, (0, 2))
+    alley_width = _number(t, "alley_width", what, 6.0, positive=True)
+    jitter = _number(t, "jitter", what, 0.15)
+    if not 0.0 <= missing < 1.0:
+        raise WorldError(f"{what}.missing must be in [0, 1), got {missing}")
+    if a_lo > a_hi:
+        raise WorldError(f"{what}.alleys: need min <= max, got {[a_lo, a_hi]}")
+    n_alleys = int(rng.integers(a_lo, a_hi + 1))
+    alleys = rng.uniform(x0 + 0.15 * length, x0 + 0.85 * length, n_alleys)
+    out: list[Obstacle] = []
+    for j in range(rows):
+        for k in range(int(length // spacing) + 1):
+            x, y = x0 + k * spacing, y0 + j * row_spacing
+            if np.any(np.abs(alleys - x) < alley_width / 2.0 + radius[1]) or rng.random() < missing:
+                continue
+            dx, dy = rng.normal(0.0, jitter, 2) if jitter > 0 else (0.0, 0.0)
+            out.append(Cylinder(name=f"row{j}-tree{k}", center=(float(x + dx), float(y + dy)),
+                                radius=float(rng.uniform(*radius)), height=float(rng.uniform(*height))))
+    return out
+
+
+_LAYOUTS = {"campus": _campus_layout, "orchard": _orchard_layout}
+
+
+def _generate_layout(kind: str, t: Mapping[str, Any], start: np.ndarray, goal: np.ndarray, seed: int,
+                     bounds: tuple[Sequence[float], Sequence[float]], fixed: Sequence[Obstacle]) -> list[Obstacle]:
+    """A seeded ``campus`` or ``orchard`` layout that leaves a route from start to goal at least
+    ``route_clearance`` from every obstacle (and, with ``require_turns``, none in a straight
+    line).  A layout that fails the check is re-drawn from the same generator (deterministic
+    per seed); after :data:`MAX_LAYOUT_DRAWS` draws the world is refused."""
+    lo = np.array(_floats(t.get("region_min", list(bounds[0])), 2, f"{kind}.region_min"))
+    hi = np.array(_floats(t.get("region_max", list(bounds[1])), 2, f"{kind}.region_max"))
+    if np.any(hi <= lo):
+        raise WorldError(f"{kind}: region_max must exceed region_min")
+    keep_free = _number(t, "clearance", kind, 6.0)
+    route_clearance = _number(t, "route_clearance", kind, positive=True)
+    turns = bool(t.get("require_turns", False))
+    altitude = float(goal[2])
+    rng = np.random.default_rng(seed)
+    why = ""
+    for _ in range(MAX_LAYOUT_DRAWS):
+        drawn = [o for o in _LAYOUTS[kind](t, lo, hi, rng)
+                 if min(_footprint_distance(o, np.array([start[:2], goal[:2]]))) > keep_free]
+        why = route_problem([*fixed, *drawn], start[:2], goal[:2], bounds, altitude, route_clearance,
+                            require_turns=turns)
+        if not why:
+            return drawn
+    raise WorldError(f"{kind} seed {seed}: no layout in {MAX_LAYOUT_DRAWS} draws has a route ({why})")
+
+
 def _parse_popup(t: Mapping[str, Any]) -> Popup:
     what = "popup"
     shape = t.get("shape", "box")
@@ -371,6 +681,10 @@ def parse_world(data: Mapping[str, Any], seed: int = 0, density: float | None = 
     goal = np.array([*goal_xy, alt])
     if "forest" in data:
         obstacles.extend(_generate_forest(_table(data, "forest"), start, goal, seed, density))
+    for kind in _LAYOUTS:
+        if kind in data:
+            obstacles.extend(_generate_layout(kind, _table(data, kind), start, goal, seed, (bmin, bmax),
+                                              tuple(obstacles)))
     popup = _parse_popup(_table(data, "popup")) if "popup" in data else None
     wind = _parse_wind(_table(data, "wind", required=False))
 
@@ -420,14 +734,11 @@ def _footprint_distance(obs: Obstacle, pts: np.ndarray) -> np.ndarray:
 def obstacles_at(world: World, xy: Sequence[float], clearance: float = 0.0,
                  z: float | None = None) -> list[Obstacle]:
     """Obstacles whose footprint lies within ``clearance`` of ``xy`` (and cover ``z`` if given)."""
-    pt = np.asarray(xy, dtype=float).reshape(1, 2)
-    out = []
-    for obs in world.obstacles:
-        if z is not None and not (obs.z_range[0] <= z <= obs.z_range[1]):
-            continue
-        if _footprint_distance(obs, pt)[0] <= clearance:
-            out.append(obs)
-    return out
+    fp = world.footprints
+    hit = fp.distances(np.asarray(xy, dtype=float).reshape(2)) <= clearance
+    if z is not None:
+        hit &= fp.covering(z)
+    return [fp.obstacles[i] for i in np.flatnonzero(hit)]
 
 
 def _cells_touching(obs: Obstacle, cx: np.ndarray, cy: np.ndarray, half: float, inflate: float) -> np.ndarray:
@@ -447,6 +758,79 @@ def _cells_touching(obs: Obstacle, cx: np.ndarray, cy: np.ndarray, half: float, 
     eps = 1e-9  # cells that merely share an edge with the obstacle stay free
     return ((du < hx + cell_proj - eps) & (dv < hy + cell_proj - eps)
             & (np.abs(dx) < half + hx * c + hy * s - eps) & (np.abs(dy) < half + hx * s + hy * c - eps))
+
+
+def _footprint_aabb(obs: Obstacle, grow: float) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of the obstacle footprint grown by ``grow``."""
+    if isinstance(obs, Cylinder):
+        r = obs.radius + grow
+        return obs.center[0] - r, obs.center[1] - r, obs.center[0] + r, obs.center[1] + r
+    c, s = abs(math.cos(obs.yaw)), abs(math.sin(obs.yaw))
+    hx, hy = obs.size[0] / 2.0, obs.size[1] / 2.0
+    ex, ey = hx * c + hy * s + grow, hx * s + hy * c + grow
+    return obs.center[0] - ex, obs.center[1] - ey, obs.center[0] + ex, obs.center[1] + ey
+
+
+def _occupancy(obstacles: Iterable[Obstacle], lo: np.ndarray, hi: np.ndarray, resolution: float, z: float,
+               inflate: float) -> np.ndarray:
+    """Boolean (ny, nx) grid of the cells over [lo, hi] that touch an obstacle cut by the plane
+    at ``z``; each obstacle is tested only over the window of cells its grown footprint spans."""
+    nx, ny = (int(math.ceil(v)) for v in (hi - lo) / resolution)
+    if nx * ny > 64_000_000:
+        raise ValueError(f"grid of {nx} x {ny} cells is too large; raise the resolution")
+    half = resolution / 2.0
+    cx = lo[0] + (np.arange(nx) + 0.5) * resolution
+    cy = lo[1] + (np.arange(ny) + 0.5) * resolution
+    occ = np.zeros((ny, nx), dtype=bool)
+    for obs in obstacles:
+        z0, z1 = obs.z_range
+        if not z0 <= z <= z1:
+            continue
+        x0, y0, x1, y1 = _footprint_aabb(obs, inflate + resolution)
+        i0, i1 = max(int(math.floor((x0 - lo[0]) / resolution)), 0), min(int(math.ceil((x1 - lo[0]) / resolution)), nx)
+        j0, j1 = max(int(math.floor((y0 - lo[1]) / resolution)), 0), min(int(math.ceil((y1 - lo[1]) / resolution)), ny)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        occ[j0:j1, i0:i1] |= _cells_touching(obs, cx[None, i0:i1], cy[j0:j1, None], half, inflate)
+    return occ
+
+
+def route_problem(obstacles: Iterable[Obstacle], start: Sequence[float], goal: Sequence[float],
+                  bounds: tuple[Sequence[float], Sequence[float]], altitude: float, clearance: float, *,
+                  require_turns: bool = False, resolution: float = 0.25) -> str:
+    """Why no route joins ``start`` to ``goal`` (x, y) inside ``bounds`` at ``altitude`` keeping
+    ``clearance`` from every obstacle ("" when one does).  A cell is free when no point of it
+    lies within ``clearance`` of an obstacle (footprints grown by ``clearance``, boxes with
+    square corners: stricter than the planner's centre-to-centre inflation, so a route found
+    here is one the planner has too); routes join free cells 8-connected.  With
+    ``require_turns`` a free straight line counts as a problem (the route must turn)."""
+    from scipy import ndimage
+
+    lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+    free = ~_occupancy(obstacles, lo, hi, resolution, float(altitude), float(clearance))
+    ny, nx = free.shape
+
+    def cell(p: Sequence[float]) -> tuple[int, int] | None:
+        ix, iy = (int(math.floor((float(p[k]) - lo[k]) / resolution)) for k in (0, 1))
+        return (iy, ix) if 0 <= ix < nx and 0 <= iy < ny else None
+
+    cs, cg = cell(start), cell(goal)
+    for label, c, p in (("start", cs, start), ("goal", cg, goal)):
+        if c is None:
+            return f"{label} {tuple(p)} lies outside the bounds"
+        if not free[c]:
+            return f"{label} {tuple(p)} is within {clearance:g} m of an obstacle"
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
+    if labels[cs] != labels[cg]:
+        return f"no route {clearance:g} m clear of every obstacle"
+    if require_turns:
+        n = int(math.dist(start[:2], goal[:2]) / (resolution / 2.0)) + 2
+        pts = np.linspace(np.asarray(start[:2], float), np.asarray(goal[:2], float), n)
+        ix = np.clip(np.floor((pts[:, 0] - lo[0]) / resolution).astype(int), 0, nx - 1)
+        iy = np.clip(np.floor((pts[:, 1] - lo[1]) / resolution).astype(int), 0, ny - 1)
+        if free[iy, ix].all():
+            return "the straight line from start to goal is free (no turns)"
+    return ""
 
 
 def rasterize(world: World, resolution: float, *, altitude: float | None = None,
@@ -470,20 +854,10 @@ def rasterize(world: World, resolution: float, *, altitude: float | None = None,
     lo_a, hi_a = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     if lo_a.shape != (2,) or hi_a.shape != (2,) or np.any(hi_a <= lo_a) or not np.all(np.isfinite([lo_a, hi_a])):
         raise ValueError(f"bounds must be ((xmin, ymin), (xmax, ymax)) with max > min, got {bounds!r}")
-    nx, ny = (int(math.ceil(v)) for v in (hi_a - lo_a) / resolution)
-    if nx * ny > 64_000_000:
-        raise ValueError(f"grid of {nx} x {ny} cells is too large; raise the resolution")
-    half = resolution / 2.0
-    cx = (lo_a[0] + (np.arange(nx) + 0.5) * resolution)[None, :]
-    cy = (lo_a[1] + (np.arange(ny) + 0.5) * resolution)[:, None]
-    occ = np.zeros((ny, nx), dtype=bool)
     obstacles = list(world.obstacles) + list(extra)
     if include_popup and world.popup is not None:
         obstacles.append(world.popup.obstacle)
-    for obs in obstacles:
-        z0, z1 = obs.z_range
-        if z0 <= z <= z1:
-            occ |= _cells_touching(obs, cx, cy, half, inflate)
+    occ = _occupancy(obstacles, lo_a, hi_a, float(resolution), z, inflate)
     return OccupancyGrid2D(occupied=occ, origin=(float(lo_a[0]), float(lo_a[1])), resolution=float(resolution))
 
 
@@ -500,9 +874,11 @@ def clearance(world: World, position: Sequence[float], extra: Iterable[Obstacle]
     p = np.asarray(position, dtype=float)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"position must be a finite (3,) point, got {position!r}")
-    best = math.inf
+    fp = world.footprints
+    cover = fp.covering(float(p[2]))
+    best = float(fp.distances(p[:2])[cover].min()) if cover.any() else math.inf
     pt = p[:2].reshape(1, 2)
-    for obs in (*world.obstacles, *extra):
+    for obs in extra:
         z0, z1 = obs.z_range
         if z0 <= p[2] <= z1:
             best = min(best, float(_footprint_distance(obs, pt)[0]))

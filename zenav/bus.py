@@ -199,10 +199,14 @@ class Bus:
 
     # ------------------------------------------------------------------ query
     def query(self, key: str, request: m.Message | None, reply_types: type[M] | Iterable[type[m.Message]],
-              timeout_s: float = 5.0) -> list[M]:
-        """Send a query, return the valid decoded replies (invalid ones are counted and logged)."""
+              timeout_s: float = 5.0, *, every_reply: bool = False) -> list[M]:
+        """Send a query, return the valid decoded replies (invalid ones are counted and logged).
+        ``every_reply``: no consolidation, so a queryable that answers in several samples on
+        the same key (a large map) gets all of them through, in order."""
         kinds = (reply_types,) if isinstance(reply_types, type) else tuple(reply_types)
         kw: dict[str, Any] = {"timeout": timeout_s, "priority": CONTROL}
+        if every_reply:
+            kw["consolidation"] = zenoh.ConsolidationMode.NONE
         if request is not None:
             kw["payload"] = request.encode()
         out: list[M] = []
@@ -220,9 +224,11 @@ class Bus:
         return out
 
     def queryable(self, key: str, request_types: type[M] | Iterable[type[m.Message]] | None,
-                  handler: Callable[[M | None], m.Message | None], *, name: str = "query",
-                  workers: int = 1) -> Any:
-        """Serve ``key``: ``handler(request)`` returns the reply message (None: no reply).
+                  handler: Callable[[M | None], m.Message | Sequence[m.Message] | None], *,
+                  name: str = "query", workers: int = 1) -> Any:
+        """Serve ``key``: ``handler(request)`` returns the reply message, or a list of them
+        (several samples, e.g. a large map in parts; the querier needs ``every_reply``), or
+        None (no reply).
         Requests are decoded and validated; invalid ones get an error reply with the reason.
         Handlers run on ``workers`` threads, never on Zenoh's callback thread: with one, one at
         a time; with more, a slow request (a takeoff waiting for altitude) does not hold back
@@ -274,8 +280,8 @@ class Bus:
             return
         reply = self._call(handler, name, request)
         try:
-            if reply is not None:
-                q.reply(key, reply.encode())
+            for r in ([] if reply is None else [reply] if isinstance(reply, m.Message) else reply):
+                q.reply(key, r.encode())
         except m.MessageError as exc:
             self.count(f"handler_error.{name}")
             self.log.error("reply does not encode: %s", exc)

@@ -146,10 +146,13 @@ class Array(Spec):
     """
 
     def __init__(self, dtype: str, shape: tuple[int | None, ...], *, max_elems: int,
-                 lo: float | None = None, hi: float | None = None, finite: bool = True):
+                 lo: float | None = None, hi: float | None = None, finite: bool = True,
+                 posinf: bool = False):
         self.dtype = np.dtype(dtype).newbyteorder("<") if np.dtype(dtype).itemsize > 1 else np.dtype(dtype)
         self.shape, self.max_elems = shape, max_elems
-        self.lo, self.hi, self.finite = lo, hi, finite
+        #: posinf: +inf is a legal value (a marker, e.g. a lidar beam with no return); NaN and
+        #: -inf are still refused, and lo / hi bound the finite values
+        self.lo, self.hi, self.finite, self.posinf = lo, hi, finite, posinf
 
     def load(self, value: Any, where: str) -> np.ndarray:
         if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
@@ -177,9 +180,18 @@ class Array(Spec):
     def _check_values(self, arr: np.ndarray, where: str) -> None:
         if arr.size == 0:
             return
-        if self.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            bad = int(np.flatnonzero(~np.isfinite(arr.ravel()))[0])
-            raise _fail(where, f"non-finite value at flat index {bad}")
+        if self.finite and arr.dtype.kind == "f":
+            ok = np.isfinite(arr)
+            if self.posinf:
+                ok |= np.isposinf(arr)
+            if not ok.all():
+                bad = int(np.flatnonzero(~ok.ravel())[0])
+                raise _fail(where, f"non-finite value {arr.ravel()[bad]} at flat index {bad}"
+                            + (" (only +inf is allowed)" if self.posinf else ""))
+            if self.posinf:
+                arr = arr[np.isfinite(arr)]
+                if arr.size == 0:
+                    return
         if self.lo is not None or self.hi is not None:
             lo, hi = arr.min(), arr.max()
             if self.lo is not None and lo < self.lo:
@@ -227,13 +239,32 @@ class StrIntMap(Spec):
         return {str(k): int(v) for k, v in value.items()}
 
 
-class Tiles(Spec):
-    """Dirty map tiles: a list of ``{ix, iy, data}`` with ``data`` the zlib-compressed int8
-    cells of one tile (row-major, ``tile x tile`` except at the grid's right/top edge).
-    Decompression is bounded, so a zip bomb is refused, not expanded."""
+@dataclass(frozen=True)
+class PackedCells:
+    """A tile's int8 cells already zlib-compressed (row-major ``h x w``): what a producer
+    that keeps its tiles compressed passes to :class:`Tiles` instead of an array.  Decoding
+    always gives arrays."""
 
-    def __init__(self, max_tiles: int = 65536, max_tile_cells: int = 256 * 256):
+    h: int
+    w: int
+    data: bytes
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.h, self.w)
+
+
+class Tiles(Spec):
+    """Map tiles: a list of ``{ix, iy, h, w, data}``; ``(ix, iy)`` is the tile's place on the
+    world-anchored tile lattice (any sign; see :class:`GridDelta`), ``data`` the
+    zlib-compressed int8 cells (row-major ``h x w``, row 0 south).  Decoded as a list of
+    ``(ix, iy, cells)`` with ``cells`` a read-only int8 array.  Decompression is bounded per
+    tile and per message, so a zip bomb is refused, not expanded."""
+
+    def __init__(self, max_tiles: int = 65536, max_tile_cells: int = 256 * 256,
+                 max_total_cells: int = 1 << 26):
         self.max_tiles, self.max_tile_cells = max_tiles, max_tile_cells
+        self.max_total_cells = max_total_cells
 
     def load(self, value: Any, where: str) -> list[tuple[int, int, np.ndarray]]:
         if not isinstance(value, list):
@@ -241,14 +272,19 @@ class Tiles(Spec):
         if len(value) > self.max_tiles:
             raise _fail(where, f"{len(value)} tiles exceed {self.max_tiles}")
         out = []
+        total = 0
+        lim = Int(-(1 << 30), 1 << 30)
         for i, t in enumerate(value):
             w = f"{where}[{i}]"
             if not isinstance(t, dict) or set(t) != {"ix", "iy", "h", "w", "data"}:
                 raise _fail(w, "expected a tile map {ix, iy, h, w, data}")
-            ix, iy = Int(0, 1 << 20).load(t["ix"], w + ".ix"), Int(0, 1 << 20).load(t["iy"], w + ".iy")
+            ix, iy = lim.load(t["ix"], w + ".ix"), lim.load(t["iy"], w + ".iy")
             h, wd = Int(1, 4096).load(t["h"], w + ".h"), Int(1, 4096).load(t["w"], w + ".w")
             if h * wd > self.max_tile_cells:
                 raise _fail(w, f"tile of {h}x{wd} cells exceeds {self.max_tile_cells}")
+            total += h * wd
+            if total > self.max_total_cells:
+                raise _fail(w, f"more than {self.max_total_cells} cells in one message")
             if not isinstance(t["data"], (bytes, bytearray)):
                 raise _fail(w, "data is not bytes")
             d = zlib.decompressobj()
@@ -266,6 +302,10 @@ class Tiles(Spec):
     def dump(self, value: Any) -> list[dict]:
         out = []
         for ix, iy, cells in value:
+            if isinstance(cells, PackedCells):
+                out.append({"ix": int(ix), "iy": int(iy), "h": int(cells.h), "w": int(cells.w),
+                            "data": bytes(cells.data)})
+                continue
             c = np.ascontiguousarray(cells, dtype=np.int8)
             out.append({"ix": int(ix), "iy": int(iy), "h": int(c.shape[0]), "w": int(c.shape[1]),
                         "data": zlib.compress(c.tobytes(), 6)})
@@ -429,6 +469,11 @@ AUTOPILOTS = ("ardupilot", "px4", "unknown")
 SETPOINT_MODES = ("follow", "avoid", "hold", "brake", "land", "idle")
 COMMAND_ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "goto", "resume")
 PLAN_STATES = ("planning", "ok", "refused", "failed")
+#: ``PlanStatus.code``: the global planner's outcome codes (its ``PlanCode`` enum; a test keeps
+#: the two equal), "" = none given (a "planning" acknowledgement)
+PLAN_CODES = ("", "ok", "no_map", "no_pose", "no_goal", "goal_not_finite", "goal_beyond_radius",
+              "goal_blocked", "start_blocked", "unreachable", "timeout", "too_far", "start_outside_grid",
+              "goal_outside_grid", "bad_problem", "internal_error")
 SERVICE_STATES = ("starting", "running", "degraded", "stopping")
 SIM_EVENT_KINDS = ("collision", "popup", "scenario", "reset", "goal_reached")
 
@@ -438,12 +483,19 @@ SIM_EVENT_KINDS = ("collision", "popup", "scenario", "reset", "goal_reached")
 @register
 @dataclass(kw_only=True)
 class Scan(Message):
-    """``lidar/scan``: one lidar revolution in the sensor frame (x forward, angles CCW)."""
+    """``lidar/scan``: one lidar revolution in the sensor frame (x forward, angles CCW).
+
+    ``ranges[i]`` is a return at that distance (m), or ``+inf``: beam i came back with no
+    return, i.e. nothing within ``range_max`` along it (REP 117's convention).  A revolution
+    whose beams are all ``+inf`` is a valid scan that says "nothing within range".  NaN and
+    -inf are refused on decode; finite values outside ``[range_min, range_max]`` (0 in old
+    recordings) are not returns, and consumers ignore them (the lidar service never sends
+    them)."""
     TYPE = "scan"
     seq: int = spec(Int(0), default=0)
     frame: str = spec(NAME, default="lidar")
     angles: np.ndarray = spec(Array("<f4", (None,), max_elems=16384, lo=-TWO_PI, hi=2 * TWO_PI))
-    ranges: np.ndarray = spec(Array("<f4", (None,), max_elems=16384, lo=0.0, hi=1000.0))
+    ranges: np.ndarray = spec(Array("<f4", (None,), max_elems=16384, lo=0.0, hi=1000.0, posinf=True))
     intensities: np.ndarray | None = spec(Optional(Array("<f4", (None,), max_elems=16384)), default=None)
     range_min: float = spec(Float(0.0, 1000.0), default=0.0)
     range_max: float = spec(Float(0.0, 1000.0), default=100.0)
@@ -453,6 +505,18 @@ class Scan(Message):
         _same_len("scan", angles=self.angles, ranges=self.ranges, intensities=self.intensities)
         if self.range_max < self.range_min:
             raise MessageError("scan: range_max < range_min")
+        if self.range_max <= 0.0 and np.isposinf(np.asarray(self.ranges)).any():
+            raise MessageError("scan: no-return (+inf) beams need range_max > 0")
+
+    @property
+    def no_return(self) -> np.ndarray:
+        """Per beam: True where the beam had no return within ``range_max`` (+inf)."""
+        return np.isposinf(np.asarray(self.ranges))
+
+    def to_jsonable(self) -> dict[str, Any]:
+        out = super().to_jsonable()       # strict JSON has no infinity: a no-return is null
+        out["ranges"] = [None if math.isinf(r) else r for r in out["ranges"]]
+        return out
 
 
 @register
@@ -509,17 +573,13 @@ class Pose(Message):
     scan_stamp: float = spec(STAMP, default=0.0)
 
 
-def _grid_geometry_ok(resolution: float, origin: tuple[float, float]) -> None:
-    del origin  # range-checked by its spec
-    if resolution <= 0:
-        raise MessageError("resolution must be > 0")
-
-
 @register
 @dataclass(kw_only=True)
 class Grid(Message):
-    """Full occupancy grid (answer of the ``map/grid`` queryable).  ``cells[row, col]``, row 0 at
-    ``origin`` y, col 0 at ``origin`` x; -1 unknown, 0..100 occupancy percent (ROS convention)."""
+    """A dense occupancy grid (small maps: tools, tests, a dense window of the map).
+    ``cells[row, col]``, row 0 at ``origin`` y, col 0 at ``origin`` x; -1 unknown, 0..100
+    occupancy percent (ROS convention).  The mapper answers ``map/grid`` queries with
+    :class:`MapTiles`, never with a dense array."""
     TYPE = "grid"
     seq: int = spec(Int(0), default=0)
     resolution: float = spec(Float(1e-3, 100.0))
@@ -527,25 +587,66 @@ class Grid(Message):
     cells: np.ndarray = spec(Array("|i1", (None, None), max_elems=8192 * 8192, lo=-1, hi=100))
 
 
+def _check_map_tiles(where: str, tiles: list, tile: int, resolution: float) -> None:
+    """Every tile ``tile x tile`` cells, once, inside the world's bounds."""
+    seen = set()
+    span = tile * resolution
+    for ix, iy, cells in tiles:
+        if cells.shape != (tile, tile):
+            raise MessageError(f"{where}: tile ({ix}, {iy}) has {cells.shape[0]}x{cells.shape[1]} "
+                               f"cells, expected {tile}x{tile}")
+        if (ix, iy) in seen:
+            raise MessageError(f"{where}: tile ({ix}, {iy}) appears twice")
+        seen.add((ix, iy))
+        if (max(abs(ix), abs(iy)) + 1) * span > POS:
+            raise MessageError(f"{where}: tile ({ix}, {iy}) lies beyond {POS:g} m")
+
+
 @register
 @dataclass(kw_only=True)
 class GridDelta(Message):
-    """Published on ``map/grid`` on change: the tiles that differ from grid ``base_seq``.
-    Applying it to that grid (resized to ``shape`` at ``origin``) gives grid ``seq``."""
+    """``map/grid``, published on change: the tiles of map ``seq`` that differ from map
+    ``base_seq`` of the same mapper run ``epoch`` (``base_seq`` 0: from an empty map, the
+    first delta of a run).  The map is sparse: square tiles of ``tile x tile`` int8 cells
+    (-1 unknown, 0..100) on a lattice anchored at the world origin; tile ``(ix, iy)`` covers
+    ``x`` in ``[ix, ix + 1) * tile * resolution`` (and the same in y), cell ``[row, col]`` of
+    it the world cell ``(ix * tile + col, iy * tile + row)``, whatever the map grows to.
+    Nothing ever shifts: applying the tiles to map ``base_seq`` gives map ``seq``; a tile
+    not listed is unchanged, a tile never sent is unknown."""
     TYPE = "grid_delta"
-    seq: int = spec(Int(0))
+    VERSION = 2
+    seq: int = spec(Int(1))
     base_seq: int = spec(Int(0))
+    epoch: int = spec(Int(0))
     resolution: float = spec(Float(1e-3, 100.0))
-    origin: tuple[float, float] = spec(Vec(2, -POS, POS))
-    shape: tuple[int, int] = spec(Vec(2, item=Int(1, 65536)))
     tile: int = spec(Int(1, 1024))
     tiles: list = spec(Tiles())
 
     def check(self) -> None:
-        h, w = int(self.shape[0]), int(self.shape[1])
-        for ix, iy, cells in self.tiles:
-            if iy * self.tile + cells.shape[0] > h or ix * self.tile + cells.shape[1] > w:
-                raise MessageError(f"grid_delta: tile ({ix}, {iy}) lies outside the {h}x{w} grid")
+        if self.base_seq >= self.seq:
+            raise MessageError(f"grid_delta: base_seq {self.base_seq} is not before seq {self.seq}")
+        _check_map_tiles("grid_delta", self.tiles, self.tile, self.resolution)
+
+
+@register
+@dataclass(kw_only=True)
+class MapTiles(Message):
+    """``map/grid`` query answer: map ``seq`` of run ``epoch`` as its set of known tiles (same
+    lattice as :class:`GridDelta`), in ``parts`` samples of a bounded size (``part`` = 0 ..
+    parts - 1, all of one ``seq``); the map is the union of the parts' tiles."""
+    TYPE = "map_tiles"
+    seq: int = spec(Int(1))
+    epoch: int = spec(Int(0))
+    resolution: float = spec(Float(1e-3, 100.0))
+    tile: int = spec(Int(1, 1024))
+    part: int = spec(Int(0, 1 << 20), default=0)
+    parts: int = spec(Int(1, 1 << 20), default=1)
+    tiles: list = spec(Tiles())
+
+    def check(self) -> None:
+        if self.part >= self.parts:
+            raise MessageError(f"map_tiles: part {self.part} of {self.parts}")
+        _check_map_tiles("map_tiles", self.tiles, self.tile, self.resolution)
 
 
 @register
@@ -581,12 +682,20 @@ class Path(Message):
 @register
 @dataclass(kw_only=True)
 class PlanStatus(Message):
-    """``path/status``: what the global planner did with a goal (refusals with a reason)."""
+    """``path/status``: what the global planner did with a goal: ``state`` (ok, planning,
+    refused, failed), the typed outcome ``code`` to switch on, and ``reason`` for people.
+    v2: ``code`` added."""
     TYPE = "plan_status"
+    VERSION = 2
     goal_id: int = spec(Int(0))
     state: str = spec(Str(16, PLAN_STATES))
     reason: str = spec(REASON, default="")
     path_seq: int = spec(Int(0), default=0)
+    code: str = spec(Str(32, PLAN_CODES), default="")
+
+    def check(self) -> None:
+        if (self.code == "ok") != (self.state == "ok") and self.code:
+            raise MessageError(f"plan_status: code {self.code!r} does not go with state {self.state!r}")
 
 
 @register

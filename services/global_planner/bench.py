@@ -30,6 +30,10 @@ final smoothing pass included: on for all, or off for all with ``--no-smoothing`
   time) is judged on.
 * **equal time** (``--equal-time``): RRT* and RRT*-Smart as anytime planners for Modified
   RRT*-Smart's median converged time, next to OMPL at that budget: cost at equal time.
+
+``--far`` runs none of these but the mission-scale table of :mod:`.bench_far`: the service's
+core end to end on 300-500 m goals through mostly unknown space, with a replan when a wall
+appears on the path (``--budget-s`` then defaults to the service's ``budget_s``).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ import numpy as np
 from .maps import load_map
 from .optimal import optimal_path
 from .planners import FastChecker, make_planner, planner_names, warm_up
-from .problem import Budget, PlanningProblem, PlanResult, ValidityChecker
+from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker
 
 DEFAULT_CASES = Path(__file__).resolve().parent / "cases" / "cases.json"
 OMPL_NAMES = ["ompl_rrtstar", "ompl_informed_rrtstar", "ompl_bitstar"]
@@ -160,7 +164,7 @@ def anytime_planner(name: str, overrides: dict[str, object] | None = None):
 def _vetted(result: PlanResult, case: Case) -> PlanResult:
     """A claimed success whose path the shared checker rejects counts as a failure."""
     if result.success and not case.checker.path_valid(result.path):
-        return PlanResult.failure("invalid_path: path leaves free space", result.nodes,
+        return PlanResult.failure(PlanCode.INTERNAL_ERROR, "invalid path: it leaves free space", result.nodes,
                                   result.iterations, result.time_s)
     return result
 
@@ -225,7 +229,8 @@ def run_near_optimal(case: Case, planners: Sequence[str], trials: int, delta: fl
             r = st.results[-1]
             if r.success and r.cost > target * (1 + 1e-9):
                 st.results[-1] = PlanResult.failure(
-                    f"target_not_reached: best {r.cost:.3f} m > {target:.3f} m", r.nodes, r.iterations, r.time_s)
+                    PlanCode.TIMEOUT, f"target not reached: best {r.cost:.3f} m > {target:.3f} m",
+                    r.nodes, r.iterations, r.time_s)
             progress.update(1)
         out[name] = st
     return out
@@ -296,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", type=Path, default=DEFAULT_CASES, help="cases JSON (default: shipped cases)")
     ap.add_argument("--json", type=Path, help="write the results JSON here")
     ap.add_argument("--plot", type=Path, help="write a PNG of one path per planner per case")
-    ap.add_argument("--budget-s", type=float, default=1.0, help="time budget of the zenav planners (s)")
+    ap.add_argument("--budget-s", type=float, default=None,
+                    help="time budget of the zenav planners (s; default 1, with --far the service's budget_s)")
     ap.add_argument("--ompl-time-s", default="match",
                     help="OMPL time budget in s, or 'match' = median time of modified_rrt_star_smart")
     ap.add_argument("--planners", default=",".join(ALL_PLANNERS), help="comma-separated planner names")
@@ -310,10 +316,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-smoothing", action="store_true",
                     help="turn the final smoothing pass off for every zenav planner (the algorithms' "
                          "own paths: RRT*-Smart's path optimisation is part of the algorithm and stays)")
+    ap.add_argument("--far", action="store_true",
+                    help="mission scale instead: 300-500 m goals through mostly unknown space, the service's "
+                         "core end to end, then a replan around a wall that appears on the path")
+    ap.add_argument("--unknown-cost", type=float, default=None,
+                    help="with --far: unknown_cost of the core (default: the service's)")
     ap.add_argument("--after-solution", type=int, default=None,
                     help="override iterations_after_solution of all zenav planners (0 = stop at the "
                          "first solution, then path optimisation / smoothing)")
     args = ap.parse_args(argv)
+    if args.trials < 1:
+        ap.error("--trials must be >= 1")
+    if args.far:
+        from .bench_far import run as run_far
+        from .settings import PlannerSettings
+
+        budget = args.budget_s if args.budget_s is not None else PlannerSettings.budget_s
+        summaries, table = run_far(args.trials, budget, args.unknown_cost)
+        print(table)
+        if args.json:
+            args.json.write_text(json.dumps({"far": summaries}, indent=2) + "\n")
+        return 0
+    if args.budget_s is None:
+        args.budget_s = 1.0
     planners = [p for p in args.planners.split(",") if p]
     unknown = [p for p in planners if p not in ALL_PLANNERS]
     if unknown or args.trials < 1:

@@ -172,6 +172,37 @@ def point_free(free, ox, oy, res, x, y):  # pragma: no cover - compiled
     return free[r, c]
 
 
+@nb.njit(cache=True)
+def segment_cost(unknown, k, ox, oy, res, a0, a1, b0, b1):  # pragma: no cover - compiled
+    """Objective of segment (a0, a1) -> (b0, b1): its length, with the part through unknown
+    cells (``unknown`` bool (H, W)) times ``k``.  The segment is cut into pieces no longer than a
+    cell, each weighted at its midpoint (exact for runs of cells with one weight, and never below
+    the length, since k >= 1); points outside the grid count as known."""
+    dx, dy = b0 - a0, b1 - a1
+    length = math.hypot(dx, dy)
+    if length == 0.0 or k == 1.0:
+        return length
+    n = int(math.ceil(length / res))
+    h, w = unknown.shape
+    hits = 0
+    for i in range(n):
+        f = (i + 0.5) / n
+        c = int(math.floor((a0 + dx * f - ox) / res))
+        r = int(math.floor((a1 + dy * f - oy) / res))
+        if 0 <= r < h and 0 <= c < w and unknown[r, c]:
+            hits += 1
+    return length * (1.0 + (k - 1.0) * hits / n)
+
+
+@nb.njit(cache=True)
+def path_cost(unknown, k, ox, oy, res, path):  # pragma: no cover - compiled
+    """Sum of :func:`segment_cost` over an (N, 2) polyline."""
+    total = 0.0
+    for i in range(path.shape[0] - 1):
+        total += segment_cost(unknown, k, ox, oy, res, path[i, 0], path[i, 1], path[i + 1, 0], path[i + 1, 1])
+    return total
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels once per process, outside timed loops."""
     free = np.ones((4, 4), dtype=np.bool_)
@@ -180,3 +211,5 @@ def warm_up() -> None:
     segments_free(free, clear, 0.0, 0.0, 1.0, np.array([[0.1, 0.2]]), b)
     first_free(free, clear, 0.0, 0.0, 1.0, 0.1, 0.2, b, np.arange(2))
     point_free(free, 0.0, 0.0, 1.0, 0.5, 0.5)
+    path_cost(~free, 2.0, 0.0, 0.0, 1.0, b)
+    segment_cost(~free, 2.0, 0.0, 0.0, 1.0, 0.1, 0.2, 3.5, 3.5)

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .problem import REASON_BUDGET, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
+from .problem import PlanCode, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
 
 #: zenav benchmark name -> OMPL geometric planner class name
 OMPL_PLANNERS = {
@@ -52,13 +52,14 @@ class OmplPlanner:
         from ompl import geometric as og
 
         t0 = time.perf_counter()
-        checker, reason = prepare(problem, checker)
-        if reason:
-            return PlanResult.failure(reason, time_s=time.perf_counter() - t0)
+        checker, refusal = prepare(problem, checker)
+        if refusal is not None:
+            refusal.time_s = time.perf_counter() - t0
+            return refusal
         assert checker is not None
         budget = problem.budget.max_time_s
         if budget is None:
-            return PlanResult.failure("bad_problem: OMPL planners need budget.max_time_s")
+            return PlanResult.failure(PlanCode.BAD_PROBLEM, "OMPL planners need budget.max_time_s")
         seed_ompl_once(problem.seed)
 
         space = ob.RealVectorStateSpace(2)
@@ -91,7 +92,7 @@ class OmplPlanner:
         planner.getPlannerData(data)
         nodes = int(data.numVertices())
         if not pdef.hasExactSolution():
-            return PlanResult.failure(f"{REASON_BUDGET}: {self.name} found no exact solution in "
+            return PlanResult.failure(PlanCode.TIMEOUT, f"{self.name} found no exact solution in "
                                       f"{budget:.3f} s", nodes=nodes, time_s=elapsed)
         sol = pdef.getSolutionPath()
         path = np.array([[sol.getState(i)[0], sol.getState(i)[1]] for i in range(sol.getStateCount())])

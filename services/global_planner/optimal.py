@@ -28,8 +28,8 @@ def optimal_path(problem: PlanningProblem, checker: ValidityChecker | None = Non
 
     ``bitangent=False`` searches the full visibility graph (slower, same answer; for tests).
     """
-    checker, reason = prepare(problem, checker)
-    if reason or checker is None:
+    checker, refusal = prepare(problem, checker)
+    if refusal is not None or checker is None:
         return math.inf, np.zeros((0, 2))
     start = np.asarray(problem.start, dtype=float)
     goal = np.asarray(problem.goal, dtype=float)

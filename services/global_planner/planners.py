@@ -44,10 +44,10 @@ from dataclasses import dataclass, replace
 import numba as nb
 import numpy as np
 
-from . import kernels
-from .kernels import point_free, segment_free
-from .problem import REASON_BUDGET, REASON_INTERNAL, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
-from .smoothing import shortcut, smooth
+from . import guide, kernels
+from .kernels import point_free, segment_cost, segment_free
+from .problem import PlanCode, PlanningProblem, PlanResult, ValidityChecker, path_length, prepare
+from .smoothing import shortcut, shortcut_weighted, smooth
 
 
 @nb.njit(cache=True)
@@ -92,6 +92,65 @@ def _pull_taut(p, sweeps, steps, free, clear, ox, oy, res):  # pragma: no cover 
                 if segment_free(free, clear, ox, oy, res, ax, ay, qx, qy) and \
                         segment_free(free, clear, ox, oy, res, qx, qy, bx, by):
                     lo = mid
+                else:
+                    hi = mid
+            if lo > 0.0:
+                p[i, 0], p[i, 1] = vx + lo * mx, vy + lo * my
+    return p
+
+
+@nb.njit(cache=True)
+def _shortcut_weighted_idx(path, free, clear, unk, k, ox, oy, res):  # pragma: no cover - compiled
+    """smoothing.shortcut_weighted: from each kept node, the farthest later node in line of sight
+    whose chord costs no more than the path between them."""
+    last = path.shape[0] - 1
+    cum = np.zeros(path.shape[0])
+    for i in range(last):
+        cum[i + 1] = cum[i] + segment_cost(unk, k, ox, oy, res, path[i, 0], path[i, 1], path[i + 1, 0], path[i + 1, 1])
+    keep = np.empty(path.shape[0], dtype=np.int64)
+    keep[0] = 0
+    m, i = 1, 0
+    while i < last:
+        j = last
+        while j > i + 1:
+            sub = cum[j] - cum[i]
+            if segment_cost(unk, k, ox, oy, res, path[i, 0], path[i, 1], path[j, 0], path[j, 1]) <= \
+                    sub + 1e-9 * max(1.0, sub) and \
+                    segment_free(free, clear, ox, oy, res, path[i, 0], path[i, 1], path[j, 0], path[j, 1]):
+                break
+            j -= 1
+        keep[m] = j
+        m += 1
+        i = j
+    return keep[:m]
+
+
+@nb.njit(cache=True)
+def _pull_taut_weighted(p, sweeps, steps, free, clear, unk, k, ox, oy, res):  # pragma: no cover - compiled
+    """smoothing.pull_taut_weighted, compiled, in place on a copy ``p``."""
+    for _ in range(sweeps):
+        for i in range(1, p.shape[0] - 1):
+            ax, ay, bx, by, vx, vy = p[i - 1, 0], p[i - 1, 1], p[i + 1, 0], p[i + 1, 1], p[i, 0], p[i, 1]
+            abx, aby = bx - ax, by - ay
+            denom = abx * abx + aby * aby
+            t = 0.0 if denom < 1e-18 else min(1.0, max(0.0, ((vx - ax) * abx + (vy - ay) * aby) / denom))
+            mx, my = ax + t * abx - vx, ay + t * aby - vy
+            if mx * mx + my * my < 1e-12:
+                continue
+            base = segment_cost(unk, k, ox, oy, res, ax, ay, vx, vy) + segment_cost(unk, k, ox, oy, res, vx, vy, bx, by)
+            tol = base + 1e-9 * max(1.0, base)
+            lo, hi = 0.0, 1.0
+            for step in range(steps + 1):
+                mid = 1.0 if step == 0 else 0.5 * (lo + hi)
+                qx, qy = vx + mid * mx, vy + mid * my
+                ok = segment_cost(unk, k, ox, oy, res, ax, ay, qx, qy) + \
+                    segment_cost(unk, k, ox, oy, res, qx, qy, bx, by) <= tol and \
+                    segment_free(free, clear, ox, oy, res, ax, ay, qx, qy) and \
+                    segment_free(free, clear, ox, oy, res, qx, qy, bx, by)
+                if ok:
+                    lo = mid
+                    if step == 0:
+                        break
                 else:
                     hi = mid
             if lo > 0.0:
@@ -209,8 +268,8 @@ def _visibility_astar(nodes, signs, use_signs, bound, free, clear, ox, oy, res):
 
 _K_RRT = math.e * 1.5  # k-nearest RRT* constant for d = 2
 
-# indices into the parameter vector of _grow
-_P_STEP, _P_W, _P_GAMMA, _P_RMAX, _P_KNN, _P_REACH, _P_STG, _P_GX, _P_GY, _P_OX, _P_OY, _P_RES = range(12)
+# indices into the parameter vector of _grow; _P_UNK is unknown_cost (1.0: the edge cost is the length)
+_P_STEP, _P_W, _P_GAMMA, _P_RMAX, _P_KNN, _P_REACH, _P_STG, _P_GX, _P_GY, _P_OX, _P_OY, _P_RES, _P_UNK = range(13)
 
 
 @nb.njit(cache=True)
@@ -235,11 +294,26 @@ def _steer_nb(nx_, ny_, qx, qy, gx, gy, w, step):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
+def _edge(unk, prm, ax, ay, bx, by, d):  # pragma: no cover - compiled
+    """Edge cost of a -> b whose length is d: d itself, or the weighted length (unknown_cost)."""
+    k = prm[_P_UNK]
+    if k == 1.0:
+        return d
+    return segment_cost(unk, k, prm[_P_OX], prm[_P_OY], prm[_P_RES], ax, ay, bx, by)
+
+
+@nb.njit(cache=True)
 def _grow(xy, parent, cost, head, nxt, stack, dn, n, qx, qy, mult, goal_parent, best_cost, prm,
-          free, clear):  # pragma: no cover - compiled
-    """One RRT* extension; returns (new node index or -1, goal parent, tree's goal cost)."""
+          free, clear, unk):  # pragma: no cover - compiled
+    """One RRT* extension; returns (new node index or -1, goal parent, tree's goal cost).
+
+    Edge costs are lengths, or with ``prm[_P_UNK] != 1`` the weighted lengths (unknown cells
+    ``unk``): choose-parent, rewiring and the goal connection compare those; a length is a lower
+    bound of its weighted cost, so it is tested first and the weighted one only when it could win.
+    """
     step, gx, gy = prm[_P_STEP], prm[_P_GX], prm[_P_GY]
     ox, oy, res = prm[_P_OX], prm[_P_OY], prm[_P_RES]
+    weighted = prm[_P_UNK] != 1.0
     i_near, best = 0, math.inf
     for i in range(n):
         dx, dy = xy[i, 0] - qx, xy[i, 1] - qy
@@ -270,20 +344,22 @@ def _grow(xy, parent, cost, head, nxt, stack, dn, n, qx, qy, mult, goal_parent, 
         near = np.append(near, i_near)
     cand = np.empty(len(near))
     for j in range(len(near)):
-        cand[j] = cost[near[j]] + dn[near[j]]
+        v = near[j]
+        cand[j] = cost[v] + _edge(unk, prm, xy[v, 0], xy[v, 1], x, y, dn[v])
     order = np.argsort(cand)
     p = -1
+    ck = math.inf
     for j in order:
         v = near[j]
         if segment_free(free, clear, ox, oy, res, xy[v, 0], xy[v, 1], x, y):
             p = v
+            ck = cand[j]
             break
     if p < 0:
         return -1, goal_parent, math.inf
     # add node n under p
     xy[n, 0], xy[n, 1] = x, y
     parent[n] = p
-    ck = cost[p] + dn[p]
     cost[n] = ck
     head[n] = -1
     nxt[n] = head[p]
@@ -295,6 +371,10 @@ def _grow(xy, parent, cost, head, nxt, stack, dn, n, qx, qy, mult, goal_parent, 
         c = ck + dn[j]
         if not c < cost[j] - 1e-12:
             continue
+        if weighted:
+            c = ck + _edge(unk, prm, x, y, xy[j, 0], xy[j, 1], dn[j])
+            if not c < cost[j] - 1e-12:
+                continue
         if not segment_free(free, clear, ox, oy, res, x, y, xy[j, 0], xy[j, 1]):
             continue
         old = parent[j]  # unlink j from its old parent's children
@@ -323,11 +403,15 @@ def _grow(xy, parent, cost, head, nxt, stack, dn, n, qx, qy, mult, goal_parent, 
     # goal connection (_Search._try_goal)
     tree_goal = math.inf
     if goal_parent >= 0:
-        tree_goal = cost[goal_parent] + math.hypot(gx - xy[goal_parent, 0], gy - xy[goal_parent, 1])
+        px, py = xy[goal_parent, 0], xy[goal_parent, 1]
+        tree_goal = cost[goal_parent] + _edge(unk, prm, px, py, gx, gy, math.hypot(gx - px, gy - py))
     dg = math.hypot(gx - x, gy - y)
     reach = dg <= prm[_P_REACH] or prm[_P_STG] > 0
     c = ck + dg
-    if reach and c < min(tree_goal, best_cost) - 1e-9 and segment_free(free, clear, ox, oy, res, x, y, gx, gy):
+    bound = min(tree_goal, best_cost) - 1e-9
+    if reach and c < bound and weighted:
+        c = ck + _edge(unk, prm, x, y, gx, gy, dg)
+    if reach and c < bound and segment_free(free, clear, ox, oy, res, x, y, gx, gy):
         goal_parent, tree_goal = n, c
     return n, goal_parent, tree_goal
 
@@ -383,6 +467,21 @@ class FastChecker:
         p = np.array(path, dtype=np.float64).reshape(-1, 2)
         return _pull_taut(p, int(sweeps), int(steps), self._free, self._clear, ox, oy, res)
 
+    def shortcut_weighted(self, path: np.ndarray) -> np.ndarray:
+        """:func:`smoothing.shortcut_weighted` compiled."""
+        p = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+        if len(p) <= 2:
+            return p.copy()
+        ox, oy, res = self._o
+        return p[_shortcut_weighted_idx(p, self._free, self._clear, self._unknown, self.unknown_cost, ox, oy, res)]
+
+    def pull_taut_weighted(self, path: np.ndarray, sweeps: int = 2, steps: int = 6) -> np.ndarray:
+        """:func:`smoothing.pull_taut_weighted` compiled."""
+        ox, oy, res = self._o
+        p = np.array(path, dtype=np.float64).reshape(-1, 2)
+        return _pull_taut_weighted(p, int(sweeps), int(steps), self._free, self._clear, self._unknown,
+                                   self.unknown_cost, ox, oy, res)
+
     def near_corners(self, path: np.ndarray, corners: np.ndarray, tube_m: float) -> np.ndarray:
         """:func:`smoothing.tube_shortest`'s corner selection compiled (same mask)."""
         ox, oy, res = self._o
@@ -417,20 +516,24 @@ def warm_up() -> None:
     if _warm:
         return
     kernels.warm_up()
+    guide.warm_up()
     free = np.ones((4, 4), dtype=np.bool_)
     clear = np.zeros((4, 4))
     _shortcut_idx(np.array([[0.5, 0.5], [1.5, 1.5], [2.5, 2.5]]), free, clear, 0.0, 0.0, 1.0)
     _pull_taut(np.array([[0.5, 0.5], [1.5, 2.5], [2.5, 0.5]]), 1, 2, free, clear, 0.0, 0.0, 1.0)
+    unk = np.zeros((4, 4), dtype=np.bool_)
+    _shortcut_weighted_idx(np.array([[0.5, 0.5], [1.5, 1.5], [2.5, 2.5]]), free, clear, unk, 2.0, 0.0, 0.0, 1.0)
+    _pull_taut_weighted(np.array([[0.5, 0.5], [1.5, 2.5], [2.5, 0.5]]), 1, 2, free, clear, unk, 2.0, 0.0, 0.0, 1.0)
     _near_corners(np.array([[1.0, 1.0]]), np.array([[0.5, 0.5], [2.5, 2.5]]), clear, 0.0, 0.0, 1.0, 0.5)
     for use in (False, True):
         _visibility_astar(np.array([[0.5, 0.5], [2.5, 2.5], [1.5, 0.5]]), np.zeros(3), use, math.inf,
                           free, clear, 0.0, 0.0, 1.0)
     _branch_idx(np.array([-1, 0], dtype=np.int64), 1)
     tree = _Tree(np.array([0.5, 0.5]), capacity=4)
-    prm = np.array([1.0, 0.5, 2.0, 3.0, 0.0, 1.0, 1.0, 3.5, 3.5, 0.0, 0.0, 1.0])
+    prm = np.array([1.0, 0.5, 2.0, 3.0, 0.0, 1.0, 1.0, 3.5, 3.5, 0.0, 0.0, 1.0, 1.0])
     for knn in (0.0, 1.0):
         prm[_P_KNN] = knn
-        tree.grow(2.5, 2.5, 1.0, -1, math.inf, prm, free, clear)
+        tree.grow(2.5, 2.5, 1.0, -1, math.inf, prm, free, clear, unk)
     _warm = True
 
 
@@ -459,6 +562,10 @@ class RRTConfig:
         min_improvement: relative cost decrease eps over the window that counts as progress.
         max_nodes: hard cap on the tree size.
         k_nearest: use the k-nearest neighbourhood (k = e (1 + 1/d) log n) instead of the radius.
+        guide: when the objective is weighted (unknown cells cost more, see
+            :meth:`.problem.ValidityChecker.path_cost`), seed the search with the coarse A* of
+            :mod:`.guide`: its path is the first solution (and RRT*-Smart's first beacons).  Never
+            used on a plain length objective, so the benchmark's known maps do not see it.
     """
 
     step_m: float = 1.0
@@ -478,6 +585,7 @@ class RRTConfig:
     min_improvement: float = 1e-3
     max_nodes: int = 50_000
     k_nearest: bool = False
+    guide: bool = True
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and math.isfinite(self.step_m)):
@@ -520,11 +628,11 @@ class _Tree:
         self.dn = np.empty(cap)
 
     def grow(self, qx: float, qy: float, mult: float, goal_parent: int, best_cost: float,
-             prm: np.ndarray, free: np.ndarray, clear: np.ndarray) -> tuple[int, int, float]:
+             prm: np.ndarray, free: np.ndarray, clear: np.ndarray, unk: np.ndarray) -> tuple[int, int, float]:
         """One compiled RRT* extension toward (qx, qy); see :func:`_grow`."""
         self._reserve()
         k, gp, gc = _grow(self.xy, self.parent, self.cost, self.head, self.nxt, self.stack, self.dn,
-                          self.n, qx, qy, mult, goal_parent, best_cost, prm, free, clear)
+                          self.n, qx, qy, mult, goal_parent, best_cost, prm, free, clear, unk)
         if k >= 0:
             self.n += 1
         return int(k), int(gp), float(gc)
@@ -583,14 +691,15 @@ class RRTStarPlanner:
 
     def plan(self, problem: PlanningProblem, checker: ValidityChecker | None = None) -> PlanResult:
         t0 = time.perf_counter()
-        checker, reason = prepare(problem, checker)
-        if reason:
-            return PlanResult.failure(reason, time_s=time.perf_counter() - t0)
+        checker, refusal = prepare(problem, checker)
+        if refusal is not None:
+            refusal.time_s = time.perf_counter() - t0
+            return refusal
         assert checker is not None
         try:
             return _Search(self.config, problem, FastChecker.of(checker), t0).run()
         except (ValueError, FloatingPointError, IndexError, MemoryError) as exc:  # never kill the caller's loop
-            return PlanResult.failure(f"{REASON_INTERNAL}: {type(exc).__name__}: {exc}",
+            return PlanResult.failure(PlanCode.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}",
                                       time_s=time.perf_counter() - t0)
 
 
@@ -636,11 +745,14 @@ class _Search:
         self.first_solution = -1
         self.first_solution_time = math.nan
         self.history: list[float] = []  # best cost after each iteration from the first solution on
-        prm = np.zeros(12)
+        # the objective: lengths, or lengths with unknown cells weighted (the checker's cost field)
+        self.weighted = bool(checker.weighted)
+        prm = np.zeros(13)
         prm[[_P_STEP, _P_W, _P_GAMMA, _P_RMAX, _P_KNN, _P_REACH, _P_STG, _P_GX, _P_GY]] = (
             cfg.step_m, cfg.goal_steering, self.gamma, self.max_radius, float(cfg.k_nearest),
             max(cfg.step_m, problem.goal_tolerance_m), float(cfg.straight_to_goal), *self.goal)
         prm[[_P_OX, _P_OY, _P_RES]] = checker._o
+        prm[_P_UNK] = checker.unknown_cost if self.weighted else 1.0
         self.prm = prm
 
     # -- sampling and steering ------------------------------------------------------------
@@ -713,16 +825,19 @@ class _Search:
         it = 0
         if self.checker.segment_valid(self.start, self.goal) and (self.cfg.straight_to_goal or self.lower_bound <= self.cfg.step_m):
             self._try_goal(0, it)
+        if self.weighted and self.cfg.guide:
+            self._seed_with_guide(it)
         if self.first_solution >= 0:
             self.history.append(self.best_cost)
-        free, clear = self.checker._free, self.checker._clear   # the checker's arrays, once
+        chk = self.checker
+        free, clear, unk = chk._free, chk._clear, chk._unknown   # the checker's arrays, once
         while not self._done(it):
             it += 1
             qx, qy = self._sample(it)
             mult = self._step_multiplier()
             if self.compiled:
                 k, gp, gc = self.tree.grow(qx, qy, mult, self.goal_parent, self.best_cost,
-                                           self.prm, free, clear)
+                                           self.prm, free, clear, unk)
                 if k >= 0:
                     self.goal_parent, self.tree_goal_cost = gp, gc
                     if gp >= 0 and gc < self.best_cost - 1e-9:
@@ -732,6 +847,23 @@ class _Search:
             if self.first_solution >= 0:
                 self.history.append(self.best_cost)
         return self._result(it)
+
+    def _seed_with_guide(self, it: int) -> None:
+        """A weighted objective: the cost-aware grid search's path (pruned under the cost) as the
+        first solution if it beats what the search has, and as RRT*-Smart's first beacons."""
+        g = guide.cost_guide(self.checker, self.start, self.goal)
+        if g is None:
+            return
+        path = shortcut_weighted(g, self.checker)
+        cost = self.checker.path_cost(path)
+        if cost >= self.best_cost - 1e-9:
+            return
+        self.best_path, self.best_cost = path, cost
+        if self.cfg.smart:
+            self.beacons = path[1:-1] if len(path) > 2 else path
+        if self.first_solution < 0:
+            self.first_solution = it
+            self.first_solution_time = time.perf_counter() - self.t0
 
     def _extend_reference(self, q: np.ndarray, mult: float, it: int) -> None:
         """One iteration in numpy: nearest, steer, choose-parent, rewire, goal (= :func:`_grow`)."""
@@ -754,14 +886,21 @@ class _Search:
             near = np.flatnonzero(dn <= radius)
         if i_near not in near:
             near = np.append(near, i_near)
-        cand = tree.cost[near] + dn[near]
+        edges = np.array([self._edge(xy[v], new, dn[v]) for v in near]) if self.weighted else dn[near]
+        cand = tree.cost[near] + edges
         order = np.argsort(cand)
         parent = self._cheapest_free_parent(near[order], new)
         if parent < 0:
             return
-        k = tree.add(new, parent, float(tree.cost[parent] + dn[parent]))
+        k = tree.add(new, parent, float(cand[np.flatnonzero(near == parent)[0]]))
         self._rewire(k, near, dn, parent)
         self._try_goal(k, it)
+
+    def _edge(self, a: np.ndarray, b: np.ndarray, d: float | None = None) -> float:
+        """Edge cost a -> b: its length ``d`` (computed if None), or the weighted length."""
+        if self.weighted:
+            return self.checker.segment_cost(a, b)
+        return float(math.hypot(b[0] - a[0], b[1] - a[1])) if d is None else float(d)
 
     def _cheapest_free_parent(self, ranked: np.ndarray, new: np.ndarray) -> int:
         """First node of ``ranked`` (cheapest first) with a free segment to ``new``, or -1."""
@@ -778,7 +917,7 @@ class _Search:
             return
         for j in cand[chk.segments_valid(tree.xy[k], tree.xy[cand])]:
             j = int(j)
-            c = ck + dn[j]
+            c = ck + self._edge(tree.xy[k], tree.xy[j], dn[j])
             if c < tree.cost[j] - 1e-12:  # an earlier re-parent in this loop may have lowered it
                 tree.reparent(j, k, c)
 
@@ -788,10 +927,12 @@ class _Search:
         dg = math.hypot(self.goal[0] - new[0], self.goal[1] - new[1])
         reach = dg <= max(cfg.step_m, self.problem.goal_tolerance_m) or cfg.straight_to_goal
         if self.goal_parent >= 0:
-            self.tree_goal_cost = float(tree.cost[self.goal_parent]) + float(
-                np.hypot(*(self.goal - tree.xy[self.goal_parent])))
+            self.tree_goal_cost = float(tree.cost[self.goal_parent]) + self._edge(tree.xy[self.goal_parent], self.goal)
         cand = float(tree.cost[k]) + dg
-        if reach and cand < min(self.tree_goal_cost, self.best_cost) - 1e-9 and self.checker.segment_valid(new, self.goal):
+        bound = min(self.tree_goal_cost, self.best_cost) - 1e-9
+        if reach and cand < bound and self.weighted:
+            cand = float(tree.cost[k]) + self._edge(new, self.goal, dg)
+        if reach and cand < bound and self.checker.segment_valid(new, self.goal):
             self.goal_parent = k
             self.tree_goal_cost = cand
         if self.goal_parent >= 0 and self.tree_goal_cost < self.best_cost - 1e-9:
@@ -800,9 +941,9 @@ class _Search:
     def _improve(self, it: int) -> None:
         path = np.vstack([self.tree.branch(self.goal_parent), self.goal])
         if self.cfg.smart:  # RRT*-Smart path optimisation; its nodes become the beacons
-            path = shortcut(path, self.checker)
+            path = shortcut_weighted(path, self.checker) if self.weighted else shortcut(path, self.checker)
             self.beacons = path[1:-1] if len(path) > 2 else path
-        cost = path_length(path)
+        cost = self.checker.path_cost(path) if self.weighted else path_length(path)
         if cost < self.best_cost:
             self.best_path, self.best_cost = path, cost
         if self.first_solution < 0:
@@ -813,13 +954,14 @@ class _Search:
         elapsed = time.perf_counter() - self.t0
         if self.best_path is None:
             return PlanResult.failure(
-                f"{REASON_BUDGET}: no path within {it} iterations / {elapsed:.3f} s "
+                PlanCode.TIMEOUT, f"no path within {it} iterations / {elapsed:.3f} s "
                 f"({self.tree.n} nodes)", nodes=self.tree.n, iterations=it, time_s=elapsed)
         path = self.best_path
         if self.cfg.smoothing:
             path = smooth(path, self.checker, self.cfg.smoothing_tube_m)
+        cost = self.checker.path_cost(path) if self.weighted else path_length(path)
         elapsed = time.perf_counter() - self.t0
-        return PlanResult(True, path, path_length(path), self.tree.n, it, elapsed, "",
+        return PlanResult(True, path, cost, self.tree.n, it, elapsed, "",
                           self.first_solution, self.first_solution_time)
 
 

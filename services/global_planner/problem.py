@@ -20,31 +20,73 @@ A cell is an obstacle when its value is ``>= occupied_threshold`` (or unknown an
 blocked when its centre lies within ``inflation_radius_m`` of an obstacle cell's centre.
 Points outside the map are invalid.  Segments are checked exactly (every cell a segment crosses,
 at sub-cell precision, ends included).
+
+Cost
+----
+The objective is the path length (Eq. 6 of the seed), with the length through unknown cells
+multiplied by ``unknown_cost`` when unknown space is free (``unknown_as == "free"``): 1.0 makes it
+the plain length, more makes a planner prefer mapped free space (:meth:`ValidityChecker.path_cost`).
+
+Outcomes
+--------
+Every answer carries a :class:`PlanCode` (``PlanResult.code``) and a human-readable ``reason``;
+the code, never the text, is what callers switch on.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal, Protocol, runtime_checkable
+from enum import Enum
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from scipy import ndimage
 
 from . import kernels
+from .settings import PlannerSettings, UnknownPolicy
 
-UnknownPolicy = Literal["free", "occupied"]
+__all__ = ["Budget", "PlanCode", "PlanResult", "Planner", "PlanningProblem", "UnknownPolicy",
+           "ValidityChecker", "check_query", "inflate_free", "obstacle_distance", "path_length", "prepare"]
 
-#: Reasons a plan can fail, one constant each, so callers (the service shell, the ground
-#: station) can switch on them.  The human-readable detail follows after a colon.
-REASON_BAD_PROBLEM = "bad_problem"
-REASON_START_OUTSIDE = "start_outside_map"
-REASON_GOAL_OUTSIDE = "goal_outside_map"
-REASON_START_BLOCKED = "start_in_obstacle"
-REASON_GOAL_BLOCKED = "goal_in_obstacle"
-REASON_UNREACHABLE = "goal_unreachable"
-REASON_BUDGET = "budget_exhausted"
-REASON_INTERNAL = "internal_error"
+
+class PlanCode(str, Enum):
+    """Every outcome of a planning request, as OMPL's ``PlannerStatus`` or Nav2's
+    ComputePathToPose error codes.  The value travels as ``PlanStatus.code``.
+
+    :attr:`state` is what the ground station is told: ``ok``; ``planning`` (waiting for an
+    input); ``refused`` (the goal itself is wrong: only a goal in a known obstacle or its
+    inflation, a non-finite goal, a goal beyond the mission radius); ``failed`` (a goal that
+    may be served, but not now: no way through the current map, the budget ran out, ...).
+    """
+
+    OK = "ok"
+    NO_MAP = "no_map"                        # no map received yet
+    NO_POSE = "no_pose"                      # vehicle position unknown
+    NO_GOAL = "no_goal"                      # nothing to plan to
+    GOAL_NOT_FINITE = "goal_not_finite"
+    GOAL_BEYOND_RADIUS = "goal_beyond_radius"   # farther than mission_radius_m from the map origin
+    GOAL_BLOCKED = "goal_blocked"            # in a known obstacle or within its inflation
+    START_BLOCKED = "start_blocked"          # the vehicle is in an obstacle's inflation, beyond snapping
+    UNREACHABLE = "unreachable"              # no free connection through the planning window
+    TIMEOUT = "timeout"                      # the budget ran out before a path was found
+    TOO_FAR = "too_far"                      # start and goal too far apart for one planning window
+    START_OUTSIDE_GRID = "start_outside_grid"   # a problem's grid does not contain its start ...
+    GOAL_OUTSIDE_GRID = "goal_outside_grid"     # ... or goal (the service's window always does)
+    BAD_PROBLEM = "bad_problem"              # malformed grid, resolution, origin or setting
+    INTERNAL_ERROR = "internal_error"        # a planner raised (a bug, reported, never a crash)
+
+    @property
+    def state(self) -> str:
+        """``PlanStatus.state`` for this outcome: ok, planning, refused or failed."""
+        if self is PlanCode.OK:
+            return "ok"
+        if self in (PlanCode.NO_MAP, PlanCode.NO_POSE, PlanCode.NO_GOAL):
+            return "planning"
+        if self in (PlanCode.GOAL_NOT_FINITE, PlanCode.GOAL_BEYOND_RADIUS, PlanCode.GOAL_BLOCKED):
+            return "refused"
+        return "failed"
+
 
 _CORNER_NUDGE = 1e-4  # cells: corners sit this far inside free space
 
@@ -89,6 +131,10 @@ class PlanningProblem:
         budget: time and/or iteration budget.
         seed: seed of the planner's random generator (determinism).
         goal_tolerance_m: a path ending this close to the goal counts as reaching it.
+        unknown_cost: multiplier on path length through unknown cells (>= 1; used when unknown
+            space is free).
+
+    The defaults of the fields that are settings are :class:`~.settings.PlannerSettings`'.
     """
 
     grid: np.ndarray
@@ -96,12 +142,13 @@ class PlanningProblem:
     origin: tuple[float, float]
     start: tuple[float, float]
     goal: tuple[float, float]
-    inflation_radius_m: float = 0.5
-    unknown_as: UnknownPolicy = "free"
-    occupied_threshold: int = 50
+    inflation_radius_m: float = PlannerSettings.inflation_radius_m
+    unknown_as: UnknownPolicy = PlannerSettings.unknown_as
+    occupied_threshold: int = PlannerSettings.occupied_threshold
     budget: Budget = field(default_factory=Budget)
     seed: int = 0
     goal_tolerance_m: float = 1e-6
+    unknown_cost: float = PlannerSettings.unknown_cost
 
     def with_goal(self, goal: tuple[float, float]) -> PlanningProblem:
         """Same problem with another goal."""
@@ -123,13 +170,15 @@ class PlanResult:
     Attributes:
         success: whether ``path`` joins start to goal through free space.
         path: (N, 2) float array of ENU waypoints in metres (empty (0, 2) on failure).
-        cost: distance cost, Eq. 6 of the seed: path length in metres (``inf`` on failure).
+        cost: the objective: distance cost, Eq. 6 of the seed, the path length in metres, with
+            the length through unknown cells times ``unknown_cost`` (``inf`` on failure).
         nodes: vertices in the planner's tree/graph when it stopped.
         iterations: planner iterations performed.
         time_s: wall-clock seconds spent.
-        reason: empty on success, else ``"<code>: <detail>"`` with a ``REASON_*`` code.
+        reason: human-readable detail (empty on success); switch on :attr:`code`, not on it.
         first_solution_iteration: iteration of the first solution (-1 if none).
         first_solution_time_s: wall-clock seconds to the first solution (NaN if none or unknown).
+        code: the outcome (:attr:`PlanCode.OK` on success).
     """
 
     success: bool
@@ -141,16 +190,20 @@ class PlanResult:
     reason: str = ""
     first_solution_iteration: int = -1
     first_solution_time_s: float = math.nan
+    code: PlanCode = PlanCode.OK
 
     @property
-    def reason_code(self) -> str:
-        """The ``REASON_*`` code part of :attr:`reason` (empty on success)."""
-        return self.reason.split(":", 1)[0]
+    def length_m(self) -> float:
+        """Length of :attr:`path` in metres (``inf`` on failure)."""
+        return path_length(self.path) if self.success else math.inf
 
     @staticmethod
-    def failure(reason: str, nodes: int = 0, iterations: int = 0, time_s: float = 0.0) -> PlanResult:
+    def failure(code: PlanCode, reason: str, nodes: int = 0, iterations: int = 0,
+                time_s: float = 0.0) -> PlanResult:
         """A failed result with an empty path and infinite cost."""
-        return PlanResult(False, np.zeros((0, 2)), math.inf, nodes, iterations, time_s, reason)
+        if code is PlanCode.OK:
+            raise ValueError("a failure needs a failure code")
+        return PlanResult(False, np.zeros((0, 2)), math.inf, nodes, iterations, time_s, reason, code=code)
 
 
 @runtime_checkable
@@ -188,17 +241,55 @@ def _check_grid(problem: PlanningProblem) -> np.ndarray:
         raise ValueError(f"inflation_radius_m must be finite and >= 0, got {problem.inflation_radius_m!r}")
     if problem.unknown_as not in ("free", "occupied"):
         raise ValueError(f"unknown_as must be 'free' or 'occupied', got {problem.unknown_as!r}")
+    if not (math.isfinite(problem.unknown_cost) and problem.unknown_cost >= 1.0):
+        raise ValueError(f"unknown_cost must be finite and >= 1, got {problem.unknown_cost!r}")
     return grid
+
+
+def obstacle_distance(obstacle: np.ndarray, exact_within: int | None = None) -> np.ndarray:
+    """Distance (cells) from every cell centre to the nearest obstacle cell centre (inf: none).
+
+    One distance transform serves every inflation of a grid: ``ValidityChecker(problem,
+    distance)`` thresholds it instead of transforming again (the service's two margins).
+
+    With ``exact_within`` = n the transform runs only over the obstacles' bounding box grown by n
+    cells (exact there: every obstacle is inside); beyond it, the distance to the box, a lower
+    bound that is > n.  Any inflation of at most n cells is then exact, and a mostly unknown
+    window (its obstacles near the mapped area) costs a fraction of the whole transform.
+    """
+    if not obstacle.any():
+        return np.full(obstacle.shape, np.inf)
+    h, w = obstacle.shape
+    rows, cols = np.flatnonzero(obstacle.any(axis=1)), np.flatnonzero(obstacle.any(axis=0))
+    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
+    if exact_within is None:
+        return ndimage.distance_transform_edt(~obstacle)
+    n = int(exact_within)
+    R0, R1, C0, C1 = max(r0 - n, 0), min(r1 + n + 1, h), max(c0 - n, 0), min(c1 + n + 1, w)
+    if (R1 - R0) * (C1 - C0) >= 0.8 * h * w:
+        return ndimage.distance_transform_edt(~obstacle)
+    dy = np.maximum(np.maximum(r0 - np.arange(h), np.arange(h) - r1), 0).astype(float)
+    dx = np.maximum(np.maximum(c0 - np.arange(w), np.arange(w) - c1), 0).astype(float)
+    out = np.hypot(dy[:, None], dx[None, :])
+    out[R0:R1, C0:C1] = ndimage.distance_transform_edt(~obstacle[R0:R1, C0:C1])
+    return out
 
 
 class ValidityChecker:
     """Point and segment validity against the inflated grid of one problem.
 
     Build once per map (the distance transform is the expensive part) and share between
-    planners, the benchmark's OMPL adapters, the smoother and the replanning logic.
+    planners, the benchmark's OMPL adapters, the smoother and the replanning logic.  With
+    ``distance`` (:func:`obstacle_distance` of this grid's obstacles) no transform runs: the free
+    mask is the same threshold of it, and the clearance field a lower bound of the exact one
+    (the segment checks stay exact; only their shortcuts through open space get shorter); it may
+    be a lower bound where it exceeds the inflation (``obstacle_distance(.., exact_within)``).
+
+    The checker also carries the problem's cost field: ``weighted`` when unknown space is free,
+    ``unknown_cost > 1`` and the grid has unknown cells (:meth:`segment_cost`, :meth:`path_cost`).
     """
 
-    def __init__(self, problem: PlanningProblem) -> None:
+    def __init__(self, problem: PlanningProblem, distance: np.ndarray | None = None) -> None:
         grid = _check_grid(problem)
         self.resolution = float(problem.resolution)
         self.origin = np.array(problem.origin, dtype=float)
@@ -208,12 +299,29 @@ class ValidityChecker:
         if problem.unknown_as == "occupied":
             obstacle |= grid < 0
         self.obstacle = obstacle
-        self.free = inflate_free(obstacle, self.resolution, self.inflation_radius_m)
-        # Guaranteed clearance (cells) of any point in a cell: distance from the cell centre to
-        # the nearest blocked cell centre (outside the map counts as blocked), minus the two
-        # half-diagonals (point offset in its cell, extent of the blocked cell).
-        edt = ndimage.distance_transform_edt(np.pad(self.free, 1, constant_values=False))[1:-1, 1:-1]
+        if distance is None:
+            self.free = inflate_free(obstacle, self.resolution, self.inflation_radius_m)
+            # Guaranteed clearance (cells) of any point in a cell: distance from the cell centre to
+            # the nearest blocked cell centre (outside the map counts as blocked), minus the two
+            # half-diagonals (point offset in its cell, extent of the blocked cell).
+            edt = ndimage.distance_transform_edt(np.pad(self.free, 1, constant_values=False))[1:-1, 1:-1]
+        else:
+            if distance.shape != grid.shape:
+                raise ValueError(f"distance field {distance.shape} does not match the grid {grid.shape}")
+            self.free = distance * self.resolution > self.inflation_radius_m   # = inflate_free
+            # A blocked cell b lies within the radius of an obstacle o, so for any cell c
+            # |c - b| >= |c - o| - |o - b| >= distance(c) - radius: a lower bound of the distance
+            # to the nearest blocked cell centre; the map's edge bounds it too.
+            h, w = grid.shape
+            rows = np.minimum(np.arange(h) + 1, h - np.arange(h)).astype(float)
+            cols = np.minimum(np.arange(w) + 1, w - np.arange(w)).astype(float)
+            edt = np.minimum(distance - self.inflation_radius_m / self.resolution,
+                             np.minimum(rows[:, None], cols[None, :]))
         self.clearance_cells = np.maximum(edt - math.sqrt(2.0) - 1e-6, 0.0)
+        self.unknown_cost = float(problem.unknown_cost)
+        unknown = grid < 0
+        self.weighted = problem.unknown_as == "free" and self.unknown_cost != 1.0 and bool(unknown.any())
+        self._unknown = np.ascontiguousarray(unknown if self.weighted else np.zeros((1, 1), dtype=bool))
         h, w = self.shape
         self.bounds_min = self.origin.copy()
         self.bounds_max = self.origin + np.array([w, h], dtype=float) * self.resolution
@@ -307,6 +415,24 @@ class ValidityChecker:
             return bool(self.points_valid(p)[0])
         return bool(self.segments_valid(p[:-1], p[1:]).all())
 
+    # -- cost --------------------------------------------------------------------------
+    def segment_cost(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Objective of the segment a -> b: its length, the part through unknown cells times
+        ``unknown_cost`` when :attr:`weighted` (sampled at least once per cell)."""
+        if not self.weighted:
+            return float(math.hypot(b[0] - a[0], b[1] - a[1]))
+        ox, oy, res = self._o
+        return float(kernels.segment_cost(self._unknown, self.unknown_cost, ox, oy, res,
+                                          float(a[0]), float(a[1]), float(b[0]), float(b[1])))
+
+    def path_cost(self, path: np.ndarray) -> float:
+        """Objective of an (N, 2) path: :func:`path_length` unless :attr:`weighted`."""
+        p = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+        if not self.weighted:
+            return path_length(p)
+        ox, oy, res = self._o
+        return float(kernels.path_cost(self._unknown, self.unknown_cost, ox, oy, res, p))
+
     def first_blocked_segment(self, path: np.ndarray) -> int:
         """Index of the first blocked segment of a path, or -1 if the path is free."""
         p = np.asarray(path, dtype=float).reshape(-1, 2)
@@ -376,33 +502,38 @@ def inflate_free(obstacle: np.ndarray, resolution: float, radius_m: float) -> np
     return dist_m > radius_m
 
 
-def check_query(problem: PlanningProblem, checker: ValidityChecker) -> str:
-    """Reason the query cannot be solved ("" if it may be): outside, blocked, disconnected."""
-    for name, p, outside, blocked in (
-        ("start", problem.start, REASON_START_OUTSIDE, REASON_START_BLOCKED),
-        ("goal", problem.goal, REASON_GOAL_OUTSIDE, REASON_GOAL_BLOCKED),
+def check_query(problem: PlanningProblem, checker: ValidityChecker) -> PlanResult | None:
+    """Why the query cannot be solved (a failed result), or None if it may be: a point that is
+    not finite, outside the grid or blocked; start and goal in different free components."""
+    for name, p, not_finite, outside, blocked in (
+        ("start", problem.start, PlanCode.BAD_PROBLEM, PlanCode.START_OUTSIDE_GRID, PlanCode.START_BLOCKED),
+        ("goal", problem.goal, PlanCode.GOAL_NOT_FINITE, PlanCode.GOAL_OUTSIDE_GRID, PlanCode.GOAL_BLOCKED),
     ):
         arr = np.asarray(p, dtype=float)
         if arr.shape != (2,) or not np.isfinite(arr).all():
-            return f"{REASON_BAD_PROBLEM}: {name} must be two finite numbers, got {p!r}"
+            return PlanResult.failure(not_finite, f"{name} must be two finite numbers, got {p!r}")
         if not checker.in_bounds(arr)[0]:
             lo, hi = checker.bounds_min, checker.bounds_max
-            return (f"{outside}: {name} ({arr[0]:.2f}, {arr[1]:.2f}) is outside the map "
-                    f"[{lo[0]:.2f}, {hi[0]:.2f}] x [{lo[1]:.2f}, {hi[1]:.2f}] m")
+            return PlanResult.failure(outside, f"{name} ({arr[0]:.2f}, {arr[1]:.2f}) is outside the grid "
+                                               f"[{lo[0]:.2f}, {hi[0]:.2f}] x [{lo[1]:.2f}, {hi[1]:.2f}] m")
         if not checker.point_valid(arr[0], arr[1]):
-            return (f"{blocked}: {name} ({arr[0]:.2f}, {arr[1]:.2f}) is inside an obstacle "
-                    f"inflated by {checker.inflation_radius_m:.2f} m")
+            return PlanResult.failure(blocked, f"{name} ({arr[0]:.2f}, {arr[1]:.2f}) is inside an obstacle "
+                                               f"inflated by {checker.inflation_radius_m:.2f} m")
     if not checker.connected(np.asarray(problem.start), np.asarray(problem.goal)):
-        return (f"{REASON_UNREACHABLE}: no free connection from start {tuple(problem.start)} "
-                f"to goal {tuple(problem.goal)} with inflation {checker.inflation_radius_m:.2f} m")
-    return ""
+        s, g = problem.start, problem.goal
+        return PlanResult.failure(PlanCode.UNREACHABLE,
+                                  f"no free connection from start ({s[0]:.2f}, {s[1]:.2f}) to goal "
+                                  f"({g[0]:.2f}, {g[1]:.2f}) with inflation {checker.inflation_radius_m:.2f} m")
+    return None
 
 
-def prepare(problem: PlanningProblem, checker: ValidityChecker | None = None) -> tuple[ValidityChecker | None, str]:
-    """Build (or reuse) the checker and vet the query; bad grids become a reason, not a raise."""
+def prepare(problem: PlanningProblem,
+            checker: ValidityChecker | None = None) -> tuple[ValidityChecker | None, PlanResult | None]:
+    """Build (or reuse) the checker and vet the query: ``(checker, None)`` if it may be solved,
+    else ``(checker or None, failed result)``; bad grids become a result, not a raise."""
     try:
         if checker is None:
             checker = ValidityChecker(problem)
         return checker, check_query(problem, checker)
     except (ValueError, TypeError) as exc:
-        return None, f"{REASON_BAD_PROBLEM}: {exc}"
+        return None, PlanResult.failure(PlanCode.BAD_PROBLEM, str(exc))

@@ -15,10 +15,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .problem import ValidityChecker
+from .settings import ReplanConfig
+
+if TYPE_CHECKING:      # annotations only: the policy imports without the checker's scipy and numba
+    from .problem import ValidityChecker
+
+__all__ = ["Bounds", "Decision", "Reason", "ReplanConfig", "ReplanMonitor", "decide", "path_blocked",
+           "project_on_path", "remaining_path"]
 
 Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (ENU metres)
 
@@ -34,30 +41,8 @@ class Reason(str, Enum):
     LINK_RETURNED = "link_returned"
     PATH_BLOCKED = "path_blocked"
     STRAYED = "strayed"
+    STALLED = "stalled"          # the local planner made no progress (GlobalPlannerCore.set_stalled)
     RATE_LIMITED = "rate_limited"
-
-
-@dataclass(frozen=True)
-class ReplanConfig:
-    """Thresholds of the replanning policy.
-
-    Attributes:
-        deviation_m: replan when the vehicle is farther than this from the path.
-        goal_tolerance_m: within this distance of the goal, nothing triggers a replan.
-        same_goal_m: goals closer than this to the path's goal are "the same goal".
-        min_interval_s: minimum time between two replans caused by map or deviation.
-    """
-
-    deviation_m: float = 2.0
-    goal_tolerance_m: float = 0.5
-    same_goal_m: float = 0.05
-    min_interval_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)

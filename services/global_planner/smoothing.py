@@ -10,7 +10,10 @@
   detour comes to rest against the obstacle it avoids.
 * :func:`smooth` - the optional final pass: shortcut, pull_taut, shortcut, tube_shortest.  Every edge is
   segment-checked, so the result is collision-free whenever the input is, and its length
-  never increases.
+  never increases.  Under a cost field (a checker that is ``weighted``: unknown cells cost
+  ``unknown_cost`` per metre) the pass is :func:`smooth_weighted`: every step must also not
+  raise the path's cost, so smoothing never pulls a path off mapped free space into unknown
+  space that the planner chose to avoid.
 
 A checker that has compiled ``shortcut(path)``, ``pull_taut(path, sweeps, steps)``,
 ``near_corners(path, corners, tube_m)`` or ``visibility_astar(nodes, bound, signs)``
@@ -85,11 +88,89 @@ def pull_taut(path: np.ndarray, checker: ValidityChecker, sweeps: int = 2, steps
     return p
 
 
+def shortcut_weighted(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
+    """:func:`shortcut` under the checker's cost field: from each kept node, the farthest later
+    node in line of sight whose chord costs no more than the path between them (the triangle
+    inequality of the weighted metric).  Equal to :func:`shortcut` when nothing is weighted."""
+    compiled = getattr(checker, "shortcut_weighted", None)
+    if compiled is not None:
+        return compiled(path)
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(p) <= 2:
+        return p.copy()
+    cum = np.concatenate([[0.0], np.cumsum([checker.segment_cost(a, b) for a, b in zip(p[:-1], p[1:])])])
+    keep, i, last = [0], 0, len(p) - 1
+    while i < last:
+        j = last
+        while j > i + 1:
+            sub = cum[j] - cum[i]
+            if checker.segment_cost(p[i], p[j]) <= sub + 1e-9 * max(1.0, sub) and checker.segment_valid(p[i], p[j]):
+                break
+            j -= 1
+        keep.append(j)
+        i = j
+    return p[keep]
+
+
+def pull_taut_weighted(path: np.ndarray, checker: ValidityChecker, sweeps: int = 2, steps: int = 6) -> np.ndarray:
+    """:func:`pull_taut` under the checker's cost field: a vertex moves toward its neighbours'
+    chord (the whole way, else as far as a bisection of ``steps`` halvings finds) only where both
+    adjacent segments stay free and their cost does not rise."""
+    compiled = getattr(checker, "pull_taut_weighted", None)
+    if compiled is not None:
+        return compiled(path, sweeps, steps)
+    p = np.asarray(path, dtype=float).reshape(-1, 2).copy()
+    for _ in range(sweeps):
+        for i in range(1, len(p) - 1):
+            a, b, v = p[i - 1].copy(), p[i + 1].copy(), p[i].copy()
+            ab = b - a
+            denom = float(ab @ ab)
+            t = 0.0 if denom < 1e-18 else min(1.0, max(0.0, float((v - a) @ ab) / denom))
+            move = a + t * ab - v
+            if float(move @ move) < 1e-12:
+                continue
+            base = checker.segment_cost(a, v) + checker.segment_cost(v, b)
+            tol = base + 1e-9 * max(1.0, base)
+
+            def ok(q: np.ndarray) -> bool:
+                return (checker.segment_cost(a, q) + checker.segment_cost(q, b) <= tol  # noqa: B023
+                        and checker.segment_valid(a, q) and checker.segment_valid(q, b))  # noqa: B023
+
+            lo, hi = 0.0, 1.0
+            if ok(v + move):
+                lo = 1.0
+            else:
+                for _ in range(steps):
+                    mid = 0.5 * (lo + hi)
+                    if ok(v + mid * move):
+                        lo = mid
+                    else:
+                        hi = mid
+            if lo > 0.0:
+                p[i] = v + lo * move
+    return p
+
+
+def smooth_weighted(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:
+    """The final pass under a cost field: :func:`shortcut_weighted`, :func:`pull_taut_weighted`,
+    :func:`shortcut_weighted`, then :func:`tube_shortest` kept only if it costs no more.
+
+    Never costlier than the input and never leaves free space (every edge is segment-checked).
+    """
+    p = shortcut_weighted(path, checker)
+    p = shortcut_weighted(pull_taut_weighted(p, checker), checker)
+    taut = tube_shortest(p, checker, tube_m)
+    return taut if checker.path_cost(taut) <= checker.path_cost(p) else p
+
+
 def smooth(path: np.ndarray, checker: ValidityChecker, tube_m: float = 0.6) -> np.ndarray:
     """The optional final pass: shortcut, :func:`pull_taut`, shortcut, :func:`tube_shortest`.
 
     Never longer than the input and never leaves free space (every edge is segment-checked).
+    A ``weighted`` checker (unknown cells cost more) gets :func:`smooth_weighted` instead.
     """
+    if getattr(checker, "weighted", False):
+        return smooth_weighted(path, checker, tube_m)
     p = shortcut(path, checker)
     p = shortcut(pull_taut(p, checker), checker)
     return tube_shortest(p, checker, tube_m)

@@ -154,11 +154,12 @@ class PageServer:
                     self._queue_full_map(c)
 
     def _queue_full_map(self, c: Client) -> None:
-        from zenav.services.ground_station.view import full_map_event
+        from zenav.services.ground_station.view import full_map_events
         with self.backend.lock():
-            ev = full_map_event(c.vehicle, self.backend.view(c.vehicle).map)
+            view = self.backend.view(c.vehicle)
+            events = full_map_events(c.vehicle, view.map, view.page_tiles)
         c.outbox.need_full_map = False
-        if ev is not None:
+        for ev in events:
             c.outbox.put(ev)
 
     async def _tick(self) -> None:

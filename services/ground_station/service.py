@@ -28,6 +28,7 @@ from typing import Any
 from zenav import keys as zkeys
 from zenav import messages as msg
 from zenav.bus import Publisher
+from zenav.gridsync import fetch_map
 from zenav.keys import Keys
 from zenav.service import Service
 from zenav.services.ground_station import protocol as proto
@@ -198,7 +199,7 @@ class GroundStationService(Service):
         self.server.publish(vehicle, [ev])
 
     def _map_worker(self) -> None:
-        """Fetch full grids (query on map/grid) for vehicles whose map has a gap."""
+        """Fetch full maps (query on map/grid, answered in parts) for vehicles whose map has a gap."""
         while not self.stopping.is_set():
             try:
                 vehicle = self._map_q.get(timeout=MAP_RETRY_S)
@@ -211,21 +212,21 @@ class GroundStationService(Service):
             if vehicle is None:
                 return
             try:
-                grids = self.bus.query(Keys(vehicle).map_grid, None, msg.Grid, timeout_s=3.0)
+                answer = fetch_map(self.bus, Keys(vehicle).map_grid, timeout_s=3.0)
             except Exception as exc:  # session closing or the router gone: retry later
                 self.rlog(logging.WARNING, "mapquery", "map query failed", error=repr(exc))
-                grids = []
+                answer = None
             with self._lock:
                 self._map_pending.discard(vehicle)
                 view = self.views.get(vehicle)
-                applied = bool(grids) and view is not None and view.set_full_map(grids[-1])
-                ev = None
+                applied = answer is not None and view is not None and view.set_full_map(answer)
+                events = []
                 if applied and view is not None:
-                    from zenav.services.ground_station.view import full_map_event
-                    ev = full_map_event(vehicle, view.map)
-            if ev is not None:
+                    from zenav.services.ground_station.view import full_map_events
+                    events = full_map_events(vehicle, view.map, view.page_tiles)
+            if events:
                 self.count("map_full_fetched")
-                self.server.publish(vehicle, [ev])
+                self.server.publish(vehicle, events)
 
     def health_counters(self) -> dict[str, int]:
         out = super().health_counters()

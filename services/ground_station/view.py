@@ -12,12 +12,18 @@ Events (server -> page), all with ``"vehicle"``:
     pose       {x, y, yaw, z, src}           best pose: src vehicle_state (fc/state), else pose (slam/pose), else sim_truth
     trail      {points: [[x, y], ...]}       (snapshot only; the page extends it from poses)
     path       {seq, goal_id, points, planner, cost_m}
-    plan       {goal_id, state, reason}      path/status (refusals shown)
+    plan       {goal_id, state, code, reason, path_seq}   path/status: the planner's typed outcome
+                                             (code, e.g. goal_blocked) and its reason text
     setpoint   {velocity, yaw_rate, mode, reason, stalled_s}
     histogram  {alpha, magnitudes, blocked, chosen, target}
     scan       {points: [[x, y], ...]}       world frame, at most MAX_SCAN_POINTS
-    map        {kind: full|delta, seq, base_seq, resolution, origin, shape, tile,
-                tiles: [[ix, iy, h, w, base64 int8 cells], ...]}
+    map        {kind: full|delta, epoch, seq, base_seq, resolution, tile, part, parts,
+                tiles: [[ix, iy, run-length cells], ...]}
+               the sparse map's tiles on the world-anchored lattice (see zenav.gridsync):
+               tile (ix, iy) covers [ix, ix+1) * tile * resolution m east (same north);
+               cells as base64 of (int8 value, uint8 run length - 1) pairs, row-major
+               from the south row.  A full map comes in parts (part 0 replaces the page's
+               map); a delta applies to the map base_seq of the same epoch.
     health     {services: {name: {alive, state, host, uptime_s, detail}}}
     goal       {goal_id, x, y, z}            a goal sent (by any ground station)
 """
@@ -33,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from zenav import messages as m
-from zenav.services.ground_station.mapstate import MapState
+from zenav.gridsync import MapCopy
 
 MAX_SCAN_POINTS = 720
 TRAIL_LEN = 2000
@@ -42,6 +48,7 @@ POSE_SOURCES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)   # best firs
 POSE_STALE_S = 1.0
 COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal")
 MAX_PENDING_DELTAS = 64
+FULL_MAP_PART_TILES = 1024     # tiles per page event of a full map
 STATE_FIELDS = ("seq", "armed", "mode", "landed", "position", "velocity", "yaw", "yaw_rate",
                 "battery_v", "battery_pct", "gps_ok", "ekf_ok", "autopilot", "fc_link",
                 "ground_link", "statustext")
@@ -51,26 +58,68 @@ def _r(v: float, nd: int = 3) -> float:
     return round(float(v), nd)
 
 
-def tile_event(vehicle: str, kind: str, seq: int, base_seq: int, res: float,
-               origin: tuple[float, float], shape: tuple[int, int], tile: int,
-               tiles: list[tuple[int, int, np.ndarray]]) -> dict[str, Any]:
-    return {"t": "map", "vehicle": vehicle, "kind": kind, "seq": int(seq), "base_seq": int(base_seq),
-            "resolution": float(res), "origin": [float(origin[0]), float(origin[1])],
-            "shape": [int(shape[0]), int(shape[1])], "tile": int(tile),
-            "tiles": [[int(ix), int(iy), int(c.shape[0]), int(c.shape[1]),
-                       base64.b64encode(np.ascontiguousarray(c, dtype=np.int8).tobytes()).decode()]
-                      for ix, iy, c in tiles]}
+def rle_cells(cells: np.ndarray) -> str:
+    """A tile's int8 cells (row-major) as base64 of (value, run length - 1) byte pairs."""
+    flat = np.ascontiguousarray(cells, dtype=np.int8).ravel()
+    if flat.size == 0:
+        return ""
+    starts = np.concatenate(([0], np.flatnonzero(flat[1:] != flat[:-1]) + 1))
+    lengths = np.diff(np.concatenate((starts, [flat.size])))
+    reps = (lengths + 255) // 256                           # runs longer than 256 are split
+    vals = np.repeat(flat[starts], reps)
+    lens = np.full(int(reps.sum()), 256, dtype=np.int64)
+    last = np.cumsum(reps) - 1
+    lens[last] = lengths - (reps - 1) * 256
+    out = np.empty(2 * len(vals), dtype=np.uint8)
+    out[0::2] = vals.view(np.uint8)
+    out[1::2] = (lens - 1).astype(np.uint8)
+    return base64.b64encode(out.tobytes()).decode()
 
 
-def full_map_event(vehicle: str, ms: MapState, tile: int = 128) -> dict[str, Any] | None:
-    """The whole map as one event (tiled so the page has one code path)."""
-    g = ms.grid()
-    if g is None:
-        return None
-    h, w = g.cells.shape
-    tiles = [(tx, ty, g.cells[ty * tile:(ty + 1) * tile, tx * tile:(tx + 1) * tile])
-             for ty in range(-(-h // tile)) for tx in range(-(-w // tile))]
-    return tile_event(vehicle, "full", g.seq, g.seq, g.resolution, g.origin, (h, w), tile, tiles)
+def unrle_cells(text: str, n: int) -> np.ndarray:
+    """Inverse of :func:`rle_cells` (tests, tools): ``n`` int8 cells."""
+    raw = np.frombuffer(base64.b64decode(text), dtype=np.uint8)
+    out = np.repeat(raw[0::2].view(np.int8), raw[1::2].astype(np.int64) + 1)
+    if out.size != n:
+        raise ValueError(f"{out.size} cells, expected {n}")
+    return out
+
+
+class PageTiles:
+    """The page encoding of each tile of a :class:`MapCopy`, made once per tile version."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, str]] = {}
+
+    def encode(self, key: tuple[int, int], cells: np.ndarray) -> str:
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] is cells:     # tiles are replaced, never written to
+            return hit[1]
+        text = rle_cells(cells)
+        self._cache[key] = (cells, text)
+        return text
+
+    def clear(self) -> None:
+        self._cache.clear()
+
+
+def tile_event(vehicle: str, kind: str, mc: MapCopy, base_seq: int,
+               tiles: list[list[Any]], part: int = 0, parts: int = 1) -> dict[str, Any]:
+    return {"t": "map", "vehicle": vehicle, "kind": kind, "epoch": int(mc.epoch or 0),
+            "seq": int(mc.seq or 0), "base_seq": int(base_seq), "resolution": float(mc.resolution),
+            "tile": int(mc.tile), "part": int(part), "parts": int(parts), "tiles": tiles}
+
+
+def full_map_events(vehicle: str, mc: MapCopy, page: PageTiles | None = None,
+                    part_tiles: int = FULL_MAP_PART_TILES) -> list[dict[str, Any]]:
+    """The whole map as page events of at most ``part_tiles`` tiles ([] before a map)."""
+    if not mc.ready:
+        return []
+    enc = page or PageTiles()
+    items = [[ix, iy, enc.encode((ix, iy), c)] for (ix, iy), c in sorted(mc.tiles.items())]
+    chunks = [items[i:i + part_tiles] for i in range(0, len(items), part_tiles)]
+    return [tile_event(vehicle, "full", mc, int(mc.seq or 0), c, i, len(chunks))
+            for i, c in enumerate(chunks)]
 
 
 def scan_points(scan: m.Scan, x: float, y: float, yaw: float,
@@ -94,7 +143,8 @@ class VehicleView:
     def __init__(self, name: str, clock: Any = time.monotonic):
         self.name = name
         self.clock = clock
-        self.map = MapState()
+        self.map = MapCopy()
+        self.page_tiles = PageTiles()
         self.latest: dict[str, dict[str, Any]] = {}
         self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LEN)
         self.pose: tuple[float, float, float, float] | None = None    # x, y, yaw, z
@@ -155,7 +205,7 @@ class VehicleView:
             out.append(ev)
         elif isinstance(msg, m.PlanStatus):
             ev = {"t": "plan", "vehicle": v, "goal_id": msg.goal_id, "state": msg.state,
-                  "reason": msg.reason, "path_seq": msg.path_seq}
+                  "code": msg.code, "reason": msg.reason, "path_seq": msg.path_seq}
             self.latest["plan"] = ev
             out.append(ev)
         elif isinstance(msg, m.Setpoint):
@@ -179,14 +229,17 @@ class VehicleView:
                 self.latest["scan"] = ev
                 out.append(ev)
         elif isinstance(msg, m.GridDelta):
+            before = (self.map.epoch, self.map.seq)
             if self.map.apply(msg):
-                out.append(tile_event(v, "delta", msg.seq, msg.base_seq, msg.resolution, msg.origin,
-                                      msg.shape, msg.tile, msg.tiles))
-        elif isinstance(msg, m.Grid):
-            self.set_full_map(msg)
-            ev = full_map_event(v, self.map)
-            if ev:
-                out.append(ev)
+                if before[0] != self.map.epoch:
+                    self.page_tiles.clear()          # a new mapper run: old tiles are gone
+                if self.map.seq == msg.seq and (before == (msg.epoch, msg.base_seq)
+                                                or msg.base_seq == 0):    # a run's first delta
+                    tiles = [[ix, iy, self.page_tiles.encode((ix, iy), self.map.tiles[(ix, iy)])]
+                             for ix, iy, _ in msg.tiles]
+                    out.append(tile_event(v, "delta", self.map, msg.base_seq, tiles))
+                else:                  # kept deltas applied after it: the whole map
+                    out.extend(full_map_events(v, self.map, self.page_tiles))
         elif isinstance(msg, m.Goal):
             ev = {"t": "goal", "vehicle": v, "goal_id": msg.goal_id, "x": msg.x, "y": msg.y,
                   "z": msg.z, "source": msg.source}
@@ -196,11 +249,17 @@ class VehicleView:
             out.append(self.on_health(msg.service, True, msg))
         return out
 
-    def set_full_map(self, grid: m.Grid) -> bool:
-        """A full grid (query answer); ignored when older than what is held."""
-        if self.map.seq is not None and grid.seq < self.map.seq:
+    def set_full_map(self, answer: Any) -> bool:
+        """A full map (query answer parts from :func:`zenav.gridsync.fetch_map`); ignored
+        when older than what is held of the same mapper run."""
+        first = answer[0] if isinstance(answer, (list, tuple)) else answer
+        if (self.map.seq is not None and getattr(first, "epoch", None) == self.map.epoch
+                and first.seq < self.map.seq):
             return False
-        self.map.set_full(grid)
+        epoch = self.map.epoch
+        self.map.set_full(answer)
+        if epoch != self.map.epoch:
+            self.page_tiles.clear()
         return True
 
     def on_health(self, service: str, alive: bool, beat: m.Health | None = None) -> dict[str, Any]:
@@ -218,10 +277,7 @@ class VehicleView:
 
     def snapshot(self) -> list[dict[str, Any]]:
         """Everything a page needs when it selects this vehicle, map first."""
-        out: list[dict[str, Any]] = []
-        fm = full_map_event(self.name, self.map)
-        if fm:
-            out.append(fm)
+        out: list[dict[str, Any]] = full_map_events(self.name, self.map, self.page_tiles)
         out.append({"t": "trail", "vehicle": self.name, "points": [list(p) for p in self.trail]})
         for kind in COALESCED:
             if kind in self.latest:
@@ -243,12 +299,13 @@ class Outbox:
         t = ev.get("t")
         if t == "map":
             if ev.get("kind") == "full":
-                self._order = [e for e in self._order if e.get("t") != "map"]
-                self.need_full_map = False
+                if ev.get("part", 0) == 0:       # a new full map replaces everything queued
+                    self._order = [e for e in self._order if e.get("t") != "map"]
+                    self.need_full_map = False
                 self._order.append(ev)
             elif not self.need_full_map:
                 self._order.append(ev)
-                if sum(1 for e in self._order if e.get("t") == "map") > self.max_deltas:
+                if sum(1 for e in self._order if e.get("kind") == "delta") > self.max_deltas:
                     self._order = [e for e in self._order if e.get("t") != "map"]
                     self.need_full_map = True      # the caller sends one full map instead
         elif t in COALESCED and t not in ("plan", "goal", "path"):

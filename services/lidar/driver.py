@@ -58,6 +58,9 @@ _TWO_PI = np.float32(2.0 * math.pi)
 _DEG = np.float32(math.pi / 180.0)
 #: firmware from which A-series devices answer EXPRESS_SCAN (Slamtec SDK)
 _EXPRESS_MIN_FIRMWARE = (1, 17)
+#: the farthest distance standard and legacy express nodes can carry (m): a node with
+#: distance 0 ("no return") says nothing is nearer than this, whatever the filter's max_range
+MAX_REPORTED_RANGE_M = proto.MAX_DISTANCE_MM / 1000.0
 
 
 class LidarHealthError(RuntimeError):
@@ -206,7 +209,7 @@ class RevolutionAssembler:
         scan = Scan(stamp=self._t0, angles=angles.astype(np.float32, copy=False),
                     ranges=dist * np.float32(1e-3), intensities=qual.astype(np.float32),
                     duration=max(0.0, t_end - self._t0), seq=self._seq, frame=self.frame,
-                    origin=self.origin)
+                    origin=self.origin, meta={"max_range": MAX_REPORTED_RANGE_M})
         self._seq += 1
         self.stats.scans += 1
         return scan

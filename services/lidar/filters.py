@@ -1,9 +1,18 @@
 """Scan filtering shared by every lidar source, with counters for the health key.
 
-* beams with a non-finite or zero range (no return) are dropped,
-* beams outside ``[min_range, max_range]`` are dropped,
-* optional angular downsampling keeps, per angular bin, the NEAREST return (conservative
-  for obstacle avoidance: an obstacle is never thinned away),
+Every source yields ranges where 0 or +inf means "no return" (the RPLidar protocol's 0, the
+simulator's, CARMEN's max-range reading mapped to 0 by the replay) and NaN means "no
+measurement" (a return the levelling removed as ground).  The filter turns them into the one
+meaning published on ``lidar/scan`` (see :class:`zenav.messages.Scan`):
+
+* a no-return beam (0 or +inf), or a return beyond ``max_range``, is kept with range +inf:
+  nothing within ``max_range`` along it.  A revolution of nothing but such beams is a valid
+  scan that says "nothing within range" (open ground), not an empty one,
+* a return nearer than ``min_range`` (the blind zone: the sensor cannot tell what is there),
+  NaN, -inf or a negative range is dropped,
+* optional angular downsampling keeps, per angular bin, the NEAREST beam (conservative
+  for obstacle avoidance: an obstacle is never thinned away; a bin with no return keeps one
+  no-return beam),
 * a scan-rate meter over a sliding window of scan stamps.
 """
 
@@ -42,10 +51,12 @@ class FilterStats:
     scans: int = 0
     beams_in: int = 0
     beams_out: int = 0
-    dropped_no_return: int = 0       # zero or non-finite
+    no_return: int = 0               # beams out with +inf (no return within max_range)
+    beyond_max_range: int = 0        # returns beyond max_range, out as no return
+    dropped_invalid: int = 0         # NaN, -inf or negative: no measurement
     dropped_min_range: int = 0
-    dropped_max_range: int = 0
     dropped_downsample: int = 0
+    scans_without_returns: int = 0   # revolutions out with beams, none of them a return
 
     @property
     def dropped(self) -> int:
@@ -81,6 +92,7 @@ class ScanFilter:
         self.rate = RateMeter(rate_window)
 
     def apply(self, scan: Scan) -> Scan:
+        """Returns (in ``[min_range, max_range]``) and no-return beams (+inf), in order."""
         cfg = self.config
         st = self.stats
         st.scans += 1
@@ -89,32 +101,44 @@ class ScanFilter:
         n = r.shape[0]
         st.beams_in += n
         with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r) & (r > 0)
-            too_near = valid & (r < cfg.min_range)
-            too_far = valid & (r > cfg.max_range)
-        keep = valid & ~too_near & ~too_far
-        st.dropped_no_return += n - int(np.count_nonzero(valid))
+            finite = np.isfinite(r)
+            beyond = finite & (r > cfg.max_range)
+            no_return = (r == 0) | np.isposinf(r) | beyond
+            too_near = finite & (r > 0) & (r < cfg.min_range)
+            ret = finite & (r >= cfg.min_range) & ~beyond
+        keep = ret | no_return
+        st.beyond_max_range += int(np.count_nonzero(beyond))
         st.dropped_min_range += int(np.count_nonzero(too_near))
-        st.dropped_max_range += int(np.count_nonzero(too_far))
+        st.dropped_invalid += n - int(np.count_nonzero(keep)) - int(np.count_nonzero(too_near))
+        if no_return.any():
+            r = np.where(no_return, np.float32(np.inf), r).astype(np.float32)
+            intensities = np.where(no_return, np.float32(0.0), scan.intensities).astype(np.float32)
+        else:
+            intensities = scan.intensities
         idx = np.flatnonzero(keep)
         if cfg.angular_resolution > 0.0 and idx.size:
             before = idx.size
             idx = _nearest_per_bin(scan.angles, r, idx, cfg.angular_resolution)
             st.dropped_downsample += before - idx.size
         st.beams_out += idx.size
-        if idx.size == n:
+        out_no_return = int(np.count_nonzero(np.isposinf(r[idx])))
+        st.no_return += out_no_return
+        if idx.size and out_no_return == idx.size:
+            st.scans_without_returns += 1
+        if idx.size == n and r is scan.ranges:
             return scan
-        return replace(scan, angles=scan.angles[idx], ranges=r[idx],
-                       intensities=scan.intensities[idx])
+        return replace(scan, angles=scan.angles[idx], ranges=r[idx], intensities=intensities[idx])
 
     def health(self) -> dict[str, float | int]:
         st = self.stats
         return {"scan_rate_hz": round(self.rate.rate_hz, 3), "scans": st.scans,
                 "beams_in": st.beams_in, "beams_out": st.beams_out,
-                "dropped_beams": st.dropped, "dropped_no_return": st.dropped_no_return,
+                "dropped_beams": st.dropped, "no_return": st.no_return,
+                "beyond_max_range": st.beyond_max_range,
+                "dropped_invalid": st.dropped_invalid,
                 "dropped_min_range": st.dropped_min_range,
-                "dropped_max_range": st.dropped_max_range,
-                "dropped_downsample": st.dropped_downsample}
+                "dropped_downsample": st.dropped_downsample,
+                "scans_without_returns": st.scans_without_returns}
 
 
 def _nearest_per_bin(angles: np.ndarray, ranges: np.ndarray, idx: np.ndarray,
@@ -158,7 +182,8 @@ class LevelConfig:
 
 
 def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, altitude: float | np.ndarray,
-               cfg: LevelConfig = LevelConfig(), motion: np.ndarray | None = None) -> tuple[Scan, int]:
+               cfg: LevelConfig = LevelConfig(), motion: np.ndarray | None = None,
+               no_return_range: float | None = None) -> tuple[Scan, int]:
     """``scan`` (sensor frame: x forward, y left, angles CCW) seen in the level plane, given
     the attitude (aeronautical roll right-down +, pitch nose-up +, rad) and the altitude (m, z
     of the autopilot's reference point): one value for the whole scan, or one per beam (a
@@ -167,7 +192,16 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
 
     ``motion`` (n, 3), optional, deskews the sweep: beam i's sensor pose (dx, dy, dyaw) in the
     level frame of the scan's stamp (see :func:`relative_motion`); every return is moved into
-    that one frame, so a scan taken while flying and turning is the scene seen from one pose."""
+    that one frame, so a scan taken while flying and turning is the scene seen from one pose.
+
+    A no-return beam (0 or +inf) stays one (same range marker), at its beam's level bearing;
+    a return dropped as ground or out of the band gets range NaN (no measurement: it says
+    nothing about the level plane, so the filter drops it rather than calling it free).
+    ``no_return_range`` (m), when given, is how far a no-return is taken to have seen nothing
+    (the published ``range_max``): a no-return beam tilted so far that it leaves the height
+    band before that range saw nothing of the flight level beyond the band, so it is dropped
+    too (NaN).  That happens only while the airframe tilts by more than asin(z_band_m /
+    no_return_range) (3.5 deg at 16.4 m), and never to the beams along the tilt axis."""
     n = len(scan)
 
     def per_beam(v: float | np.ndarray) -> np.ndarray:
@@ -179,7 +213,11 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
         return arr
     roll_a, pitch_a, alt_a = per_beam(roll), per_beam(pitch), per_beam(altitude)
     a = scan.angles.astype(np.float64)
-    r = scan.ranges.astype(np.float64)
+    r_in = scan.ranges.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        no_return = (r_in == 0) | np.isposinf(r_in)
+        returns = np.isfinite(r_in) & (r_in > 0)
+    r = np.where(returns, r_in, 0.0)
     ca, sa = np.cos(a), np.sin(a)
     cr, sr, cp, sp = np.cos(roll_a), np.sin(roll_a), np.cos(pitch_a), np.sin(pitch_a)
     # body FRD -> level FRD is Ry(pitch) Rx(roll); written out for a beam in the scan plane
@@ -194,10 +232,19 @@ def level_scan(scan: Scan, roll: float | np.ndarray, pitch: float | np.ndarray, 
         x, y = cy * x - sy * y + mo[:, 0], sy * x + cy * y + mo[:, 1]
     height = alt_a + cfg.mount_height_m + z - cfg.ground_z_m   # above the ground
     margin = cfg.ground_margin_m + r * math.sin(cfg.attitude_error_rad)
-    keep = (r > 0) & (height > margin) & (np.abs(z) <= cfg.z_band_m)
-    dropped = int(np.count_nonzero(r > 0) - np.count_nonzero(keep))
-    ranges = np.where(keep, np.hypot(x, y), 0.0).astype(np.float32)
-    angles = np.where(keep, np.mod(np.arctan2(y, x), 2 * math.pi), a).astype(np.float32)
+    keep = returns & (height > margin) & (np.abs(z) <= cfg.z_band_m)
+    dropped = int(np.count_nonzero(returns) - np.count_nonzero(keep))
+    if no_return_range is not None:
+        rise = np.abs(ca * sp + sa * sr * cp)          # height gained per metre along the beam
+        no_return = no_return & (rise * float(no_return_range) <= cfg.z_band_m)
+    ranges = np.where(keep, np.hypot(x, y), np.where(no_return, r_in, np.nan)).astype(np.float32)
+    # a no-return beam's level bearing: its direction's horizontal part, turned by the
+    # deskew's yaw (the translation does not move a bearing to "nothing within range")
+    nr_bearing = np.arctan2(sa * cr, ca * cp - sa * sr * sp)
+    if motion is not None:
+        nr_bearing = nr_bearing + np.asarray(motion, dtype=np.float64)[:, 2]
+    level_bearing = np.where(keep, np.arctan2(y, x), np.where(no_return, nr_bearing, a))
+    angles = np.mod(level_bearing, 2 * math.pi).astype(np.float32)
     order = np.argsort(angles, kind="stable")         # projection can swap neighbours near +-90 deg
     return replace(scan, angles=angles[order], ranges=ranges[order],
                    intensities=scan.intensities[order], frame=scan.frame + "_level"), dropped

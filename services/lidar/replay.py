@@ -150,7 +150,8 @@ class RecordingReplay:
                            angles=np.array(msg.angles), ranges=np.array(msg.ranges),
                            intensities=(np.array(msg.intensities) if msg.intensities is not None
                                         else np.zeros(len(msg.ranges), np.float32)),
-                           duration=msg.scan_time, seq=self._seq, frame=msg.frame)
+                           duration=msg.scan_time, seq=self._seq, frame=msg.frame,
+                           meta={"max_range": msg.range_max})
                 self._seq += 1
             self._passes += 1
             if not self.loop:

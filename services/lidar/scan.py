@@ -21,8 +21,12 @@ class Scan:
     """One revolution (or one log line) of a 2-D lidar.
 
     ``angles`` are counter-clockwise radians in the sensor frame after the configured
-    angle offset (x forward), ``ranges`` metres where 0 or non-finite means no return,
-    ``intensities`` device units (RPLidar quality 0..63; 0 when unknown).  Beams are in
+    angle offset (x forward), ``ranges`` metres where 0 or +inf means no return (nothing
+    within the sensor's range; every source: RPLidar, simulator, CARMEN replay) and NaN no
+    measurement (e.g. a ground return removed by levelling), ``intensities`` device units
+    (RPLidar quality 0..63; 0 when unknown).  :class:`~zenav.services.lidar.filters.ScanFilter`
+    turns no returns into the +inf that ``lidar/scan`` carries.  ``meta["max_range"]``, when
+    given, is the farthest the source can report (a no return means nothing nearer).  Beams are in
     acquisition order: beam i was measured at ``stamp + i * duration / max(n - 1, 1)``.
     """
 

@@ -10,12 +10,18 @@ Config ``[services.lidar]`` (defaults in brackets):
     file = "log.clf"        speed = 1.0             loop = false        (replay: a CARMEN log,
                                                     or a zenav .mcap recording's lidar/scan)
     min_range = 0.15        max_range = 25.0        angular_resolution = 0.0   (filter, m / rad)
+                            a beam with no return (or beyond max_range) is published as +inf:
+                            a revolution with no return at all is a valid scan ("nothing within
+                            range_max"), counted as scans_without_returns; only a revolution
+                            with no usable beam at all is dropped (empty_scans)
     level = true            project each scan into the level plane with fc/state's roll and pitch
                             and drop ground returns (see filters.LevelConfig; scans pass as they
                             are while no fresh attitude is known, counted as "unlevelled")
     ground_margin_m = 0.3   z_band_m = 1.0   mount_height_m = 0.25   ground_z_m = -0.2
     attitude_error_rad = 0.08  attitude error allowed for in the air: the ground margin grows by
-                            range x sin(this) (none while landed)
+                            range x sin(this) (none while landed); a no-return beam tilted out of
+                            the z band before range_max is dropped too (it saw nothing of the
+                            flight level beyond the band), counted as dropped_no_return_out_of_band
     attitude_timeout_s = 0.5
     deskew = true           move every beam into the frame of the first beam's pose (fc/state
                             position and yaw at each beam's time): a sweep taken while flying
@@ -27,10 +33,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import threading
 import time
 from dataclasses import replace
 from typing import Any
+
+import numpy as np
 
 from zenav import messages as msg
 from zenav.history import StampedHistory
@@ -47,10 +56,18 @@ def sim_device_path(vehicle: str) -> str:
     return f"/tmp/zenav-{vehicle}-rplidar"
 
 
+def no_return_range(scan: Scan, flt: FilterConfig) -> float:
+    """How far a no-return (+inf) beam saw nothing: the filter's max_range, or less when the
+    source cannot report that far (the RPLidar protocol stops at 16.383 m)."""
+    src_max = float(scan.meta.get("max_range", math.inf))
+    return min(flt.max_range, src_max) if src_max > flt.min_range else flt.max_range
+
+
 def to_message(scan: Scan, flt: FilterConfig) -> msg.Scan:
+    """A filtered scan on the wire; ``range_max`` is :func:`no_return_range`."""
     return msg.Scan(stamp=scan.stamp, seq=scan.seq, frame=scan.frame, angles=scan.angles,
                     ranges=scan.ranges, intensities=scan.intensities,
-                    range_min=flt.min_range, range_max=flt.max_range,
+                    range_min=flt.min_range, range_max=no_return_range(scan, flt),
                     scan_time=min(max(scan.duration, 0.0), 10.0))
 
 
@@ -168,9 +185,13 @@ class LidarService(Service):
             if self.deskew:
                 motion = relative_motion(h[:, 3:6])
                 self.count("deskewed")
-        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err), motion)
+        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err), motion,
+                                  no_return_range=no_return_range(scan, self.flt_cfg))
         self.count("levelled")
         self.count("dropped_ground_or_band", dropped)
+        # no-returns tilted out of the height band within range_max: not free at flight level
+        self.count("dropped_no_return_out_of_band",
+                   int(np.count_nonzero(np.isnan(out.ranges)) - np.count_nonzero(np.isnan(scan.ranges))) - dropped)
         return out
 
     def _publish(self, scan: Scan) -> None:
@@ -182,6 +203,8 @@ class LidarService(Service):
             self.reject("scan", str(exc))
             return
         if len(out) == 0:
+            # not one usable beam (all invalid or in the blind zone): this says nothing, not
+            # "nothing within range" (that is a scan of +inf beams, published like any other)
             self.count("empty_scans")
             return
         if self.pub.put(to_message(out, self.flt_cfg)):

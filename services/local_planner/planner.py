@@ -42,11 +42,15 @@ BoolArray = NDArray[np.bool_]
 @dataclass(frozen=True)
 class ScanData:
     """One lidar scan: beam ``angles`` (rad, vehicle frame, CCW from forward) and ``ranges``
-    (m; 0, NaN or inf = no return), stamped in seconds."""
+    (m; +inf = no return: nothing within ``range_max``; NaN, 0 or out of the VFH's range =
+    invalid, dropped), stamped in seconds.  A scan whose beams are all +inf is a fresh scan
+    of open ground: every direction is free."""
 
     angles: FloatArray
     ranges: FloatArray
     stamp: float
+    range_max: float = math.inf
+    """How far a no-return beam saw nothing (m; ``lidar/scan``'s ``range_max``)."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,8 @@ class PlannerStats:
     rejected_states: int = 0
     rejected_paths: int = 0
     invalid_returns: int = 0
+    no_return_beams: int = 0
+    """Beams with no return (free space), not counted as invalid."""
     steps: int = 0
 
 
@@ -184,7 +190,10 @@ def _clean_scan(scan: ScanData) -> ScanData:
         raise ValueError(f"scan angles/ranges shapes {angles.shape}/{ranges.shape}")
     if not (np.all(np.isfinite(angles)) and math.isfinite(stamp)):
         raise ValueError("scan angles and stamp must be finite")
-    return ScanData(angles, ranges, stamp)
+    range_max = float(scan.range_max)
+    if math.isnan(range_max) or range_max <= 0.0:
+        raise ValueError(f"scan range_max must be > 0, got {scan.range_max!r}")
+    return ScanData(angles, ranges, stamp, range_max)
 
 
 def _clean_state(state: VehicleState) -> VehicleState:
@@ -312,8 +321,10 @@ class LocalPlanner:
         scan, state = self._scan, self._state
         assert scan is not None and state is not None
         pose = (state.position[0], state.position[1], state.yaw)
-        decision = self.vfh.decide(scan.angles, scan.ranges, pose, state.velocity[:2], target, speed)
+        decision = self.vfh.decide(scan.angles, scan.ranges, pose, state.velocity[:2], target, speed,
+                                   no_return_range=scan.range_max)
         self.stats.invalid_returns += decision.n_invalid
+        self.stats.no_return_beams += decision.n_no_return
         self._histogram, self._blocked = decision.histogram, decision.blocked
         self._last_vfh = decision
         return decision

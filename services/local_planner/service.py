@@ -49,8 +49,10 @@ class LocalPlannerService(Service):
     # ------------------------------------------------------------- inputs (Zenoh threads)
     def on_scan(self, s: msg.Scan, key: str) -> None:
         with self._lock:
+            # +inf beams (no return) are free up to range_max: a scan of nothing but them is
+            # a fresh scan of open ground, not a missing one
             self._scan = ScanData(np.asarray(s.angles, np.float64), np.asarray(s.ranges, np.float64),
-                                  s.stamp)
+                                  s.stamp, s.range_max if s.range_max > 0 else math.inf)
         self._wake.set()
 
     def on_state(self, s: msg.VehicleState, key: str) -> None:
@@ -100,7 +102,8 @@ class LocalPlannerService(Service):
         out = super().health_counters()
         st = self.planner.stats
         out.update(rejected_scans=st.rejected_scans, rejected_states=st.rejected_states,
-                   rejected_paths=st.rejected_paths, invalid_returns=st.invalid_returns, steps=st.steps)
+                   rejected_paths=st.rejected_paths, invalid_returns=st.invalid_returns,
+                   no_return_beams=st.no_return_beams, steps=st.steps)
         return out
 
     def shutdown(self) -> None:

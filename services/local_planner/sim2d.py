@@ -135,12 +135,13 @@ class Lidar2D:
         return np.linspace(-math.pi, math.pi, self.n_beams, endpoint=False)
 
     def scan(self, world: World2D, x: float, y: float, yaw: float) -> tuple[FloatArray, FloatArray]:
-        """``(angles, ranges)``; beams without a return read 0 (as an RPLidar does)."""
+        """``(angles, ranges)``; beams without a return within ``range_max`` read +inf, as
+        ``lidar/scan`` carries them (the lidar service's filter turns the RPLidar's 0 into it)."""
         angles = self.angles
         ranges = world.raycast(x, y, angles + yaw)
         if self.noise_std > 0.0:
             ranges = ranges + self._rng.normal(0.0, self.noise_std, ranges.shape)
-        ranges = np.where(ranges <= self.range_max, ranges, 0.0)
+        ranges = np.where(ranges <= self.range_max, ranges, np.inf)
         return angles, ranges
 
 

@@ -8,9 +8,12 @@ pose/velocity and the global-path direction into a :class:`VfhDecision`.
 Pipeline (numbers refer to the seed paper, VFH+ is Ulrich & Borenstein 1998):
 
 1. Obstacle points (Eq. 1): every valid beam ``(theta_i, d_i)`` in the vehicle frame becomes a
-   point at ENU bearing ``beta_i = yaw + theta_i`` and distance ``d_i``.  Beams that are NaN,
-   infinite, shorter than ``range_min`` (RPLidar reports 0 for "no return") or longer than
-   ``range_max`` are dropped and counted in :attr:`VfhDecision.n_invalid`.
+   point at ENU bearing ``beta_i = yaw + theta_i`` and distance ``d_i``.  A beam of +inf had no
+   return (``lidar/scan``'s marker): nothing within the scan's range, so it is free and counted
+   in :attr:`VfhDecision.n_no_return` (when the scan's range is shorter than ``d_max`` it
+   counts as an obstacle at that range instead: beyond it nothing was seen).  Beams that are
+   NaN, -inf, shorter than ``range_min`` (0 included) or longer than ``range_max`` are
+   dropped and counted in :attr:`VfhDecision.n_invalid`.
 2. Sector index (Eq. 2): ``k = int(beta / alpha)`` with ``beta`` wrapped into ``[0, 2 pi)``.
    Sector ``k`` covers bearings ``[k alpha, (k + 1) alpha)``; the histogram is kept in the
    world (ENU) frame so that its memory stays aligned while the vehicle yaws.
@@ -228,9 +231,11 @@ class VfhDecision:
     n_points: int
     """Valid returns used."""
     n_invalid: int
-    """Returns dropped as NaN / inf / out of range."""
+    """Returns dropped as NaN / -inf / out of range / blind sector."""
     reason: str
     """Human-readable explanation of the decision."""
+    n_no_return: int = 0
+    """Beams with no return (+inf): free up to the scan's range."""
 
 
 @dataclass
@@ -286,6 +291,7 @@ class VectorFieldHistogram:
         velocity: tuple[float, float] | NDArray[np.floating],
         target_direction: float,
         desired_speed: float,
+        no_return_range: float = math.inf,
     ) -> VfhDecision:
         """Choose a direction and a speed for one scan.
 
@@ -295,6 +301,8 @@ class VectorFieldHistogram:
         the heading when moving faster than ``heading_speed_min``, else the yaw is.
         ``target_direction``: global-path direction (rad, ENU).
         ``desired_speed``: speed the path follower asks for (m/s, >= 0; 0 means hold).
+        ``no_return_range``: how far a no-return (+inf) beam saw nothing (the scan's
+        ``range_max``, m; inf: farther than anything that matters).
         Raises ValueError on malformed input (shapes, NaN pose/target/speed).
         """
         ang, rng = self._validate_scan(angles, ranges)
@@ -310,11 +318,23 @@ class VectorFieldHistogram:
         if want < 0.0:
             raise ValueError(f"desired_speed must be >= 0, got {want}")
 
+        nr_range = float(no_return_range)
+        if math.isnan(nr_range) or nr_range <= 0.0:
+            raise ValueError(f"no_return_range must be > 0, got {no_return_range!r}")
         cfg = self.config
         valid = np.isfinite(rng) & (rng >= cfg.range_min) & (rng <= cfg.range_max)
+        no_return = np.isposinf(rng)
         if cfg.blind_sectors_deg:
-            valid &= ~self._blind(ang)
-        n_invalid = int(rng.size - np.count_nonzero(valid))
+            blind = self._blind(ang)
+            valid &= ~blind
+            no_return &= ~blind
+        n_no_return = int(np.count_nonzero(no_return))
+        n_invalid = int(rng.size - np.count_nonzero(valid) - n_no_return)
+        if n_no_return and nr_range < cfg.d_max:
+            # a sensor that sees less far than the avoidance range: past its range nothing is
+            # known, so a no-return beam is as good as an obstacle at that range
+            rng = np.where(no_return, nr_range, rng)
+            valid |= no_return
         dist = rng[valid]
         clearance = float(dist.min() - cfg.vehicle_radius) if dist.size else math.inf
         near = valid & (rng < cfg.d_max)  # only returns inside the avoidance range matter
@@ -332,6 +352,7 @@ class VectorFieldHistogram:
             clearance=clearance,
             n_points=int(dist.size),
             n_invalid=n_invalid,
+            n_no_return=n_no_return,
         )
         if blocked.all():
             self._memory.previous_direction = None

@@ -3,7 +3,8 @@
     zenav bench slam --log FILE.clf [--relations FILE] [--json OUT] [--png OUT]
 
 Prints scans per second (time spent in ``HectorSlam.process`` only, one core: the
-kernels are single-threaded numba) and, with a relations file, the Kuemmerle et al.
+kernels are single-threaded numba; also per second of the thread's CPU time, which a
+shared machine disturbs less than the wall clock) and, with a relations file, the Kuemmerle et al.
 2009 errors; writes the JSON contract keys ``scans, scans_per_s, relations_used,
 trans_error_m_mean, trans_error_m_std, rot_error_deg_mean, rot_error_deg_std`` (plus a
 few extra, documented keys) and the map as PNG.  The log's wheel odometry is the prior
@@ -53,27 +54,31 @@ def _warm_up() -> None:
 
 def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
             progress: bool = True) -> tuple[np.ndarray, np.ndarray, float, HectorSlam]:
-    """Replay ``lasers``; returns (stamps, poses, seconds in process(), slam)."""
+    """Replay ``lasers``; returns (stamps, poses, seconds in process(), slam); the CPU
+    seconds of those calls are in ``slam.bench_cpu_s``."""
     slam = HectorSlam(config)
     stamps = np.empty(len(lasers))
     poses = np.empty((len(lasers), 3))
-    spent = 0.0
+    spent = cpu = 0.0
     for i, rec in enumerate(tqdm(lasers, desc="slam", unit="scan", disable=not progress,
                                  mininterval=0.5)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         pose, _, _ = slam.process(rec.ranges, rec.angles, rec.stamp,
                                   odom_prior=rec.odom if use_odometry else None,
                                   max_range=rec.max_range)
         spent += time.perf_counter() - t0
+        cpu += time.thread_time() - c0
         stamps[i] = rec.stamp
         poses[i] = pose
+    slam.bench_cpu_s = cpu            # type: ignore[attr-defined]
     return stamps, poses, spent, slam
 
 
-def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True
-                   ) -> tuple[float, list[float], float]:
+def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True,
+                   cpu_rates: list[float] | None = None) -> tuple[float, list[float], float]:
     """Median scans/s of ``scans`` 360-deg scans with ``beams`` beams each around the
-    synthetic office (odometry prior with noise); also the worst pose error (m)."""
+    synthetic office (odometry prior with noise); also the worst pose error (m).  Each run's
+    scans per CPU second are appended to ``cpu_rates``."""
     world = office_world().transformed(OFFICE_PLACEMENT)
     ang = beam_angles(beams)
     truth = transform_poses(OFFICE_PLACEMENT, loop_trajectory(scans))
@@ -85,14 +90,17 @@ def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True
     worst = 0.0
     for _ in tqdm(range(runs), desc=f"{beams}-beam runs", disable=not progress):
         slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
-        spent = 0.0
+        spent = cpu = 0.0
         for i in range(scans):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             pose, _, _ = slam.process(ranges[i], ang, float(i) * 0.1, odom_prior=odom[i],
                                       max_range=30.0)
             spent += time.perf_counter() - t0
+            cpu += time.thread_time() - c0
             worst = max(worst, float(np.hypot(*(pose[:2] - truth[i, :2]))))
         rates.append(scans / spent)
+        if cpu_rates is not None:
+            cpu_rates.append(scans / cpu if cpu > 0 else math.inf)
     return statistics.median(rates), rates, worst
 
 
@@ -130,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, object] = {
         "scans": n,
         "scans_per_s": n / spent if spent > 0 else math.inf,
+        "scans_per_cpu_s": n / slam.bench_cpu_s if slam.bench_cpu_s > 0 else math.inf,
         "relations_used": 0,
         "trans_error_m_mean": math.nan, "trans_error_m_std": math.nan,
         "rot_error_deg_mean": math.nan, "rot_error_deg_std": math.nan,
@@ -140,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         "rejected": dict(slam.rejected),
     }
     print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
-          f"{out['scans_per_s']:.0f} scans/s (one core), prior: "
+          f"{out['scans_per_s']:.0f} scans/s (one core; {out['scans_per_cpu_s']:.0f} per CPU "
+          f"second), prior: "
           f"{'wheel odometry from the log' if out['odometry_prior'] else 'none'}")
     print(f"  map updates {slam.map_updates}, rejected/flagged {dict(slam.rejected)}")
     if args.relations:
@@ -157,14 +167,17 @@ def main(argv: list[str] | None = None) -> int:
         export_png(slam.maps.finest, args.png, trajectory=poses)
         print(f"  map written to {args.png}")
     if args.synthetic_beams > 0:
+        cpu_rates: list[float] = []
         med, rates, worst = synthetic_rate(args.synthetic_beams, args.synthetic_scans,
-                                           max(1, args.runs), progress)
+                                           max(1, args.runs), progress, cpu_rates)
         out.update({"synthetic_beams": args.synthetic_beams,
                     "synthetic_scans_per_s": med,
                     "synthetic_scans_per_s_runs": rates,
+                    "synthetic_scans_per_cpu_s": statistics.median(cpu_rates),
                     "synthetic_max_pose_error_m": worst,
                     "synthetic_target_met": med >= TARGET_1600_BEAMS})
-        print(f"  synthetic {args.synthetic_beams}-beam scans: median {med:.0f} scans/s over "
+        print(f"  synthetic {args.synthetic_beams}-beam scans: median {med:.0f} scans/s "
+              f"({statistics.median(cpu_rates):.0f} per CPU second) over "
               f"{len(rates)} runs (target >= {TARGET_1600_BEAMS:.0f}: "
               f"{'met' if med >= TARGET_1600_BEAMS else 'NOT met'}), worst pose error "
               f"{worst:.3f} m")

@@ -27,7 +27,20 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from zenav.services.mapper.grid import MultiResGrid, OccupancyGrid, interp_point
+from zenav.services.mapper.grid import (
+    G_NTX,
+    G_SHIFT,
+    G_T0X,
+    G_T0Y,
+    G_X0,
+    G_X1,
+    G_Y0,
+    G_Y1,
+    MultiResGrid,
+    OccupancyGrid,
+    _corners,
+    interp_point,
+)
 
 
 @dataclass(frozen=True)
@@ -146,12 +159,16 @@ def wrap_angle(a: float) -> float:
 
 
 @nb.njit(cache=True)
-def accumulate_kernel(lo: np.ndarray, ox: float, oy: float, res: float,
+def accumulate_kernel(index: np.ndarray, pool: np.ndarray, geo: np.ndarray, res: float,
                       pts: np.ndarray, x: float, y: float, th: float,
                       H: np.ndarray, g: np.ndarray) -> tuple[int, float, float]:
     """Accumulate Gauss-Newton normal equations for robot-frame points ``pts`` (N, 2)
-    at pose (x, y, th).  Returns (points inside the map, sum M, sum residual^2)."""
+    at pose (x, y, th) on a tiled grid (``index, pool, geo``: see
+    :meth:`OccupancyGrid.kernel_args`).  Returns (points inside the map, sum M, sum
+    residual^2)."""
     inv = 1.0 / res
+    sh, t0x, t0y, ntx = geo[G_SHIFT], geo[G_T0X], geo[G_T0Y], geo[G_NTX]
+    x0, y0, x1, y1 = geo[G_X0], geo[G_Y0], geo[G_X1], geo[G_Y1]
     c = math.cos(th)
     s = math.sin(th)
     for a in range(3):
@@ -164,8 +181,8 @@ def accumulate_kernel(lo: np.ndarray, ox: float, oy: float, res: float,
     for k in range(pts.shape[0]):
         px = pts[k, 0]
         py = pts[k, 1]
-        m, dmx, dmy, inside = interp_point(lo, ox, oy, inv, c * px - s * py + x,
-                                           s * px + c * py + y)
+        m, dmx, dmy, inside = interp_point(index, pool, sh, t0x, t0y, ntx, x0, y0, x1, y1, inv,
+                                           c * px - s * py + x, s * px + c * py + y)
         if not inside:
             continue
         r = 1.0 - m
@@ -191,14 +208,17 @@ def accumulate_kernel(lo: np.ndarray, ox: float, oy: float, res: float,
 
 
 @nb.njit(cache=True)
-def search_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndarray,
-                  x: float, y: float, th: float, half_xy: float, step_xy: float,
-                  half_yaw: float, step_yaw: float) -> tuple[float, float, float, float]:
+def search_kernel(index: np.ndarray, pool: np.ndarray, geo: np.ndarray, res: float,
+                  pts: np.ndarray, x: float, y: float, th: float, half_xy: float,
+                  step_xy: float, half_yaw: float, step_yaw: float
+                  ) -> tuple[float, float, float, float]:
     """Exhaustive (correlative) search of the mean occupancy probability at the end
     points over a window around (x, y, th); returns the best pose and its score.  Ties
     go to the candidate nearest the centre (visited first), so a flat map keeps the
     prior."""
     inv = 1.0 / res
+    sh, t0x, t0y, ntx = geo[G_SHIFT], geo[G_T0X], geo[G_T0Y], geo[G_NTX]
+    x0, y0, x1, y1 = geo[G_X0], geo[G_Y0], geo[G_X1], geo[G_Y1]
     nyaw = int(half_yaw / step_yaw + 0.5)
     nxy = int(half_xy / step_xy + 0.5)
     n = pts.shape[0]
@@ -220,7 +240,8 @@ def search_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndar
                 dy = ((bj + 1) // 2 * (1 if bj % 2 == 1 else -1)) * step_xy
                 tot = 0.0
                 for q in range(n):
-                    m, _, _, _ = interp_point(lo, ox, oy, inv, rx[q] + x + dx, ry[q] + y + dy)
+                    m, _, _, _ = interp_point(index, pool, sh, t0x, t0y, ntx, x0, y0, x1, y1, inv,
+                                              rx[q] + x + dx, ry[q] + y + dy)
                     tot += m
                 sc = tot / n
                 if sc > best[0] + 1e-9:
@@ -229,15 +250,16 @@ def search_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndar
 
 
 @nb.njit(cache=True)
-def score_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndarray,
-                 x: float, y: float, th: float) -> tuple[int, float]:
+def score_kernel(index: np.ndarray, pool: np.ndarray, geo: np.ndarray, res: float,
+                 pts: np.ndarray, x: float, y: float, th: float) -> tuple[int, float]:
     """Match quality over *observed* cells: for each end point, the bilinear occupancy
     probability renormalised over the corners that were ever observed (log-odds != 0);
     a point whose observed corners weigh less than half is unknown.  Returns (known
     points, mean probability over them).  Unlike the matching value (unknown = 0.5),
     a scan thrown into unexplored space or onto free space scores low here."""
-    ny, nx = lo.shape
     inv = 1.0 / res
+    sh, t0x, t0y, ntx = geo[G_SHIFT], geo[G_T0X], geo[G_T0Y], geo[G_NTX]
+    x0, y0, x1, y1 = geo[G_X0], geo[G_Y0], geo[G_X1], geo[G_Y1]
     c = math.cos(th)
     s = math.sin(th)
     n_known = 0
@@ -245,23 +267,23 @@ def score_kernel(lo: np.ndarray, ox: float, oy: float, res: float, pts: np.ndarr
     for k in range(pts.shape[0]):
         wx = c * pts[k, 0] - s * pts[k, 1] + x
         wy = s * pts[k, 0] + c * pts[k, 1] + y
-        u = (wx - ox) * inv - 0.5
-        v = (wy - oy) * inv - 0.5
-        if not (u >= 0.0 and v >= 0.0 and u < nx - 1 and v < ny - 1):
+        u = wx * inv - 0.5 - x0
+        v = wy * inv - 0.5 - y0
+        if not (u >= 0.0 and v >= 0.0 and u < x1 - x0 - 1 and v < y1 - y0 - 1):
             continue
-        i = int(u)
-        j = int(v)
-        fu = u - i
-        fv = v - j
+        iu = int(u)
+        iv = int(v)
+        fu = u - iu
+        fv = v - iv
+        l00, l10, l01, l11 = _corners(index, pool, sh, t0x, t0y, ntx, iu + x0, iv + y0)
         wsum = 0.0
         psum = 0.0
-        for dj in range(2):
-            for di in range(2):
-                w = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv)
-                l = lo[j + dj, i + di]
-                if l != 0.0:
-                    wsum += w
-                    psum += w * (1.0 - 1.0 / (1.0 + math.exp(l)))
+        for q in range(4):
+            l = l00 if q == 0 else (l10 if q == 1 else (l01 if q == 2 else l11))
+            if l != 0.0:
+                w = (fu if q & 1 else 1.0 - fu) * (fv if q & 2 else 1.0 - fv)
+                wsum += w
+                psum += w * (1.0 - 1.0 / (1.0 + math.exp(l)))
         if wsum >= 0.5:
             n_known += 1
             total += psum / wsum
@@ -279,10 +301,10 @@ class ScanMatcher:
     def _gn_level(self, grid: OccupancyGrid, pts: np.ndarray, pose: np.ndarray,
                   prior: np.ndarray, iterations: int) -> np.ndarray:
         cfg = self.config
-        ox, oy = grid.origin
+        index, pool, geo = grid.kernel_args()
         xi = pose.copy()
         for _ in range(iterations):
-            n, _, _ = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+            n, _, _ = accumulate_kernel(index, pool, geo, grid.resolution, pts,
                                         xi[0], xi[1], xi[2], self._H, self._g)
             if n < 3:
                 break
@@ -355,8 +377,8 @@ class ScanMatcher:
         half_yaw = cfg.search_half_yaw if half_yaw is None else half_yaw
         step = max(1, -(-len(pts) // cfg.search_max_points))
         sub = np.ascontiguousarray(pts[::step])
-        ox, oy = grid.origin
-        x, y, th, _ = search_kernel(grid.logodds, ox, oy, grid.resolution, sub,
+        index, pool, geo = grid.kernel_args()
+        x, y, th, _ = search_kernel(index, pool, geo, grid.resolution, sub,
                                     float(prior[0]), float(prior[1]), float(prior[2]),
                                     half_xy, cfg.search_step_xy,
                                     half_yaw, cfg.search_step_yaw)
@@ -365,11 +387,11 @@ class ScanMatcher:
     def _assess(self, grid: OccupancyGrid, pts: np.ndarray, xi: np.ndarray,
                 prior: np.ndarray, check_yaw_jump: bool = True) -> MatchResult:
         cfg = self.config
-        ox, oy = grid.origin
-        n, sum_m, sum_r2 = accumulate_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+        index, pool, geo = grid.kernel_args()
+        n, sum_m, sum_r2 = accumulate_kernel(index, pool, geo, grid.resolution, pts,
                                              xi[0], xi[1], xi[2], self._H, self._g)
         H = self._H.copy()
-        n_known, score = score_kernel(grid.logodds, ox, oy, grid.resolution, pts,
+        n_known, score = score_kernel(index, pool, geo, grid.resolution, pts,
                                       xi[0], xi[1], xi[2])
         known_fraction = n_known / len(pts) if len(pts) else 0.0
         residual = sum_r2 / n if n else 1.0

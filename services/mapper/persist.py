@@ -1,11 +1,14 @@
 """Save / resume the mapper's full state and export maps (pure core, no Zenoh).
 
-* :func:`save_state` / :func:`load_state`: every level's log-odds grid, origin and
-  resolution, the pose, the odometry reference and the counters in one ``.npz``, written
+* :func:`save_state` / :func:`load_state`: every level's allocated tiles (coordinates on the
+  world-anchored tile lattice and their log-odds; memory and file follow the area seen),
+  its resolution, the pose, the odometry reference and the counters in one ``.npz``, written
   atomically (temporary file in the same directory, fsync, rename), so a crash mid-write
-  leaves the previous file intact.
-* :func:`export_map_server`: ROS ``map_server`` YAML + binary PGM (P5) of a grid.
-* :func:`export_png`: a PNG of a grid (optionally with a trajectory).
+  leaves the previous file intact.  Version 1 files (one dense array per level) still load.
+* :func:`export_map_server`: ROS ``map_server`` YAML + binary PGM (P5) of a grid (the
+  bounding box of its tiles).
+* :func:`export_png`: a PNG of a grid (optionally with a trajectory), coarsened
+  conservatively (occupied wins) when the map has more cells than the picture pixels.
 """
 
 from __future__ import annotations
@@ -17,10 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from zenav.gridsync import coarsen
 from zenav.services.mapper.grid import OccupancyGrid
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
 
-STATE_VERSION = 1
+STATE_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+PNG_MAX_PIXELS = 4000
+"""export_png coarsens a map wider or taller than this many cells."""
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -53,8 +60,8 @@ def save_state(slam: HectorSlam, path: str | Path) -> None:
     st = slam.state()
     arrays: dict[str, np.ndarray] = {}
     for k, g in enumerate(slam.maps.levels):
-        arrays[f"level{k}_logodds"] = g.logodds
-        arrays[f"level{k}_origin_cells"] = np.array(g.origin_cells, dtype=np.int64)
+        arrays[f"level{k}_tiles"] = g.tile_coords()
+        arrays[f"level{k}_logodds"] = g.tile_logodds()
         arrays[f"level{k}_resolution"] = np.array(g.resolution)
     meta = {
         "version": STATE_VERSION,
@@ -86,9 +93,10 @@ def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam
             meta = json.loads(bytes(z["meta"]).decode())
         except KeyError as exc:
             raise ValueError(f"{path}: not a mapper state file") from exc
-        if meta.get("version") != STATE_VERSION:
-            raise ValueError(f"{path}: state version {meta.get('version')}, "
-                             f"expected {STATE_VERSION}")
+        version = meta.get("version")
+        if version not in READABLE_VERSIONS:
+            raise ValueError(f"{path}: state version {version}, "
+                             f"expected one of {READABLE_VERSIONS}")
         if meta["levels"] != cfg.levels:
             raise ValueError(f"{path}: {meta['levels']} levels, config has {cfg.levels}")
         slam = HectorSlam(cfg, initial_pose=tuple(float(v) for v in z["pose"]))
@@ -97,10 +105,17 @@ def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam
             want = cfg.finest_resolution * 2 ** k
             if abs(res - want) > 1e-9:
                 raise ValueError(f"{path}: level {k} resolution {res}, config {want}")
-            oc = z[f"level{k}_origin_cells"]
-            slam.maps.levels[k] = OccupancyGrid.from_array(
-                z[f"level{k}_logodds"], res, (int(oc[0]), int(oc[1])), cfg.grid,
-                cfg.grow_chunk, cfg.max_cells)
+            if version == 1:                              # one dense array per level
+                oc = z[f"level{k}_origin_cells"]
+                g = OccupancyGrid.from_array(z[f"level{k}_logodds"], res,
+                                             (int(oc[0]), int(oc[1])), cfg.grid, cfg.grow_chunk)
+            else:
+                coords, tiles = z[f"level{k}_tiles"], z[f"level{k}_logodds"]
+                g = OccupancyGrid.from_tiles(coords, tiles, res, cfg.grid)
+                if g.tile != cfg.grow_chunk:              # re-tiled through the dense view
+                    g = OccupancyGrid.from_array(g.logodds, res, g.origin_cells, cfg.grid,
+                                                 cfg.grow_chunk)
+            slam.maps.levels[k] = g
         if bool(z["has_last_update_pose"]):
             slam._last_update_pose = np.array(z["last_update_pose"], dtype=np.float64)
         if bool(z["has_last_odom"]):
@@ -171,11 +186,14 @@ def export_png(grid: OccupancyGrid, path: str | Path,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cells = grid.to_int8().astype(np.float32)
-    img = np.where(cells < 0, 0.5, 1.0 - cells / 100.0)
-    ny, nx = img.shape
+    cells = grid.to_int8()
+    ny, nx = cells.shape
     ox, oy = grid.origin
     ext = (ox, ox + nx * grid.resolution, oy, oy + ny * grid.resolution)
+    k = max(1, -(-max(nx, ny) // PNG_MAX_PIXELS))
+    if k > 1:
+        cells = coarsen(cells, k)
+    img = np.where(cells < 0, 0.5, 1.0 - cells.astype(np.float32) / 100.0)
     w = 10.0
     fig, ax = plt.subplots(figsize=(w, max(2.0, w * ny / max(nx, 1))))
     try:

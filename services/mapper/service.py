@@ -1,21 +1,29 @@
 """mapper service shell: lidar scans (+ autopilot odometry) -> SLAM pose and occupancy grid.
 
 Keys: subscribes ``lidar/scan`` and, with ``use_odometry``, ``fc/state``; publishes
-``slam/pose`` per scan (recoverable after a link outage), ``map/grid`` as dirty-tile deltas
-on change (bulk), and answers queries on ``map/grid`` with the full grid.
+``slam/pose`` per scan (recoverable after a link outage), ``map/grid`` as deltas of changed
+tiles within a link budget (bulk; see tiles.TilePublisher), and answers queries on
+``map/grid`` with the whole published map as its tiles, in samples of bounded size.
 
 Config ``[services.mapper]`` (defaults):
     use_odometry = true        fc/state position + yaw as the matcher's prior; the map frame
                                then starts at the autopilot's pose (one frame for everything)
-    publish_period_s = 1.0     how often changed tiles go out      tile = 64 (cells)
+    publish_period_s = 1.0     how often changed tiles go out
+    link_budget_bytes_s = 64000  map bytes/s on the link (tiles beyond it wait; 0: no limit)
+    query_part_bytes = 512000  bytes per sample of a query answer
+    min_change = 10            resend a tile when a cell moved this many points (tiles.PublishConfig)
     state_file = "mapper-<vehicle>.npz" (in the data folder)      resume = true
     save_period_s = 30.0       periodic save (and on exit, atomically)
     export_dir = ""            on exit also write map.yaml + map.pgm (ROS map_server) + map.png
     levels = 3  finest_resolution = 0.05  map_update_distance = 0.2  map_update_angle = 0.1
-    max_range = 40.0  no_return_free_range = 0.0                (see slam.SlamConfig)
+    max_range = 40.0  no_return_free_range = 10.0               (see slam.SlamConfig)
     [services.mapper.matcher] / [services.mapper.grid]: MatcherConfig / GridParams fields, e.g.
     prior_weight_xy, prior_weight_yaw (how much the odometry prior counts against the scan)
 The data folder is ``$ZENAV_DATA`` or ``~/.local/share/zenav``.
+
+The SLAM (numba kernels) is imported, configured and resumed by ``load()``, after the
+liveliness token: a restarted mapper is back at once, and the scans that arrive meanwhile
+queue for it.
 """
 
 from __future__ import annotations
@@ -25,24 +33,25 @@ import os
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from zenav import messages as msg
 from zenav.history import StampedHistory
 from zenav.service import Service
-from zenav.services.mapper.grid import GridParams
-from zenav.services.mapper.matcher import MatcherConfig
-from zenav.services.mapper.persist import export_map_server, export_png, load_state, save_state
-from zenav.services.mapper.slam import HectorSlam, SlamConfig
-from zenav.services.mapper.tiles import diff_tiles
+from zenav.services.mapper.tiles import PublishConfig, TilePublisher
 
-_SLAM_KEYS = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
-_SHELL_KEYS = {"use_odometry", "publish_period_s", "tile", "state_file", "resume", "save_period_s",
-               "export_dir"}
+if TYPE_CHECKING:
+    from zenav.services.mapper.slam import HectorSlam, SlamConfig
+
+_PUBLISH_KEYS = {f.name for f in fields(PublishConfig)}
+_SHELL_KEYS = {"use_odometry", "state_file", "resume", "save_period_s", "export_dir"} | _PUBLISH_KEYS
+#: scans over which the median CPU time per scan is taken (health counter scan_cpu_us_median)
+CPU_WINDOW = 100
 
 
 #: a scan stamped within this of the newest fc/state takes the odometry at its own stamp; a
@@ -60,10 +69,14 @@ def data_dir() -> Path:
 def slam_config(cfg: dict[str, Any]) -> SlamConfig:
     """SlamConfig from ``[services.mapper]``; sub-tables ``matcher`` and ``grid`` set
     MatcherConfig and GridParams fields.  Unknown keys are refused (typos do not pass)."""
-    unknown = set(cfg) - _SLAM_KEYS - _SHELL_KEYS - {"matcher", "grid"}
+    from zenav.services.mapper.grid import GridParams
+    from zenav.services.mapper.matcher import MatcherConfig
+    from zenav.services.mapper.slam import SlamConfig
+    slam_keys = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
+    unknown = set(cfg) - slam_keys - _SHELL_KEYS - {"matcher", "grid"}
     if unknown:
         raise ValueError(f"unknown services.mapper setting(s) {sorted(unknown)}")
-    kw: dict[str, Any] = {k: cfg[k] for k in _SLAM_KEYS if k in cfg}
+    kw: dict[str, Any] = {k: cfg[k] for k in slam_keys if k in cfg}
     if "laser_offset" in kw:
         kw["laser_offset"] = tuple(float(v) for v in kw["laser_offset"])
     for name, cls in (("matcher", MatcherConfig), ("grid", GridParams)):
@@ -81,21 +94,16 @@ class MapperService(Service):
 
     def configure(self) -> None:
         c = self.cfg
-        self.slam_cfg = slam_config(c)
         self.use_odometry = bool(c.get("use_odometry", True))
-        self.publish_period = float(c.get("publish_period_s", 1.0))
-        self.tile = int(c.get("tile", 64))
+        self.pub_cfg = PublishConfig(**{k: c[k] for k in _PUBLISH_KEYS if k in c})
+        self.publish_period = self.pub_cfg.publish_period_s
+        self.tiles: TilePublisher | None = None             # load() makes it, for the SLAM's grid
+        self._cpu_us: deque[int] = deque(maxlen=CPU_WINDOW)
         self.save_period = float(c.get("save_period_s", 30.0))
         self.export_dir = c.get("export_dir", "")
         sf = c.get("state_file", f"mapper-{self.keys.vehicle}.npz")
         self.state_file = Path(sf) if Path(sf).is_absolute() else data_dir() / sf
         self.slam: HectorSlam | None = None
-        if bool(c.get("resume", True)) and self.state_file.exists():
-            try:
-                self.slam = load_state(self.state_file, self.slam_cfg)
-                self.log.info("resumed the map from %s (%d scans)", self.state_file, self.slam.scans_processed)
-            except (OSError, ValueError) as exc:
-                self.log.error("cannot resume from %s (%s): starting a new map", self.state_file, exc)
         self.pose_pub = self.bus.publisher(self.keys.slam_pose, msg.Pose, cache=1000)
         self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
         self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
@@ -104,13 +112,27 @@ class MapperService(Service):
         # not whatever fc/state came last (0.1-0.3 s later, jittered by the link)
         self._odom_history = StampedHistory(3, seconds=5.0, max_extrapolation_s=0.1, angular=(2,))
         self._lock = threading.Lock()
-        self._grid_lock = threading.Lock()
-        self._published: tuple[int, np.ndarray, tuple[int, int]] | None = None   # seq, cells, origin
         self._pose_seq = 0
         self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
         if self.use_odometry:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.bus.queryable(self.keys.map_grid, None, self.on_grid_query, name="grid")
+
+    def load(self) -> None:
+        """The SLAM settings (numba kernels behind them) and the saved map, after the token:
+        scans queue meanwhile, and a query finds no map yet, as before the first delta."""
+        from zenav.services.mapper.persist import load_state
+        self.slam_cfg = slam_config(self.cfg)
+        self.tiles = TilePublisher(self.slam_cfg.finest_resolution, self.slam_cfg.grow_chunk,
+                                   epoch=time.time_ns() // 1_000_000, config=self.pub_cfg)
+        if bool(self.cfg.get("resume", True)) and self.state_file.exists():
+            try:
+                slam = load_state(self.state_file, self.slam_cfg)
+                self.tiles.prime(slam.maps.finest)          # receivers query it whole
+                self.log.info("resumed the map from %s (%d scans)", self.state_file, slam.scans_processed)
+                self.slam = slam
+            except (OSError, ValueError) as exc:
+                self.log.error("cannot resume from %s (%s): starting a new map", self.state_file, exc)
 
     # ------------------------------------------------------------- inputs (Zenoh threads)
     def on_scan(self, s: msg.Scan, key: str) -> None:
@@ -129,14 +151,9 @@ class MapperService(Service):
             self._odom = (s.position[0], s.position[1], s.yaw, s.stamp)
             self._odom_history.add(s.stamp, (s.position[0], s.position[1], s.yaw))
 
-    def on_grid_query(self, _req: None) -> msg.Grid | None:
-        with self._grid_lock:
-            pub = self._published
-        if pub is None:
-            return None                       # nothing mapped yet: no answer
-        seq, cells, (cx, cy) = pub
-        res = self.slam_cfg.finest_resolution
-        return msg.Grid(seq=seq, resolution=res, origin=(cx * res, cy * res), cells=cells)
+    def on_grid_query(self, _req: None) -> list[msg.MapTiles] | None:
+        """The published map (what the deltas built) in parts; None before the first delta."""
+        return None if self.tiles is None else self.tiles.answer()
 
     # ------------------------------------------------------------- loop
     def run(self) -> None:
@@ -181,12 +198,15 @@ class MapperService(Service):
             if self.use_odometry and odom is None:
                 self.count("scans_waiting_for_odometry")
                 return
+            from zenav.services.mapper.slam import HectorSlam
             start = (odom[0], odom[1], odom[2]) if odom is not None else (0.0, 0.0, 0.0)
             self.slam = HectorSlam(self.slam_cfg, initial_pose=start)
             self.log.info("new map at pose (%.2f, %.2f, %.1f deg)", start[0], start[1], math.degrees(start[2]))
         prior = (odom[0], odom[1], odom[2]) if (self.use_odometry and odom is not None) else None
+        t0 = time.thread_time()
         pose, quality, _updated = self.slam.process(np.asarray(s.ranges), np.asarray(s.angles), s.stamp,
                                                     odom_prior=prior, max_range=s.range_max)
+        self._cpu_us.append(int((time.thread_time() - t0) * 1e6))
         if not quality.ok:
             self.reject("scan_match", quality.reason)
             if quality.score == 0.0 and quality.n_points == 0:
@@ -197,30 +217,25 @@ class MapperService(Service):
                                    quality=float(min(max(quality.score, 0.0), 1.0)), scan_stamp=s.stamp))
 
     def _publish_map(self) -> None:
-        if self.slam is None:
+        if self.slam is None or self.tiles is None:
             return
         g = self.slam.maps.finest
-        cells, origin = g.to_int8(), g.origin_cells
-        with self._grid_lock:
-            prev = self._published
-        if prev is not None and prev[2] == origin and np.array_equal(prev[1], cells):
+        delta = self.tiles.collect(g, time.monotonic())
+        if delta is None:
             return
-        d = diff_tiles(None if prev is None else prev[1], None if prev is None else prev[2],
-                       cells, origin, tile=self.tile)
-        seq = 1 if prev is None else prev[0] + 1
-        res = self.slam_cfg.finest_resolution
-        delta = msg.GridDelta(seq=seq, base_seq=0 if prev is None else prev[0], resolution=res,
-                              origin=(origin[0] * res, origin[1] * res), shape=d.shape, tile=d.tile,
-                              tiles=[(t.tx, t.ty, t.cells()) for t in d.tiles])
-        with self._grid_lock:
-            self._published = (seq, cells, origin)      # the query answers what the deltas built
         self.delta_pub.put(delta)
         self.count("map_deltas")
-        self.detail = f"map {cells.shape[1]}x{cells.shape[0]} seq {seq}, {self.slam.scans_processed} scans"
+        cpu = self._cpu_median_us()
+        self.detail = (f"map {g.n_tiles} tiles ({self.slam.maps.nbytes / 1e6:.1f} MB), seq {delta.seq}, "
+                       f"{self.slam.scans_processed} scans, cpu/scan {cpu / 1000:.1f} ms")
+
+    def _cpu_median_us(self) -> int:
+        return int(np.median(self._cpu_us)) if self._cpu_us else 0
 
     def _save(self) -> None:
         if self.slam is None:
             return
+        from zenav.services.mapper.persist import save_state
         try:
             self.state_file.parent.mkdir(parents=True, exist_ok=True)
             save_state(self.slam, self.state_file)
@@ -233,8 +248,15 @@ class MapperService(Service):
         if self.slam is not None:
             out["scans_processed"] = self.slam.scans_processed
             out["map_updates"] = self.slam.map_updates
+            out["scan_cpu_us_median"] = self._cpu_median_us()     # CPU per scan, last CPU_WINDOW scans
+            out["map_bytes"] = self.slam.maps.nbytes              # allocated tiles + index, all levels
+            out["map_tiles"] = self.slam.maps.finest.n_tiles
             for k, v in self.slam.rejected.items():
                 out[f"slam_rejected.{k}"] = int(v)
+        if self.tiles is not None:
+            out["map_published_bytes"] = self.tiles.sent_bytes    # compressed, what a query answers
+            out["map_delta_bytes"] = self.tiles.bytes_sent        # tile payload sent so far
+            out["map_tiles_waiting"] = self.tiles.waiting         # held back by the link budget
         return out
 
     def shutdown(self) -> None:
@@ -242,6 +264,7 @@ class MapperService(Service):
             return
         self._save()
         if self.export_dir:
+            from zenav.services.mapper.persist import export_map_server, export_png
             d = self.host_cfg.resolve(self.export_dir)
             d.mkdir(parents=True, exist_ok=True)
             export_map_server(self.slam.maps.finest, d / "map.yaml")

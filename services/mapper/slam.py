@@ -31,17 +31,25 @@ class ScanRejected(ValueError):
 class SlamConfig:
     """Everything tunable in the SLAM front end (defaults used for both real logs).
 
-    levels / finest_resolution / initial_size_m / grow_chunk: the map pyramid.
-    max_cells: growth limit per level (a map update that would pass it is skipped and
-        counted as "map_limit"; 64 M cells = 400 x 400 m at 0.05 m).
+    levels / finest_resolution: the map pyramid; grow_chunk: the side (cells, a power of
+        two) of its tiles, allocated where rays pass; initial_size_m: the first extent of
+        the tile index (no tile is allocated for it).
+    max_map_bytes: memory limit of the whole pyramid's tiles (a map update that could pass
+        it is skipped and counted as "map_limit"; 1 GiB is about 400 000 m2 seen at 0.05 m).
     grid: inverse sensor model (log-odds updates and clamps).
     matcher: Gauss-Newton and match-quality settings.
     map_update_distance / map_update_angle: the map is updated only after the pose moved
         this far (m / rad) from the last update pose (Hector's thresholds).
     min_range / max_range: usable readings; a reading >= the scan's max range, 0 or +inf
         means "no return".  ``max_range`` caps the sensor's own.
-    no_return_free_range: no-return beams clear free space up to this distance (0: drop).
-    min_valid_beams: a scan with fewer usable beams is rejected.
+    no_return_free_range: no-return beams clear free space up to this distance, capped at the
+        usable max range (0: drop them).  A no-return beam saw nothing within the sensor's
+        range, so open ground is mapped as free, not left unknown.
+    min_valid_beams: a scan with fewer returns is not matched (nothing to match against):
+        the pose follows the odometry increment, the scan's free rays (and its few returns)
+        update the map as after any move, and the scan is counted in
+        ``rejected["unmatched_few_returns"]``.  Without odometry to follow, such a scan is
+        refused ("too_few_returns") and leaves the state untouched.
     expected_beams: reject scans of any other length (None: any length).
     laser_offset: (x, y, yaw) of the laser in the robot frame.
     max_consecutive_rejects: after this many bad matches in a row the match is accepted
@@ -62,14 +70,19 @@ class SlamConfig:
     finest_resolution: float = 0.05
     initial_size_m: float = 40.0
     grow_chunk: int = 64
-    max_cells: int = 64_000_000
+    max_map_bytes: int = 1 << 30
     grid: GridParams = field(default_factory=GridParams)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     map_update_distance: float = 0.2
     map_update_angle: float = 0.1
     min_range: float = 0.05
     max_range: float = 40.0
-    no_return_free_range: float = 0.0
+    # 10 m, well below the 25 m of an RPLidar A3 (16.4 m through its protocol): a "no return"
+    # only proves free space as far as the sensor reliably sees.  Dark or glancing surfaces
+    # (A3: 25 m on white, 10 m on black targets), glass and single-beam dropouts also come
+    # back empty, and the scan plane tilts with the airframe (3-5 deg in cruise is 0.5-0.9 m
+    # off the flight level at 10 m): beyond that "nothing" no longer describes the level.
+    no_return_free_range: float = 10.0
     min_valid_beams: int = 20
     expected_beams: int | None = None
     laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -88,6 +101,8 @@ class SlamConfig:
             raise ValueError("need 0 <= min_range < max_range")
         if self.min_valid_beams < 1:
             raise ValueError("min_valid_beams must be >= 1")
+        if not (math.isfinite(self.no_return_free_range) and self.no_return_free_range >= 0):
+            raise ValueError("no_return_free_range must be finite and >= 0")
 
 
 @dataclass(frozen=True)
@@ -95,7 +110,8 @@ class ScanQuality:
     """Per-scan verdict returned by :meth:`HectorSlam.process`.
 
     ok: the match was used (or it was the first scan); reason explains a rejection
-    ("" when ok, "forced" when accepted after a run of rejections).  score / n_points /
+    ("" when ok, "forced" when accepted after a run of rejections, "unmatched" when the
+    scan had too few returns to match and the pose followed odometry).  score / n_points /
     min_eig / condition / known_fraction come from the matcher (score is 1.0 for the
     first scan, 0.0 for a rejected scan).  refused: the scan itself was invalid (bad
     input), as opposed to a valid scan whose match was judged bad; either way the map
@@ -142,7 +158,7 @@ class HectorSlam:
             raise ValueError("initial_pose must be 3 finite numbers")
         self.maps = MultiResGrid(c.levels, c.finest_resolution, c.initial_size_m,
                                  (float(self.pose[0]), float(self.pose[1])), c.grid,
-                                 c.grow_chunk, c.max_cells)
+                                 c.grow_chunk, c.max_map_bytes)
         self.matcher = ScanMatcher(c.matcher)
         self.rejected: Counter[str] = Counter()
         self.scans_processed = 0
@@ -172,25 +188,24 @@ class HectorSlam:
             raise ScanRejected("nan_angle")
         if (ranges < 0).any():
             raise ScanRejected("negative_range")
-        if not ranges.any():
-            raise ScanRejected("all_zero")
         rmax = c.max_range if max_range is None else min(c.max_range, float(max_range))
         if not (math.isfinite(rmax) and rmax > c.min_range):
             raise ScanRejected("bad_max_range", str(max_range))
+        # an all-zero or all-+inf scan is a scan with no return at all (open ground), not
+        # garbage: it clears free space, and _step follows odometry instead of matching it
         valid = (ranges >= c.min_range) & (ranges < rmax)
-        if int(valid.sum()) < c.min_valid_beams:
-            raise ScanRejected("too_few_valid_beams", f"{int(valid.sum())} < {c.min_valid_beams}")
         lx, ly, lyaw = c.laser_offset
         a = angles.astype(np.float64) + lyaw
-        r = ranges.astype(np.float64)
-        pts = np.column_stack([lx + r * np.cos(a), ly + r * np.sin(a)])
-        if c.no_return_free_range > 0:
+        r = np.where(valid, ranges, 0.0).astype(np.float64)
+        pts = np.column_stack([lx + r[valid] * np.cos(a[valid]), ly + r[valid] * np.sin(a[valid])])
+        free_range = min(c.no_return_free_range, rmax)
+        if free_range > 0:
             nr = ~valid & ((ranges == 0) | (ranges >= rmax))
-            free = np.column_stack([lx + c.no_return_free_range * np.cos(a[nr]),
-                                    ly + c.no_return_free_range * np.sin(a[nr])])
+            free = np.column_stack([lx + free_range * np.cos(a[nr]),
+                                    ly + free_range * np.sin(a[nr])])
         else:
             free = np.zeros((0, 2))
-        return np.ascontiguousarray(pts[valid]), free
+        return np.ascontiguousarray(pts), free
 
     # ------------------------------------------------------------------ main entry
     def process(self, ranges: np.ndarray, angles: np.ndarray, stamp: float,
@@ -219,6 +234,10 @@ class HectorSlam:
                 if odom.shape != (3,) or not np.all(np.isfinite(odom)):
                     raise ScanRejected("bad_odometry", str(odom_prior))
             pts, free = self._valid_points(r, a, max_range)
+            if (len(pts) < self.config.min_valid_beams and self._last_update_pose is not None
+                    and (odom is None or self._last_odom is None)):
+                # too few returns to match, and no odometry increment to follow
+                raise ScanRejected("too_few_returns", f"{len(pts)} < {self.config.min_valid_beams}")
         except ScanRejected as exc:
             self.rejected[exc.reason] += 1
             return self.pose.copy(), ScanQuality(False, exc.reason, 0.0, refused=True), False
@@ -258,6 +277,8 @@ class HectorSlam:
             updated = self._update_map(pts, free)
             return self.pose.copy(), ScanQuality(updated, "" if updated else "map_limit",
                                                  1.0 if updated else 0.0, len(pts)), updated
+        if len(pts) < self.config.min_valid_beams:
+            return self._unmatched(pts, free, prior, alternative)
         m = self._match(pts, prior, alternative, allow_wide=not trust_heading)
         self.last_match = m
         forced = False
@@ -282,6 +303,22 @@ class HectorSlam:
         if forced or self._moved_enough():
             updated = self._update_map(pts, free)
         return self.pose.copy(), self._quality(m, True, "forced" if forced else ""), updated
+
+    def _unmatched(self, pts: np.ndarray, free: np.ndarray, prior: np.ndarray,
+                   alternative: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
+        """A scan with too few returns to match (open ground: nothing within range).  The
+        pose follows the odometry increment, so it neither freezes nor falls behind; the free
+        rays (and the few returns) go into the map after a move as usual.  An increment that
+        looks implausible (``alternative``: the odometry's prediction) cannot be checked
+        against the scan: the pose still follows it (dropping it would lose that distance for
+        good: dead reckoning must integrate all of the odometry), but this scan stays out of
+        the map."""
+        self.rejected["unmatched_few_returns"] += 1
+        self.pose = prior if alternative is None else alternative
+        updated = False
+        if alternative is None and (len(pts) or len(free)) and self._moved_enough():
+            updated = self._update_map(pts, free)
+        return self.pose.copy(), ScanQuality(True, "unmatched", 0.0, len(pts)), updated
 
     def _match(self, pts: np.ndarray, prior: np.ndarray, alternative: np.ndarray | None,
                allow_wide: bool) -> MatchResult:

@@ -1,137 +1,215 @@
-"""Dirty-tile deltas between two int8 occupancy grids (pure core, no Zenoh).
+"""What the mapper puts on ``map/grid``: changed tiles within a link budget, and the whole
+map in parts on query (pure core, no Zenoh).
 
-A grid here is an int8 array ``[iy, ix]`` (-1 unknown, 0..100) with an integer origin
-``(cx, cy)`` in cells (``origin_m = origin_cells * resolution``, see
-:class:`zenav.services.mapper.grid.OccupancyGrid`).  Tiles are aligned to the *new* grid's
-array (tile ``(ty, tx)`` covers rows ``ty*T .. ty*T+T`` and columns ``tx*T ..``, clipped at
-the edges).  :func:`diff_tiles` lists the tiles of the new grid that differ from the old
-grid placed into the new frame (cells the old grid did not cover count as unknown);
-:func:`apply_delta` rebuilds the new grid exactly from the old one and the delta, growth
-and origin shifts included.  Tile payloads are zlib-compressed for the link.
+The published map is the finest SLAM level as int8 tiles (-1 unknown, 0..100) on the
+world-anchored tile lattice of :mod:`zenav.services.mapper.grid` (see
+:class:`zenav.messages.GridDelta`).  :class:`TilePublisher` keeps, per tile, the
+zlib-compressed cells last sent.  :meth:`TilePublisher.collect` looks only at the tiles a
+scan touched since the previous call, converts and compresses them, and keeps those whose
+bytes changed; it then sends as many as the link budget allows (tiles never sent first, then
+the longest waiting), the rest wait for the next period.  The *published* map (what the
+deltas built, and what :meth:`TilePublisher.answer` returns to a query) may therefore lag
+the SLAM's by a few periods after a burst (a first scan, a loop closing over a large area),
+but it is always exactly what a receiver that applied every delta holds.  A resumed map is
+published whole at once (:meth:`TilePublisher.prime`): receivers get it by query.
 """
 
 from __future__ import annotations
 
+import threading
 import zlib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from zenav.gridsync import embed  # one definition for the mapper and every map receiver
+from zenav import messages as msg
+
+if TYPE_CHECKING:      # annotations only: the mapper shell imports this without the numba kernels
+    from zenav.services.mapper.grid import OccupancyGrid
 
 
 @dataclass(frozen=True)
-class Tile:
-    """One changed tile: position in tiles of the new grid, and its cells (zlib int8)."""
+class PublishConfig:
+    """How the map goes out (``[services.mapper]`` keys of the same names).
 
-    ty: int
-    tx: int
-    rows: int
-    cols: int
-    data: bytes
-
-    def cells(self) -> np.ndarray:
-        """The tile's int8 cells, shape (rows, cols)."""
-        raw = zlib.decompress(self.data)
-        if len(raw) != self.rows * self.cols:
-            raise ValueError(f"tile ({self.ty}, {self.tx}): {len(raw)} bytes for "
-                             f"{self.rows}x{self.cols} cells")
-        return np.frombuffer(raw, dtype=np.int8).reshape(self.rows, self.cols)
-
-
-@dataclass(frozen=True)
-class GridDelta:
-    """Everything needed to turn the old grid into the new one."""
-
-    shape: tuple[int, int]          # new (ny, nx)
-    origin_cells: tuple[int, int]   # new origin, cells
-    tile: int                       # tile side, cells
-    tiles: tuple[Tile, ...]
-
-    @property
-    def nbytes(self) -> int:
-        """Compressed payload size (bytes)."""
-        return sum(len(t.data) for t in self.tiles)
-
-
-def _check_grid(a: np.ndarray, name: str) -> np.ndarray:
-    arr = np.asarray(a)
-    if arr.dtype != np.int8 or arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D int8 array, got {arr.dtype} {arr.shape}")
-    return arr
-
-
-def diff_tiles(old: np.ndarray | None, old_origin: tuple[int, int] | None,
-               new: np.ndarray, new_origin: tuple[int, int], tile: int = 64,
-               level: int = 6) -> GridDelta:
-    """Delta from ``old`` (None: nothing known, all tiles with data are sent) to ``new``."""
-    new = _check_grid(new, "new")
-    if tile < 1:
-        raise ValueError("tile must be >= 1")
-    shape = (int(new.shape[0]), int(new.shape[1]))
-    origin = (int(new_origin[0]), int(new_origin[1]))
-    if old is None or old_origin is None:
-        base = np.full(shape, -1, dtype=np.int8)
-    else:
-        base = embed(old, old_origin, shape, origin)
-    changed = new != base
-    tiles: list[Tile] = []
-    for ty in range(0, -(-shape[0] // tile)):
-        for tx in range(0, -(-shape[1] // tile)):
-            sl = (slice(ty * tile, (ty + 1) * tile), slice(tx * tile, (tx + 1) * tile))
-            if changed[sl].any():
-                block = np.ascontiguousarray(new[sl])
-                tiles.append(Tile(ty, tx, block.shape[0], block.shape[1],
-                                  zlib.compress(block.tobytes(), level)))
-    return GridDelta(shape, origin, int(tile), tuple(tiles))
-
-
-def apply_delta(old: np.ndarray | None, old_origin: tuple[int, int] | None,
-                delta: GridDelta) -> np.ndarray:
-    """The new grid rebuilt from the old one and ``delta`` (exact)."""
-    shape = delta.shape
-    if old is None or old_origin is None:
-        out = np.full(shape, -1, dtype=np.int8)
-    else:
-        out = embed(old, old_origin, shape, delta.origin_cells)
-    T = delta.tile
-    for t in delta.tiles:
-        r0, c0 = t.ty * T, t.tx * T
-        if not (0 <= r0 < shape[0] and 0 <= c0 < shape[1]):
-            raise ValueError(f"tile ({t.ty}, {t.tx}) outside a {shape} grid")
-        cells = t.cells()
-        if cells.shape != out[r0:r0 + T, c0:c0 + T].shape:
-            raise ValueError(f"tile ({t.ty}, {t.tx}) has shape {cells.shape}")
-        out[r0:r0 + t.rows, c0:c0 + t.cols] = cells
-    return out
-
-
-class DeltaTracker:
-    """What a publisher needs: remembers the grid last sent and returns the next delta.
-
-    ``delta(grid, origin_cells)`` gives the :class:`GridDelta` from the last grid sent to
-    this one (the full grid the first time or after :meth:`reset`), or None when nothing
-    changed; the grid is then taken as sent.
+    publish_period_s: how often the changed tiles are collected and sent.
+    link_budget_bytes_s: map bytes per second on the link, averaged over
+        ``budget_burst_s`` (tiles beyond it wait for the next period); 0: no limit.
+    budget_burst_s: how much unspent budget may accumulate (seconds of budget).
+    query_part_bytes: compressed bytes per sample of a query answer (a large map is
+        answered in several samples).
+    zlib_level: compression of the tiles (1 fast .. 9 small).
+    min_change: a tile is sent again only when one of its cells became known (or unknown)
+        or moved by at least this many percentage points since the tile was last sent
+        (1: every change).  Cells near walls and trees wobble by a few points with every
+        scan; without this, every such tile in lidar range would go out every period.
     """
 
-    def __init__(self, tile: int = 64) -> None:
-        if tile < 1:
-            raise ValueError("tile must be >= 1")
-        self.tile = int(tile)
-        self._last: np.ndarray | None = None
-        self._origin: tuple[int, int] | None = None
+    publish_period_s: float = 1.0
+    link_budget_bytes_s: int = 64_000
+    budget_burst_s: float = 2.0
+    query_part_bytes: int = 512_000
+    zlib_level: int = 6
+    min_change: int = 10
 
-    def reset(self) -> None:
-        """Forget what was sent (a subscriber asked for the full grid, or rejoined)."""
-        self._last = None
-        self._origin = None
+    def __post_init__(self) -> None:
+        if not self.publish_period_s > 0:
+            raise ValueError("publish_period_s must be > 0")
+        if self.link_budget_bytes_s < 0 or not self.budget_burst_s > 0:
+            raise ValueError("link_budget_bytes_s must be >= 0 and budget_burst_s > 0")
+        if self.query_part_bytes < 1024:
+            raise ValueError("query_part_bytes must be >= 1024")
+        if not 0 <= self.zlib_level <= 9:
+            raise ValueError("zlib_level must be 0..9")
+        if not 1 <= self.min_change <= 101:
+            raise ValueError("min_change must be 1..101")
 
-    def delta(self, grid: np.ndarray, origin_cells: tuple[int, int]) -> GridDelta | None:
-        g = _check_grid(grid, "grid")
-        origin = (int(origin_cells[0]), int(origin_cells[1]))
-        d = diff_tiles(self._last, self._origin, g, origin, self.tile)
-        unchanged = (self._last is not None and not d.tiles and g.shape == self._last.shape
-                     and origin == self._origin)
-        self._last = g.copy()
-        self._origin = origin
-        return None if unchanged else d
+
+class TilePublisher:
+    """Tiles sent so far, tiles waiting, and the next :class:`~zenav.messages.GridDelta`.
+
+    ``collect`` runs on the SLAM's thread (it reads the grid); ``answer`` may run on another
+    one (a query): both take the publisher's lock.
+    """
+
+    def __init__(self, resolution: float, tile: int, epoch: int,
+                 config: PublishConfig | None = None) -> None:
+        self.resolution, self.tile, self.epoch = float(resolution), int(tile), int(epoch)
+        self.config = config or PublishConfig()
+        self.seq = 0
+        self.sent: dict[tuple[int, int], bytes] = {}       # what the deltas built, compressed
+        self._waiting: dict[tuple[int, int], tuple[bool, int, bytes]] = {}   # new, since, data
+        self._stamp = -2                                   # grid stamp seen (-2: every tile)
+        self._grid_id: int | None = None
+        self._tokens = 0.0
+        self._last: float | None = None
+        self._round = 0
+        self._lock = threading.Lock()
+        self.bytes_sent = 0                                 # tile payload, for health
+        self._sent_bytes = 0
+        self.tiles_sent = 0
+
+    @property
+    def waiting(self) -> int:
+        """Changed tiles held back by the budget."""
+        return len(self._waiting)
+
+    @property
+    def sent_bytes(self) -> int:
+        """Compressed bytes of the published map."""
+        return self._sent_bytes
+
+    def _scan(self, grid: OccupancyGrid) -> None:
+        """Compress the tiles touched since the last call; keep those that changed enough
+        (see :attr:`PublishConfig.min_change`) since they were last sent."""
+        if self._grid_id != id(grid):                 # a new grid object: look at every tile
+            self._grid_id, self._stamp = id(grid), -2
+        slots = grid.touched_since(self._stamp)
+        self._stamp = grid.stamp
+        if not len(slots):
+            return
+        cells = grid.int8_tiles(slots)
+        coords = grid.tile_coords()[slots]
+        level, q = self.config.zlib_level, self.config.min_change
+        self._round += 1
+        for (tx, ty), c in zip(coords.tolist(), cells):
+            key = (int(tx), int(ty))
+            old = self.sent.get(key)
+            if old is not None:
+                prev = decode_tile(old, self.tile)
+                if q > 1 and not (np.any((c < 0) != (prev < 0)) or np.abs(
+                        c.astype(np.int16) - prev).max() >= q):
+                    self._waiting.pop(key, None)          # as sent, near enough
+                    continue
+            data = zlib.compress(c.tobytes(), level)
+            if old == data:
+                self._waiting.pop(key, None)              # changed back: nothing to send
+                continue
+            old = self._waiting.get(key)
+            self._waiting[key] = (key not in self.sent, old[1] if old else self._round, data)
+
+    def prime(self, grid: OccupancyGrid) -> None:
+        """Publish ``grid`` as it is (a resumed map) as map 1 of this run without a delta:
+        a receiver sees the first delta (base 1) as a gap and queries the whole map at once,
+        instead of waiting for it to trickle through the link budget."""
+        with self._lock:
+            if self.seq or not grid.n_tiles:
+                return
+            cells = grid.int8_tiles(np.arange(grid.n_tiles))
+            for (tx, ty), c in zip(grid.tile_coords().tolist(), cells):
+                data = zlib.compress(c.tobytes(), self.config.zlib_level)
+                self.sent[(int(tx), int(ty))] = data
+                self._sent_bytes += len(data)
+            self._grid_id, self._stamp = id(grid), grid.stamp
+            self.seq = 1
+
+    def collect(self, grid: OccupancyGrid, now: float) -> msg.GridDelta | None:
+        """The next delta (None: nothing to send), at time ``now`` (s, monotonic)."""
+        if grid.tile != self.tile or abs(grid.resolution - self.resolution) > 1e-12:
+            raise ValueError("collect: the grid's tile or resolution changed")
+        with self._lock:
+            self._scan(grid)
+            cfg = self.config
+            if cfg.link_budget_bytes_s:
+                dt = cfg.publish_period_s if self._last is None else max(0.0, now - self._last)
+                cap = cfg.link_budget_bytes_s * cfg.budget_burst_s
+                self._tokens = min(cap, self._tokens + dt * cfg.link_budget_bytes_s)
+            self._last = now
+            if not self._waiting:
+                return None
+            if cfg.link_budget_bytes_s and self._tokens <= 0:
+                return None
+            order = sorted(self._waiting.items(), key=lambda kv: (not kv[1][0], kv[1][1]))
+            chosen: list[tuple[tuple[int, int], bytes]] = []
+            spent = 0
+            for key, (_, _, data) in order:
+                if cfg.link_budget_bytes_s and chosen and spent + len(data) > self._tokens:
+                    break
+                chosen.append((key, data))
+                spent += len(data)
+                if len(chosen) >= 65536:
+                    break
+            if cfg.link_budget_bytes_s:
+                self._tokens -= spent
+            t = self.tile
+            tiles = []
+            for key, data in chosen:
+                del self._waiting[key]
+                self._sent_bytes += len(data) - len(self.sent.get(key, b""))
+                self.sent[key] = data
+                tiles.append((key[0], key[1], msg.PackedCells(t, t, data)))
+            base = self.seq
+            self.seq += 1
+            self.bytes_sent += spent
+            self.tiles_sent += len(tiles)
+            return msg.GridDelta(seq=self.seq, base_seq=base, epoch=self.epoch,
+                                 resolution=self.resolution, tile=t, tiles=tiles)
+
+    def answer(self) -> list[msg.MapTiles] | None:
+        """The published map as query answer parts (None before the first delta)."""
+        with self._lock:
+            if self.seq == 0:
+                return None
+            items = sorted(self.sent.items())
+            seq = self.seq
+        parts: list[list[tuple[int, int, msg.PackedCells]]] = [[]]
+        size = 0
+        t = self.tile
+        for (ix, iy), data in items:
+            if parts[-1] and (size + len(data) > self.config.query_part_bytes
+                              or len(parts[-1]) >= 65536):
+                parts.append([])
+                size = 0
+            parts[-1].append((ix, iy, msg.PackedCells(t, t, data)))
+            size += len(data)
+        return [msg.MapTiles(seq=seq, epoch=self.epoch, resolution=self.resolution, tile=t,
+                             part=i, parts=len(parts), tiles=p) for i, p in enumerate(parts)]
+
+
+def decode_tile(data: bytes, tile: int) -> np.ndarray:
+    """int8 cells (tile, tile) of one compressed tile."""
+    raw = zlib.decompress(data)
+    if len(raw) != tile * tile:
+        raise ValueError(f"{len(raw)} bytes for a {tile} x {tile} tile")
+    return np.frombuffer(raw, dtype=np.int8).reshape(tile, tile)

@@ -47,8 +47,8 @@ def synthetic_flight(seconds: float, seed: int = 0) -> list[tuple[int, str, byte
                                                         blocked=np.zeros(72, np.uint8)).encode()))
         if i % 50 == 0:
             tile = (rng.random((64, 64)) * 100).astype(np.int8)
-            out.append((t + 4, k.map_grid, m.GridDelta(seq=i // 50 + 1, base_seq=i // 50, resolution=0.05,
-                                                       origin=(0.0, 0.0), shape=(512, 512), tile=64,
+            out.append((t + 4, k.map_grid, m.GridDelta(seq=i // 50 + 1, base_seq=i // 50, epoch=1,
+                                                       resolution=0.05, tile=64,
                                                        tiles=[(i // 50 % 8, 0, tile)]).encode()))
     return out
 

@@ -208,7 +208,7 @@ def cmd_plot(args: argparse.Namespace, rest: list[str]) -> int:
     export.plot_png(tr, out, title=Path(args.file).name + (" (cut off)" if res.truncated else ""))
     src, traj = tr.trajectory()
     print(f"{out}: {len(traj)} trajectory points ({src or 'none'}), {len(tr.setpoints)} setpoints, "
-          f"{len(tr.links)} states, map {'yes' if tr.map.grid() is not None else 'no'}")
+          f"{len(tr.links)} states, map {'yes' if tr.map.ready else 'no'}")
     return 0
 
 

@@ -20,14 +20,16 @@ from typing import IO, Any
 import numpy as np
 
 from zenav import messages as m
-from zenav.services.ground_station.mapstate import MapState
+from zenav.gridsync import MapCopy
 from zenav.services.recorder.mcapio import Record
 
 LINK_LEVEL = {"up": 1.0, "unknown": 0.5, "lost": 0.0}
 # trajectory sources, best first: the autopilot's estimate, SLAM, the sim's ground truth
 TRAJECTORY_TYPES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)
 TRACK_TYPES = frozenset(TRAJECTORY_TYPES + (m.Path.TYPE, m.Goal.TYPE, m.Setpoint.TYPE,
-                                            m.GridDelta.TYPE, m.Grid.TYPE))
+                                            m.GridDelta.TYPE, m.MapTiles.TYPE))
+MAP_PLOT_CELLS = 2000
+"""A map wider or taller than this many cells is coarsened for the plots (occupied wins)."""
 
 
 def _flatten(name: str, v: Any, out: dict[str, Any]) -> None:
@@ -99,7 +101,7 @@ class Tracks:
     goals: list[tuple[float, float]] = field(default_factory=list)
     setpoints: list[tuple[float, float, float, float]] = field(default_factory=list)  # t,vx,vy,vz
     links: list[tuple[float, str, str, bool, str]] = field(default_factory=list)  # t,fc,ground,armed,mode
-    map: MapState = field(default_factory=MapState)
+    map: MapCopy = field(default_factory=MapCopy)
     invalid: int = 0
 
     def trajectory(self) -> tuple[str, np.ndarray]:
@@ -138,16 +140,21 @@ def extract_tracks(records: Iterable[Record]) -> Tracks:
         elif isinstance(msg, m.Setpoint):
             tr.setpoints.append((t, *msg.velocity))
         elif isinstance(msg, m.GridDelta):
-            tr.map.apply(msg)
-        elif isinstance(msg, m.Grid):
+            if not tr.map.apply(msg):
+                tr.map.merge(msg)          # a recording that starts late: newest tiles win
+        elif isinstance(msg, m.MapTiles) and msg.parts == 1:
             tr.map.set_full(msg)
     return tr
 
 
 def _draw_map(ax: Any, tr: Tracks) -> None:
-    grid, ext = tr.map.grid(), tr.map.extent()
-    if grid is not None and ext is not None:
-        c = grid.cells.astype(float)
+    ext = tr.map.extent() if tr.map.ready else None
+    if ext is not None:
+        res = tr.map.resolution
+        k = max(1, -(-int(round(max(ext[1] - ext[0], ext[3] - ext[2]) / res)) // MAP_PLOT_CELLS))
+        cells, (ox, oy) = tr.map.window(ext[0], ext[2], ext[1], ext[3], resolution=k * res)
+        ext = (ox, ox + cells.shape[1] * k * res, oy, oy + cells.shape[0] * k * res)
+        c = cells.astype(float)
         img = np.where(c < 0, 0.75, 1.0 - c / 100.0)
         ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=ext,
                   interpolation="nearest")

@@ -3,7 +3,7 @@
 Layout of a recording
   * one MCAP channel per (key, message type): topic = the full zenav key, message encoding
     ``msgpack``, metadata ``{"zenav_type": <type>}``; in practice one channel per key
-    (``map/grid`` puts only ``GridDelta``; the full ``Grid`` is a query answer);
+    (``map/grid`` puts only ``GridDelta``; the full map, ``MapTiles``, is a query answer);
   * one schema per message type (JSON Schema of the msgpack map, see :mod:`schemas`);
   * payloads stored byte for byte as they arrived (replay re-publishes them unchanged);
   * ``log_time`` = arrival time (ns, wall clock), ``publish_time`` = the message's own

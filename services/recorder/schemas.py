@@ -52,7 +52,8 @@ def _spec_schema(spec: m.Spec) -> dict[str, Any]:
     if isinstance(spec, m.Array):
         return {"type": "object", "description":
                 f"numpy array: raw little-endian {spec.dtype.str} bytes, shape "
-                f"{[s if s is not None else 'n' for s in spec.shape]}, at most {spec.max_elems} elements",
+                f"{[s if s is not None else 'n' for s in spec.shape]}, at most {spec.max_elems} elements"
+                + ("; +inf is a legal value (a marker, e.g. no return)" if spec.posinf else ""),
                 "properties": {"dtype": {"const": spec.dtype.str},
                                "shape": {"type": "array", "items": {"type": "integer"},
                                          "minItems": len(spec.shape), "maxItems": len(spec.shape)},
@@ -65,7 +66,8 @@ def _spec_schema(spec: m.Spec) -> dict[str, Any]:
                 "maxProperties": spec.max_items}
     if isinstance(spec, m.Tiles):
         return {"type": "array", "maxItems": spec.max_tiles, "description":
-                "dirty tiles; data is the zlib-compressed int8 cells (row-major h x w)",
+                "map tiles (ix, iy) on the world-anchored tile lattice; data is the "
+                "zlib-compressed int8 cells (row-major h x w, row 0 south)",
                 "items": {"type": "object", "required": ["ix", "iy", "h", "w", "data"],
                           "properties": {k: {"type": "integer"} for k in ("ix", "iy", "h", "w")}
                           | {"data": {"type": "string", "contentEncoding": "binary"}}}}

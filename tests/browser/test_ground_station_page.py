@@ -14,6 +14,7 @@ and a screenshot is saved (``ZENAV_SCREENSHOT`` names the file; default in tmp_p
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -159,7 +160,7 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     ActionChains(browser).move_to_element_with_offset(
         browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
     assert wait_for(lambda: "refused" in browser.find_element("id", "plan").text, 15)
-    assert _log_has(browser, "goal_in_obstacle")
+    assert _log_has(browser, "goal_blocked")                    # the planner's typed code, shown
     shot = Path(os.environ.get("ZENAV_SCREENSHOT", tmp_path / "ground_station.png"))
     browser.save_screenshot(str(shot))
     if os.environ.get("ZENAV_SCREENSHOT") is None:
@@ -192,6 +193,108 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     tr = extract_tracks(recs)
     src, traj = tr.trajectory()
     assert src == m.VehicleState.TYPE and np.ptp(traj[:, 1]) > 1.5
-    assert tr.map.grid() is not None and tr.map.seq >= 2
+    assert tr.map.ready and tr.map.seq >= 2
     plot = plot_png(tr, tmp_path / "flight.png")
     assert plot.stat().st_size > 20_000
+
+
+def _lawnmower_map(n_lanes: int = 13, lane_m: float = 40.0, swath_tiles: int = 8,
+                   length_m: float = 500.0, res: float = 0.05, tile: int = 64
+                   ) -> dict[tuple[int, int], np.ndarray]:
+    """A 500 x 500 m survey's sparse map: lanes 40 m apart, each a swath of known tiles, free
+    with round obstacles (trees) every few metres, and the turns between lanes."""
+    span = tile * res
+    rng = np.random.default_rng(4)
+    yy, xx = np.mgrid[0:tile, 0:tile]
+    keys: set[tuple[int, int]] = set()
+    n_along = int(length_m / span)
+    for lane in range(n_lanes):
+        iy0 = int(lane * lane_m / span)
+        keys |= {(ix, iy0 + k) for ix in range(n_along) for k in range(swath_tiles)}
+        end = 0 if lane % 2 else n_along - 1                  # the turn to the next lane
+        keys |= {(end + k, iy) for k in range(-2, 3)
+                 for iy in range(iy0, iy0 + int(lane_m / span) + swath_tiles)}
+    out = {}
+    for ix, iy in sorted(keys):
+        c = np.full((tile, tile), 2, np.int8)
+        for _ in range(int(rng.integers(0, 3))):
+            cx, cy, r = rng.uniform(5, tile - 5, 2).tolist() + [float(rng.uniform(3, 8))]
+            c[(xx - cx) ** 2 + (yy - cy) ** 2 < r * r] = 100
+        out[(ix - n_along // 2, iy - 80)] = c                 # around the origin, negative too
+    return out
+
+
+def test_a_500_m_sparse_map_reaches_the_page_and_is_drawn_by_visible_tiles(
+        procs, router_port, bus_factory, browser, tmp_path: Path) -> None:
+    """A fake mapper serves a 500 x 500 m survey map (~16 000 tiles, in parts); the page gets
+    every tile, draws only the visible chunks (coarse ones when zoomed out), keeps drawing
+    while it is panned and zoomed, and shows a delta's change."""
+    import statistics
+    import zlib
+
+    vehicle = "gsbig"
+    keys = Keys(vehicle)
+    tiles = _lawnmower_map()
+    packed = {k: m.PackedCells(64, 64, zlib.compress(c.tobytes(), 6)) for k, c in tiles.items()}
+    queried: list[int] = []
+
+    def answer(_: None) -> list[m.MapTiles]:
+        queried.append(1)
+        items = sorted(packed.items())
+        n = 6
+        return [m.MapTiles(seq=3, epoch=77, resolution=0.05, tile=64, part=i, parts=n,
+                           tiles=[(ix, iy, c) for (ix, iy), c in items[i::n]]) for i in range(n)]
+
+    bus = bus_factory(router_port)
+    bus.queryable(keys.map_grid, None, answer, name="grid")
+    deltas = bus.publisher(keys.map_grid, m.GridDelta, bulk=True)
+    web = free_port()
+    procs.start("run", "ground_station", "--connect", f"tcp/127.0.0.1:{router_port}", "--vehicle",
+                vehicle, "--port", str(web), name="gs")
+    wait_port(web, 60)
+    browser.get(f"http://127.0.0.1:{web}/?vehicle={vehicle}")
+    assert wait_for(lambda: queried, 30)
+    assert wait_for(lambda: _js(browser, "window.zenav.S.map && window.zenav.S.map.complete"
+                                         " && window.zenav.S.map.tiles.size") == len(tiles), 60)
+    info = _js(browser, "(() => { const m = window.zenav.S.map; return [m.seq, m.epoch, m.chunks.size, m.box]; })()")
+    assert info[:2] == [3, 77]
+    n_chunks, box = info[2], info[3]
+    assert (box[2] - box[0] + 1) * 3.2 > 490 and (box[3] - box[1] + 1) * 3.2 > 490
+    # ---- the whole map in view: every chunk drawn, coarse (no full-resolution canvas)
+    draw = "(() => { window.zenav.draw(); const m = window.zenav.S.map; return [m.drawn, m.hires, m.drawMs]; })()"
+    for _ in range(200):                   # rendering is spread over frames (budget per frame)
+        drawn, hires, _ = _js(browser, draw)
+        if drawn == n_chunks:
+            break
+    assert drawn == n_chunks and hires == 0
+    # ---- zoomed in on a lane: only the visible chunks, at full resolution
+    (ix, iy), cells = next((k, c) for k, c in sorted(tiles.items()) if (c == 100).any() and k[1] > 0)
+    r, c = np.argwhere(cells == 100)[0]
+    wx, wy = (ix * 64 + c + 0.5) * 0.05, (iy * 64 + r + 0.5) * 0.05          # an obstacle cell
+    _js(browser, f"(() => {{ const v = window.zenav.view; v.auto = false; v.scale = 80; v.cx = {wx}; v.cy = {wy}; }})()")
+    for _ in range(20):
+        drawn, hires, _ = _js(browser, draw)
+    assert 0 < drawn < n_chunks / 20 and hires >= drawn
+    sx, sy = _js(browser, f"window.zenav.worldToScreen({wx}, {wy})")
+    pix = _js(browser, f"Array.from(document.getElementById('map').getContext('2d').getImageData({int(sx)}, {int(sy)}, 1, 1).data)")
+    assert pix[:3] == [0, 0, 0], pix                                         # occupied is black
+    # ---- pan and zoom across the map: every frame draws, none needs more than the visible
+    times = _js(browser, """(() => {
+        const v = window.zenav.view, m = window.zenav.S.map, out = [];
+        for (let k = 0; k < 120; k++) {
+          v.scale = [0.6, 2, 8, 30, 120][k % 5]; v.cx = -250 + 4 * k; v.cy = -120 + 3 * k;
+          const t0 = performance.now(); window.zenav.draw(); out.push(performance.now() - t0);
+        }
+        return out; })()""")
+    shot = tmp_path / "large_map.png"
+    _js(browser, "(() => { const v = window.zenav.view; v.auto = true; window.zenav.draw(); })()")
+    browser.save_screenshot(str(shot))
+    (tmp_path / "large_map_frames.json").write_text(json.dumps(
+        {"tiles": len(tiles), "chunks": n_chunks, "frame_ms_median": statistics.median(times),
+         "frame_ms_max": max(times)}))
+    # ---- a delta changes one tile: the page shows it
+    changed = np.full((64, 64), 100, np.int8)
+    deltas.put(m.GridDelta(seq=4, base_seq=3, epoch=77, resolution=0.05, tile=64,
+                           tiles=[(ix, iy, changed)]))
+    assert wait_for(lambda: _js(browser, f"window.zenav.S.map.seq === 4 && window.zenav.S.map.tiles.get('{ix},{iy}')[5]") == 100, 15)
+    assert not _js(browser, "window.zenav.S.counts.errors")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from zenav import messages as m
+from zenav.gridsync import tiles_of_dense
 from zenav.keys import Keys
 from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker
-from zenav.services.mapper.tiles import diff_tiles
 from zenav.testing import wait_for
 
 K = Keys("uav1")
@@ -56,9 +56,9 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
 
     # The mapper sees the gap close and a new one open at the bottom: a delta, then a replan.
     new = _grid(False)
-    d = diff_tiles(grid["msg"].cells, (0, 0), new, (0, 0), tile=64)
-    delta = m.GridDelta(seq=2, base_seq=1, resolution=RES, origin=(0.0, 0.0), shape=d.shape, tile=d.tile,
-                        tiles=[(t.tx, t.ty, t.cells()) for t in d.tiles])
+    before, after = tiles_of_dense(grid["msg"].cells, (0, 0), 64), tiles_of_dense(new, (0, 0), 64)
+    changed = [(ix, iy, c) for (ix, iy), c in after.items() if not np.array_equal(before.get((ix, iy)), c)]
+    delta = m.GridDelta(seq=2, base_seq=1, epoch=0, resolution=RES, tile=64, tiles=changed)
     grid["msg"] = m.Grid(seq=2, resolution=RES, origin=(0.0, 0.0), cells=new)
     n = len(paths)
     bus.publisher(K.map_grid, m.GridDelta, bulk=True).put(delta)
@@ -70,13 +70,13 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
     # A goal inside the wall is refused with the reason, and the service lives on.
     goal.put(m.Goal(goal_id=2, x=10.1, y=10.0))
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 2 and s.state != "planning"), None), 10.0)
-    assert st and st.state == "refused" and "goal_in_obstacle" in st.reason, statuses[-3:]
-    goal.put(m.Goal(goal_id=3, x=500.0, y=10.0))
+    assert st and st.state == "refused" and st.code == "goal_blocked" and "known obstacle" in st.reason, statuses[-3:]
+    goal.put(m.Goal(goal_id=3, x=600.0, y=10.0))
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 3 and s.state != "planning"), None), 10.0)
-    assert st and st.state == "refused" and "goal_outside_map" in st.reason
-    # ... while a goal a few metres beyond the mapped area is planned towards through unknown space
-    goal.put(m.Goal(goal_id=4, x=36.0, y=10.0))
+    assert st and st.state == "refused" and st.code == "goal_beyond_radius" and "mission radius" in st.reason
+    # ... while a goal far beyond the mapped area is planned towards through unknown space
+    goal.put(m.Goal(goal_id=4, x=136.0, y=10.0))
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 4 and s.state != "planning"), None), 10.0)
     assert st and st.state == "ok", st
-    assert np.allclose(paths[-1].points[-1], (36.0, 10.0))
+    assert np.allclose(paths[-1].points[-1], (136.0, 10.0)) and st.code == "ok"
     assert svc.poll() is None

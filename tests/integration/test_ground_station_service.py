@@ -16,6 +16,7 @@ import pytest
 
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.services.ground_station.view import unrle_cells
 from zenav.testing import free_port, wait_for, wait_port
 
 pytestmark = pytest.mark.slow          # real router + service processes: 5-15 s each
@@ -111,9 +112,12 @@ def test_page_requests_validated_and_bridged(procs, router_port, bus_factory) ->
 
     grids: list[int] = []
 
-    def grid_query(_: None) -> m.Grid:
+    def grid_query(_: None) -> list[m.MapTiles]:
+        """The mapper's answer: the whole map as tiles, in parts (here 3 parts of 2 tiles)."""
         grids.append(1)
-        return m.Grid(seq=7, resolution=0.5, origin=(-1.0, -1.0), cells=np.zeros((6, 6), np.int8))
+        tiles = [(ix, iy, np.zeros((2, 2), np.int8)) for ix in (-1, 0, 1) for iy in (-1, 0)]
+        return [m.MapTiles(seq=7, epoch=42, resolution=0.5, tile=2, part=i, parts=3,
+                           tiles=tiles[2 * i:2 * i + 2]) for i in range(3)]
 
     state_pub = bus.publisher(K.fc_state, m.VehicleState)
     map_pub = bus.publisher(K.map_grid, m.GridDelta, bulk=True)
@@ -164,12 +168,18 @@ def test_page_requests_validated_and_bridged(procs, router_port, bus_factory) ->
             assert st["mode"] == "LAND" and st["position"] == [1, 2, 3]
             assert await asyncio.get_running_loop().run_in_executor(
                 None, wait_for, lambda: grids, 15), "no full-grid query (retried every 5 s)"
-            await _recv_until(ws, lambda e: e["t"] == "map" and e["seq"] == 7, 10)
+            got: set[tuple[int, int]] = set()
+            while len(got) < 6:                      # every part of the answer reaches the page
+                ev = await _recv_until(ws, lambda e: e["t"] == "map" and e["seq"] == 7, 10)
+                assert ev["kind"] == "full" and ev["epoch"] == 42
+                got |= {(t[0], t[1]) for t in ev["tiles"]}
+            assert got == {(ix, iy) for ix in (-1, 0, 1) for iy in (-1, 0)}
             tile = np.full((2, 2), 100, np.int8)
-            map_pub.put(m.GridDelta(seq=8, base_seq=7, resolution=0.5, origin=(-1.0, -1.0),
-                                    shape=(6, 6), tile=2, tiles=[(1, 1, tile)]))
+            map_pub.put(m.GridDelta(seq=8, base_seq=7, epoch=42, resolution=0.5, tile=2,
+                                    tiles=[(1, 1, tile)]))
             ev = await _recv_until(ws, lambda e: e["t"] == "map" and e["seq"] == 8, 15)
-            assert ev["kind"] == "delta" and ev["tiles"][0][:4] == [1, 1, 2, 2]
+            assert ev["kind"] == "delta" and ev["tiles"][0][:2] == [1, 1]
+            assert unrle_cells(ev["tiles"][0][2], 4).tolist() == [100] * 4
             await ws.send_str('{"op":"ping","id":9}')
             r = await _recv_until(ws, lambda e: e["t"] == "reply" and e["id"] == 9)
             assert r["ok"]

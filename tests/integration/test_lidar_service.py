@@ -25,11 +25,14 @@ def test_replay_of_mit_csail_publishes_every_scan_of_361_beams(procs, router_por
         procs.output(svc)
     assert wait_for(lambda: len(scans) == CSAIL_SCANS, 5.0), len(scans)
     c = health[-1].counters
-    # 361 beams per log line; the shared filter drops CARMEN's max-range "no return" readings.
+    # 361 beams per log line; CARMEN's max-range "no return" readings travel as +inf beams
+    # (nothing within range_max: the log's own max range, under the filter's 100 m)
     assert c["beams_in"] == CSAIL_SCANS * 361
     assert c["beams_out"] == sum(len(s.ranges) for s in scans)
-    assert c["beams_in"] - c["beams_out"] == c["dropped_no_return"]
+    assert c["beams_in"] - c["beams_out"] == c["dropped_beams"] == c["dropped_min_range"] + c["dropped_invalid"]
+    assert c["no_return"] == sum(int(s.no_return.sum()) for s in scans) > 0
     assert all(len(s.angles) == len(s.ranges) <= 361 for s in scans)
+    assert all(0.15 < s.range_max <= 100.0 for s in scans)
     assert [s.seq for s in scans] == sorted(s.seq for s in scans)
 
 
@@ -59,3 +62,33 @@ def test_replay_of_a_zenav_recording_publishes_its_scans(procs, router_port, bus
     assert wait_for(lambda: len(got) == 30, 5.0), len(got)
     assert [float(s.ranges[0]) for s in got] == [float(s.ranges[0]) for s in sent]
     assert health[-1].counters["published"] == 30
+
+
+def test_open_ground_revolutions_are_published_as_scans_without_returns(procs, router_port, bus_factory, tmp_path):
+    """The lidar in open ground: the (emulated) RPLidar answers every beam with distance 0.
+    The service publishes each revolution as a scan whose beams are all +inf, with the range
+    the device can vouch for, instead of dropping it as empty (which left the local planner
+    braking on a stale scan)."""
+    import math
+
+    import numpy as np
+
+    from zenav.sim.rplidar_emu import EmulatedRPLidar
+
+    def nothing() -> tuple[np.ndarray, np.ndarray]:
+        return np.arange(720) * (2 * math.pi / 720), np.zeros(720)
+
+    bus = bus_factory(router_port)
+    got: list[m.Scan] = []
+    health: list[m.Health] = []
+    bus.subscribe(K.scan, m.Scan, lambda s, k: got.append(s))
+    bus.subscribe(K.health("lidar"), m.Health, lambda h, k: health.append(h))
+    with EmulatedRPLidar(nothing, device_path=tmp_path / "rplidar"):
+        svc = procs.start("run", "lidar", "--port", str(tmp_path / "rplidar"), "--set", "services.lidar.level=false",
+                          "--connect", f"tcp/127.0.0.1:{router_port}", name="lidar")
+        assert wait_for(lambda: len(got) >= 10, 60.0, 0.2), procs.output(svc)
+        assert wait_for(lambda: health and health[-1].counters.get("scans_without_returns", 0) >= 5, 30.0, 0.2), \
+            procs.output(svc)
+    assert all(len(s.ranges) > 600 and np.isposinf(s.ranges).all() for s in got)
+    assert all(s.range_max == pytest.approx(16.383) for s in got)     # the protocol's reach
+    assert health[-1].counters.get("empty_scans", 0) == 0

@@ -1,4 +1,5 @@
-"""The mapper service on a real log through real processes: poses, deltas, full grid, resume."""
+"""The mapper service on a real log through real processes: poses, deltas, the full map in
+parts, health counters, resume."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy
+from zenav.gridsync import MapCopy, fetch_map
 from zenav.keys import Keys
 from zenav.testing import CSAIL, wait_for
 
@@ -36,21 +37,33 @@ def test_mapper_maps_a_replayed_log_serves_the_grid_and_resumes(procs, router_po
     xy = np.array([(p.x, p.y) for p in poses])
     assert np.ptp(xy[:, 0]) + np.ptp(xy[:, 1]) > 2.0
     assert all(0.0 <= p.quality <= 1.0 for p in poses)
-    # deltas received in order rebuild exactly the grid the query returns
+    # deltas received in order rebuild exactly the map the query returns (as tiles, in parts)
     lidar.terminate()
     lidar.wait(10)
-    grids: list[m.Grid] = []
-    assert wait_for(lambda: (grids.extend(bus.query(K.map_grid, None, m.Grid, 3.0)) or grids)
-                    and grids[-1].seq == deltas[-1].seq, 10.0)
-    full = grids[-1]
+    answers: list = []
+
+    def answered() -> bool:
+        a = fetch_map(bus, K.map_grid, 3.0)
+        answers.append(a)
+        return a is not None and a[0].seq == deltas[-1].seq
+
+    assert wait_for(answered, 10.0)
+    full = MapCopy()
+    full.set_full(answers[-1])
+    assert all(isinstance(p, m.MapTiles) for p in answers[-1])
     first = next(i for i, d in enumerate(deltas) if d.base_seq == 0)
     for d in deltas[first:]:
-        assert copy.apply(d) if copy.ready else (copy.set_full(m.Grid(
-            seq=0, resolution=d.resolution, origin=d.origin, cells=np.full(d.shape, -1, np.int8))) or copy.apply(d))
-    assert copy.seq == full.seq and np.array_equal(copy.cells, full.cells)
+        assert copy.apply(d)
+    assert copy.seq == full.seq and copy.epoch == full.epoch
+    assert copy.tiles.keys() == full.tiles.keys()
+    assert np.array_equal(copy.cells, full.cells) and copy.origin == full.origin
     occupied = int((full.cells >= 50).sum())
     free = int(((full.cells >= 0) & (full.cells < 50)).sum())
     assert occupied > 500 and free > occupied
+    # the health counters the mission report quotes: CPU per scan, the map's memory
+    c = health[-1].counters
+    assert 0 < c["scan_cpu_us_median"] < 1_000_000 and c["map_bytes"] > c["map_tiles"] * 20_000
+    assert c["map_delta_bytes"] > 0 and c["map_published_bytes"] > 0
     # a restarted mapper resumes the saved map (saved on exit)
     processed = health[-1].counters["scans_processed"]
     mapper.terminate()

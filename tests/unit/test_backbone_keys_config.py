@@ -154,11 +154,11 @@ def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
 
 
 def test_global_planner_replan_table_is_checked():
-    from zenav.services.global_planner.service import settings_from
+    from zenav.services.global_planner.settings import PlannerSettings
 
-    assert settings_from({"replan": {"deviation_m": 3.0}}).replan.deviation_m == 3.0
+    assert PlannerSettings.from_config({"replan": {"deviation_m": 3.0}}).replan.deviation_m == 3.0
     with pytest.raises(zconfig.ConfigError, match="replan.*deviaton_m"):
-        settings_from({"replan": {"deviaton_m": 3.0}})
+        PlannerSettings.from_config({"replan": {"deviaton_m": 3.0}})
 
 
 def test_shipped_host_configs_pass_every_service_check():

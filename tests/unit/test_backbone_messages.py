@@ -32,8 +32,10 @@ def samples() -> dict[str, m.Message]:
         m.Pose(seq=4, x=1.5, y=-0.5, yaw=-3.0, covariance=np.eye(3) * 0.01, quality=0.93,
                scan_stamp=1700000000.0),
         m.Grid(seq=7, resolution=0.05, origin=(-10.0, -12.5), cells=cells),
-        m.GridDelta(seq=8, base_seq=7, resolution=0.05, origin=(-10.0, -12.5), shape=(40, 50),
-                    tile=32, tiles=[(0, 0, cells[:32, :32]), (1, 1, cells[32:, 32:])]),
+        m.GridDelta(seq=8, base_seq=7, epoch=1700000000123, resolution=0.05, tile=32,
+                    tiles=[(0, 0, cells[:32, :32]), (-3, 2, cells[8:40, 18:50])]),
+        m.MapTiles(seq=8, epoch=1700000000123, resolution=0.05, tile=32, part=1, parts=3,
+                   tiles=[(-1, -1, cells[:32, :32]), (4, -7, cells[8:40, 18:50])]),
         m.Goal(goal_id=2, x=15.0, y=0.5, z=1.8),
         m.Path(seq=5, goal_id=2, points=np.array([[0, 0], [5, 2.5], [15, 0.5]], float),
                z=1.8, planner="modified_rrt_star_smart", cost_m=16.4),
@@ -135,6 +137,28 @@ def test_array_corruption_reasons():
     assert "exceed" in _reason(_pack({**body, "ranges": big, "angles": big}), m.Scan)
 
 
+def test_a_scan_with_no_return_at_all_travels_and_only_inf_marks_a_no_return():
+    """+inf is a beam with no return within range_max; a scan of nothing else is valid.  NaN
+    and -inf are refused with the field and index named; JSON shows a no-return as null."""
+    import json
+    ang = np.linspace(0, 2 * math.pi, 1600, endpoint=False, dtype=np.float32)
+    empty = m.Scan(angles=ang, ranges=np.full(1600, np.inf, np.float32), range_min=0.15, range_max=16.383)
+    back = m.decode(empty.encode(), m.Scan)
+    assert back.no_return.all() and back.range_max == pytest.approx(16.383)
+    assert json.loads(json.dumps(back.to_jsonable(), allow_nan=False))["ranges"][:2] == [None, None]
+    body = _body(empty)
+    r = body["ranges"]
+    for bad in (np.nan, -np.inf):
+        v = np.full(1600, np.inf, "<f4")
+        v[7] = bad
+        why = _reason(_pack({**body, "ranges": {**r, "data": v.tobytes()}}), m.Scan)
+        assert "scan.ranges" in why and "index 7" in why and "only +inf" in why
+    assert "range_max > 0" in _reason(_pack({**body, "range_min": 0.0, "range_max": 0.0}), m.Scan)
+    far = np.full(1600, np.inf, "<f4")
+    far[3] = 2000.0                                   # a finite value is still range-checked
+    assert "above maximum" in _reason(_pack({**body, "ranges": {**r, "data": far.tobytes()}}), m.Scan)
+
+
 def test_value_range_and_cross_field_reasons():
     sp = _body(samples()["setpoint"])
     assert "above maximum" in _reason(_pack({**sp, "velocity": [99.0, 0, 0]}), m.Setpoint)
@@ -148,7 +172,7 @@ def test_value_range_and_cross_field_reasons():
         _pack({**grid, "cells": {**grid["cells"], "data": cells.tobytes()}}), m.Grid)
 
 
-def test_grid_delta_refuses_bombs_and_tiles_outside():
+def test_grid_delta_refuses_bombs_and_bad_tiles():
     body = _body(samples()["grid_delta"])
     import zlib
     bomb = zlib.compress(bytes(10_000_000))
@@ -157,8 +181,35 @@ def test_grid_delta_refuses_bombs_and_tiles_outside():
     tiles = [{"ix": 0, "iy": 0, "h": 32, "w": 32, "data": b"not zlib"}]
     assert "corrupt" in _reason(_pack({**body, "tiles": tiles}), m.GridDelta)
     ok = zlib.compress(bytes(32 * 32))
-    tiles = [{"ix": 5, "iy": 0, "h": 32, "w": 32, "data": ok}]
-    assert "outside" in _reason(_pack({**body, "tiles": tiles}), m.GridDelta)
+    small = zlib.compress(bytes(16 * 32))
+    tiles = [{"ix": 5, "iy": 0, "h": 16, "w": 32, "data": small}]
+    assert "expected 32x32" in _reason(_pack({**body, "tiles": tiles}), m.GridDelta)
+    tiles = [{"ix": 5, "iy": -2, "h": 32, "w": 32, "data": ok}] * 2
+    assert "twice" in _reason(_pack({**body, "tiles": tiles}), m.GridDelta)
+    tiles = [{"ix": 10**8, "iy": 0, "h": 32, "w": 32, "data": ok}]
+    assert "beyond" in _reason(_pack({**body, "tiles": tiles}), m.GridDelta)
+    assert "not before" in _reason(_pack({**body, "base_seq": body["seq"]}), m.GridDelta)
+    # a tile map of 65536 tiles of 256 x 256 cells would expand to 4 GB: bounded per message
+    big = zlib.compress(bytes(256 * 256))
+    tiles = [{"ix": i, "iy": 0, "h": 256, "w": 256, "data": big} for i in range(1100)]
+    assert "cells in one message" in _reason(_pack({**body, "tile": 256, "tiles": tiles}), m.GridDelta)
+    parts = _body(samples()["map_tiles"])
+    assert "part 3 of 3" in _reason(_pack({**parts, "part": 3}), m.MapTiles)
+    old = {**body, "v": 1}                      # the dense-frame deltas of before: refused, named
+    assert "schema version 1" in _reason(_pack(old), m.GridDelta)
+
+
+def test_precompressed_tiles_encode_like_arrays():
+    import zlib
+    cells = np.arange(32 * 32).reshape(32, 32).astype(np.int8) % 101
+    packed = m.PackedCells(32, 32, zlib.compress(cells.tobytes(), 6))
+    a = m.GridDelta(seq=2, base_seq=1, epoch=5, resolution=0.05, tile=32, tiles=[(-4, 9, packed)])
+    b = m.GridDelta(seq=2, base_seq=1, epoch=5, resolution=0.05, tile=32, tiles=[(-4, 9, cells)])
+    da, db = m.decode(a.encode(), m.GridDelta), m.decode(b.encode(), m.GridDelta)
+    assert da.tiles[0][:2] == (-4, 9) and np.array_equal(da.tiles[0][2], db.tiles[0][2])
+    with pytest.raises(m.MessageError, match="expected 32x32"):
+        m.GridDelta(seq=2, base_seq=1, epoch=5, resolution=0.05, tile=32,
+                    tiles=[(0, 0, m.PackedCells(16, 32, zlib.compress(bytes(512))))]).encode()
 
 
 def test_encoder_refuses_what_a_receiver_would_refuse():

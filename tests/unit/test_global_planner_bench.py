@@ -26,7 +26,7 @@ def test_shipped_cases_load_and_are_solvable():
     names = [c.name for c in cases]
     assert {"paper-like", "paper-truck", "corridor", "forest", "paper-room"} <= set(names)
     for c in cases:
-        assert check_query(c.problem, c.checker) == "", c.name
+        assert check_query(c.problem, c.checker) is None, c.name
     paper = cases[names.index("paper-like")].problem
     assert 14.0 <= np.hypot(*np.subtract(paper.goal, paper.start)) <= 16.0
 
@@ -91,3 +91,16 @@ def test_bench_rejects_bad_arguments(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps([{"map_yaml": "missing.yaml"}]))
     with pytest.raises(ValueError):
         load_cases(tmp_path / "bad.json", budget_s=0.1)
+
+
+def test_far_bench_plans_a_500_m_goal_and_replans_around_a_new_wall():
+    """`zenav bench planners --far`: the core end to end on a mission-scale case (one seed)."""
+    from zenav.services.global_planner.bench_far import CASES, markdown, run_case, summary
+    from zenav.services.global_planner.settings import PlannerSettings
+
+    case = next(c for c in CASES if "500 m" in c.name)
+    s = summary(run_case(case, 1, PlannerSettings()))
+    assert s["success_rate"] == 1.0 and s["replan_success_rate"] == 1.0 and s["replan_triggers"] == ["path_blocked"]
+    assert s["resolution_m"] > 0.05 and s["cells"] <= PlannerSettings().window_max_cells
+    assert 1.0 <= s["length_ratio"] < 1.05 and s["replan_clearance_m"] >= PlannerSettings().inflation_radius_m
+    assert "| truck, goal 500 m E |" in markdown([s], 0.5)

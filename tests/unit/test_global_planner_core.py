@@ -8,18 +8,11 @@ import numpy as np
 import pytest
 
 from zenav.services.global_planner.core import GlobalPlannerCore, PlannerSettings, nearest_free
-from zenav.services.global_planner.problem import (
-    REASON_GOAL_BLOCKED,
-    REASON_GOAL_OUTSIDE,
-    REASON_UNREACHABLE,
-    Budget,
-    PlanningProblem,
-    ValidityChecker,
-)
+from zenav.services.global_planner.problem import PlanCode, PlanningProblem, ValidityChecker
 from zenav.services.global_planner.replan import Reason
 
 RES = 0.1
-SETTINGS = PlannerSettings(inflation_radius_m=0.3, budget=Budget(max_time_s=2.0))
+SETTINGS = PlannerSettings(inflation_radius_m=0.3, budget_s=2.0)
 
 
 def grid(block: tuple[float, float, float, float] | None = None) -> np.ndarray:
@@ -54,31 +47,39 @@ def test_goal_triggers_a_plan_with_sequence_numbers():
 
 def test_refusals_are_precise_and_not_retried_in_a_loop():
     core = ready_core()
-    core.set_goal((25.0, 5.0), stamp=0.0)
-    assert core.plan(stamp=0.0).result.reason_code == REASON_GOAL_OUTSIDE
+    core.set_goal((600.0, 5.0), stamp=0.0)
+    assert core.plan(stamp=0.0).code is PlanCode.GOAL_BEYOND_RADIUS
     assert not core.set_pose((1.1, 5.0), stamp=0.5).replan
     core.set_map(grid((14.0, 16.0, 4.0, 6.0)), RES, (0.0, 0.0), stamp=2.0)
     core.set_goal((15.0, 5.0), stamp=2.1)
-    assert core.plan(stamp=2.1).result.reason_code == REASON_GOAL_BLOCKED
+    assert core.plan(stamp=2.1).code is PlanCode.GOAL_BLOCKED
+    assert not core.set_pose((1.2, 5.0), stamp=2.5).replan
     sealed = grid()
-    sealed[:, 150:152] = 100
+    sealed[20:80, 140:142] = sealed[20:80, 190:192] = 100     # a closed box around the goal
+    sealed[20:22, 140:192] = sealed[78:80, 140:192] = 100
     core.set_map(sealed, RES, (0.0, 0.0), stamp=5.0)
-    core.set_goal((18.0, 5.0), stamp=5.1)
+    core.set_goal((17.0, 5.0), stamp=5.1)
     out = core.plan(stamp=5.1)
-    assert not out.success and out.result.reason_code == REASON_UNREACHABLE
+    assert not out.success and out.code is PlanCode.UNREACHABLE and out.code.state == "failed"
+    assert core.wide_windows == 1         # a wider window was tried before giving up
 
 
 def test_missing_inputs_and_bad_messages():
     core = GlobalPlannerCore(SETTINGS)
-    assert core.plan(stamp=0.0).result.reason_code == "no_map"
+    assert core.plan(stamp=0.0).code is PlanCode.NO_MAP
     d = core.set_map(np.zeros((4, 4), float), RES, (0.0, 0.0), stamp=0.0)
     assert not d.replan and core.bad_maps == 1 and core.checker is None
     core.set_map(grid(), RES, (0.0, 0.0), stamp=0.0)
-    assert core.plan(stamp=0.1).result.reason_code == "no_goal"
-    assert not core.set_goal((math.nan, 1.0), stamp=0.2).replan
+    assert core.plan(stamp=0.1).code is PlanCode.NO_GOAL
+    assert core.set_goal((math.nan, 1.0), stamp=0.2).replan       # answered: refused
+    out = core.plan(stamp=0.2)
+    assert out.code is PlanCode.GOAL_NOT_FINITE and out.code.state == "refused" and core.monitor.goal is None
     core.set_goal((18.0, 5.0), stamp=0.3)
     core.set_pose((math.nan, 2.0), stamp=0.3)
-    assert core.plan(stamp=0.3).result.reason_code == "no_pose"
+    out = core.plan(stamp=0.3)
+    assert out.code is PlanCode.NO_POSE and out.code.state == "planning"
+    d = core.set_pose((1.0, 5.0), stamp=0.4)                        # the position arrives: plan
+    assert d.replan and core.plan(stamp=0.4).success
 
 
 def test_link_return_replans_and_start_inside_margin_is_snapped():
@@ -113,7 +114,7 @@ def _clearance(path: np.ndarray, g: np.ndarray) -> float:
 
 
 def test_plans_keep_the_slack_and_noise_inside_it_does_not_block():
-    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget=Budget(max_time_s=2.0))
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget_s=2.0)
     core = GlobalPlannerCore(settings)
     g = grid((9.0, 10.0, 0.0, 7.0))             # a wall from the bottom, a 3 m gap at the top
     core.set_map(g, RES, (0.0, 0.0), stamp=0.0)
@@ -131,7 +132,8 @@ def test_plans_keep_the_slack_and_noise_inside_it_does_not_block():
 
 
 def test_a_gap_only_the_base_inflation_passes_is_still_planned():
-    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget=Budget(max_time_s=2.0))
+    # unknown space counts as occupied here: no way around the wall's ends beyond the map
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget_s=2.0, unknown_as="occupied")
     core = GlobalPlannerCore(settings)
     g = grid((9.0, 10.0, 0.0, 4.5))
     g[int(5.5 / RES):, 90:100] = 100            # a 1.0 m gap: passable with 0.3 m, not with 0.6 m

@@ -11,11 +11,8 @@ import pytest
 from zenav.services.global_planner.optimal import optimal_path
 from zenav.services.global_planner.planners import FastChecker, RRTConfig, make_planner, planner_names
 from zenav.services.global_planner.problem import (
-    REASON_BUDGET,
-    REASON_GOAL_BLOCKED,
-    REASON_GOAL_OUTSIDE,
-    REASON_UNREACHABLE,
     Budget,
+    PlanCode,
     Planner,
     PlanningProblem,
     ValidityChecker,
@@ -129,18 +126,18 @@ def test_unreachable_goal_fails_cleanly_within_budget(name):
     sealed = PlanningProblem(g, RES, (0.0, 0.0), (1.0, 5.0), (11.0, 8.0), inflation_radius_m=0.4,
                              budget=Budget(max_time_s=0.5))
     r = make_planner(name).plan(sealed)
-    assert not r.success and r.reason_code == REASON_UNREACHABLE
+    assert not r.success and r.code is PlanCode.UNREACHABLE
     assert r.path.shape == (0, 2) and r.cost == np.inf and r.time_s < 0.5
     outside = make_planner(name).plan(prob.with_goal((20.0, 3.0)))
-    assert outside.reason_code == REASON_GOAL_OUTSIDE
+    assert outside.code is PlanCode.GOAL_OUTSIDE_GRID
     inside = make_planner(name).plan(prob.with_goal((4.0, 4.0)))
-    assert inside.reason_code == REASON_GOAL_BLOCKED
+    assert inside.code is PlanCode.GOAL_BLOCKED
 
 
 def test_budget_exhausted_reason():
     prob = field_problem(budget=Budget(max_time_s=None, max_iterations=3))
     r = make_planner("rrt_star").plan(prob)
-    assert not r.success and r.reason_code == REASON_BUDGET and r.iterations == 3
+    assert not r.success and r.code is PlanCode.TIMEOUT and r.iterations == 3
 
 
 def test_time_budget_is_honoured():
@@ -149,7 +146,7 @@ def test_time_budget_is_honoured():
     # anytime: it keeps improving until the budget runs out, then returns the best (or fails)
     assert r.time_s >= 0.05
     assert r.time_s < 5.0  # stops at the budget (bound generous for a busy machine)
-    assert r.success or r.reason_code == REASON_BUDGET
+    assert r.success or r.code is PlanCode.TIMEOUT
 
 
 # -- termination: one rule, same parameters, for all three planners ------------------------

@@ -11,12 +11,8 @@ from hypothesis import strategies as st
 
 from zenav.services.global_planner.planners import FastChecker
 from zenav.services.global_planner.problem import (
-    REASON_BAD_PROBLEM,
-    REASON_GOAL_BLOCKED,
-    REASON_GOAL_OUTSIDE,
-    REASON_START_BLOCKED,
-    REASON_UNREACHABLE,
     Budget,
+    PlanCode,
     PlanningProblem,
     ValidityChecker,
     check_query,
@@ -122,24 +118,25 @@ def test_subsegment_of_free_segment_is_free(x0, y0, x1, y1, f):
 def test_check_query_reasons():
     g = wall_grid()
     chk = ValidityChecker(make_problem(g, inflate=0.2))
-    assert check_query(make_problem(g, goal=(12.0, 5.0)), chk).startswith(REASON_GOAL_OUTSIDE)
-    assert check_query(make_problem(g, goal=(5.0, 5.0)), chk).startswith(REASON_GOAL_BLOCKED)
-    assert check_query(make_problem(g, start=(5.0, 5.1)), chk).startswith(REASON_START_BLOCKED)
-    assert check_query(make_problem(g, goal=(math.nan, 1.0)), chk).startswith(REASON_BAD_PROBLEM)
-    assert check_query(make_problem(g), chk) == ""
+    assert check_query(make_problem(g, goal=(12.0, 5.0)), chk).code is PlanCode.GOAL_OUTSIDE_GRID
+    assert check_query(make_problem(g, goal=(5.0, 5.0)), chk).code is PlanCode.GOAL_BLOCKED
+    assert check_query(make_problem(g, start=(5.0, 5.1)), chk).code is PlanCode.START_BLOCKED
+    assert check_query(make_problem(g, goal=(math.nan, 1.0)), chk).code is PlanCode.GOAL_NOT_FINITE
+    assert check_query(make_problem(g, start=(math.nan, 1.0)), chk).code is PlanCode.BAD_PROBLEM
+    assert check_query(make_problem(g), chk) is None
     boxed = g.copy()
     boxed[80:, 80] = 100
     boxed[80, 80:] = 100  # goal corner sealed off
     chk2 = ValidityChecker(make_problem(boxed))
-    assert check_query(make_problem(boxed), chk2).startswith(REASON_UNREACHABLE)
+    assert check_query(make_problem(boxed), chk2).code is PlanCode.UNREACHABLE
 
 
 def test_bad_grids_become_reasons_not_exceptions():
     for grid in (np.zeros((0, 3), np.int8), np.zeros((4,), np.int8), np.zeros((5, 5), float)):
-        _, reason = prepare(PlanningProblem(grid, 0.1, (0.0, 0.0), (0.1, 0.1), (0.2, 0.2)))
-        assert reason.startswith(REASON_BAD_PROBLEM)
-    _, reason = prepare(PlanningProblem(np.zeros((5, 5), np.int8), -1.0, (0.0, 0.0), (0.1, 0.1), (0.2, 0.2)))
-    assert reason.startswith(REASON_BAD_PROBLEM)
+        _, failed = prepare(PlanningProblem(grid, 0.1, (0.0, 0.0), (0.1, 0.1), (0.2, 0.2)))
+        assert failed is not None and failed.code is PlanCode.BAD_PROBLEM
+    _, failed = prepare(PlanningProblem(np.zeros((5, 5), np.int8), -1.0, (0.0, 0.0), (0.1, 0.1), (0.2, 0.2)))
+    assert failed is not None and failed.code is PlanCode.BAD_PROBLEM and "resolution" in failed.reason
 
 
 def test_budget_validation_and_path_length():

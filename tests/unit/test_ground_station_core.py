@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import json
 import math
 
@@ -14,8 +13,15 @@ from hypothesis import strategies as st
 from zenav import messages as m
 from zenav.services.ground_station import auth
 from zenav.services.ground_station import protocol as proto
-from zenav.services.ground_station.mapstate import MapState
-from zenav.services.ground_station.view import MAX_SCAN_POINTS, Outbox, VehicleView, scan_points
+from zenav.services.ground_station.view import (
+    MAX_SCAN_POINTS,
+    Outbox,
+    VehicleView,
+    full_map_events,
+    rle_cells,
+    scan_points,
+    unrle_cells,
+)
 
 # ------------------------------------------------------------------------------ protocol
 
@@ -123,30 +129,59 @@ def test_token_and_origin_checks() -> None:
 # ------------------------------------------------------------------------------ map state
 
 
-def _delta(seq: int, base: int, origin=(0.0, 0.0), shape=(4, 4), tiles=(), tile: int = 2) -> m.GridDelta:
-    return m.GridDelta(seq=seq, base_seq=base, resolution=0.5, origin=origin, shape=shape,
-                       tile=tile, tiles=list(tiles))
+def _delta(seq: int, base: int, tiles=(), tile: int = 2, epoch: int = 1) -> m.GridDelta:
+    d = m.GridDelta(seq=seq, base_seq=base, epoch=epoch, resolution=0.5, tile=tile, tiles=list(tiles))
+    return m.decode(d.encode(), m.GridDelta)
 
 
-def test_map_deltas_apply_grow_and_detect_gaps() -> None:
-    ms = MapState()
+def test_tiles_travel_to_the_page_run_length_encoded() -> None:
+    rng = np.random.default_rng(1)
+    for cells in (np.full((64, 64), -1, np.int8), np.zeros((64, 64), np.int8),
+                  rng.integers(-1, 101, (64, 64)).astype(np.int8),
+                  np.repeat(np.array([-1, 0, 100, 37], np.int8), 1024).reshape(64, 64)):
+        text = rle_cells(cells)
+        assert np.array_equal(unrle_cells(text, cells.size), cells.ravel())
+    assert len(rle_cells(np.zeros((64, 64), np.int8))) < 50      # a uniform tile is tiny
+
+
+def test_map_deltas_and_gaps_reach_the_page_as_tiles() -> None:
+    v = VehicleView("uav1")
     occ = np.full((2, 2), 100, np.int8)
-    assert ms.apply(_delta(1, 0, tiles=[(1, 0, occ)]))
-    assert ms.cells is not None and (ms.cells[0:2, 2:4] == 100).all() and (ms.cells[2:, :] == -1).all()
-    # grow towards -x by 2 cells (origin -1.0 m): old cells move 2 columns right
-    free = np.zeros((2, 2), np.int8)
-    assert ms.apply(_delta(2, 1, origin=(-1.0, 0.0), shape=(4, 6), tiles=[(0, 1, free)]))
-    assert ms.cells.shape == (4, 6)
-    assert (ms.cells[0:2, 4:6] == 100).all() and (ms.cells[2:4, 0:2] == 0).all()
-    assert not ms.apply(_delta(2, 1))            # duplicate
-    assert not ms.apply(_delta(5, 4))            # gap
-    assert ms.needs_full and ms.gaps == 1
-    g = ms.grid()
-    assert g is not None and g.seq == 2
-    ms.set_full(m.Grid(seq=4, resolution=0.5, origin=(0.0, 0.0), cells=np.zeros((3, 3), np.int8)))
-    assert not ms.needs_full and ms.apply(_delta(5, 4, shape=(3, 3)))
-    fresh = MapState()
-    assert not fresh.apply(_delta(7, 6)) and fresh.needs_full
+    (ev,) = v.on_message(_delta(1, 0, tiles=[(1, 0, occ), (-3, -2, occ * 0)]))
+    assert ev["kind"] == "delta" and ev["seq"] == 1 and ev["base_seq"] == 0 and ev["epoch"] == 1
+    assert sorted(t[:2] for t in ev["tiles"]) == [[-3, -2], [1, 0]]
+    assert v.map.ready and (v.map.tiles[(1, 0)] == 100).all()
+    assert v.on_message(_delta(1, 0, tiles=[(1, 0, occ)])) == []        # repeated: nothing
+    assert v.on_message(_delta(5, 4, tiles=[(0, 0, occ)])) == []        # gap: nothing ...
+    assert v.map.needs_full and v.map.gaps == 1                        # ... and a full map asked
+    # the full map arrives in parts (seq 4); the kept delta 5 continues it: the page gets it all
+    parts = [m.MapTiles(seq=4, epoch=1, resolution=0.5, tile=2, part=i, parts=2,
+                        tiles=[(i, 7, occ)]) for i in range(2)]
+    assert v.set_full_map(parts)
+    evs = full_map_events("uav1", v.map, v.page_tiles, part_tiles=2)
+    assert [e["part"] for e in evs] == [0, 1] and {e["seq"] for e in evs} == {5}
+    assert sorted(t[:2] for e in evs for t in e["tiles"]) == [[0, 0], [0, 7], [1, 7]]
+    assert not v.map.needs_full
+    old = [m.MapTiles(seq=3, epoch=1, resolution=0.5, tile=2, tiles=[(0, 0, occ)])]
+    assert not v.set_full_map(old)                                     # older: ignored
+    (nxt,) = v.on_message(_delta(6, 5, tiles=[(9, 9, occ)]))
+    assert nxt["kind"] == "delta" and nxt["tiles"][0][:2] == [9, 9]
+    # a restarted mapper (new epoch, from seq 1): its first delta starts the page's map afresh
+    evs = v.on_message(_delta(1, 0, tiles=[(4, 4, occ)], epoch=2))
+    assert [(e["kind"], e["epoch"], e["base_seq"]) for e in evs] == [("delta", 2, 0)]
+    assert set(v.map.tiles) == {(4, 4)}
+    for e in v.snapshot():
+        proto.dumps(e)
+
+
+def test_a_large_sparse_map_goes_to_the_page_in_parts() -> None:
+    v = VehicleView("uav1")
+    t = np.zeros((64, 64), np.int8)
+    tiles = [(ix, iy, t) for ix in range(-80, 80) for iy in (-3, 0, 3)]          # 500 m of strip
+    v.on_message(_delta(1, 0, tiles=tiles, tile=64))
+    evs = full_map_events("uav1", v.map, v.page_tiles)
+    assert len(evs) == 1 + (len(tiles) - 1) // 1024 and sum(len(e["tiles"]) for e in evs) == len(tiles)
+    assert max(len(proto.dumps(e)) for e in evs) < 200_000                     # free tiles: small
 
 
 # ------------------------------------------------------------------------------ view
@@ -188,11 +223,11 @@ def test_view_scan_path_histogram_map_events() -> None:
     assert pl["reason"] == "goal inside an obstacle"
     tile = np.arange(4, dtype=np.int8).reshape(2, 2)
     (mp,) = v.on_message(_delta(1, 0, tiles=[(0, 0, tile)]))
-    assert mp["kind"] == "delta" and mp["tiles"][0][:4] == [0, 0, 2, 2]
-    assert base64.b64decode(mp["tiles"][0][4]) == tile.tobytes()
+    assert mp["kind"] == "delta" and mp["tiles"][0][:2] == [0, 0] and mp["tile"] == 2
+    assert np.array_equal(unrle_cells(mp["tiles"][0][2], 4), tile.ravel())
     assert v.on_message(_delta(3, 2)) == [] and v.map.needs_full
     full = v.snapshot()[0]
-    assert full["t"] == "map" and full["kind"] == "full" and full["shape"] == [4, 4]
+    assert full["t"] == "map" and full["kind"] == "full" and full["parts"] == 1 and full["seq"] == 1
     hv = v.on_health("mapper", True, m.Health(service="mapper", host="ground"))
     assert hv["services"]["mapper"]["alive"] and hv["services"]["mapper"]["host"] == "ground"
     assert not v.on_health("mapper", False)["services"]["mapper"]["alive"]
@@ -213,5 +248,9 @@ def test_outbox_coalesces_and_falls_back_to_full_map() -> None:
         ob.put({"t": "map", "kind": "delta", "seq": i})
     assert ob.need_full_map and not [e for e in ob.drain() if e["t"] == "map"]
     ob.put({"t": "map", "kind": "delta", "seq": 9})      # ignored until the full map goes
-    ob.put({"t": "map", "kind": "full", "seq": 9})
-    assert [e["kind"] for e in ob.drain()] == ["full"] and not ob.need_full_map
+    ob.put({"t": "map", "kind": "full", "seq": 9, "part": 0, "parts": 3})
+    for i in (1, 2):                                     # the parts of a full map all stay
+        ob.put({"t": "map", "kind": "full", "seq": 9, "part": i, "parts": 3})
+    ob.put({"t": "map", "kind": "delta", "seq": 10})
+    assert [(e["kind"], e.get("part")) for e in ob.drain()] == [
+        ("full", 0), ("full", 1), ("full", 2), ("delta", None)] and not ob.need_full_map

@@ -21,14 +21,33 @@ def _scan(ranges: list[float], stamp: float = 0.0) -> Scan:
     return Scan(stamp, a, r, np.arange(r.size, dtype=np.float32))
 
 
-def test_filter_drops_no_returns_and_out_of_range_and_counts_them() -> None:
+def test_filter_marks_no_returns_drops_invalid_and_blind_beams_and_counts_them() -> None:
     f = ScanFilter(FilterConfig(min_range=0.2, max_range=10.0))
     out = f.apply(_scan([0.0, np.nan, np.inf, -1.0, 0.1, 0.2, 5.0, 10.0, 12.0]))
-    assert out.ranges.tolist() == pytest.approx([0.2, 5.0, 10.0])
-    assert out.intensities.tolist() == [5.0, 6.0, 7.0]        # beams stay paired
+    # 0 and +inf (no return) and 12 m (beyond max_range: nothing within it) -> +inf
+    assert out.ranges.tolist() == pytest.approx([math.inf, math.inf, 0.2, 5.0, 10.0, math.inf])
+    assert out.intensities.tolist() == [0.0, 0.0, 5.0, 6.0, 7.0, 0.0]    # beams stay paired
     h = f.health()
-    assert h["dropped_no_return"] == 4 and h["dropped_min_range"] == 1
-    assert h["dropped_max_range"] == 1 and h["dropped_beams"] == 6 and h["beams_out"] == 3
+    assert h["no_return"] == 3 and h["beyond_max_range"] == 1
+    assert h["dropped_invalid"] == 2 and h["dropped_min_range"] == 1       # NaN, -1; 0.1
+    assert h["dropped_beams"] == 3 and h["beams_out"] == 6 and h["scans_without_returns"] == 0
+
+
+def test_a_revolution_without_any_return_is_a_scan_that_says_so() -> None:
+    """Open ground: every beam of the revolution came back empty (RPLidar 0).  The filter
+    keeps every beam, as +inf, instead of dropping the scan as empty."""
+    f = ScanFilter(FilterConfig(min_range=0.15, max_range=25.0))
+    out = f.apply(_scan([0.0] * 360))
+    assert len(out) == 360 and np.all(np.isposinf(out.ranges))
+    np.testing.assert_array_equal(out.angles, _scan([0.0] * 360).angles)   # every direction seen
+    assert f.health()["scans_without_returns"] == 1 and f.health()["no_return"] == 360
+    # downsampled, each bin keeps one no-return beam; a return in a bin wins over them
+    r = [0.0] * 360
+    r[5] = 7.0
+    g = ScanFilter(FilterConfig(angular_resolution=math.radians(10)))
+    out = g.apply(_scan(r))
+    assert len(out) == 36 and out.ranges[0] == pytest.approx(7.0) and np.isposinf(out.ranges[1:]).all()
+    assert g.health()["scans_without_returns"] == 0
 
 
 def test_downsampling_keeps_the_nearest_return_per_bin() -> None:

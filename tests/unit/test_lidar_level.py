@@ -141,3 +141,41 @@ def test_deskew_puts_a_sweep_taken_while_flying_and_turning_back_into_one_frame(
     assert dropped == 0 and off_wall(fixed) < 0.01
     with pytest.raises(ValueError):
         level_scan(scan, 0.0, 0.0, 1.8, CFG, motion=relative_motion(poses)[:5])
+
+
+def test_levelling_keeps_no_returns_and_never_turns_the_ground_into_free_space():
+    """Pitched 12 deg nose-down over open ground: the forward beams hit the ground, the rear
+    ones see nothing.  After levelling and filtering, the ground hits are gone (no measurement:
+    they say nothing about the flight level, so they must not become "free"), while every beam
+    that had no return is still a no-return (+inf) on its level bearing."""
+    from zenav.services.lidar.filters import FilterConfig, ScanFilter
+    s = _ray_scan(0.0, math.radians(-12), 1.8, 1e9)                 # no wall: ground or nothing
+    ground, nothing = s.ranges > 0, s.ranges == 0
+    assert ground.sum() > 100 and nothing.sum() > 100
+    out, dropped = level_scan(s, 0.0, math.radians(-12), 1.8, CFG)
+    assert dropped == ground.sum()
+    assert np.isnan(out.ranges).sum() == ground.sum() and (out.ranges == 0).sum() == nothing.sum()
+    filtered = ScanFilter(FilterConfig()).apply(out)
+    assert len(filtered) == nothing.sum() and np.isposinf(filtered.ranges).all()
+    # the ground is within 25 m only where cos(angle) > 1.8 / (25 sin 12 deg) = 0.35: every
+    # no-return bearing lies outside that forward cone
+    assert (np.cos(filtered.angles) < 0.36).all()
+
+
+def test_a_no_return_tilted_out_of_the_band_is_not_free_space():
+    """At 15 deg nose-down (accelerating hard) the rear beams climb 1 m above the flight level
+    within 4 m: their "nothing within 16.4 m" says nothing about the level beyond that, so with
+    the published range given they are dropped; the beams along the tilt axis (abeam) stay
+    no-returns.  In level cruise (0.6 deg) every no-return is kept."""
+    from zenav.services.lidar.filters import FilterConfig, ScanFilter
+    n = 720
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    s = Scan(stamp=0.0, angles=a.astype(np.float32), ranges=np.zeros(n, np.float32),
+             intensities=np.zeros(n, np.float32))
+    tilted, _ = level_scan(s, 0.0, math.radians(-15), 1.8, CFG, no_return_range=16.383)
+    kept = ScanFilter(FilterConfig()).apply(tilted)
+    assert 0 < len(kept) < n / 4 and np.isposinf(kept.ranges).all()
+    assert (np.abs(np.sin(kept.angles)) > 0.97).all()                 # abeam only: |cos| sin 15 <= 1 / 16.4
+    assert len(level_scan(s, 0.0, math.radians(-15), 1.8, CFG)[0].ranges) == n   # no range: kept
+    cruise, _ = level_scan(s, math.radians(0.3), math.radians(-0.5), 1.8, CFG, no_return_range=16.383)
+    assert (cruise.ranges == 0).all()

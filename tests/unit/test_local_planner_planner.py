@@ -11,7 +11,7 @@ import pytest
 from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
 from zenav.services.local_planner.policy import Mode, PolicyConfig
 from zenav.services.local_planner.sim2d import Circle, Lidar2D, World2D
-from zenav.services.local_planner.vfh import VfhStatus
+from zenav.services.local_planner.vfh import VectorFieldHistogram, VfhStatus
 
 PATH = np.array([[0.0, 0.0], [20.0, 0.0]])
 LIDAR = Lidar2D(n_beams=360)
@@ -196,3 +196,41 @@ def test_out_of_order_scan_is_ignored() -> None:
     p.step(scan(World2D((Circle(2.0, 0.0, 0.5),)), 1.9), state(2.05), 2.05)
     assert p.stats.rejected_scans == 1
     assert not p.step(None, state(2.1), 2.1).blocked.any(), "the late scan's pole never counted"
+
+
+def test_a_scan_with_no_return_at_all_is_fresh_and_every_direction_is_free() -> None:
+    """Open ground: the lidar's scans have no return at all (+inf on every beam).  Each is a
+    fresh scan: the planner follows the path at cruise speed, the no-returns are counted as
+    free space (not as invalid returns), and the stale-scan brake fires only once such scans
+    stop arriving."""
+    p = planner_with_path(scan_timeout_s=0.5)
+    angles = np.linspace(-math.pi, math.pi, 1600, endpoint=False)
+    empty = np.full(1600, np.inf)
+    for k in range(30):                                        # 3 s of 10 Hz open-field scans
+        t = 1.0 + 0.1 * k
+        out = p.step(ScanData(angles, empty, t, range_max=16.383), state(t, x=0.15 * k), t)
+        assert out.mode is Mode.FOLLOW and out.vfh_status is VfhStatus.CLEAR, out.reason
+        assert not out.blocked.any() and not out.histogram.any()
+        assert out.vx == pytest.approx(p.config.follower.cruise_speed) and out.vy == pytest.approx(0.0)
+    assert p.stats.invalid_returns == 0 and p.stats.no_return_beams == 30 * 1600
+    assert p.stats.rejected_scans == 0
+    t_last = 1.0 + 0.1 * 29
+    assert p.step(None, state(t_last + 0.3), t_last + 0.3).mode is Mode.FOLLOW
+    late = p.step(None, state(t_last + 0.7), t_last + 0.7)        # the scans really stopped
+    assert late.mode is Mode.BRAKE and "scan stale" in late.reason
+
+
+def test_a_no_return_is_free_only_up_to_the_scans_range() -> None:
+    """A no-return beam says nothing lies within the scan's range_max; a sensor that sees less
+    far than the avoidance range cannot vouch for what is beyond, so there it counts as an
+    obstacle at range_max (the returns themselves are untouched)."""
+    vfh = VectorFieldHistogram()
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    ranges = np.full(360, np.inf)
+    far = vfh.decide(angles, ranges, (0, 0, 0), (0, 0), 0.0, 1.5, no_return_range=25.0)
+    assert far.n_no_return == 360 and far.n_invalid == 0 and not far.histogram.any()
+    short = VectorFieldHistogram().decide(angles, ranges, (0, 0, 0), (0, 0), 0.0, 1.5,
+                                          no_return_range=2.0)
+    assert short.blocked.all() and short.status is VfhStatus.BLOCKED
+    with pytest.raises(ValueError):
+        vfh.decide(angles, ranges, (0, 0, 0), (0, 0), 0.0, 1.5, no_return_range=math.nan)

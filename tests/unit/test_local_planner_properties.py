@@ -37,7 +37,7 @@ def test_decision_is_always_safe_and_finite(ranges, yaw, target, speed, vx, vy) 
     assert 0.0 <= d.speed <= min(speed, CFG.v_max) + 1e-9
     assert abs(d.yaw_rate) <= CFG.yaw_rate_max + 1e-12
     assert np.all((d.histogram >= 0.0) & (d.histogram <= CFG.a + 1e-12))
-    assert d.n_points + d.n_invalid == N
+    assert d.n_points + d.n_invalid + d.n_no_return == N
     if d.speed > 0.0:
         k = int((d.direction % (2 * math.pi)) / CFG.alpha) % CFG.n_sectors
         assert not d.blocked[k], "never moves into a blocked sector"

@@ -225,11 +225,11 @@ def test_invalid_returns_are_counted_not_fatal() -> None:
     angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
     ranges = np.full(360, 10.0)
     ranges[:10] = np.nan
-    ranges[10:20] = np.inf
-    ranges[20:30] = 0.0  # "no return"
+    ranges[10:20] = np.inf  # no return (lidar/scan's marker): free, counted apart
+    ranges[20:30] = 0.0  # below range_min
     ranges[30:40] = 99.0  # beyond range_max
     d = VectorFieldHistogram().decide(angles, ranges, (0, 0, 0), (0, 0), 0.0, 1.0)
-    assert d.n_invalid == 40 and d.n_points == 320
+    assert d.n_invalid == 30 and d.n_no_return == 10 and d.n_points == 320
     assert d.status is VfhStatus.CLEAR
 
 

@@ -112,3 +112,60 @@ def test_png_export_writes_an_image(tmp_path: Path) -> None:
     out = export_png(slam.maps.finest, tmp_path / "map.png", trajectory=np.array(poses))
     img = mpimg.imread(out)
     assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+
+
+def test_a_sparse_map_far_out_saves_its_tiles_only_and_exports(tmp_path: Path) -> None:
+    """A map on negative coordinates, with two areas 300 m apart: the state file holds the
+    tiles seen (not the box between them); map_server and PNG exports place it right."""
+    import json
+
+    shift = np.array([-412.3, -97.6, 0.0])
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0] + shift))
+    for i in range(0, 20):
+        slam.process(SCANS[i], ANGLES, 0.1 * i, odom_prior=TRUTH[i] + shift, max_range=30.0)
+    g = slam.maps.finest
+    n_near = g.n_tiles
+    g.update((-112.3, -97.6), np.array([[-100.0, -97.6], [-112.3, -85.0]]))   # 300 m east
+    assert g.n_tiles < n_near + 20 and g.shape[1] * g.resolution > 300
+    f = tmp_path / "m.npz"
+    save_state(slam, f)
+    with np.load(f) as z:
+        assert z["level0_tiles"].shape == (g.n_tiles, 2)
+        assert z["level0_logodds"].shape == (g.n_tiles, 64, 64)
+        assert json.loads(bytes(z["meta"]).decode())["version"] == 2
+    back = load_state(f, CFG)
+    for ga, gb in zip(slam.maps.levels, back.maps.levels):
+        assert ga.origin_cells == gb.origin_cells and np.array_equal(ga.logodds, gb.logodds)
+    pgm = export_map_server(g, tmp_path / "map.yaml")
+    text = (tmp_path / "map.yaml").read_text()
+    ox, oy = g.origin
+    assert ox < -412 and f"origin: [{ox:.6f}, {oy:.6f}, 0.0]" in text
+    img = read_pgm(pgm)
+    assert img.shape == g.shape
+    out = export_png(g, tmp_path / "map.png")
+    assert out.stat().st_size > 5000
+
+
+def test_a_version_1_state_file_still_resumes(tmp_path: Path) -> None:
+    """Files written before the map went sparse (one dense array per level) load into tiles."""
+    import json
+
+    slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
+    _feed(slam, 0, 12)
+    arrays = {}
+    for k, g in enumerate(slam.maps.levels):
+        arrays[f"level{k}_logodds"] = g.logodds
+        arrays[f"level{k}_origin_cells"] = np.array(g.origin_cells, dtype=np.int64)
+        arrays[f"level{k}_resolution"] = np.array(g.resolution)
+    st = slam.state()
+    meta = {"version": 1, "levels": 3, "last_stamp": st["last_stamp"], "map_updates": st["map_updates"],
+            "scans_processed": st["scans_processed"], "rejected": st["rejected"]}
+    arrays.update(pose=st["pose"], has_last_update_pose=np.array(True),
+                  last_update_pose=st["last_update_pose"], has_last_odom=np.array(True),
+                  last_odom=st["last_odom"], meta=np.frombuffer(json.dumps(meta).encode(), np.uint8))
+    f = tmp_path / "v1.npz"
+    np.savez_compressed(f, **arrays)
+    back = load_state(f, CFG)
+    for ga, gb in zip(slam.maps.levels, back.maps.levels):
+        assert ga.origin_cells == gb.origin_cells and np.array_equal(ga.logodds, gb.logodds)
+    assert back.scans_processed == 12

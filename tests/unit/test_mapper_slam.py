@@ -127,9 +127,7 @@ def test_map_is_updated_only_after_moving_past_the_thresholds() -> None:
 @pytest.mark.parametrize("ranges, angles, reason", [
     (np.full(360, np.nan, dtype=np.float32), ANGLES, "nan_range"),
     (np.where(np.arange(360) == 7, -1.0, 3.0).astype(np.float32), ANGLES, "negative_range"),
-    (np.zeros(360, dtype=np.float32), ANGLES, "all_zero"),
     (np.full(200, 3.0, dtype=np.float32), ANGLES, "wrong_length"),
-    (np.full(360, 30.0, dtype=np.float32), ANGLES, "too_few_valid_beams"),
     (np.full((2, 180), 3.0, dtype=np.float32), ANGLES.reshape(2, 180), "bad_shape"),
 ])
 def test_corrupted_scans_are_rejected_counted_and_leave_state_untouched(
@@ -192,7 +190,7 @@ def test_implausible_odometry_jump_is_survived() -> None:
 
 def test_a_wild_reading_cannot_grow_the_map_without_bound() -> None:
     truth = _truth(100)
-    cfg = SlamConfig(initial_size_m=20.0, max_cells=1_000_000, max_range=1e6,
+    cfg = SlamConfig(initial_size_m=20.0, max_map_bytes=20_000_000, max_range=1e6,
                      max_consecutive_rejects=0)
     slam = HectorSlam(cfg, initial_pose=tuple(truth[0]))
     slam.process(_scan(truth[0]), ANGLES, 0.0, max_range=30.0)
@@ -201,7 +199,7 @@ def test_a_wild_reading_cannot_grow_the_map_without_bound() -> None:
     r[::3] = 5.0e4                                   # 50 km readings on a third of the beams
     _, q, updated = slam.process(r, ANGLES, 1.0, max_range=1e6)
     assert not updated
-    assert [g.shape for g in slam.maps.levels] == shapes
+    assert [g.shape for g in slam.maps.levels] == shapes and slam.maps.nbytes < 20_000_000
     assert slam.rejected["map_limit"] == 1
     _, q, _ = slam.process(_scan(truth[2]), ANGLES, 2.0, max_range=30.0)
     assert q.ok
@@ -235,7 +233,7 @@ def test_no_return_beams_clear_free_space_when_configured() -> None:
     p = _truth(100)[0]
     r = _scan(p).copy()
     r[:60] = 30.0                                            # no return on 60 beams
-    plain = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(p))
+    plain = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=0.0), initial_pose=tuple(p))
     plain.process(r, ANGLES, 0.0, max_range=30.0)
     clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0),
                           initial_pose=tuple(p))
@@ -244,3 +242,84 @@ def test_no_return_beams_clear_free_space_when_configured() -> None:
     assert a.shape == b.shape
     assert np.count_nonzero(b < 0) > np.count_nonzero(a < 0)
     assert np.count_nonzero(b > 0) == np.count_nonzero(a > 0)   # no extra hits
+
+
+def _open_field_slam() -> tuple[HectorSlam, np.ndarray]:
+    """A map started in the office, then the vehicle flies out of range of everything."""
+    start = _truth(100)[0]
+    slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(start))
+    slam.process(_scan(start), ANGLES, 0.0, odom_prior=(0.0, 0.0, 0.0), max_range=25.0)
+    return slam, start
+
+
+@pytest.mark.parametrize("no_return", [np.inf, 0.0], ids=["inf", "zero"])
+def test_scans_without_returns_follow_odometry_and_clear_free_space(no_return: float) -> None:
+    """Open ground: every beam comes back empty (+inf on the wire; 0 from an RPLidar or a
+    CARMEN log).  Such a scan is not matched (nothing to match against), but the pose follows
+    the odometry increment scan by scan, never freezing or jumping, the map is cleared along
+    the beams up to the free range, and every such scan is counted."""
+    slam, start = _open_field_slam()
+    empty = np.full(360, no_return, dtype=np.float32)
+    free_before = np.count_nonzero(slam.maps.finest.logodds < 0)
+    poses = []
+    for k in range(1, 41):                       # 0.5 m per scan (2.5 m/s), turning slowly
+        odom = np.array([0.5 * k, 0.0, 0.01 * k])
+        pose, q, _ = slam.process(empty, ANGLES, 0.2 * k, odom_prior=odom, max_range=25.0)
+        assert q.ok and q.reason == "unmatched" and not q.refused
+        poses.append(pose)
+        np.testing.assert_allclose(pose, compose(start, odom), atol=1e-9)
+    assert slam.rejected["unmatched_few_returns"] == 40 and slam.scans_processed == 41
+    steps = np.hypot(*np.diff(np.array(poses)[:, :2], axis=0).T)
+    np.testing.assert_allclose(steps, 0.5, atol=1e-9)          # no freeze, no jump
+    assert slam.map_updates > 30
+    g = slam.maps.finest
+    assert np.count_nonzero(g.logodds < 0) > free_before
+    end = compose(start, np.array([20.0, 0.0, 0.4]))
+    free_range = slam.config.no_return_free_range
+    assert 0 < free_range < 16.0                               # below the lidar's range
+    side = np.array([-math.sin(start[2]), math.cos(start[2])])  # square to the straight route
+    near = end[:2] + 0.8 * free_range * side                   # beside the end point: cleared
+    far = end[:2] + 1.5 * free_range * side                    # beyond the free range: unknown
+    for p, cleared in ((near, True), (far, False)):
+        ix, iy = g.world_to_cell(p.reshape(1, 2))[0]
+        inside = 0 <= iy < g.shape[0] and 0 <= ix < g.shape[1]
+        assert (inside and g.logodds[iy, ix] < 0) == cleared
+    # the returns come back: the next scan of the office is matched again
+    back = compose(start, np.array([0.3, 0.0, 0.0]))
+    slam2, _ = _open_field_slam()
+    slam2.process(empty, ANGLES, 0.1, odom_prior=(0.3, 0.0, 0.0), max_range=25.0)
+    pose, q, _ = slam2.process(_scan(back), ANGLES, 0.2, odom_prior=(0.3, 0.0, 0.0), max_range=25.0)
+    assert q.ok and q.reason in ("", "forced") and math.hypot(*(pose[:2] - back[:2])) < 0.05
+
+
+def test_too_few_returns_are_not_matched_and_without_odometry_refused() -> None:
+    slam, start = _open_field_slam()
+    few = np.full(360, np.inf, dtype=np.float32)
+    few[100:105] = 4.0                                          # a pole: 5 returns
+    pose, q, _ = slam.process(few, ANGLES, 0.1, odom_prior=(0.2, 0.0, 0.0), max_range=25.0)
+    assert q.ok and q.reason == "unmatched" and q.n_points == 5
+    np.testing.assert_allclose(pose, compose(start, np.array([0.2, 0.0, 0.0])), atol=1e-9)
+    levels = [g.logodds.copy() for g in slam.maps.levels]
+    pose, q, updated = slam.process(few, ANGLES, 0.2, odom_prior=None, max_range=25.0)
+    assert not q.ok and q.reason == "too_few_returns" and q.refused and not updated
+    assert slam.rejected["too_few_returns"] == 1
+    for before, g in zip(levels, slam.maps.levels):
+        assert np.array_equal(before, g.logodds)
+
+
+def test_dead_reckoning_through_open_ground_loses_no_odometry() -> None:
+    """Odometry that stalls and then catches up (late fc/state under load) looks implausible
+    for one scan.  With nothing to match, the pose still takes that increment: dead reckoning
+    that dropped it would fall behind the vehicle for good.  That one scan stays out of the map."""
+    slam, start = _open_field_slam()
+    empty = np.full(360, np.inf, dtype=np.float32)
+    odoms = [0.2 * k for k in range(1, 11)]            # 2 m/s
+    odoms[4] = odoms[3]                                # stalled ...
+    updates = []
+    for k, x in enumerate(odoms, 1):                   # ... then 0.4 m in 0.1 s: implausible
+        before = slam.map_updates
+        pose, q, _ = slam.process(empty, ANGLES, 0.1 * k, odom_prior=(x, 0.0, 0.0), max_range=25.0)
+        assert q.ok and q.reason == "unmatched"
+        updates.append(slam.map_updates - before)
+        np.testing.assert_allclose(pose, compose(start, np.array([x, 0.0, 0.0])), atol=1e-9)
+    assert slam.rejected["odometry_implausible"] == 1 and updates[5] == 0

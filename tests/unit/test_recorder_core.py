@@ -33,10 +33,9 @@ def _sample_stream(n: int = 30) -> list[tuple[str, bytes]]:
             out.append((K.setpoint, m.Setpoint(seq=i, velocity=(0.5, 0.1, 0.0), mode="follow").encode()))
     cells = np.full((8, 8), 0, np.int8)
     cells[3, :] = 100
-    out.append((K.map_grid, m.GridDelta(seq=1, base_seq=0, resolution=0.5, origin=(-2.0, -2.0),
-                                         shape=(8, 8), tile=4,
-                                         tiles=[(0, 0, cells[:4, :4]), (1, 0, cells[:4, 4:]),
-                                                (0, 1, cells[4:, :4]), (1, 1, cells[4:, 4:])]).encode()))
+    out.append((K.map_grid, m.GridDelta(seq=1, base_seq=0, epoch=1, resolution=0.5, tile=4,
+                                         tiles=[(-1, -1, cells[:4, :4]), (0, -1, cells[:4, 4:]),
+                                                (-1, 0, cells[4:, :4]), (0, 0, cells[4:, 4:])]).encode()))
     out.append((K.path, m.Path(seq=1, points=np.array([[0.0, 0.0], [2.0, 1.0]])).encode()))
     return out
 
@@ -223,12 +222,25 @@ def test_tracks_map_and_plots(tmp_path) -> None:
     src, traj = tr.trajectory()
     assert src == "vehicle_state" and traj.shape == (12, 3)
     assert traj[-1, 1] == pytest.approx(1.1)
-    grid = tr.map.grid()
-    assert grid is not None and grid.cells.shape == (8, 8) and (grid.cells[3] == 100).all()
+    assert tr.map.ready and tr.map.cells.shape == (8, 8) and (tr.map.cells[3] == 100).all()
+    assert tr.map.origin == (-2.0, -2.0) and tr.map.extent() == (-2.0, 2.0, -2.0, 2.0)
     assert len(tr.setpoints) == 3 and len(tr.paths) == 1
     for fn, name in ((export.map_png, "map.png"), (export.plot_png, "plot.png")):
         p = fn(tr, tmp_path / name)
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_recording_that_starts_late_still_shows_the_newest_tiles(tmp_path) -> None:
+    """The recorder joined after the mapper: its first delta does not start from an empty
+    map, yet every tile carries all its cells, so the export shows what was sent since."""
+    tile = np.zeros((4, 4), np.int8)
+    stream = [(K.map_grid, m.GridDelta(seq=s, base_seq=s - 1, epoch=1, resolution=0.5, tile=4,
+                                        tiles=[(s, -s, tile + s)]).encode()) for s in (7, 8, 10)]
+    recs, _ = read_all(io.BytesIO(_record(stream)))
+    tr = export.extract_tracks(recs)
+    assert tr.map.ready and set(tr.map.tiles) == {(7, -7), (8, -8), (10, -10)}
+    assert (tr.map.tiles[(10, -10)] == 10).all()
+    assert export.map_png(tr, tmp_path / "late.png").stat().st_size > 1000
 
 
 def test_cli_export_and_plot(tmp_path, capsys) -> None:

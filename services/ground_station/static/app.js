@@ -11,7 +11,7 @@
 
   const S = {                      // everything shown for the selected vehicle
     vehicle: params.get("vehicle") || "", vehicles: [],
-    map: null,                     // {seq, res, ox, oy, w, h, canvas}
+    map: null,                     // {epoch, seq, res, tile, tiles, chunks, box, complete, drawn}
     pose: null, trail: [], path: null, scan: null, setpoint: null, histogram: null,
     goal: null, state: null, plan: null, health: {},
     counts: { pose: 0, map: 0, path: 0, state: 0, scan: 0, reply: 0, errors: 0 },
@@ -88,58 +88,126 @@
   }
   $("vehicle").addEventListener("change", (e) => selectVehicle(e.target.value, true));
 
-  // ------------------------------------------------------------------ map (deltas)
-  const UNKNOWN = [90, 96, 104];
-  function b64cells(s) {
-    const bin = atob(s), out = new Int8Array(bin.length);
-    for (let i = 0; i < bin.length; i++) out[i] = (bin.charCodeAt(i) << 24) >> 24;
-    return out;
+  // ------------------------------------------------------------------ map (sparse tiles)
+  // The map is tiles of tile x tile cells on a lattice anchored at the world origin (tile
+  // (ix, iy) covers [ix, ix+1) * tile * res m east, the same north; row 0 is south).  They
+  // are drawn in chunks of CHUNK x CHUNK tiles, each chunk one small canvas rendered when it
+  // is first drawn after a change: full resolution when a cell is at least HIRES_PX pixels
+  // on screen, else a coarse canvas of one pixel per LOD x LOD cells (occupied wins).  Only
+  // the visible chunks are drawn (and rendered), at most RENDER_BUDGET_MS of rendering per
+  // frame, and at most HIRES_MAX full-resolution canvases are kept (least recently drawn go).
+  const UNKNOWN = [90, 96, 104];           // the background: unknown cells are transparent
+  const CHUNK = 4, LOD = 8, HIRES_PX = 0.5, HIRES_MAX = 384, RENDER_BUDGET_MS = 12;
+  let frameNo = 0;
+  function unrle(s, n) {                   // (int8 value, run length - 1) byte pairs, base64
+    const bin = atob(s), out = new Int8Array(n);
+    let k = 0;
+    for (let i = 0; i + 1 < bin.length; i += 2) {
+      const v = (bin.charCodeAt(i) << 24) >> 24, len = bin.charCodeAt(i + 1) + 1;
+      if (k + len > n) return null;
+      out.fill(v, k, k + len); k += len;
+    }
+    return k === n ? out : null;
   }
-  function newMapCanvas(w, h) {
-    const c = document.createElement("canvas");
-    c.width = w; c.height = h;
-    const g = c.getContext("2d");
-    g.fillStyle = `rgb(${UNKNOWN})`;
-    g.fillRect(0, 0, w, h);
-    return c;
+  function newMap(ev) {
+    return { epoch: ev.epoch, seq: ev.seq, res: ev.resolution, tile: ev.tile, tiles: new Map(),
+             chunks: new Map(), box: null, complete: false, drawn: 0, hires: 0, rendered: 0 };
+  }
+  function putTile(m, ix, iy, cells) {
+    m.tiles.set(`${ix},${iy}`, cells);
+    const cx = Math.floor(ix / CHUNK), cy = Math.floor(iy / CHUNK), key = `${cx},${cy}`;
+    let ch = m.chunks.get(key);
+    if (!ch) { ch = { cx, cy, hi: null, lo: null, hiDirty: true, loDirty: true, used: 0 }; m.chunks.set(key, ch); }
+    ch.hiDirty = ch.loDirty = true;
+    const b = m.box;
+    if (!b) m.box = [ix, iy, ix, iy];
+    else { b[0] = Math.min(b[0], ix); b[1] = Math.min(b[1], iy); b[2] = Math.max(b[2], ix); b[3] = Math.max(b[3], iy); }
   }
   function onMap(ev) {
-    const [h, w] = ev.shape, res = ev.resolution, [ox, oy] = ev.origin;
-    const m = S.map;
-    if (ev.kind === "delta") {
-      const follows = m ? ev.base_seq === m.seq : ev.base_seq === 0;
-      if (!follows) { send({ op: "map_full" }, "map resync"); return; }
-      if (m && ev.seq <= m.seq) return;
+    let m = S.map;
+    if (ev.kind === "full") {
+      if (ev.part === 0) { m = newMap(ev); S.map = m; }
+      else if (!m || m.epoch !== ev.epoch || m.seq !== ev.seq || m.complete) { send({ op: "map_full" }, "map resync"); return; }
+    } else {
+      if (m && m.epoch === ev.epoch && ev.seq <= m.seq) return;           // old or repeated
+      if (ev.base_seq === 0 && (!m || m.epoch !== ev.epoch)) { m = newMap(ev); m.complete = true; S.map = m; }
+      else if (!m || !m.complete || m.epoch !== ev.epoch || ev.base_seq !== m.seq) { send({ op: "map_full" }, "map resync"); return; }
     }
-    let target = m;
-    const sameFrame = m && m.w === w && m.h === h && m.res === res && m.ox === ox && m.oy === oy;
-    if (!sameFrame) {
-      const c = newMapCanvas(w, h);
-      if (m && ev.kind === "delta" && Math.abs(m.res - res) < 1e-9) {   // embed the old grid
-        const dc = Math.round(m.ox / res) - Math.round(ox / res);
-        const dr = Math.round(m.oy / res) - Math.round(oy / res);
-        c.getContext("2d").drawImage(m.canvas, dc, h - m.h - dr);
-      }
-      target = { res, ox, oy, w, h, canvas: c };
+    const n = ev.tile * ev.tile;
+    for (const [ix, iy, data] of ev.tiles) {
+      const cells = unrle(data, n);
+      if (cells) putTile(m, ix, iy, cells); else S.counts.errors++;
     }
-    const g = target.canvas.getContext("2d");
-    for (const [ix, iy, th, tw, data] of ev.tiles) {
-      const cells = b64cells(data);
-      if (cells.length !== th * tw) continue;
-      const img = g.createImageData(tw, th);
-      for (let r = 0; r < th; r++) {
-        for (let col = 0; col < tw; col++) {
-          const v = cells[r * tw + col], p = ((th - 1 - r) * tw + col) * 4;   // row 0 is south
-          if (v < 0) { img.data[p] = UNKNOWN[0]; img.data[p + 1] = UNKNOWN[1]; img.data[p + 2] = UNKNOWN[2]; }
-          else { const k = 255 - Math.round(v * 2.55); img.data[p] = img.data[p + 1] = img.data[p + 2] = k; }
-          img.data[p + 3] = 255;
+    m.seq = ev.seq;
+    if (ev.kind === "full" && ev.part === ev.parts - 1) m.complete = true;
+    S.counts.map++;
+  }
+  function shade(img, p, v) {
+    if (v < 0) { img[p + 3] = 0; return; }                               // unknown: background
+    const k = 255 - Math.round(v * 2.55);
+    img[p] = img[p + 1] = img[p + 2] = k; img[p + 3] = 255;
+  }
+  function renderChunk(m, ch, hi) {
+    const t = m.tile, size = t * CHUNK, f = hi ? 1 : LOD, w = Math.ceil(size / f);
+    let c = hi ? ch.hi : ch.lo;
+    if (!c) { c = document.createElement("canvas"); c.width = c.height = w; }
+    const g = c.getContext("2d"), img = g.createImageData(w, w), d = img.data;
+    for (let ty = 0; ty < CHUNK; ty++) {
+      for (let tx = 0; tx < CHUNK; tx++) {
+        const cells = m.tiles.get(`${ch.cx * CHUNK + tx},${ch.cy * CHUNK + ty}`);
+        if (!cells) continue;
+        for (let r = 0; r < t; r += f) {
+          for (let col = 0; col < t; col += f) {
+            let v = -1;
+            if (f === 1) v = cells[r * t + col];
+            else for (let a = r; a < Math.min(t, r + f); a++) for (let b = col; b < Math.min(t, col + f); b++) v = Math.max(v, cells[a * t + b]);
+            const py = w - 1 - (ty * t + r) / f, px = (tx * t + col) / f;   // canvas y down = north up
+            shade(d, (py * w + px) * 4, v);
+          }
         }
       }
-      g.putImageData(img, ix * ev.tile, h - iy * ev.tile - th);
     }
-    target.seq = ev.seq;
-    S.map = target;
-    S.counts.map++;
+    g.putImageData(img, 0, 0);
+    if (hi) { if (!ch.hi) m.hires++; ch.hi = c; ch.hiDirty = false; } else { ch.lo = c; ch.loDirty = false; }
+    m.rendered++;
+    return c;
+  }
+  function evictHires(m) {
+    if (m.hires <= HIRES_MAX) return;
+    const old = [...m.chunks.values()].filter((ch) => ch.hi && ch.used < frameNo).sort((a, b) => a.used - b.used);
+    for (const ch of old.slice(0, m.hires - HIRES_MAX)) { ch.hi = null; ch.hiDirty = true; m.hires--; }
+  }
+  function drawMap(m) {
+    frameNo++;
+    const size = m.tile * CHUNK * m.res;                                  // chunk side, m
+    const [wx0, wy1] = s2w(0, 0), [wx1, wy0] = s2w(canvas.width, canvas.height);
+    const cx0 = Math.floor(wx0 / size), cx1 = Math.floor(wx1 / size);
+    const cy0 = Math.floor(wy0 / size), cy1 = Math.floor(wy1 / size);
+    const hi = view.scale * m.res >= HIRES_PX, px = size * view.scale;
+    const t0 = performance.now();
+    let drawn = 0, late = false;
+    const visit = (ch) => {
+      let c = hi ? ch.hi : ch.lo;
+      if (!c || (hi ? ch.hiDirty : ch.loDirty)) {
+        if (performance.now() - t0 < RENDER_BUDGET_MS) c = renderChunk(m, ch, hi);
+        else late = true;                                                 // the rest next frame
+      }
+      if (!c) return;
+      ch.used = frameNo;
+      const [sx, sy] = w2s(ch.cx * size, (ch.cy + 1) * size);
+      ctx.drawImage(c, sx, sy, px, px);
+      drawn++;
+    };
+    ctx.imageSmoothingEnabled = false;
+    if ((cx1 - cx0 + 1) * (cy1 - cy0 + 1) < m.chunks.size) {
+      for (let cy = cy0; cy <= cy1; cy++) for (let cx = cx0; cx <= cx1; cx++) { const ch = m.chunks.get(`${cx},${cy}`); if (ch) visit(ch); }
+    } else {
+      for (const ch of m.chunks.values()) if (ch.cx >= cx0 && ch.cx <= cx1 && ch.cy >= cy0 && ch.cy <= cy1) visit(ch);
+    }
+    m.drawn = drawn;
+    m.drawMs = performance.now() - t0;
+    if (late) dirty = true;
+    if (hi) evictHires(m);
   }
 
   // ------------------------------------------------------------------ pose, state, plan
@@ -172,8 +240,9 @@
   function onPlan(ev) {
     S.plan = ev;
     const bad = ev.state === "refused" || ev.state === "failed";
-    setText("plan", `goal ${ev.goal_id}: ${ev.state}${ev.reason ? " (" + ev.reason + ")" : ""}`, bad ? "bad" : ev.state === "ok" ? "ok" : "warn");
-    if (bad) log(`goal ${ev.goal_id} ${ev.state}: ${ev.reason}`, "bad");
+    const code = ev.code && ev.code !== "ok" ? ` [${ev.code}]` : "";
+    setText("plan", `goal ${ev.goal_id}: ${ev.state}${code}${ev.reason ? " (" + ev.reason + ")" : ""}`, bad ? "bad" : ev.state === "ok" ? "ok" : "warn");
+    if (bad) log(`goal ${ev.goal_id} ${ev.state}${code}: ${ev.reason}`, "bad");
   }
   function onReply(ev) {
     S.counts.reply++;
@@ -232,7 +301,10 @@
   function s2w(px, py) { return [view.cx + (px - canvas.width / 2) / view.scale, view.cy - (py - canvas.height / 2) / view.scale]; }
   function fit() {
     let xs = [], ys = [];
-    if (S.map) { xs.push(S.map.ox, S.map.ox + S.map.w * S.map.res); ys.push(S.map.oy, S.map.oy + S.map.h * S.map.res); }
+    if (S.map && S.map.box) {
+      const b = S.map.box, sz = S.map.tile * S.map.res;
+      xs.push(b[0] * sz, (b[2] + 1) * sz); ys.push(b[1] * sz, (b[3] + 1) * sz);
+    }
     if (S.pose) { xs.push(S.pose.x - 3, S.pose.x + 3); ys.push(S.pose.y - 3, S.pose.y + 3); }
     if (S.path) for (const [x, y] of S.path.points) { xs.push(x); ys.push(y); }
     if (!xs.length) { xs = [-10, 10]; ys = [-10, 10]; }
@@ -256,14 +328,10 @@
   function draw() {
     resize();
     if (view.auto) fit();
-    ctx.fillStyle = "#3b4048";
+    ctx.fillStyle = `rgb(${UNKNOWN})`;
     ctx.fillRect(0, 0, canvas.width, canvas.height);
     const m = S.map;
-    if (m) {
-      const [px, py] = w2s(m.ox, m.oy + m.h * m.res);
-      ctx.imageSmoothingEnabled = false;
-      ctx.drawImage(m.canvas, px, py, m.w * m.res * view.scale, m.h * m.res * view.scale);
-    }
+    if (m) drawMap(m);
     // 1 m grid ticks around the origin
     const [ox, oy] = w2s(0, 0);
     ctx.strokeStyle = "rgba(255,255,255,.25)"; ctx.beginPath();
@@ -332,7 +400,7 @@
   window.addEventListener("resize", () => { dirty = true; });
 
   // for tests and the console: read-only view of the page's state
-  window.zenav = { S, view, worldToScreen: w2s, screenToWorld: s2w };
+  window.zenav = { S, view, worldToScreen: w2s, screenToWorld: s2w, draw };
   drawHistogram();
   connect();
   requestAnimationFrame(frame);
