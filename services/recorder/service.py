@@ -13,10 +13,9 @@ One file per run: ``<out_dir>/<vehicle>-<host>-<UTC>.mcap``.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from zenav.service import Service
-from zenav.services.recorder.live import LiveRecorder, default_dir, default_path
-from zenav.services.recorder.mcapio import McapRecorder
 
 
 class RecorderService(Service):
@@ -33,6 +32,14 @@ class RecorderService(Service):
         return [f'services.recorder.out_dir="{a.out_dir}"'] if a.out_dir else []
 
     def configure(self) -> None:
+        self.rec = None
+        self.path: Path | None = None
+
+    def load(self) -> None:
+        # the MCAP writer (mcap, zstd) loads after the liveliness token: a restarted recorder
+        # is seen again sooner, and both hosts' recorders restart at once in a host restart
+        from zenav.services.recorder.live import LiveRecorder, default_dir, default_path
+        from zenav.services.recorder.mcapio import McapRecorder
         out = self.cfg.get("out_dir")
         out_dir = self.host_cfg.resolve(str(out)) if out else default_dir()
         self.path = default_path(out_dir, self.keys.vehicle, self.host_cfg.host)
@@ -46,6 +53,8 @@ class RecorderService(Service):
 
     def health_counters(self) -> dict[str, int]:
         out = super().health_counters()
+        if self.rec is None:
+            return out
         out.update({"recorded": self.rec.written, "received": self.rec.received,
                     "dropped": self.rec.dropped, "write_errors": self.rec.write_errors})
         return out
@@ -55,5 +64,7 @@ class RecorderService(Service):
             self.state = "degraded" if (self.rec.dropped or self.rec.write_errors) else "running"
 
     def shutdown(self) -> None:
+        if self.rec is None:
+            return
         self.rec.close()
         self.log.info("recording closed: %s (%d messages)", self.path, self.rec.written)
