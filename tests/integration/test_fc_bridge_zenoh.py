@@ -86,7 +86,10 @@ def test_fly_through_zenoh(procs, router_port, bus_factory) -> None:
         pub.put(msg.Setpoint(velocity=(15.0, 0.0, 0.0), ttl_s=0.5))    # valid schema, beyond the bridge limit
         assert wait_for(lambda: health and health[-1].counters.get("rejected.setpoint", 0) >= 1, 3.0)
         assert health[-1].counters.get("brake.setpoint_expired", 0) >= 1
-        assert np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.3
+        # the rejected setpoint moved nothing: the vehicle stays braked (the brake's own sway,
+        # once seen at 0.304 m/s on a loaded machine, settles; 15 m/s east never would)
+        assert wait_for(lambda: np.linalg.norm(runner.sim.truth().velocity[:2]) < 0.3, 2.0)
+        assert runner.sim.truth().velocity[0] < 0.5
 
         # the local planner dies holding a long-lived setpoint: its liveliness token vanishes
         # and the bridge brakes at once, not after the 2 s TTL
