@@ -8,7 +8,10 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sim test venv clean system-deps-sim system-deps-test bytecode
+KERNELS_STAMP := $(VENV)/.kernels
+KERNEL_SRC := $(wildcard services/global_planner/*.py)
+
+.PHONY: sim test venv clean system-deps-sim system-deps-test bytecode kernels
 # the system packages must be there before the venv is built
 .NOTPARALLEL:
 
@@ -31,10 +34,20 @@ venv: system-deps-sim $(STAMP)
 bytecode: $(STAMP)
 	@$(PY) -m compileall -q zenav services sim deploy
 
-sim: system-deps-sim $(STAMP) bytecode
+# Compile the global planner's numba kernels into numba's cache (services/global_planner/
+# __pycache__) once per checkout: cold, it takes 20-60 s, which the first planner process
+# would otherwise spend before it answers its first goal.
+$(KERNELS_STAMP): $(STAMP) $(KERNEL_SRC)
+	@echo "compiling the planner kernels (once per checkout, up to a minute)"
+	@$(PY) -c 'from zenav.services.global_planner.planners import warm_up; warm_up()'
+	@touch $(KERNELS_STAMP)
+
+kernels: $(KERNELS_STAMP)
+
+sim: system-deps-sim $(STAMP) bytecode kernels
 	$(VENV)/bin/zenav sim --scenario paper-truck --out out/sim
 
-test: system-deps-test $(STAMP) bytecode
+test: system-deps-test $(STAMP) bytecode kernels
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest tests
 

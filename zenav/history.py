@@ -6,7 +6,9 @@ beam's acquisition time, the mapper takes the odometry at the scan's stamp rathe
 whatever fc/state came last.  :class:`StampedHistory` keeps the last ``seconds`` of samples
 and interpolates linearly between them (angles the short way round), extrapolates along the
 last rate for at most ``max_extrapolation_s`` past the newest sample, and holds beyond that
-(and before the oldest).  Pure: no clock, no Zenoh; the caller supplies every stamp.
+(and before the oldest).  That rate is taken over at least ``rate_baseline_s``: two samples
+microseconds apart (an autopilot can send its position twice, stamped almost alike) would
+otherwise give a rate of thousands of m/s, extrapolated into a jump of hundreds of metres.  Pure: no clock, no Zenoh; the caller supplies every stamp.
 """
 
 from __future__ import annotations
@@ -26,15 +28,20 @@ class StampedHistory:
         seconds: samples older than the newest by more than this are forgotten.
         max_extrapolation_s: how far past the newest sample the last rate is followed.
         angular: indices of fields that are angles (rad): interpolated across the +-pi wrap.
+        rate_baseline_s: the extrapolation's rate comes from the newest sample and the newest
+            one at least this much older (none that old: no extrapolation).
     """
 
     def __init__(self, fields: int, seconds: float = 2.0, max_extrapolation_s: float = 0.06,
-                 angular: Iterable[int] = ()) -> None:
+                 angular: Iterable[int] = (), rate_baseline_s: float = 0.02) -> None:
         if fields < 1:
             raise ValueError("fields must be >= 1")
         if not (math.isfinite(seconds) and seconds > 0 and math.isfinite(max_extrapolation_s)
                 and max_extrapolation_s >= 0):
             raise ValueError("seconds must be > 0 and max_extrapolation_s >= 0")
+        if not (math.isfinite(rate_baseline_s) and rate_baseline_s > 0):
+            raise ValueError("rate_baseline_s must be > 0")
+        self.rate_baseline_s = float(rate_baseline_s)
         self.fields = int(fields)
         self.seconds = float(seconds)
         self.max_extrapolation_s = float(max_extrapolation_s)
@@ -93,11 +100,12 @@ class StampedHistory:
         out = np.empty((len(t), self.fields))
         for i in range(self.fields):
             out[:, i] = np.interp(t, h[:, 0], v[:, i])
-        if len(h) >= 2:
-            dt = h[-1, 0] - h[-2, 0]
-            ahead = np.clip(t - h[-1, 0], 0.0, self.max_extrapolation_s)
-            if dt > 0 and np.any(ahead > 0):
-                out += ahead[:, None] * ((v[-1] - v[-2]) / dt)[None, :]
+        ahead = np.clip(t - h[-1, 0], 0.0, self.max_extrapolation_s)
+        if len(h) >= 2 and np.any(ahead > 0):
+            j = int(np.searchsorted(h[:, 0], h[-1, 0] - self.rate_baseline_s, side="right")) - 1
+            if j >= 0:
+                dt = h[-1, 0] - h[j, 0]
+                out += ahead[:, None] * ((v[-1] - v[j]) / dt)[None, :]
         for i in self.angular:
             out[:, i] = np.mod(out[:, i] + math.pi, 2 * math.pi) - math.pi
         return out[0] if scalar else out

@@ -28,7 +28,16 @@ from .planners import make_planner
 from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker, obstacle_distance
 from .replan import Bounds, Decision, Reason, ReplanMonitor
 from .settings import PlannerSettings
-from .window import Window, build_window, choose_factor, inflation_at, obstacle_clearance, window_bounds
+from .window import (
+    DenseMap,
+    MapSource,
+    Window,
+    build_window,
+    choose_factor,
+    inflation_at,
+    obstacle_clearance,
+    window_bounds,
+)
 
 __all__ = ["GlobalPlannerCore", "PlanCode", "PlanOutcome", "PlannerSettings", "nearest_free"]
 
@@ -73,7 +82,7 @@ class GlobalPlannerCore:
         self.slack_fallbacks = 0
         self.wide_windows = 0
         self.window_builds = 0
-        self._source: tuple[np.ndarray, float, tuple[float, float]] | None = None  # the map as given
+        self._source: MapSource | None = None            # the map windows are cut from
         self._distance: np.ndarray | None = None          # obstacle distance field of the window
         self._slack_checker: ValidityChecker | None = None   # built lazily, per window
         self._pending = Reason.NONE
@@ -86,13 +95,24 @@ class GlobalPlannerCore:
     # -- inputs ------------------------------------------------------------------------
     def set_map(self, grid: np.ndarray, resolution: float, origin: tuple[float, float], stamp: float,
                 changed_region: Bounds | None = None) -> Decision:
-        """New map (the mapper's whole grid, or any part of it that holds the planning window:
+        """New dense map (the mapper's whole grid, or any part of it that holds the planning window:
         int8 cells, -1 unknown), or the map after a delta whose bounding box is ``changed_region``."""
         try:
-            source = _checked_map(grid, resolution, origin)
+            cells, res, o = _checked_map(grid, resolution, origin)
         except (ValueError, TypeError) as exc:
             self.bad_maps += 1
             return Decision(False, Reason.NONE, f"map refused ({exc}); keeping the previous map")
+        return self.set_map_source(DenseMap(cells, o, res), stamp, changed_region)
+
+    def set_map_source(self, source: MapSource, stamp: float, changed_region: Bounds | None = None) -> Decision:
+        """The map as a :class:`~.window.MapSource` (the shell's sparse map copy: the core cuts only
+        its window out of it, now and whenever it re-plans), changed in ``changed_region`` (None:
+        anywhere).  The source is read again at every re-plan, so the caller calls this after
+        every change and changes the source only on the thread that calls the core."""
+        res = getattr(source, "resolution", None)
+        if not (isinstance(res, (int, float)) and math.isfinite(res) and res > 0):
+            self.bad_maps += 1
+            return Decision(False, Reason.NONE, f"map refused (resolution {res!r}); keeping the previous map")
         self._source = source
         previous = self.window
         self._build()
@@ -198,13 +218,13 @@ class GlobalPlannerCore:
     def _plan_to(self, goal_xy: tuple[float, float]) -> PlanResult:
         s = self.settings
         assert self._source is not None and self.monitor.vehicle_xy is not None
-        cells, res, origin = self._source
+        src = self._source
         # the goal against the map at the map's resolution (the window may be coarser)
-        d = obstacle_clearance(cells, origin, res, goal_xy, s.inflation_radius_m, s.occupied_threshold,
+        d = obstacle_clearance(src, goal_xy, s.inflation_radius_m, s.occupied_threshold,
                                s.unknown_as == "occupied")
         if d <= s.inflation_radius_m:
             gx, gy = goal_xy
-            if s.unknown_as == "occupied" and obstacle_clearance(cells, origin, res, goal_xy, 0.0, 101, True) == 0:
+            if s.unknown_as == "occupied" and obstacle_clearance(src, goal_xy, 0.0, 101, True) == 0:
                 where = "in unknown space, which counts as occupied (unknown_as = occupied)"
             elif d == 0:
                 where = "inside a known obstacle"
@@ -252,7 +272,7 @@ class GlobalPlannerCore:
         window would be too large, None otherwise (no window while nothing locates it)."""
         s = self.settings
         assert self._source is not None
-        cells, res, origin = self._source
+        res = float(self._source.resolution)
         mon = self.monitor
         self._stale = False
         if mon.vehicle_xy is None or mon.goal is None:   # nothing to plan yet: no window
@@ -277,7 +297,7 @@ class GlobalPlannerCore:
         step = f * res
         widest = inflation_at(s.inflation_radius_m + s.plan_slack_m, step, res)
         pad = int(math.ceil(widest / step)) + 1
-        window, padded = build_window(cells, origin, res, bounds, f, pad)
+        window, padded = build_window(self._source, bounds, f, pad)
         obstacle = padded >= s.occupied_threshold
         if s.unknown_as == "occupied":
             obstacle |= padded < 0

@@ -25,8 +25,6 @@ import queue
 import time
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from zenav import messages as msg
 from zenav.gridsync import MapCopy, fetch_map
 from zenav.link import LinkMonitor
@@ -136,15 +134,9 @@ class GlobalPlannerService(Service):
         return False
 
     def _map_changed(self, now: float, bounds: Any) -> bool:
-        cells, origin, resolution = self._map_arrays()
-        return self._noted(self.core.set_map(cells, resolution, origin, now, changed_region=bounds)).replan
-
-    def _map_arrays(self) -> tuple[np.ndarray, tuple[float, float], float]:
-        """The mapper's map as the core takes it (cells, origin, resolution): the one call into
-        the copy.  The core cuts its planning window from it; with a sparse copy this may become
-        ``self.map.window(...)`` of the area the core plans in."""
-        assert self.map.cells is not None
-        return self.map.cells, tuple(self.map.origin), float(self.map.resolution)  # type: ignore[return-value]
+        """Hand the copy itself to the core: it cuts its planning window (and nothing more) out of
+        the sparse tiles, now and at every re-plan.  Deltas are applied on this same thread."""
+        return self._noted(self.core.set_map_source(self.map, now, changed_region=bounds)).replan
 
     def _noted(self, d: Any) -> Any:
         if d.reason is Reason.RATE_LIMITED and self._recheck_at is None:

@@ -1,7 +1,10 @@
 """The planning window: the part of the map a plan is made on, at a resolution that fits a budget.
 
-Pure numpy, arrays in and arrays out (the service shell hands over the mapper's cells, origin and
-resolution; :class:`~.core.GlobalPlannerCore` decides the rest).
+Pure numpy, arrays in and arrays out.  The map comes as a :class:`MapSource`: anything that
+cuts a dense window out of itself (the service shell hands over its sparse
+:class:`zenav.gridsync.MapCopy`; a dense array is wrapped in :class:`DenseMap`), so a plan reads
+only the cells of its window and never a dense copy of a map that grew to hundreds of metres.
+:class:`~.core.GlobalPlannerCore` decides the rest.
 
 * **Extent** (:func:`window_bounds`): the bounding box of the vehicle, the goal and the path
   being flown (so the straight corridor between start and goal, and any detour in flight), plus a
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -33,6 +37,41 @@ Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (ENU metres
 #: a window may exceed its cell budget by this factor at the coarsest resolution; beyond, it is
 #: refused (start and goal too far apart for one window)
 OVER_BUDGET = 8
+
+
+class MapSource(Protocol):
+    """A map the planner cuts windows from: int8 cells (-1 unknown, 0..100 occupancy percent) on a
+    lattice of ``resolution`` anchored at the world origin."""
+
+    @property
+    def resolution(self) -> float: ...
+
+    def window(self, x0: float, y0: float, x1: float, y1: float,
+               resolution: float | None = None) -> tuple[np.ndarray, tuple[float, float]]:
+        """Dense cells covering ``[x0, x1) x [y0, y1)`` (corners snapped outwards to the lattice of
+        ``resolution``, an integer multiple of the map's; a coarse cell is the maximum of its
+        cells), unknown outside the map, and the world (x, y) of cell [0, 0]'s outer corner."""
+        ...
+
+
+@dataclass(frozen=True)
+class DenseMap:
+    """A dense grid as a :class:`MapSource`: ``cells`` int8 [row = y, col = x], ``origin`` the
+    outer corner of cell [0, 0] (on the lattice of ``resolution``)."""
+
+    cells: np.ndarray
+    origin: tuple[float, float]
+    resolution: float
+
+    def window(self, x0: float, y0: float, x1: float, y1: float,
+               resolution: float | None = None) -> tuple[np.ndarray, tuple[float, float]]:
+        f = 1 if resolution is None else int(round(resolution / self.resolution))
+        if f < 1:
+            raise ValueError(f"window: resolution {resolution} is finer than the map's {self.resolution}")
+        step = f * self.resolution
+        kx0, ky0 = math.floor(x0 / step + 1e-9), math.floor(y0 / step + 1e-9)
+        kx1, ky1 = max(kx0 + 1, math.ceil(x1 / step - 1e-9)), max(ky0 + 1, math.ceil(y1 / step - 1e-9))
+        return _extract(self.cells, self.origin, self.resolution, f, kx0, ky0, kx1, ky1), (kx0 * step, ky0 * step)
 
 
 @dataclass(frozen=True)
@@ -126,16 +165,15 @@ def downsample_max(cells: np.ndarray, factor: int) -> np.ndarray:
     return cells.reshape(h // factor, factor, w // factor, factor).max(axis=(1, 3))
 
 
-def build_window(cells: np.ndarray, origin: tuple[float, float], resolution: float, bounds: Bounds,
-                 factor: int, pad_cells: int = 0) -> tuple[Window, np.ndarray]:
-    """The window over ``bounds`` at ``factor`` x the map's resolution, cut from the map
-    (``cells`` int8 [row = y, col = x], ``origin`` its outer corner, ``resolution`` m/cell).
+def build_window(source: MapSource, bounds: Bounds, factor: int,
+                 pad_cells: int = 0) -> tuple[Window, np.ndarray]:
+    """The window over ``bounds`` at ``factor`` x the map's resolution, cut from ``source``.
 
     Returns the window and its cells with ``pad_cells`` more on every side (the caller's distance
     transform then sees obstacles just beyond the window's edge).  Only the part of the map inside
     is read (and downsampled); the rest is unknown.
     """
-    res = float(resolution)
+    res = float(source.resolution)
     f = int(factor)
     step = f * res
     x0, y0, x1, y1 = bounds
@@ -143,7 +181,11 @@ def build_window(cells: np.ndarray, origin: tuple[float, float], resolution: flo
     kx0, ky0 = math.floor(x0 / step + 1e-9), math.floor(y0 / step + 1e-9)
     kx1, ky1 = max(kx0 + 1, math.ceil(x1 / step - 1e-9)), max(ky0 + 1, math.ceil(y1 / step - 1e-9))
     p = int(pad_cells)
-    padded = _extract(cells, origin, res, f, kx0 - p, ky0 - p, kx1 + p, ky1 + p)
+    padded, _ = source.window((kx0 - p) * step, (ky0 - p) * step, (kx1 + p) * step, (ky1 + p) * step,
+                              resolution=step)
+    want = (ky1 - ky0 + 2 * p, kx1 - kx0 + 2 * p)
+    if padded.shape != want:
+        raise ValueError(f"map source cut {padded.shape} cells for a {want} window")
     inner = padded[p:padded.shape[0] - p, p:padded.shape[1] - p]
     return Window(inner, (kx0 * step, ky0 * step), step, f, res), padded
 
@@ -169,22 +211,17 @@ def _extract(cells: np.ndarray, origin: tuple[float, float], res: float, f: int,
     return out
 
 
-def obstacle_clearance(cells: np.ndarray, origin: tuple[float, float], resolution: float,
-                       xy: tuple[float, float], radius_m: float, occupied_threshold: int,
-                       unknown_is_obstacle: bool) -> float:
+def obstacle_clearance(source: MapSource, xy: tuple[float, float], radius_m: float,
+                       occupied_threshold: int, unknown_is_obstacle: bool) -> float:
     """Distance (m) from the centre of the map cell holding ``xy`` to the nearest obstacle cell
     centre, if within ``radius_m`` (else inf): the map-resolution test of "is this point inside
     a known obstacle or its inflation", as :class:`~.problem.ValidityChecker` applies it at the
-    map's resolution.  Outside the map is unknown."""
-    res = float(resolution)
-    c = math.floor((xy[0] - origin[0]) / res)
-    r = math.floor((xy[1] - origin[1]) / res)
+    map's resolution.  Outside the map is unknown.  Reads only the cells around ``xy``."""
+    res = float(source.resolution)
+    c = math.floor(xy[0] / res + 1e-9)
+    r = math.floor(xy[1] / res + 1e-9)
     n = int(math.ceil(radius_m / res)) + 1
-    h, w = cells.shape
-    patch = np.full((2 * n + 1, 2 * n + 1), -1, dtype=np.int16)
-    r0, r1, c0, c1 = max(r - n, 0), min(r + n + 1, h), max(c - n, 0), min(c + n + 1, w)
-    if r0 < r1 and c0 < c1:
-        patch[r0 - (r - n):r1 - (r - n), c0 - (c - n):c1 - (c - n)] = cells[r0:r1, c0:c1]
+    patch, _ = source.window((c - n) * res, (r - n) * res, (c + n + 1) * res, (r + n + 1) * res)
     obstacle = patch >= occupied_threshold
     if unknown_is_obstacle:
         obstacle |= patch < 0

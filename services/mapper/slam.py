@@ -312,8 +312,18 @@ class HectorSlam:
         looks implausible (``alternative``: the odometry's prediction) cannot be checked
         against the scan: the pose still follows it (dropping it would lose that distance for
         good: dead reckoning must integrate all of the odometry), but this scan stays out of
-        the map."""
+        the map.  Only as far as the vehicle could have flown in ``odom_gap`` at
+        ``odom_max_speed``, though (a stalled fc/state catching up): a longer jump has no
+        evidence behind it (an odometry glitch, a reset estimator) and the pose holds, counted
+        as ``odometry_jump_held``."""
         self.rejected["unmatched_few_returns"] += 1
+        if alternative is not None:
+            c = self.config
+            jump = alternative - self.pose
+            if (math.hypot(jump[0], jump[1]) > c.odom_max_speed * c.odom_gap
+                    or abs(wrap_angle(float(jump[2]))) > c.odom_max_yaw_rate * c.odom_gap):
+                self.rejected["odometry_jump_held"] += 1
+                alternative = prior
         self.pose = prior if alternative is None else alternative
         updated = False
         if alternative is None and (len(pts) or len(free)) and self._moved_enough():

@@ -72,8 +72,11 @@ class Watch:
     def __init__(self, bus: Any):
         self.states: list[m.VehicleState] = []
         self.goals: list[m.Goal] = []
+        self.running: set[str] = set()       # services whose heartbeat says they finished load()
         bus.subscribe(K.fc_state, m.VehicleState, lambda s, _k: self.states.append(s))
         bus.subscribe(K.goal, m.Goal, lambda g, _k: self.goals.append(g))
+        bus.subscribe(K.health_all, m.Health,
+                      lambda h, _k: self.running.add(h.service) if h.state == "running" else None)
 
 
 def _js(drv: Any, expr: str) -> Any:

@@ -20,6 +20,7 @@ from zenav.services.global_planner.problem import PlanningProblem, ValidityCheck
 from zenav.services.global_planner.replan import Reason
 from zenav.services.global_planner.settings import INFLATION_RADIUS_M, PlannerSettings, ReplanConfig
 from zenav.services.global_planner.window import (
+    DenseMap,
     Window,
     build_window,
     cells_at,
@@ -264,11 +265,11 @@ def test_downsampling_occupied_wins_then_known_then_unknown():
     g[2:, 4:] = 30                    # block (1, 2): all known, below threshold -> 30
     out = downsample_max(g, 2)
     assert out.tolist() == [[100, 0, -1], [-1, -1, 30]]
-    w, padded = build_window(g, (0.0, 0.0), 1.0, (0.0, 0.0, 6.0, 4.0), 2, pad_cells=1)
+    w, padded = build_window(DenseMap(g, (0.0, 0.0), 1.0), (0.0, 0.0, 6.0, 4.0), 2, pad_cells=1)
     assert w.cells.tolist() == out.tolist() and padded.shape == (4, 5) and (padded[0] == -1).all()
     assert w.origin == (0.0, 0.0) and w.resolution == 2.0
     # a window off the map's lattice corner: the same cells where they overlap
-    w2, _ = build_window(g, (0.0, 0.0), 1.0, (1.5, 0.5, 6.0, 4.0), 2)
+    w2, _ = build_window(DenseMap(g, (0.0, 0.0), 1.0), (1.5, 0.5, 6.0, 4.0), 2)
     assert w2.origin == (0.0, 0.0) and w2.cells.tolist() == out.tolist()
     assert Window(out, (0.0, 0.0), 2.0, 2, 1.0).same_lattice(w2)
 
@@ -278,10 +279,11 @@ def test_inflation_grows_with_the_planning_resolution():
     assert inflation_at(1.05, 0.25, 0.05) == pytest.approx(1.05 + math.sqrt(2) * 0.2)
     cells = np.zeros((40, 40), np.int8)
     cells[20, 20] = 100
-    assert obstacle_clearance(cells, (0.0, 0.0), 0.05, (1.025, 1.025), 1.05, 50, False) == 0.0
-    assert obstacle_clearance(cells, (0.0, 0.0), 0.05, (1.525, 1.025), 1.05, 50, False) == pytest.approx(0.5)
-    assert obstacle_clearance(cells, (0.0, 0.0), 0.05, (5.0, 5.0), 1.05, 50, False) == math.inf
-    assert obstacle_clearance(cells, (0.0, 0.0), 0.05, (-5.0, 5.0), 1.05, 50, True) == 0.0   # unknown
+    dense = DenseMap(cells, (0.0, 0.0), 0.05)
+    assert obstacle_clearance(dense, (1.025, 1.025), 1.05, 50, False) == 0.0
+    assert obstacle_clearance(dense, (1.525, 1.025), 1.05, 50, False) == pytest.approx(0.5)
+    assert obstacle_clearance(dense, (5.0, 5.0), 1.05, 50, False) == math.inf
+    assert obstacle_clearance(dense, (-5.0, 5.0), 1.05, 50, True) == 0.0   # unknown
 
 
 def test_a_shared_distance_field_gives_the_same_free_space():
@@ -435,3 +437,52 @@ def test_a_refusal_on_receipt_is_answered_before_the_other_pending_plans():
     assert core.plan(4.0).tag == "C" and core.wants_plan
     d = core.plan(4.0)
     assert d.success and d.tag == "D" and d.result.path[-1] == pytest.approx([-30.0, 20.0])
+
+
+def test_the_core_plans_from_a_sparse_copy_and_reads_only_its_window() -> None:
+    """At campus scale the planner never builds a dense copy of the map: the core cuts its window
+    from the shell's sparse MapCopy, and the result is the same as from the dense grid."""
+    from zenav.gridsync import MapCopy
+
+    tile = 64
+    dense = np.full((4 * tile, 6 * tile), -1, np.int8)           # 19.2 x 12.8 m at 0.05 m
+    dense[:, :4 * tile] = 0                                       # known free west of x = 12.8 m
+    dense[0:3 * tile, 2 * tile:2 * tile + 4] = 100                # a wall at x = 6.4 m with a gap north
+    tiles = {(ix, iy): np.ascontiguousarray(dense[iy * tile:(iy + 1) * tile, ix * tile:(ix + 1) * tile])
+             for iy in range(4) for ix in range(6) if (dense[iy * tile:(iy + 1) * tile, ix * tile:(ix + 1) * tile] >= 0).any()}
+    copy = MapCopy()
+    copy.set_full(m.MapTiles(epoch=1, seq=1, resolution=RES, tile=tile, part=0, parts=1,
+                             tiles=[(ix, iy, c) for (ix, iy), c in tiles.items()]))
+    assert copy.ready
+    reads = []
+    window = copy.window
+
+    def counted(*a, **k):
+        out = window(*a, **k)
+        reads.append(out[0].size)
+        return out
+
+    copy.window = counted                                        # type: ignore[method-assign]
+    results = []
+    for source in ("sparse", "dense"):
+        core = GlobalPlannerCore(PlannerSettings(seed=1))
+        if source == "sparse":
+            core.set_map_source(copy, 0.0)
+        else:
+            core.set_map(dense, RES, (0.0, 0.0), 0.0)
+        core.set_pose((2.0, 2.0), 0.0)
+        core.set_goal((11.0, 2.0), 0.0)
+        out = core.plan(0.0)
+        assert out.success, out.result.reason
+        results.append((core.window.bounds, core.window.cells.copy(), out.result.length_m))
+    (b1, c1, l1), (b2, c2, l2) = results
+    assert b1 == b2 and np.array_equal(c1, c2) and l1 == pytest.approx(l2, rel=0.02)
+    assert l1 > 10.0                                             # round the wall (by its gap or unknown ground)
+    assert reads and max(reads) <= c1.size * 1.5                 # the window (and pad), never the map
+    far = GlobalPlannerCore(PlannerSettings(seed=1))
+    far.set_map_source(copy, 0.0)
+    far.set_pose((2.0, 2.0), 0.0)
+    far.set_goal((300.0, 2.0), 0.0)                              # far into unknown: planned through it
+    assert far.plan(0.0).success
+    bad = GlobalPlannerCore(PlannerSettings(seed=1))
+    assert not bad.set_map_source(MapCopy(), 0.0).replan and bad.bad_maps == 1   # no resolution yet

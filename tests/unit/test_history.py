@@ -49,3 +49,21 @@ def test_gap_at_tells_how_far_apart_the_blended_samples_are():
         h.add(t, (t,))
     assert h.gap_at(-1.0) == math.inf and h.gap_at(0.07) == pytest.approx(0.05)
     assert h.gap_at(2.5) == pytest.approx(5.0) and h.gap_at(5.15) == 0.0 and h.gap_at(9.0) == 0.0
+
+
+def test_twin_samples_do_not_extrapolate_into_a_jump():
+    """Seen at campus scale: fc/state twice, 0.5 us apart and a few mm different.  The rate over
+    those two would be thousands of m/s; 0.1 s ahead, the mapper's odometry prior landed 225 m
+    from the vehicle.  The rate comes from samples at least rate_baseline_s apart."""
+    h = StampedHistory(2, seconds=5.0, max_extrapolation_s=0.1)
+    for k in range(10):                                   # 1.5 m/s along x, at 20 Hz
+        h.add(0.05 * k, (0.075 * k, 0.0))
+    h.add(0.45 + 5e-7, (0.675 + 0.003, 0.0))             # the twin
+    v = h.at(0.55)                                        # a scan 0.1 s later
+    assert abs(v[0] - (0.678 + 0.15)) < 0.05              # 1.5 m/s ahead, not 600 m
+    lone = StampedHistory(1, max_extrapolation_s=0.1)
+    lone.add(1.0, (0.0,))
+    lone.add(1.0 + 1e-6, (1.0,))                          # no sample rate_baseline_s older: hold
+    assert lone.at(1.05)[0] == 1.0
+    with pytest.raises(ValueError):
+        StampedHistory(1, rate_baseline_s=0.0)

@@ -323,3 +323,24 @@ def test_dead_reckoning_through_open_ground_loses_no_odometry() -> None:
         updates.append(slam.map_updates - before)
         np.testing.assert_allclose(pose, compose(start, np.array([x, 0.0, 0.0])), atol=1e-9)
     assert slam.rejected["odometry_implausible"] == 1 and updates[5] == 0
+
+
+def test_odometry_glitch_over_open_ground_is_held_not_followed() -> None:
+    """One odometry sample 225 m off (seen at campus scale, from an extrapolated twin fc/state)
+    with nothing to match: the pose holds through the jump and its return, instead of
+    publishing a pose 225 m away.  Dead reckoning goes on from where it was."""
+    slam, start = _open_field_slam()
+    empty = np.full(360, np.inf, dtype=np.float32)
+    odoms = [0.15 * k for k in range(1, 11)]            # 1.5 m/s
+    glitch = 5
+    poses = []
+    for k, x in enumerate(odoms, 1):
+        o = (x + 225.0, 110.0, 0.0) if k == glitch else (x, 0.0, 0.0)
+        pose, q, _ = slam.process(empty, ANGLES, 0.1 * k, odom_prior=o, max_range=25.0)
+        assert q.ok and q.reason == "unmatched"
+        poses.append(pose)
+    assert slam.rejected["odometry_jump_held"] == 2         # the jump out and the jump back
+    for p in poses:
+        assert np.hypot(*(p[:2] - start[:2])) < 2.0         # never near the glitch
+    # the two increments through the glitch are lost (0.3 m), the rest is followed
+    np.testing.assert_allclose(poses[-1], compose(start, np.array([odoms[-1] - 0.3, 0.0, 0.0])), atol=1e-9)
