@@ -25,12 +25,14 @@ from zenav.keys import Keys
 def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
     """Per-host config overrides of a sim run: the recorders write into ``OUT/recordings``;
     ``--vehicle`` renames the vehicle (and so its keys and lidar pty); ``--isolated`` takes
-    free ports for both routers and the MAVLink link, so a sim runs beside another one."""
+    free ports for both routers and the MAVLink link, so a sim runs beside another one; every
+    ``--set KEY=VALUE`` goes to both hosts (a service reads only its own section)."""
     import socket
 
     from zenav.testing import free_port
     rec = f"services.recorder.out_dir={json.dumps(str((out / 'recordings').resolve()))}"
-    common = [rec] + ([f'host.vehicle="{args.vehicle}"'] if args.vehicle else [])
+    common = [rec] + ([f'host.vehicle="{args.vehicle}"'] if args.vehicle else []) \
+        + list(getattr(args, "overrides", None) or [])
     if not getattr(args, "isolated", False):
         return {"ground": common, "onboard": common}
     g, o, mav = free_port(), free_port(), free_port(socket.SOCK_DGRAM)

@@ -4,7 +4,8 @@ Beyond the first ~12 m nothing is within the lidar's range, so most scans have n
 the lidar must publish them (every beam +inf), the local planner must fly on them instead of
 braking on a stale scan, and the mapper must follow odometry through them (its pose neither
 freezes nor jumps) while it clears the field as free space.  One flight (the suite's time
-budget); the mission's flight timeout follows the route's length."""
+budget, at 2.5 m/s instead of the default 1.5: nothing to avoid, and the suite's time is short);
+the mission's flight timeout follows the route's length."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ def test_flies_across_an_empty_field_on_scans_without_returns(tmp_path):
     out = tmp_path / "out"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", "open-field", "--isolated",
-                        "--vehicle", f"of{os.getpid()}", "--out", str(out)],
+                        "--vehicle", f"of{os.getpid()}", "--out", str(out),
+                        "--set", "services.local_planner.follower.cruise_speed=2.5"],
                        cwd=REPO, capture_output=True, text=True, timeout=560, env=env)
     report = json.loads((out / "report.json").read_text())
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((out / "logs").glob("*.log")))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -155,3 +157,18 @@ def test_a_world_too_tight_for_the_planners_inflation_is_judged_with_the_airfram
     assert mission.optimal_inflation_m == pytest.approx(0.55) and mission.optimal_m > 32.0
     rep = mission.scale_figures(None)
     assert rep["path_ratio"] is None and rep["realtime_factor"] is None and rep["mapper_rss_mb"] is None
+
+
+def test_zenav_sim_set_reaches_both_hosts() -> None:
+    """`zenav sim --set KEY=VALUE` overrides go into both hosts' configs (before, they were
+    parsed and dropped), next to the recorder and vehicle overrides."""
+    import argparse
+
+    from zenav.deploy.simcmd import host_overrides
+
+    args = argparse.Namespace(vehicle="uavx", isolated=True,
+                              overrides=["services.local_planner.follower.cruise_speed=2.5"])
+    over = host_overrides(args, Path("/tmp/out"))
+    for host in ("ground", "onboard"):
+        assert "services.local_planner.follower.cruise_speed=2.5" in over[host]
+        assert 'host.vehicle="uavx"' in over[host]
