@@ -210,12 +210,15 @@ def _slot(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp: np.nda
 def update_kernel(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp: np.ndarray,
                   txy: np.ndarray, geo: np.ndarray, used: np.ndarray, stamp: int, res: float,
                   sx: float, sy: float, ends: np.ndarray, hit: np.ndarray,
-                  l_free: float, l_occ: float, l_min: float, l_max: float) -> int:
+                  l_free: float, l_occ: float, l_min: float, l_max: float,
+                  weak_from: int) -> int:
     """Ray-trace one scan into the tiles (Bresenham over global cells, Hector's rules).
 
     Every cell gets at most one update per scan: a free mark (1) may be upgraded to a hit
     (2), which undoes the free update first; a hit is never downgraded by a later ray.
-    ``hit[k]`` False means a free-space-only ray (no return).  Tiles are allocated as rays
+    ``hit[k]`` False means a free-space-only ray.  Rays ``k >= weak_from`` are no-return
+    rays: weak evidence (a dark or glancing wall, glass, a dropout also read "nothing"), so
+    they clear only cells that do not lean occupied (log-odds <= 0) and never erase a wall.  Tiles are allocated as rays
     pass; the caller guarantees that the index covers the scan's bounding box and that the
     pool has room for every tile it may need.  ``index, pool, marks`` are flat views.
     Returns the number of cells changed.
@@ -240,13 +243,14 @@ def update_kernel(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp
         ctx = (x >> sh) + 1           # no tile yet: force a lookup on the first cell
         cty = y >> sh
         base = 0
+        weak = k >= weak_from
         while not (x == x1 and y == y1):
             if (x >> sh) != ctx or (y >> sh) != cty:
                 ctx = x >> sh
                 cty = y >> sh
                 base = _slot(index, pool, marks, tstamp, txy, geo, used, stamp, ctx, cty) << sh2
             c = base + ((y & msk) << sh) + (x & msk)
-            if marks[c] == 0:
+            if marks[c] == 0 and not (weak and pool[c] > 0.0):
                 marks[c] = 1
                 v = pool[c] + l_free
                 pool[c] = l_min if v < l_min else v
@@ -271,7 +275,7 @@ def update_kernel(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp
                 v = pool[c] + l_occ
                 pool[c] = l_max if v > l_max else v
                 changed += 1
-        elif mk == 0:
+        elif mk == 0 and not (weak and pool[c] > 0.0):
             marks[c] = 1
             v = pool[c] + l_free
             pool[c] = l_min if v < l_min else v
@@ -537,9 +541,10 @@ class OccupancyGrid:
         return s, e, h
 
     def update(self, sensor_xy: tuple[float, float], ends: np.ndarray,
-               hit: np.ndarray | None = None) -> int:
+               hit: np.ndarray | None = None, weak_from: int | None = None) -> int:
         """Ray-trace one scan: free cells from ``sensor_xy`` to each end point (N, 2,
-        world), the end cell marked occupied where ``hit`` (default all).  Allocates the
+        world), the end cell marked occupied where ``hit`` (default all); rays from index
+        ``weak_from`` on are no-return rays (see :func:`update_kernel`).  Allocates the
         tiles the rays pass through.  Raises :class:`GridLimitError` (nothing changed) when
         that could pass :attr:`max_bytes`.  Returns the number of cells changed."""
         s, e, h = self._check_scan(sensor_xy, ends, hit)
@@ -551,10 +556,10 @@ class OccupancyGrid:
             if need > self.max_bytes:
                 raise GridLimitError(f"{need} bytes of map would exceed the limit of "
                                      f"{self.max_bytes}")
-        return self._trace(s, e, h, plan)
+        return self._trace(s, e, h, plan, len(e) if weak_from is None else int(weak_from))
 
     def _trace(self, s: np.ndarray, e: np.ndarray, h: np.ndarray,
-               plan: tuple[int, int, tuple[int, int, int, int] | None]) -> int:
+               plan: tuple[int, int, tuple[int, int, int, int] | None], weak_from: int) -> int:
         if plan[2] is not None:
             self._grow_index(plan[2])
         self._reserve(plan[0])
@@ -564,7 +569,7 @@ class OccupancyGrid:
                                  self._marks.reshape(-1), self._tstamp, self._txy,
                                  self._geo, self._used, self._stamp, self.resolution,
                                  float(s[0]), float(s[1]), e, h,
-                                 p.l_free, p.l_occ, p.l_min, p.l_max))
+                                 p.l_free, p.l_occ, p.l_min, p.l_max, weak_from))
 
     def interpolate(self, pts: np.ndarray) -> np.ndarray:
         """(N, 3) array of occupancy probability M and gradient (dM/dx, dM/dy) at world
@@ -723,8 +728,9 @@ class MultiResGrid:
         return sum(g.nbytes for g in self.levels)
 
     def update(self, sensor_xy: tuple[float, float], ends: np.ndarray,
-               hit: np.ndarray | None = None) -> int:
-        """Ray-trace a scan into every level; returns cells changed at the finest.
+               hit: np.ndarray | None = None, weak_from: int | None = None) -> int:
+        """Ray-trace a scan into every level (``weak_from`` as in
+        :meth:`OccupancyGrid.update`); returns cells changed at the finest.
 
         The memory the scan may need at every level is checked first, so a
         :class:`GridLimitError` leaves every level untouched."""
@@ -737,5 +743,6 @@ class MultiResGrid:
         ) > self.max_bytes:
             need = self.nbytes + sum(p[0] * g.tile_bytes + p[1] for g, p in zip(self.levels, plans))
             raise GridLimitError(f"{need} bytes of map would exceed the limit of {self.max_bytes}")
-        changed = [g._trace(s, e, h, p) for g, p in zip(self.levels, plans)]
+        weak = len(e) if weak_from is None else int(weak_from)
+        changed = [g._trace(s, e, h, p, weak) for g, p in zip(self.levels, plans)]
         return changed[0]

@@ -44,7 +44,14 @@ class SlamConfig:
         means "no return".  ``max_range`` caps the sensor's own.
     no_return_free_range: no-return beams clear free space up to this distance, capped at the
         usable max range (0: drop them).  A no-return beam saw nothing within the sensor's
-        range, so open ground is mapped as free, not left unknown.
+        range, so open ground is mapped as free, not left unknown.  It is weak evidence,
+        though: such a ray clears only cells that do not lean occupied and never erases a
+        wall (indoors, dark walls and glass read "no return" too: letting those rays erase
+        walls doubled the ACES map error, 0.073 -> 0.136 m).
+    no_return_max_returns: no-return beams clear only in a scan where at most this share of
+        the beams returned: open ground.  Where most beams return (indoors, between
+        buildings) a lone no-return is more likely a dark wall, glass or a dropout than open
+        space (ACES: 0.092 m with every scan's no-return rays, even as weak evidence).
     min_valid_beams: a scan with fewer returns is not matched (nothing to match against):
         the pose follows the odometry increment, the scan's free rays (and its few returns)
         update the map as after any move, and the scan is counted in
@@ -83,6 +90,7 @@ class SlamConfig:
     # back empty, and the scan plane tilts with the airframe (3-5 deg in cruise is 0.5-0.9 m
     # off the flight level at 10 m): beyond that "nothing" no longer describes the level.
     no_return_free_range: float = 10.0
+    no_return_max_returns: float = 0.5
     min_valid_beams: int = 20
     expected_beams: int | None = None
     laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -168,6 +176,8 @@ class HectorSlam:
         self._last_update_pose: np.ndarray | None = None
         self._last_odom: np.ndarray | None = None
         self._consecutive_bad = 0
+        #: robot-frame end points of the last scan :meth:`process` used (the back end keeps them)
+        self.last_points = np.zeros((0, 2))
 
     # ------------------------------------------------------------------ input checks
     def _valid_points(self, ranges: np.ndarray, angles: np.ndarray, max_range: float | None
@@ -199,7 +209,7 @@ class HectorSlam:
         r = np.where(valid, ranges, 0.0).astype(np.float64)
         pts = np.column_stack([lx + r[valid] * np.cos(a[valid]), ly + r[valid] * np.sin(a[valid])])
         free_range = min(c.no_return_free_range, rmax)
-        if free_range > 0:
+        if free_range > 0 and np.count_nonzero(valid) <= c.no_return_max_returns * ranges.size:
             nr = ~valid & ((ranges == 0) | (ranges >= rmax))
             free = np.column_stack([lx + free_range * np.cos(a[nr]),
                                     ly + free_range * np.sin(a[nr])])
@@ -265,6 +275,7 @@ class HectorSlam:
     def _step(self, pts: np.ndarray, free: np.ndarray, stamp: float,
               odom: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
         prior, alternative = self._predict(odom, stamp)
+        self.last_points = pts
         trust_heading = (odom is not None and self._last_odom is not None
                          and alternative is None and self.last_stamp is not None
                          and stamp - self.last_stamp <= self.config.odom_gap)
@@ -359,7 +370,7 @@ class HectorSlam:
         lx, ly, _ = self.config.laser_offset
         sensor = R @ np.array([lx, ly]) + self.pose[:2]
         try:
-            self.maps.update((float(sensor[0]), float(sensor[1])), ends, hit)
+            self.maps.update((float(sensor[0]), float(sensor[1])), ends, hit, weak_from=len(pts))
         except GridLimitError:
             self.rejected["map_limit"] += 1
             return False

@@ -230,18 +230,37 @@ def test_unexplored_space_is_mapped_after_a_run_of_rejections() -> None:
 
 
 def test_no_return_beams_clear_free_space_when_configured() -> None:
+    """Open ground (at most half the beams return): no-return beams clear free space.  Where
+    most beams return, a no-return is more likely a dark wall or glass: no clearing."""
     p = _truth(100)[0]
-    r = _scan(p).copy()
-    r[:60] = 30.0                                            # no return on 60 beams
-    plain = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=0.0), initial_pose=tuple(p))
-    plain.process(r, ANGLES, 0.0, max_range=30.0)
-    clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0),
-                          initial_pose=tuple(p))
-    clearing.process(r, ANGLES, 0.0, max_range=30.0)
-    a, b = plain.maps.finest.logodds, clearing.maps.finest.logodds
-    assert a.shape == b.shape
-    assert np.count_nonzero(b < 0) > np.count_nonzero(a < 0)
-    assert np.count_nonzero(b > 0) == np.count_nonzero(a > 0)   # no extra hits
+    for no_return, clears in ((240, True), (60, False)):
+        r = _scan(p).copy()
+        r[:no_return] = 30.0                                 # no return on these beams
+        plain = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=0.0), initial_pose=tuple(p))
+        plain.process(r, ANGLES, 0.0, max_range=30.0)
+        clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0),
+                              initial_pose=tuple(p))
+        clearing.process(r, ANGLES, 0.0, max_range=30.0)
+        a, b = plain.maps.finest.logodds, clearing.maps.finest.logodds
+        assert bool(np.count_nonzero(b < 0) > np.count_nonzero(a < 0)) is clears, no_return
+        assert np.count_nonzero(b > 0) == np.count_nonzero(a > 0)   # no extra hits
+
+
+def test_no_return_rays_never_erase_a_wall() -> None:
+    """A wall seen before stays a wall when later no-return rays (glass, a dark surface) pass
+    through it; unknown and free cells along them are cleared."""
+    from zenav.services.mapper.grid import GridParams, OccupancyGrid
+
+    g = OccupancyGrid(0.05, 10.0, (0.0, 0.0), GridParams())
+    wall = np.array([[2.0, y] for y in np.arange(-1.0, 1.0, 0.05)])
+    g.update((0.0, 0.0), wall)                                  # the wall, as hits
+    before = g.logodds_at(wall)
+    beyond = wall[np.abs(wall[:, 1]) < 0.7] + np.array([1.0, 0.0])      # where the rays below pass
+    assert np.all(before > 0) and np.all(g.logodds_at(beyond) == 0)
+    far = np.array([[4.0, y] for y in np.arange(-1.0, 1.0, 0.05)])
+    g.update((0.0, 0.0), far, hit=np.zeros(len(far), bool), weak_from=0)   # no-return rays through it
+    assert np.array_equal(g.logodds_at(wall), before)                      # the wall is untouched
+    assert np.all(g.logodds_at(beyond) < 0)                                # beyond it: cleared
 
 
 def _open_field_slam() -> tuple[HectorSlam, np.ndarray]:
