@@ -2,15 +2,18 @@
 
     zenav bench slam --log FILE.clf [--relations FILE] [--json OUT] [--png OUT]
 
-Prints scans per second (time spent in ``HectorSlam.process`` only, one core: the
-kernels are single-threaded numba; also per second of the thread's CPU time, which a
-shared machine disturbs less than the wall clock) and, with a relations file, the Kuemmerle et al.
-2009 errors; writes the JSON contract keys ``scans, scans_per_s, relations_used,
-trans_error_m_mean, trans_error_m_std, rot_error_deg_mean, rot_error_deg_std`` (plus a
-few extra, documented keys) and the map as PNG.  The log's wheel odometry is the prior
-(``--no-odometry`` to run on scans alone).  Afterwards it times 1600-beam scans of the
-synthetic office world (``--synthetic-beams 0`` to skip), median of ``--runs`` runs,
-against the >= 40 scans/s target.
+Prints scans per second (time spent in ``GraphSlam.process`` only: front end, loop-closure
+search and graph optimisation; one core, the kernels are single-threaded numba; also per
+second of the thread's CPU time, which a shared machine disturbs less than the wall clock)
+and, with a relations file, the Kuemmerle et al. 2009 errors; writes the JSON contract keys
+``scans, scans_per_s, relations_used, trans_error_m_mean, trans_error_m_std,
+rot_error_deg_mean, rot_error_deg_std`` (plus a few extra, documented keys) and the map as
+PNG.  The log's wheel odometry is the prior (``--no-odometry`` to run on scans alone);
+``--no-loop-closure`` runs the front end alone.  With loop closure the errors are those of
+the final graph; the front end's own and the raw odometry's are printed beside them, with
+the loop closures (``loop_closures``) and the optimisation times (``optimisation_ms_median``,
+``optimisation_ms_p99``).  Afterwards it times 1600-beam scans of the synthetic office world
+(``--synthetic-beams 0`` to skip), median of ``--runs`` runs, against the >= 40 scans/s target.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from zenav.services.lidar.carmen import LaserRecord, read_lasers, read_relations
+from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.evaluate import relation_errors
 from zenav.services.mapper.persist import export_png
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
@@ -53,10 +57,13 @@ def _warm_up() -> None:
 
 
 def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
-            progress: bool = True) -> tuple[np.ndarray, np.ndarray, float, HectorSlam]:
-    """Replay ``lasers``; returns (stamps, poses, seconds in process(), slam); the CPU
-    seconds of those calls are in ``slam.bench_cpu_s``."""
-    slam = HectorSlam(config)
+            progress: bool = True, backend: BackendConfig | None = None
+            ) -> tuple[np.ndarray, np.ndarray, float, GraphSlam]:
+    """Replay ``lasers`` through the front end and the back end (``backend``, default
+    :class:`BackendConfig`); returns (stamps, every scan's pose on the final graph, seconds in
+    process(), slam); the CPU seconds of those calls are in ``slam.bench_cpu_s`` and the front
+    end's own poses in ``slam.bench_front_poses``."""
+    slam = GraphSlam(config, backend or BackendConfig())
     stamps = np.empty(len(lasers))
     poses = np.empty((len(lasers), 3))
     spent = cpu = 0.0
@@ -69,9 +76,10 @@ def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
         spent += time.perf_counter() - t0
         cpu += time.thread_time() - c0
         stamps[i] = rec.stamp
-        poses[i] = pose
+        poses[i] = slam.front.pose
     slam.bench_cpu_s = cpu            # type: ignore[attr-defined]
-    return stamps, poses, spent, slam
+    slam.bench_front_poses = poses    # type: ignore[attr-defined]
+    return stamps, slam.trajectory(), spent, slam
 
 
 def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True,
@@ -89,7 +97,7 @@ def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True,
     rates: list[float] = []
     worst = 0.0
     for _ in tqdm(range(runs), desc=f"{beams}-beam runs", disable=not progress):
-        slam = HectorSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
+        slam = GraphSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
         spent = cpu = 0.0
         for i in range(scans):
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -113,6 +121,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--png", type=Path, help="write the final map (finest level) as PNG")
     ap.add_argument("--no-odometry", action="store_true",
                     help="ignore the log's wheel odometry (scan matching alone)")
+    ap.add_argument("--no-loop-closure", action="store_true",
+                    help="the front end alone (no loop-closure search; the graph only chains scans)")
     ap.add_argument("--max-scans", type=int, default=0, help="use only the first N scans")
     ap.add_argument("--synthetic-beams", type=int, default=1600,
                     help="also time synthetic scans with this many beams (0: skip)")
@@ -133,8 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     config = SlamConfig()
     _warm_up()
-    stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress)
+    backend = BackendConfig(loop_closure=not args.no_loop_closure)
+    stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress, backend)
     n = len(lasers)
+    st = slam.stats()
     out: dict[str, object] = {
         "scans": n,
         "scans_per_s": n / spent if spent > 0 else math.inf,
@@ -147,15 +159,35 @@ def main(argv: list[str] | None = None) -> int:
         "odometry_prior": not args.no_odometry,
         "map_updates": slam.map_updates,
         "rejected": dict(slam.rejected),
+        "loop_closure": backend.loop_closure,
+        "loop_closures": st["loop_closures"],
+        "loop_searches": st["loop_searches"],
+        "loop_rejected": st["loop_rejected"],
+        "nodes": st["nodes"], "submaps": st["submaps"],
+        "odometry_disagreements": st["disagreements"],
+        "optimisation_ms_median": st["optimisation_ms_median"],
+        "optimisation_ms_p99": st["optimisation_ms_p99"],
     }
     print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
           f"{out['scans_per_s']:.0f} scans/s (one core; {out['scans_per_cpu_s']:.0f} per CPU "
           f"second), prior: "
           f"{'wheel odometry from the log' if out['odometry_prior'] else 'none'}")
     print(f"  map updates {slam.map_updates}, rejected/flagged {dict(slam.rejected)}")
+    print(f"  back end: {st['nodes']} nodes, {st['submaps']} submaps, loop closures {st['loop_closures']} "
+          f"of {st['loop_searches']} searches (refused {st['loop_rejected']}), optimisation "
+          f"{st['optimisation_ms_median']:.2f} ms median, {st['optimisation_ms_p99']:.1f} ms p99; "
+          f"{st['disagreements']} matches disagreed with the odometry (edge from odometry)"
+          + ("" if backend.loop_closure else " (--no-loop-closure)"))
     if args.relations:
-        errs = relation_errors(stamps, poses, read_relations(args.relations))
+        relations = read_relations(args.relations)
+        errs = relation_errors(stamps, poses, relations)
         out.update(errs.summary())
+        front = relation_errors(stamps, slam.bench_front_poses, relations)  # type: ignore[attr-defined]
+        odom = relation_errors(stamps, np.array([r.odom for r in lasers], dtype=np.float64), relations)
+        out["front_end_trans_error_m_mean"] = front.summary()["trans_error_m_mean"]
+        out["odometry_trans_error_m_mean"] = odom.summary()["trans_error_m_mean"]
+        print(f"  front end alone {out['front_end_trans_error_m_mean']:.4f} m, raw odometry "
+              f"{out['odometry_trans_error_m_mean']:.4f} m (mean translational error)")
         out["relations_unmatched"] = errs.unmatched
         out["trans_error_m_mean_other_order"] = (float(np.mean(errs.trans_in_t2))
                                                  if errs.used else math.nan)

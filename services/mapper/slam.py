@@ -49,9 +49,11 @@ class SlamConfig:
         wall (indoors, dark walls and glass read "no return" too: letting those rays erase
         walls doubled the ACES map error, 0.073 -> 0.136 m).
     no_return_max_returns: no-return beams clear only in a scan where at most this share of
-        the beams returned: open ground.  Where most beams return (indoors, between
-        buildings) a lone no-return is more likely a dark wall, glass or a dropout than open
-        space (ACES: 0.092 m with every scan's no-return rays, even as weak evidence).
+        the beams returned (1.0: in every scan).  Measured on the real logs, front end alone:
+        ACES 0.073 m without no-return clearing, 0.092 with it in every scan (0.136 when such
+        rays could erase walls); fr-clinic, a campus with open ground, 13.4 m with clearing
+        only where at most half the beams return, 3.2 m with it everywhere.  The back end
+        (loop closure) brings both to 0.04 / 0.14 m, so every scan clears.
     min_valid_beams: a scan with fewer returns is not matched (nothing to match against):
         the pose follows the odometry increment, the scan's free rays (and its few returns)
         update the map as after any move, and the scan is counted in
@@ -90,7 +92,7 @@ class SlamConfig:
     # back empty, and the scan plane tilts with the airframe (3-5 deg in cruise is 0.5-0.9 m
     # off the flight level at 10 m): beyond that "nothing" no longer describes the level.
     no_return_free_range: float = 10.0
-    no_return_max_returns: float = 0.5
+    no_return_max_returns: float = 1.0
     min_valid_beams: int = 20
     expected_beams: int | None = None
     laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -230,16 +230,16 @@ def test_unexplored_space_is_mapped_after_a_run_of_rejections() -> None:
 
 
 def test_no_return_beams_clear_free_space_when_configured() -> None:
-    """Open ground (at most half the beams return): no-return beams clear free space.  Where
-    most beams return, a no-return is more likely a dark wall or glass: no clearing."""
+    """No-return beams clear free space; with ``no_return_max_returns`` 0.5 only in a scan where
+    at most half the beams returned (open ground), not where most of them did."""
     p = _truth(100)[0]
     for no_return, clears in ((240, True), (60, False)):
         r = _scan(p).copy()
         r[:no_return] = 30.0                                 # no return on these beams
         plain = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=0.0), initial_pose=tuple(p))
         plain.process(r, ANGLES, 0.0, max_range=30.0)
-        clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0),
-                              initial_pose=tuple(p))
+        clearing = HectorSlam(SlamConfig(initial_size_m=20.0, no_return_free_range=3.0,
+                                         no_return_max_returns=0.5), initial_pose=tuple(p))
         clearing.process(r, ANGLES, 0.0, max_range=30.0)
         a, b = plain.maps.finest.logodds, clearing.maps.finest.logodds
         assert bool(np.count_nonzero(b < 0) > np.count_nonzero(a < 0)) is clears, no_return
