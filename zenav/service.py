@@ -140,6 +140,45 @@ class Service:
             self.stopping.wait(self.heartbeat_period_s)
 
 
+#: how often a service waiting for its router says so
+WAITING_LOG_S = 5.0
+
+
+def _open_bus(bus_cfg: BusConfig, log: logging.Logger, stop: threading.Event) -> Bus | None:
+    """Open the Zenoh session on a helper thread, so the main thread keeps taking SIGINT and
+    SIGTERM while ``zenoh.open`` waits for a router that is not there (a client waits forever
+    by default: a service may start before its router).  Says every WAITING_LOG_S that it is
+    still waiting, and where.  None when the bus failed (logged) or a stop came first."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def opener() -> None:
+        try:
+            box["bus"] = Bus(bus_cfg, log)
+        except Exception as exc:  # noqa: BLE001 - reported below, whatever zenoh raises
+            box["error"] = exc
+        done.set()
+
+    threading.Thread(target=opener, name="bus-open", daemon=True).start()
+    t0 = time.monotonic()
+    next_say = t0 + WAITING_LOG_S
+    while not done.wait(0.1):
+        if stop.is_set():
+            log.info(zlog.kv("stopped while waiting for the router", connect=",".join(bus_cfg.connect)))
+            return None
+        if time.monotonic() >= next_say:
+            next_say += WAITING_LOG_S
+            log.warning(zlog.kv("waiting for the router", connect=",".join(bus_cfg.connect),
+                                waited_s=f"{time.monotonic() - t0:.0f}"))
+    if "error" in box:
+        log.error(zlog.kv("cannot open the bus", error=str(box["error"])))
+        return None
+    if stop.is_set():
+        box["bus"].close()
+        return None
+    return box["bus"]
+
+
 def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
     """Run one service in this process until SIGTERM/SIGINT.  Returns the exit status."""
     log = zlog.setup(cls.name)
@@ -162,11 +201,9 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
     svc: Service | None = None
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    try:
-        bus = Bus(bus_cfg, log)
-    except Exception as exc:
-        log.error(zlog.kv("cannot open the bus", error=str(exc)))
-        return 2
+    bus = _open_bus(bus_cfg, log, stop_requested)
+    if bus is None:
+        return 2 if not stop_requested.is_set() else 0
     status = 0
     hb: threading.Thread | None = None
     try:

@@ -29,6 +29,9 @@ matching against its multi-resolution map, with the odometry prior) and adds the
   branch and bound over ``window`` around the estimated relative pose, refused when ambiguous
   (a symmetric corridor) or below the window's score.  An accepted match is a loop edge from
   the submap's anchor to the node (with a robust kernel) and iSAM2 re-optimises the graph.
+* **The corrected map.**  Each node also keeps what its scan put into the map (end points and
+  no-return rays, thinned to the finest cell); :meth:`corrected_map` ray-traces them again
+  from the nodes' optimised poses into a fresh grid: the map as the graph now sees it.
 * **The corrected pose.**  The front end keeps its own frame; ``correction`` carries its
   newest node to that node's optimised pose, and every pose :meth:`process` returns is the
   front end's pose moved by it.  :meth:`trajectory` gives every scan's pose on the final graph.
@@ -148,7 +151,8 @@ class GraphSlam:
         self._implausible_seen = 0
         self._weak = False                            # weak front-end evidence since the last node
         self._check_until = -1                        # compare with odometry up to this node
-        self.node_points: list[np.ndarray] = []      # robot frame, thinned
+        self.node_points: list[np.ndarray] = []      # robot frame, thinned (for the searches)
+        self.node_rays: list[tuple[np.ndarray, np.ndarray]] = []   # map hits, no-return ends (robot frame)
         self.est: list[np.ndarray] = []              # current estimate of each node (map frame)
         self.submaps: list[_Submap] = []
         self.correction = np.zeros(3)
@@ -196,6 +200,8 @@ class GraphSlam:
         if updated:
             odom = None if odom_prior is None else np.asarray(odom_prior, dtype=np.float64).reshape(3)
             self._add_node(fpose, self.front.last_points, odom)
+            res = self.front.config.finest_resolution
+            self.node_rays.append((thin(self.front.last_points, res), thin(self.front.last_free, res)))
         self._scan_node.append(len(self.node_front) - 1)
         self._scan_front.append(fpose)
         return compose(self.correction, fpose), quality, updated
@@ -311,6 +317,27 @@ class GraphSlam:
             self.loop_closures += 1
             closed = True
         return closed
+
+    def corrected_map(self, levels: int = 1):
+        """A fresh grid (``levels`` levels at the front end's resolutions) of every node's scan
+        ray-traced from its optimised pose, as the front end would have built it there."""
+        from zenav.services.mapper.grid import MultiResGrid
+        fc = self.front.config
+        est = self.graph.poses() if len(self.node_front) else np.zeros((0, 3))
+        start = est[0] if len(est) else np.zeros(3)
+        grid = MultiResGrid(levels, fc.finest_resolution, fc.initial_size_m, (float(start[0]), float(start[1])),
+                            fc.grid, fc.grow_chunk, fc.max_map_bytes)
+        lx, ly, _ = fc.laser_offset
+        for pose, (hits, free) in zip(est, self.node_rays):
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            ends = _moved(np.vstack([hits, free]).astype(np.float64), pose) if len(hits) + len(free) else None
+            if ends is None:
+                continue
+            hit = np.zeros(len(ends), dtype=np.bool_)
+            hit[:len(hits)] = True
+            sensor = (pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly)
+            grid.update(sensor, ends, hit, weak_from=len(hits))
+        return grid
 
     # ------------------------------------------------------------------ results
     def trajectory(self) -> np.ndarray:

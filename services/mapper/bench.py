@@ -196,8 +196,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{out['rot_error_deg_mean']:.3f} +- {out['rot_error_deg_std']:.3f} deg "
               f"(inverse(rel)∘est order: {out['trans_error_m_mean_other_order']:.4f} m)")
     if args.png:
-        export_png(slam.maps.finest, args.png, trajectory=poses)
-        print(f"  map written to {args.png}")
+        t0 = time.perf_counter()
+        grid = slam.corrected_map().finest if backend.loop_closure else slam.maps.finest
+        rebuilt = time.perf_counter() - t0
+        export_png(grid, args.png, trajectory=poses)
+        print(f"  map written to {args.png}" + (f" (rebuilt from the graph's {st['nodes']} nodes in "
+                                               f"{rebuilt:.1f} s)" if backend.loop_closure else ""))
     if args.synthetic_beams > 0:
         cpu_rates: list[float] = []
         med, rates, worst = synthetic_rate(args.synthetic_beams, args.synthetic_scans,

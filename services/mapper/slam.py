@@ -178,8 +178,10 @@ class HectorSlam:
         self._last_update_pose: np.ndarray | None = None
         self._last_odom: np.ndarray | None = None
         self._consecutive_bad = 0
-        #: robot-frame end points of the last scan :meth:`process` used (the back end keeps them)
+        #: robot-frame end points and no-return ray ends of the last scan :meth:`process` used
+        #: (the back end keeps them)
         self.last_points = np.zeros((0, 2))
+        self.last_free = np.zeros((0, 2))
 
     # ------------------------------------------------------------------ input checks
     def _valid_points(self, ranges: np.ndarray, angles: np.ndarray, max_range: float | None
@@ -277,7 +279,7 @@ class HectorSlam:
     def _step(self, pts: np.ndarray, free: np.ndarray, stamp: float,
               odom: np.ndarray | None) -> tuple[np.ndarray, ScanQuality, bool]:
         prior, alternative = self._predict(odom, stamp)
-        self.last_points = pts
+        self.last_points, self.last_free = pts, free
         trust_heading = (odom is not None and self._last_odom is not None
                          and alternative is None and self.last_stamp is not None
                          and stamp - self.last_stamp <= self.config.odom_gap)

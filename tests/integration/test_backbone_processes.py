@@ -91,6 +91,18 @@ def test_echo_without_router_fails_fast_with_a_hint():
     assert r.returncode != 0 and "cannot reach a router" in r.stderr
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_service_without_its_router_says_it_waits_and_stops_on_a_signal(procs, sig):
+    """A service may start before its router and waits for it, but not silently and not deaf:
+    it says where it is waiting, and Ctrl-C or SIGTERM stops it (they were ignored while
+    zenoh.open blocked the main thread, only kill -9 worked)."""
+    svc = procs.start("run", "local_planner", "--connect", f"tcp/127.0.0.1:{free_port()}", name="lp")
+    assert wait_for(lambda: "waiting for the router" in procs.output(svc), 30), procs.output(svc)
+    svc.send_signal(sig)
+    assert svc.wait(timeout=10) == 0
+    assert "stopped while waiting for the router" in procs.output(svc)
+
+
 def test_unknown_or_missing_service_is_refused():
     r = zenav("run", "warp_drive")
     assert r.returncode == 3 and "unknown name" in r.stderr

@@ -10,7 +10,7 @@ import numpy as np
 
 from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.posegraph import PoseGraph
-from zenav.services.mapper.slam import ScanQuality, compose, relative
+from zenav.services.mapper.slam import ScanQuality, SlamConfig, compose, relative
 from zenav.services.mapper.synthetic import World, beam_angles, cast_scan, loop_trajectory, office_world
 
 ANG = beam_angles(360)
@@ -28,6 +28,8 @@ class DriftingFront:
         self.maps = None
         self.pose = truth[0].copy()
         self.last_points = np.zeros((0, 2))
+        self.last_free = np.zeros((0, 2))
+        self.config = SlamConfig()
         self.k = 0
 
     def process(self, ranges, angles, stamp, odom_prior=None, max_range=None):
@@ -59,6 +61,20 @@ def _run(world: World, truth: np.ndarray, loop_closure: bool, yaw_per_m=0.6, sca
     return g
 
 
+def _on_walls(grid, world: World, tol: float = 0.2) -> float:
+    """Share of the grid's occupied cells within ``tol`` of a wall of ``world``."""
+    cells = grid.to_int8()
+    rows, cols = np.nonzero(cells > 50)
+    xy = np.column_stack([grid.origin[0] + (cols + 0.5) * grid.resolution,
+                          grid.origin[1] + (rows + 0.5) * grid.resolution])
+    seg = np.asarray(world.segments)
+    a, b = seg[:, :2][None], seg[:, 2:][None]
+    ab = b - a
+    t = np.clip(np.sum((xy[:, None] - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0, 1)
+    d = np.min(np.hypot(*np.moveaxis(xy[:, None] - (a + t[..., None] * ab), 2, 0)), axis=1)
+    return float(np.mean(d <= tol))
+
+
 def _errors(g: GraphSlam, truth: np.ndarray) -> np.ndarray:
     return np.hypot(*(g.trajectory()[:, :2] - truth[:, :2]).T)
 
@@ -75,6 +91,9 @@ def test_a_drifting_loop_closes_and_the_error_drops():
     assert e_closed.mean() < 0.3 * e_plain.mean()
     # the pose process() returns follows the correction too
     assert math.hypot(*(closed.pose[:2] - truth[-1, :2])) < 0.15
+    # the map rebuilt from the optimised nodes has its walls where the world has them
+    assert _on_walls(closed.corrected_map().finest, world) > 0.95        # 0.99 measured
+    assert _on_walls(plain.corrected_map().finest, world) < 0.5          # 0.29: walls smeared by the drift
     st = closed.stats()
     assert st["loop_closures"] == closed.loop_closures and st["optimisation_ms_p99"] >= st["optimisation_ms_median"]
 
