@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -449,6 +450,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except zconfig.ConfigError as exc:
         print(f"zenav: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # `zenav echo ... | head`: the reader left; end quietly (as cat does), not with a
+        # traceback, and keep the interpreter's final flush from raising again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -56,6 +56,32 @@ def check_keys(table: dict[str, Any], known: Iterable[str], where: str) -> None:
                           f"(known: {', '.join(sorted(known))})")
 
 
+def coerce(value: Any, like: Any, where: str) -> Any:
+    """``value`` as the type of ``like`` (a setting's default: bool, int, float or str; any
+    other default passes the value through), or ConfigError naming ``where`` (the key) and
+    the value: a setting of the wrong type must say which setting it is."""
+    try:
+        if isinstance(like, bool):
+            if not isinstance(value, bool):
+                raise TypeError("expected true/false")
+            return value
+        if isinstance(like, int):
+            if isinstance(value, bool) or float(value) != int(value):
+                raise TypeError("expected an integer")
+            return int(value)
+        if isinstance(like, float):
+            if isinstance(value, bool):
+                raise TypeError("expected a number")
+            return float(value)
+        if isinstance(like, str):
+            if not isinstance(value, str):
+                raise TypeError("expected a string")
+            return value
+        return value
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ConfigError(f"{where}: {value!r}: {exc}") from None
+
+
 def _merge(base: dict, over: dict, where: str = "") -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():

@@ -206,11 +206,19 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
         return 2 if not stop_requested.is_set() else 0
     status = 0
     hb: threading.Thread | None = None
+    configured = False
     try:
         svc = cls(cfg, bus, log)
         if stop_requested.is_set():
             svc.stopping.set()
-        svc.configure()
+        try:
+            svc.configure()
+        except (zconfig.ConfigError, ValueError, TypeError) as exc:
+            # a bad setting: one line that names it, not a traceback
+            log.error(zlog.kv("bad configuration", service=cls.name, error=str(exc)))
+            status = 2
+            return status
+        configured = True
         bus.token(svc.keys.health(svc.instance))
         hb = threading.Thread(target=svc._heartbeat_loop, name="heartbeat", daemon=True)
         hb.start()
@@ -228,8 +236,11 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
             svc.stopping.set()
             try:
                 svc.shutdown()
-            except Exception:
-                log.exception("shutdown failed")
+            except Exception as exc:
+                if configured:
+                    log.exception("shutdown failed")
+                else:           # after a failed configure() its parts may not exist: no traceback
+                    log.debug("shutdown after a failed start: %r", exc)
         if hb is not None:
             hb.join(timeout=2.0)
         bus.close()

@@ -153,28 +153,9 @@ class PlannerSettings:
         for f in fields(cls):
             if f.name == "replan" or f.name not in cfg:
                 continue
-            kw[f.name] = _coerce(cfg[f.name], cls.__dataclass_fields__[f.name].default, f"{where}.{f.name}")
-        replan = ReplanConfig(**{k: _coerce(v, 0.0, f"{where}.replan.{k}") for k, v in rp.items()})
+            kw[f.name] = zconfig.coerce(cfg[f.name], cls.__dataclass_fields__[f.name].default, f"{where}.{f.name}")
+        replan = ReplanConfig(**{k: zconfig.coerce(v, 0.0, f"{where}.replan.{k}") for k, v in rp.items()})
         return cls(**kw, replan=replan)
-
-
-def _coerce(value: Any, like: Any, where: str) -> Any:
-    try:
-        if isinstance(like, bool):
-            if not isinstance(value, bool):
-                raise TypeError("expected true/false")
-            return value
-        if isinstance(like, int):
-            if isinstance(value, bool) or float(value) != int(value):
-                raise TypeError("expected an integer")
-            return int(value)
-        if isinstance(like, float):
-            if isinstance(value, bool):
-                raise TypeError("expected a number")
-            return float(value)
-        return str(value)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ValueError(f"{where}: {value!r}: {exc}") from None
 
 
 def _check_keys(table: Mapping[str, Any], known: frozenset[str] | set[str], where: str) -> None:

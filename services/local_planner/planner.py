@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from zenav import config as zconfig
+
 from .follower import FollowerCommand, FollowerConfig, PathFollower, validate_path
 from .policy import LinkTransition, Mode, PathVerdict, PolicyConfig, SafetyPolicy
 from .vfh import VectorFieldHistogram, VfhConfig, VfhDecision, VfhStatus
@@ -115,12 +117,18 @@ class LocalPlannerConfig:
         return cls(**parts, **scalars)
 
 
-def _check_fields(klass: type, values: Mapping[str, Any], where: str,
+def _check_fields(klass: type, values: dict[str, Any], where: str,
                   exclude: tuple[str, ...] = ()) -> None:
+    """Refuse unknown keys; coerce each given value to its field's default type in place
+    (a wrong type is a ConfigError naming the key, not a TypeError deep in a check)."""
     known = {f.name for f in fields(klass)} - set(exclude)
     unknown = sorted(set(values) - known)
     if unknown:
         raise ValueError(f"unknown {where} setting(s) {unknown}; known: {sorted(known)}")
+    defaults = {f.name: f.default for f in fields(klass)}
+    for k in list(values):
+        if values[k] is not None:          # None: an optional setting switched off
+            values[k] = zconfig.coerce(values[k], defaults[k], f"services.{where}.{k}")
 
 
 @dataclass(frozen=True)

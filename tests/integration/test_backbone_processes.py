@@ -86,6 +86,23 @@ def test_echo_prints_a_live_message_and_sigterm_is_clean(procs, router_port):
     assert "stopped service=lidar status=0" in procs.output(svc)
 
 
+def test_echo_into_a_pipe_that_closes_ends_quietly(procs, router_port):
+    """`zenav echo ... | head -1`: the reader leaves; echo ends with 141 (as cat does), not with
+    a BrokenPipeError traceback."""
+    replay_service(procs, router_port)
+    p = subprocess.Popen([sys.executable, "-m", "zenav.deploy.cli", "echo", "lidar/scan", "--timeout", "20",
+                          "--connect", f"tcp/127.0.0.1:{router_port}"], cwd=REPO,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().startswith("--- ")
+        p.stdout.close()                              # what head does after its line
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 141 and "Traceback" not in err, err
+
+
 def test_echo_without_router_fails_fast_with_a_hint():
     r = zenav("echo", "fc/state", "--connect", f"tcp/127.0.0.1:{free_port()}", timeout=20)
     assert r.returncode != 0 and "cannot reach a router" in r.stderr
@@ -101,6 +118,21 @@ def test_a_service_without_its_router_says_it_waits_and_stops_on_a_signal(procs,
     svc.send_signal(sig)
     assert svc.wait(timeout=10) == 0
     assert "stopped while waiting for the router" in procs.output(svc)
+
+
+@pytest.mark.parametrize("service,setting,named", [
+    ("local_planner", 'services.local_planner.follower.cruise_speed="wide"',
+     "services.local_planner.follower.cruise_speed: 'wide'"),
+    ("global_planner", 'services.global_planner.budget_s="soon"', "services.global_planner.budget_s: 'soon'"),
+    ("fc_bridge", "services.fc_bridge.no_such_key=1", "no_such_key"),
+])
+def test_a_bad_setting_is_one_line_that_names_it(router_port, service, setting, named):
+    """A setting of the wrong type used to crash with a traceback that did not name the key
+    ('could not convert string to float'), followed by a second one from shutdown."""
+    r = zenav("run", service, "--connect", f"tcp/127.0.0.1:{router_port}", "--set", setting, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "bad configuration" in r.stderr and named in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
 
 
 def test_unknown_or_missing_service_is_refused():
