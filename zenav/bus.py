@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import re
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -26,6 +27,7 @@ import zenoh
 import zenoh.ext as zext
 
 from zenav import messages as m
+from zenav.config import ConfigError
 from zenav.log import RateLimited
 
 M = TypeVar("M", bound=m.Message)
@@ -48,6 +50,10 @@ class BusConfig:
     retry_period_ms: tuple[int, int] = (100, 500)
     extra: dict[str, Any] = field(default_factory=dict)   # raw "path": value json5 inserts
 
+    def __post_init__(self) -> None:
+        for ep in (*self.connect, *self.listen):
+            check_endpoint(ep)
+
     @classmethod
     def from_section(cls, sect: dict[str, Any], **kw: Any) -> BusConfig:
         args = {k: sect[k] for k in ("mode", "connect", "listen", "lease_ms", "shared_memory",
@@ -56,6 +62,16 @@ class BusConfig:
             args["extra"] = dict(sect["extra"])
         args.update(kw)
         return cls(**args)
+
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/[^/\s].*$")
+
+
+def check_endpoint(ep: Any) -> None:
+    """Refuse a malformed Zenoh endpoint at once (ConfigError), so a typo is not reported as
+    an unreachable router: ``<protocol>/<address>``, e.g. ``tcp/127.0.0.1:7447``."""
+    if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+        raise ConfigError(f"bad endpoint {ep!r}: expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447")
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:

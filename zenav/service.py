@@ -187,7 +187,11 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
     except zconfig.ConfigError as exc:
         log.error(zlog.kv("bad configuration", error=str(exc)))
         return 2
-    bus_cfg = BusConfig.from_section(cfg.bus)
+    try:
+        bus_cfg = BusConfig.from_section(cfg.bus)
+    except zconfig.ConfigError as exc:
+        log.error(zlog.kv("bad configuration", error=str(exc)))
+        return 2
     log.info(zlog.kv("starting", service=cls.name, vehicle=cfg.vehicle, host=cfg.host,
                      connect=",".join(bus_cfg.connect), pid=os.getpid()))
     stop_requested = threading.Event()

@@ -135,6 +135,14 @@ def test_a_bad_setting_is_one_line_that_names_it(router_port, service, setting, 
     assert "Traceback" not in r.stderr, r.stderr
 
 
+def test_a_malformed_endpoint_is_named_not_taken_for_a_missing_router():
+    for cmd in (("echo", "fc/state"), ("run", "lidar")):
+        r = zenav(*cmd, "--connect", "bogus", timeout=30)
+        assert r.returncode == 2, r.stderr
+        assert "bad endpoint 'bogus'" in r.stderr and "router" not in r.stderr.split("bad endpoint")[1], r.stderr
+        assert "Traceback" not in r.stderr
+
+
 def test_unknown_or_missing_service_is_refused():
     r = zenav("run", "warp_drive")
     assert r.returncode == 3 and "unknown name" in r.stderr
