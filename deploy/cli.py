@@ -7,7 +7,7 @@
     zenav status [--watch] [--json]         which services are alive, on which host
     zenav echo KEY [--count N] [--json]     decode and print live messages
     zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]|resume
-    zenav bench NAME [...]                  benchmarks (vfh, planners, slam, lidar, sim, recorder)
+    zenav bench NAME [...]                  benchmarks ({benches})
     zenav record | replay FILE | export FILE | plot FILE    MCAP recordings
     zenav sim [--scenario NAME] [--seed N]  the all-in-one simulated mission
     zenav chaos --scenario NAME|FILE        the mission under link faults; zenav faultproxy
@@ -342,7 +342,9 @@ def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
 # ----------------------------------------------------------------------------- main
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="zenav", description=__doc__,
+    from zenav.deploy import registry
+    benches = ", ".join(registry.BENCHES)      # the registry is the one list of them
+    p = argparse.ArgumentParser(prog="zenav", description=(__doc__ or "").replace("{benches}", benches),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -398,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(s)
     s.set_defaults(fn=cmd_cmd)
 
-    s = sub.add_parser("bench", help="benchmarks: vfh, planners, slam, lidar, sim, recorder",
+    s = sub.add_parser("bench", help=f"benchmarks: {benches}",
                        add_help=False)   # --help goes to the benchmark itself
     s.add_argument("name")
     s.set_defaults(fn=cmd_bench, passthrough=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -36,6 +37,8 @@ def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
     if not getattr(args, "isolated", False):
         return {"ground": common, "onboard": common}
     g, o, mav = free_port(), free_port(), free_port(socket.SOCK_DGRAM)
+    print(f"zenav sim: isolated ports: ground router tcp/127.0.0.1:{g}, onboard router "
+          f"tcp/127.0.0.1:{o}, MAVLink udp 127.0.0.1:{mav}")
     ground = [f'router.listen=["tcp/127.0.0.1:{g}"]', f'bus.connect=["tcp/127.0.0.1:{g}"]']
     onboard = [f'router.listen=["tcp/127.0.0.1:{o}"]', f'router.connect=["tcp/127.0.0.1:{g}"]',
                f'bus.connect=["tcp/127.0.0.1:{o}"]', f'services.sim.mavlink_target="127.0.0.1:{mav}"',
@@ -60,6 +63,10 @@ def instance_names(children: list) -> list[str]:
 def run_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if not os.environ.get("ZENAV_DATA"):
+        # everything the run writes goes under --out (the map's state too), not into the
+        # user's data folder; ZENAV_DATA, when set, still wins
+        os.environ["ZENAV_DATA"] = str((out / "data").resolve())
     extra = {"sim": ["--scenario", args.scenario, "--seed", str(args.seed)]}
     profile = load_profile("sim", extra_args=extra, host_overrides=host_overrides(args, out))
     missing = profile.missing

@@ -23,6 +23,7 @@ service names its settings, :func:`check_keys`).
 from __future__ import annotations
 
 import copy
+import os
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -45,6 +46,16 @@ DEFAULTS: dict[str, Any] = {
 
 class ConfigError(ValueError):
     pass
+
+
+def data_dir() -> Path:
+    """Where services keep state (the mapper's map, recordings without an ``out_dir``):
+    ``$ZENAV_DATA``, else ``$XDG_DATA_HOME/zenav``, else ``~/.local/share/zenav``.  ``zenav sim``
+    points it into its ``--out`` folder unless it is set."""
+    if os.environ.get("ZENAV_DATA"):
+        return Path(os.environ["ZENAV_DATA"])
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "zenav"
 
 
 def check_keys(table: dict[str, Any], known: Iterable[str], where: str) -> None:

@@ -19,7 +19,7 @@ Config ``[services.mapper]`` (defaults):
     max_range = 40.0  no_return_free_range = 10.0               (see slam.SlamConfig)
     [services.mapper.matcher] / [services.mapper.grid]: MatcherConfig / GridParams fields, e.g.
     prior_weight_xy, prior_weight_yaw (how much the odometry prior counts against the scan)
-The data folder is ``$ZENAV_DATA`` or ``~/.local/share/zenav``.
+The data folder is :func:`zenav.config.data_dir` (``$ZENAV_DATA``, else ``~/.local/share/zenav``).
 
 The SLAM (numba kernels) is imported, configured and resumed by ``load()``, after the
 liveliness token: a restarted mapper is back at once, and the scans that arrive meanwhile
@@ -29,7 +29,6 @@ queue for it.
 from __future__ import annotations
 
 import math
-import os
 import queue
 import threading
 import time
@@ -41,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from zenav import messages as msg
+from zenav.config import data_dir
 from zenav.history import StampedHistory
 from zenav.service import Service
 from zenav.services.mapper.tiles import PublishConfig, TilePublisher
@@ -60,10 +60,6 @@ ODOM_MATCH_S = 10.0
 #: a scan newer than the newest fc/state by more than this (and less than ODOM_MATCH_S) is
 #: dropped: its prior would be where the vehicle was seconds ago
 ODOM_STALE_S = 0.3
-
-
-def data_dir() -> Path:
-    return Path(os.environ.get("ZENAV_DATA", Path.home() / ".local/share/zenav"))
 
 
 def slam_config(cfg: dict[str, Any]) -> SlamConfig:

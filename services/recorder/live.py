@@ -9,7 +9,6 @@ counted (``dropped``), never blocking Zenoh.
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import threading
 import time
@@ -23,10 +22,10 @@ from zenav.services.recorder.mcapio import McapRecorder
 
 
 def default_dir() -> Path:
-    """Where the recorder service writes when ``out_dir`` is not configured:
-    ``$XDG_DATA_HOME/zenav/recordings`` (``~/.local/share/zenav/recordings``)."""
-    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
-    return Path(base) / "zenav" / "recordings"
+    """Where the recorder service writes when ``out_dir`` is not configured: ``recordings`` in
+    :func:`zenav.config.data_dir` (``~/.local/share/zenav/recordings`` by default)."""
+    from zenav.config import data_dir
+    return data_dir() / "recordings"
 
 
 def default_path(out_dir: str | Path, vehicle: str, host: str) -> Path:

@@ -197,3 +197,11 @@ def _alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_help_lists_every_bench():
+    from zenav.deploy import registry
+    r = zenav("--help")
+    assert r.returncode == 0
+    line = next(x for x in r.stdout.splitlines() if "zenav bench NAME" in x)
+    assert all(name in line for name in registry.BENCHES), line

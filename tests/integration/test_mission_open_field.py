@@ -23,7 +23,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 def test_flies_across_an_empty_field_on_scans_without_returns(tmp_path):
     out = tmp_path / "out"
-    env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
+    # no ZENAV_DATA: zenav sim keeps the run's state under --out, not in the user's data folder
+    env = {k: v for k, v in os.environ.items() if k != "ZENAV_DATA"}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", "open-field", "--isolated",
                         "--vehicle", f"of{os.getpid()}", "--out", str(out),
                         "--set", "services.local_planner.follower.cruise_speed=2.5"],
@@ -34,6 +35,8 @@ def test_flies_across_an_empty_field_on_scans_without_returns(tmp_path):
     assert r.returncode == 0 and report["success"], r.stdout[-3000:] + logs
     assert report["reached_goal"] and report["goal_error_m"] < 0.6
     assert report["goal_local"] == [100.0, 0.0]
+    assert "isolated ports: ground router tcp/127.0.0.1:" in r.stdout
+    assert any((out / "data").rglob("*")), "the mapper's state is not under --out"
     # for most of the flight the lidar saw nothing at all, and the vehicle flew on regardless
     assert report["scans_without_returns_fraction"] > 0.5, report
     # the mapper's pose followed the vehicle through the open field on odometry: a frozen pose
