@@ -16,7 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
+
+from zenav.sim._pybullet import pb
 
 
 @dataclass(frozen=True)

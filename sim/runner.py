@@ -126,6 +126,9 @@ class SimRunner:
         from zenav.sim.rplidar_emu import EmulatedRPLidar  # written separately; imported on demand
 
         kwargs.setdefault("rate_hz", self.sim.lidar_config.rate_hz)
+        # 1600 samples at 10 Hz is an S2-class unit, whose UART runs at 1 Mbaud (115200 baud,
+        # the A1's, carries a quarter of that stream and made every sim warn about it)
+        kwargs.setdefault("baudrate", 1_000_000)
         kwargs.setdefault("live_source", (self.sim.lidar_angles, self.sim.lidar_cast))
         emu = EmulatedRPLidar(self.sim.lidar_scan, **kwargs).start()
         self._devices.append(emu)

@@ -20,8 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
 
+from zenav.sim._pybullet import pb
 from zenav.sim.control import (
     ControlGains,
     ControlLimits,

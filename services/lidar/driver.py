@@ -99,6 +99,7 @@ class RPLidarConfig:
     spinup_time: float = 0.0                # s to wait after starting the motor
     reconnect_min: float = 0.1              # s, first back-off after a lost port
     reconnect_max: float = 2.0              # s, back-off ceiling
+    startup_grace: float = 10.0             # s a port may be missing at start without a warning
     min_beams: int = 16                     # shorter revolutions (partial) are dropped
     max_beams: int = 20000                  # a revolution without end is cut here
 
@@ -479,6 +480,7 @@ class RPLidarDriver:
 
     def _session_loop(self) -> Iterator[Scan]:
         backoff = self.config.reconnect_min
+        t_start = time.monotonic()
         while not self._stop.is_set():
             try:
                 self.handshake()
@@ -497,7 +499,13 @@ class RPLidarDriver:
                 self._report(f"handshake failed: {exc}")
             except (serial.SerialException, OSError) as exc:
                 self.stats.reconnects += 1
-                self._report(f"port {self.config.port} unavailable ({exc}); retrying")
+                if self.stats.sessions == 0 and time.monotonic() - t_start < self.config.startup_grace:
+                    # a device (or the simulator's pty) that is not there yet at start-up
+                    if self.stats.reconnects == 1:
+                        log.info("waiting for port %s (%s)", self.config.port, exc)
+                    self.stats.last_error = f"port {self.config.port} unavailable ({exc})"
+                else:
+                    self._report(f"port {self.config.port} unavailable ({exc}); retrying")
                 self._close_port()
             if self._stop.wait(backoff):
                 break

@@ -260,3 +260,27 @@ def test_driver_waits_for_a_missing_device_then_finds_it(tmp_path) -> None:
         starter.cancel()
         emu.stop()
     assert scans and driver.stats.reconnects >= 1
+
+
+def test_a_port_not_there_yet_at_start_is_waited_for_quietly(tmp_path, caplog) -> None:
+    """The simulator's pty (or a device being plugged in) may appear after the lidar service
+    starts: within startup_grace that is one INFO line, not a warning per retry; the scans come
+    once it appears."""
+    import logging
+
+    emu = EmulatedRPLidar(room_source(), device_path=str(tmp_path / "late-rplidar"))
+    driver = RPLidarDriver(RPLidarConfig(port=str(tmp_path / "late-rplidar"), reconnect_min=0.05,
+                                         reconnect_max=0.1, scan_mode="standard"))
+    threading.Timer(0.6, emu.start).start()
+    try:
+        with caplog.at_level(logging.INFO, logger="zenav.lidar.rplidar"):
+            with closing(driver.scans()) as it:
+                first = next(it)
+        assert first.ranges.size > 0
+        waiting = [r for r in caplog.records if "waiting for port" in r.getMessage()]
+        assert len(waiting) == 1 and waiting[0].levelno == logging.INFO
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING and "unavailable" in r.getMessage()]
+        assert driver.stats.reconnects >= 2
+    finally:
+        driver.close()
+        emu.stop()
