@@ -246,6 +246,13 @@ class FcBridge:
         log.info("command %s -> %s (%s)", action, "ok" if r.success else "REFUSED", r.reason)
         return r
 
+    def has_state(self) -> bool:
+        """Whether the autopilot has told us anything yet (a heartbeat and a position): before
+        that, a VehicleState would be placeholders (position 0, 0, 0, disarmed, mode UNKNOWN),
+        which a restarted bridge must not publish about a vehicle that may be in the air."""
+        s = self.telemetry.snapshot()
+        return s.heartbeat_stamp is not None and s.position_stamp is not None
+
     def vehicle_state(self) -> dict[str, Any]:
         """Fields of a zenav VehicleState (world ENU), stamped when the attitude was measured.
 

@@ -4,7 +4,8 @@ Keys (vehicle-relative, from zenav.keys):
   subscribes  local/setpoint  Setpoint        ENU velocity + yaw rate with a TTL
   watches     health/local_planner (liveliness): the planner gone (crashed, killed) brakes at
               once instead of after the setpoint's TTL
-  publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz)
+  publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz), from the
+                                              autopilot's first heartbeat and position on
   queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto
 
 ``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``
@@ -115,6 +116,13 @@ class FcBridgeService(Service):
         period = 1.0 / self.state_hz
         last_link = ""
         while self.sleep(period):
+            if not self.bridge.has_state():
+                # nothing from the autopilot yet: no fc/state at all (placeholders would say
+                # the vehicle is disarmed at the origin; a restarted bridge mid-flight sent 7-9)
+                self.state = "degraded"
+                self.detail = "waiting for the autopilot's first heartbeat and position"
+                self.count("state_withheld")
+                continue
             try:
                 fields = self.bridge.vehicle_state()
                 seq += 1

@@ -163,3 +163,27 @@ def test_land_overtakes_a_waiting_takeoff_and_resume_releases_a_hold(procs, rout
             time.sleep(0.1)
         assert states[-1].position[0] - x0 > 0.8
         assert command("land").success
+
+
+def test_a_bridge_restarted_in_the_air_publishes_no_placeholder_state(procs, router_port, bus_factory) -> None:
+    """From #21 (2): a restarted fc_bridge published 7-9 fc/state samples at (0, 0, 0), disarmed,
+    mode UNKNOWN, while the vehicle was airborne, and the mapper, the lidar and both planners
+    used them.  Now it publishes nothing until the autopilot's first heartbeat and position."""
+    keys = Keys("uav1")
+    connect = ("--connect", f"tcp/127.0.0.1:{router_port}")
+    port = free_port(socket.SOCK_DGRAM)
+    bus = bus_factory(router_port)
+    states: list[msg.VehicleState] = []
+    health: list[msg.Health] = []
+    bus.subscribe(keys.fc_state, msg.VehicleState, lambda s, _k: states.append(s))
+    bus.subscribe(keys.health("fc_bridge"), msg.Health, lambda h, _k: health.append(h))
+    fc = procs.start("run", "fc_bridge", *connect, "--fc", f"udpin:127.0.0.1:{port}", name="fc_bridge")
+    # no autopilot yet: the bridge is up, says what it waits for, and publishes no state
+    assert wait_for(lambda: any("waiting for the autopilot" in h.detail for h in health), 30), procs.output(fc)[-2000:]
+    time.sleep(1.0)
+    assert states == []
+    with emulated_autopilot(port, ekf_ready_s=0.5):
+        assert wait_for(lambda: states and states[-1].fc_link == "up", 20.0), procs.output(fc)[-3000:]
+        # every sample carries what the autopilot said (a placeholder's mode is UNKNOWN)
+        assert all(s.mode != "UNKNOWN" and s.autopilot == "ardupilot" for s in states), \
+            [(s.mode, s.autopilot) for s in states]
