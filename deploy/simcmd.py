@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from zenav.bus import Bus, BusConfig
-from zenav.deploy.supervisor import Supervisor, load_profile
+from zenav.deploy.supervisor import ProfileError, Supervisor, check_ports_free, load_profile
 from zenav.keys import Keys
 
 
@@ -78,6 +78,12 @@ def run_sim(args: argparse.Namespace) -> int:
             print(f"  - {c.name}: {c.missing}")
         print(f"zenav sim: running the {len(present)} parts that exist for {args.duration:.0f} s "
               f"(logs in {out / 'logs'})")
+    try:
+        check_ports_free(profile)
+    except ProfileError as exc:
+        print(f"zenav sim: {exc}", flush=True)
+        (out / "report.json").write_text(json.dumps({"success": False, "error": str(exc)}, indent=2))
+        return 2
     sup = Supervisor(profile, log_dir=out / "logs")
     t = threading.Thread(target=sup.run, name="supervisor", daemon=True)
     t.start()

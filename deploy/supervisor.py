@@ -131,6 +131,48 @@ def load_profile(name_or_file: str, config_override: str | None = None,
     return Profile(path.stem, data.get("description", ""), children)
 
 
+def _host_port(ep: str) -> tuple[str, int] | None:
+    """(host, port) of a tcp/ or tls/ endpoint (wildcards as 127.0.0.1), else None."""
+    if not ep.startswith(("tcp/", "tls/")):
+        return None
+    hostport = ep.split("/", 1)[1].split("?")[0].split("#")[0]
+    host, _, port = hostport.rpartition(":")
+    host = host.strip("[]")
+    if host in ("0.0.0.0", "::", ""):
+        host = "127.0.0.1"
+    try:
+        return host, int(port)
+    except ValueError:
+        return None
+
+
+def check_ports_free(profile: Profile) -> None:
+    """Refuse (ProfileError) a profile whose routers would listen where something already
+    does: another ``zenav up`` / ``zenav sim`` on this machine.  Without this check the new
+    routers failed to bind, but the supervisor found the old ones answering on those ports and
+    started its services into the running system (a second sim flew its paths on the first
+    one's vehicle)."""
+    busy = []
+    for c in profile.children:
+        if not c.is_router or c.missing:
+            continue
+        for ep in c.listen:
+            hp = _host_port(ep)
+            if hp is None:
+                continue
+            with socket.socket(socket.AF_INET6 if ":" in hp[0] else socket.AF_INET) as sk:
+                # as a router binds: a port left in TIME_WAIT by the last run is free
+                sk.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    sk.bind(hp)
+                except OSError as exc:
+                    busy.append(f"{ep} ({exc.strerror or exc})")
+    if busy:
+        raise ProfileError(f"address in use: {', '.join(busy)}: another zenav router (zenav up or zenav sim) "
+                           f"is running here; nothing was started.  Stop it, or give this one other "
+                           f"ports (zenav sim --isolated).")
+
+
 def _endpoint_ready(ep: str, timeout_s: float) -> bool:
     """Wait until a tcp/HOST:PORT listen endpoint accepts connections."""
     if not ep.startswith(("tcp/", "tls/")):
@@ -303,6 +345,7 @@ class Supervisor:
 def run_profile(name: str, config: str | None = None, duration_s: float | None = None,
                 log_dir: str | None = None, extra_args: dict[str, list[str]] | None = None) -> int:
     profile = load_profile(name, config, extra_args)
+    check_ports_free(profile)
     sup = Supervisor(profile, log_dir=Path(log_dir) if log_dir else None)
     print(f"zenav up {profile.name}: {profile.description}", flush=True)
 

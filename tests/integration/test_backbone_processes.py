@@ -160,6 +160,23 @@ def _profile(tmp: Path, port: int) -> Path:
     return prof
 
 
+def test_a_second_profile_on_ports_in_use_starts_nothing(tmp_path):
+    """From #21 (3): a second sim beside a running one failed to bind its routers, then found
+    the first one's routers answering on those ports and started its services into that
+    system.  Now it starts nothing and says why."""
+    import socket
+
+    port = free_port()
+    with socket.socket() as other:                       # the running system's router
+        other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        other.bind(("127.0.0.1", port))
+        other.listen()
+        r = zenav("up", str(_profile(tmp_path, port)), "--log-dir", str(tmp_path / "logs"), "--duration", "5")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"address in use: tcp/127.0.0.1:{port}" in r.stderr and "nothing was started" in r.stderr
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir())
+
+
 @pytest.mark.slow
 def test_supervisor_restarts_a_killed_service_and_stops_everything(procs, tmp_path):
     port = free_port()
