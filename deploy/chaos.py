@@ -275,7 +275,7 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
 
 def run_chaos(args: argparse.Namespace) -> int:
     from zenav.bus import Bus, BusConfig
-    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
+    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
     from zenav.deploy.simcmd import host_overrides, instance_names
     from zenav.deploy.supervisor import Supervisor, load_profile
     from zenav.gridsync import fetch_copy
@@ -326,7 +326,8 @@ def run_chaos(args: argparse.Namespace) -> int:
             report["chaos_scenario"] = sc.name
             grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
             if grid is not None:
-                report.update(map_quality(grid, mission.world, mission.start))
+                report.update(map_quality(grid, mission.world, mission.start,
+                                          spawned=spawned_obstacles(mission.world, mission.obs.events)))
             mission.link.close()
             write_plots(out, mission, grid)
             timeline_png(out, mission, driver, t_ref)

@@ -524,12 +524,24 @@ def slam_errors(truth: np.ndarray, slam: np.ndarray) -> np.ndarray:
     return np.hypot(slam[inside, 1] - tx, slam[inside, 2] - ty)
 
 
+def spawned_obstacles(world: Any, events: Any) -> list[Any]:
+    """The obstacles that appeared during the flight: the pop-up where the simulator placed it
+    (on the path, turned across it: its ``sim/events`` position and yaw), not where the world
+    file puts it by default."""
+    from zenav.sim.world import moved_obstacle
+    if world.popup is None:
+        return []
+    return [moved_obstacle(world.popup.obstacle, e.position[:2], yaw=e.yaw)
+            for e in events if e.kind == "popup" and e.position is not None]
+
+
 def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
-                tolerance_m: float = 0.5) -> dict[str, float]:
+                tolerance_m: float = 0.5, spawned: Any = ()) -> dict[str, float]:
     """How true the mapper's grid is to the world: the area (m2) of occupied cells farther than
     ``tolerance_m`` from every real obstacle (ghost walls: ground strikes, a diverged pose),
     beside the area of all occupied cells.  The grid is in the mission's local frame (start at
-    the origin); the popup obstacle counts as real."""
+    the origin); the obstacles ``spawned`` during the flight (:func:`spawned_obstacles`) count
+    as real."""
     from scipy import ndimage
 
     from zenav.sim.world import rasterize
@@ -538,7 +550,7 @@ def map_quality(grid: m.Grid, world: Any, start_world: tuple[float, float],
     res = float(grid.resolution)
     h, w = c.shape
     lo = (grid.origin[0] + start_world[0], grid.origin[1] + start_world[1])
-    truth = rasterize(world, res, bounds=(lo, (lo[0] + w * res, lo[1] + h * res)), include_popup=True)
+    truth = rasterize(world, res, bounds=(lo, (lo[0] + w * res, lo[1] + h * res)), extra=spawned)
     t = truth.occupied[:h, :w]
     if t.shape != occupied.shape:                      # ceil() may add nothing, never remove
         t = np.pad(t, ((0, h - t.shape[0]), (0, w - t.shape[1])))
@@ -584,7 +596,7 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     width = 14.0 if big else 9.0
     fig, ax = plt.subplots(figsize=(width, max(4.0, min(width, width * span[1] / span[0]) + 1.0)))
     res = 0.1
-    occ = rasterize(mission.world, res, altitude=mission.altitude, include_popup=True)
+    occ = rasterize(mission.world, res, altitude=mission.altitude, extra=spawned_obstacles(mission.world, o.events))
     ny, nx = occ.occupied.shape
     ax.imshow(np.where(occ.occupied, 0.2, 1.0), origin="lower", cmap="gray", vmin=0, vmax=1,
               extent=(occ.origin[0] - sx, occ.origin[0] - sx + nx * res,

@@ -131,7 +131,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
-    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, write_plots
+    from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
     from zenav.gridsync import fetch_copy
     from zenav.sim.world import load_world
 
@@ -152,7 +152,8 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
             report = mission.run(services)
             grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
             if grid is not None:
-                report.update(map_quality(grid, world, mission.start))
+                report.update(map_quality(grid, world, mission.start,
+                                          spawned=spawned_obstacles(world, mission.obs.events)))
             mission.link.close()
             plots = write_plots(out, mission, grid)
     finally:

@@ -134,7 +134,8 @@ class SimService(Service):
         kind, prefix = _EVENT_KINDS.get(ev.kind, ("scenario", ev.kind))
         self.count(f"events.{ev.kind}")
         self.event_pub.put(msg.SimEvent(kind=kind, sim_time=float(ev.stamp), position=ev.position,
-                                        detail=f"{prefix} {ev.obstacle} at {ev.speed:.2f} m/s"[:200]))
+                                        detail=f"{prefix} {ev.obstacle} at {ev.speed:.2f} m/s"[:200],
+                                        yaw=float(ev.yaw) if ev.kind == "popup" else None))
 
     # ------------------------------------------------------------------ subscriptions (Zenoh thread)
 

@@ -142,6 +142,7 @@ class SimEvent:
     obstacle: str
     position: tuple[float, float, float]
     speed: float
+    yaw: float = 0.0          # ``popup``: the obstacle's heading as placed
 
 
 class Simulator:
@@ -356,7 +357,8 @@ class Simulator:
             self._popup_body = self._add_obstacle(obs)
             self._spawned.append(obs)
             center = obs.center if isinstance(obs, Box) else (*obs.center, obs.height / 2.0)
-            ev = SimEvent(self._time, "popup", obs.name, tuple(float(c) for c in center), 0.0)  # type: ignore[arg-type]
+            ev = SimEvent(self._time, "popup", obs.name, tuple(float(c) for c in center), 0.0,  # type: ignore[arg-type]
+                          float(getattr(obs, "yaw", 0.0)))
             self._events.append(ev)
             return ev
 

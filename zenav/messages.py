@@ -780,6 +780,8 @@ class SimEvent(Message):
     sim_time: float = spec(Float(0.0), default=0.0)
     position: tuple[float, float, float] | None = spec(Optional(Vec(3, -POS, POS)), default=None)
     detail: str = spec(REASON, default="")
+    #: ``popup``: the obstacle's heading as placed (it is turned across the path it blocks)
+    yaw: float | None = spec(Optional(Float(-10.0, 10.0)), default=None)
 
 
 def all_types() -> Mapping[str, type[Message]]:

@@ -172,3 +172,27 @@ def test_zenav_sim_set_reaches_both_hosts() -> None:
     for host in ("ground", "onboard"):
         assert "services.local_planner.follower.cruise_speed=2.5" in over[host]
         assert 'host.vehicle="uavx"' in over[host]
+
+
+def test_the_popup_counts_where_the_sim_placed_it():
+    """From #21 (8): the popup spawned on the path at (8, 0) was drawn (and judged) at its world
+    file default (12, 0), so the correctly mapped obstacle counted as 1.84 m2 of ghost.  The
+    sim/events popup position and yaw now place it."""
+    from zenav.deploy.mission import spawned_obstacles
+    from zenav.sim.world import moved_obstacle
+
+    world = load_world("popup")
+    assert world.popup is not None
+    placed = moved_obstacle(world.popup.obstacle, (8.0 + world.start_xy[0], world.start_xy[1]), yaw=1.2)
+    ev = m.SimEvent(kind="popup", position=(*placed.center[:2], 1.0), yaw=1.2)
+    spawned = spawned_obstacles(world, [ev, m.SimEvent(kind="collision", position=(0.0, 0.0, 0.0))])
+    assert len(spawned) == 1 and spawned[0].center[:2] == placed.center[:2] and spawned[0].yaw == 1.2
+    res, start = 0.05, world.start_xy
+    lo = (-5.0, -10.0)
+    bounds = ((lo[0] + start[0], lo[1] + start[1]), (lo[0] + start[0] + 30.0, lo[1] + start[1] + 20.0))
+    mapped = rasterize(world, res, bounds=bounds, extra=[placed])      # the mapper saw it where it was
+    cells = np.where(mapped.occupied, 100, -1).astype(np.int8)
+    grid = _grid(cells, lo, res)
+    assert map_quality(grid, world, tuple(start), spawned=spawned)["map_ghost_m2"] == 0.0
+    assert map_quality(grid, world, tuple(start))["map_ghost_m2"] > 0.5       # not spawned: a ghost
+    assert spawned_obstacles(world, []) == []                                   # never appeared
