@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 from aiohttp import WSMsgType, web
 
+from zenav.log import RateLimited
 from zenav.services.ground_station import auth
 from zenav.services.ground_station import protocol as proto
 from zenav.services.ground_station.view import Outbox, VehicleView
@@ -70,6 +71,7 @@ class PageServer:
         self.token = auth.check_bind(host, token)
         self.backend, self.host, self.port, self.period_s = backend, host, int(port), period_s
         self.log = log or logging.getLogger("zenav.ground_station")
+        self.rlog = RateLimited(self.log, interval_s=5.0)   # refusals: one line per 5 s, with a count
         self.count = count or (lambda name: None)
         self.clients: set[Client] = set()
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -243,7 +245,9 @@ class PageServer:
     async def _refuse(self, c: Client, err: proto.ProtocolError) -> None:
         c.rejected += 1
         self.count("rejected.page_request")
-        self.log.info("page request refused: %s", err)
+        # a page over its rate would log a line per request (hundreds a second): rate-limited,
+        # the count of the suppressed ones on the next line; the counter has every one
+        self.rlog(logging.INFO, "refused", "page request refused", error=str(err))
         await c.ws.send_str(proto.dumps(proto.reply(err.req_id, False, error=str(err))))
 
     async def _on_text(self, c: Client, text: str) -> None:

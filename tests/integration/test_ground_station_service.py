@@ -200,3 +200,6 @@ def test_page_requests_validated_and_bridged(procs, router_port, bus_factory) ->
     assert commands[2].altitude == 2.5
     assert grids, "the service fetched the full grid (vehicle appeared / gap)"
     assert gs.poll() is None, procs.output(gs)
+    # the flood's refusals are counted, and logged a few lines at most, not one per request
+    refused_lines = [x for x in procs.output(gs).splitlines() if "page request refused" in x]
+    assert 1 <= len(refused_lines) <= 4, refused_lines
