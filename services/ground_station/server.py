@@ -108,6 +108,9 @@ class PageServer:
         app = web.Application(middlewares=[self._auth_mw], client_max_size=64 * 1024)
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._ws)
+        # browsers ask for /favicon.ico whatever the page links (it was a 404 in every log)
+        app.router.add_get("/favicon.ico", lambda _r: web.FileResponse(STATIC / "favicon.svg",
+                                                                        headers={"Content-Type": "image/svg+xml"}))
         app.router.add_static("/static/", STATIC, show_index=False, follow_symlinks=False)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await self._runner.setup()

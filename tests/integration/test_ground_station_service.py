@@ -82,6 +82,8 @@ def test_non_loopback_bind_needs_a_token(procs, router_port) -> None:
                 assert r.status == 200 and "zenav" in await r.text()
             async with s.get(base + "/static/app.js") as r:       # cookie is enough now
                 assert r.status == 200
+            async with s.get(base + "/favicon.ico") as r:         # was a 404 in every log
+                assert r.status == 200 and r.headers["Content-Type"].startswith("image/svg+xml")
         async with aiohttp.ClientSession() as s:
             with pytest.raises(aiohttp.WSServerHandshakeError) as ei:   # a foreign page
                 await s.ws_connect(f"{base}/ws?token={TOKEN}", origin="http://evil.example")
