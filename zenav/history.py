@@ -8,7 +8,8 @@ and interpolates linearly between them (angles the short way round), extrapolate
 last rate for at most ``max_extrapolation_s`` past the newest sample, and holds beyond that
 (and before the oldest).  That rate is taken over at least ``rate_baseline_s``: two samples
 microseconds apart (an autopilot can send its position twice, stamped almost alike) would
-otherwise give a rate of thousands of m/s, extrapolated into a jump of hundreds of metres.  Pure: no clock, no Zenoh; the caller supplies every stamp.
+otherwise give a rate of thousands of m/s, extrapolated into a jump of hundreds of metres.
+Pure: no clock, no Zenoh; the caller supplies every stamp.
 """
 
 from __future__ import annotations

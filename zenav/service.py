@@ -218,8 +218,9 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
         try:
             svc.configure()
         except (zconfig.ConfigError, ValueError, TypeError) as exc:
-            # a bad setting: one line that names it, not a traceback
+            # a bad setting: one line that names it, not a traceback (which ZENAV_LOG=DEBUG shows)
             log.error(zlog.kv("bad configuration", service=cls.name, error=str(exc)))
+            log.debug("configure() raised", exc_info=True)
             status = 2
             return status
         configured = True
