@@ -114,6 +114,8 @@ class RPLidarConfig:
                      "reconnect_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not (math.isfinite(self.startup_grace) and self.startup_grace >= 0):
+            raise ValueError("startup_grace must be >= 0")
         if not 0 < self.poll_period < self.stall_timeout or self.read_chunk < 1:
             raise ValueError("need 0 < poll_period < stall_timeout and read_chunk >= 1")
         if not 1 <= self.min_beams < self.max_beams:

@@ -209,7 +209,9 @@ def test_emulator_as_a_separate_process(tmp_path) -> None:
 
 @pytest.mark.parametrize("port", ["/dev/null", "/", "/nonexistent/ttyUSB9"])
 def test_wrong_ports_are_retried_quietly(port: str, caplog: pytest.LogCaptureFixture) -> None:
-    driver = RPLidarDriver(RPLidarConfig(port=port, reconnect_min=0.02, reconnect_max=0.04))
+    # past the start-up grace (a port may appear a moment after the service: see
+    # test_a_port_not_there_yet_at_start_is_waited_for_quietly), a bad port is a warning, once
+    driver = RPLidarDriver(RPLidarConfig(port=port, reconnect_min=0.02, reconnect_max=0.04, startup_grace=0.0))
     with caplog.at_level("WARNING", logger="zenav.lidar.rplidar"):
         with Runner(driver) as run:
             assert run.wait_for(lambda: driver.stats.reconnects >= 5)

@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -96,11 +97,23 @@ def test_no_file_names_a_path_outside_the_repository() -> None:
 def test_system_deps_as_a_normal_user_stops_with_the_command_to_run() -> None:
     """`make sim` / `make test` call deploy/system-deps.sh first: as root it installs what is
     missing; as anyone else it stops at once and prints the apt-get command."""
-    cmd = ["sh", str(REPO / "deploy/system-deps.sh"), "sim"]
+    script = REPO / "deploy/system-deps.sh"
     if os.geteuid() == 0:
-        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+        # the nobody user must be able to read the script: a checkout (or a mktemp -d above
+        # it) may be private to root, so run a copy from a folder anyone can read
+        shared = Path(tempfile.mkdtemp(prefix="zenav-sysdeps-"))
+        shared.chmod(0o755)
+        script = Path(shutil.copy(script, shared / "system-deps.sh"))
+        script.chmod(0o644)
+        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "sh", str(script), "sim"]
+    else:
+        cmd = ["sh", str(script), "sim"]
     env = {**os.environ, "PYTHON": "/bin/false"}          # a python without venv
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=30)
+    try:
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=30)
+    finally:
+        if script.parent.name.startswith("zenav-sysdeps-"):
+            shutil.rmtree(script.parent, ignore_errors=True)
     assert r.returncode == 1, (r.stdout, r.stderr)
     assert "missing system packages: python3-venv" in r.stderr
     assert "apt-get install -y --no-install-recommends python3-venv" in r.stderr
