@@ -431,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--out", default="out/sim")
     s.add_argument("--ui", action="store_true")
+    s.add_argument("--return-home", action="store_true",
+                   help="after the goal, fly back to the take-off point and land there (a loop: "
+                        "the mapper closes it, see loop_closures in the report)")
     s.add_argument("--chaos", default=None)
     s.add_argument("--duration", type=float, default=15.0,
                    help="how long to run the parts that exist while the mission is incomplete")

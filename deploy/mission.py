@@ -44,6 +44,7 @@ class MissionConfig:
     land_timeout_s: float = 60.0
     inflation_m: float | None = None         # the planner's; None: its default (optimal route)
     cruise_speed_mps: float | None = None    # the local planner's; None: its default
+    return_home: bool = False                # after the goal, fly back to the take-off point
 
 
 #: the flight timeout when the route is short or unknown, and how generous it is: seconds
@@ -162,6 +163,7 @@ class Observations:
     paths: list[m.Path] = field(default_factory=list)
     statuses: list[m.PlanStatus] = field(default_factory=list)
     events: list[m.SimEvent] = field(default_factory=list)
+    corrections: list[tuple[float, m.SlamCorrection]] = field(default_factory=list)     # t, slam/correction
     setpoint_modes: list[tuple[float, str, str]] = field(default_factory=list)   # t, mode, reason
     scans: list[tuple[float, int]] = field(default_factory=list)    # t, returns in the lidar/scan
     link: list[tuple[float, bool]] = field(default_factory=list)
@@ -182,6 +184,8 @@ class Observer:
         bus.subscribe(keys.sim_truth, m.SimTruth, self._on_truth)
         bus.subscribe(keys.sim_events, m.SimEvent, lambda e, k: self._add(o.events, e), recover=True)
         bus.subscribe(keys.slam_pose, m.Pose, self._on_pose, recover=True)
+        bus.subscribe(keys.slam_correction, m.SlamCorrection,
+                      lambda c, k: self._add(o.corrections, (o.now(), c)))
         bus.subscribe(keys.path, m.Path, lambda p, k: self._add(o.paths, p))
         bus.subscribe(keys.path_status, m.PlanStatus, lambda s, k: self._add(o.statuses, s))
         bus.subscribe(keys.setpoint, m.Setpoint,
@@ -239,6 +243,7 @@ class Mission:
         self.bus, self.keys, self.world, self.cfg, self.say = bus, keys, world, cfg, say
         self.start = (float(world.start_xy[0]), float(world.start_xy[1]))
         self.goal_local = (world.goal_xy[0] - self.start[0], world.goal_xy[1] - self.start[1])
+        self.target = self.goal_local               # where the current leg goes (local frame)
         self.altitude = cfg.altitude_m or float(world.mission_altitude)
         self.observer = Observer(bus, keys, self.start)
         from zenav.link import LinkMonitor
@@ -271,6 +276,8 @@ class Mission:
             self.say(f"  no optimal route: {exc!r}")
         cruise = self.cfg.cruise_speed_mps or default_cruise_speed()
         self.flight_timeout_s = self.cfg.flight_timeout_s or flight_timeout(self.optimal_m, cruise)
+        if self.cfg.return_home and self.optimal_m is not None:
+            self.optimal_m *= 2.0                   # there and back: the same shortest route twice
         self.say(f"[{self.obs.now():6.1f} s] optimal route on the truth "
                  f"{'none' if self.optimal_m is None else f'{self.optimal_m:.1f} m'} "
                  f"({time.monotonic() - t0:.1f} s); flight timeout {self.flight_timeout_s:.0f} s")
@@ -300,11 +307,12 @@ class Mission:
         raise MissionFailed(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
     def distance_to_goal(self) -> float | None:
+        """From the vehicle (truth) to the current leg's target."""
         with self.obs.lock:
             if not self.obs.truth:
                 return None
             _, x, y, _, _ = self.obs.truth[-1]
-        return math.hypot(self.goal_local[0] - x, self.goal_local[1] - y)
+        return math.hypot(self.target[0] - x, self.target[1] - y)
 
     # ---------------------------------------------------------------- phases
     def wait_for_services(self, names: list[str]) -> None:
@@ -346,18 +354,23 @@ class Mission:
         h = beats[-1][1]
         return process_figures(h.pid)[0], h.counters.get("scans_processed")
 
-    def fly_to_goal(self) -> None:
-        self._set_phase(f"goal ({self.goal_local[0]:.1f}, {self.goal_local[1]:.1f}) sent")
-        goal = m.Goal(goal_id=1, x=self.goal_local[0], y=self.goal_local[1], z=self.altitude)
-        pub = self.bus.publisher(self.keys.goal, m.Goal, cache=1)   # a restarted planner gets it
+    def fly_to_goal(self, goal_id: int = 1, target: tuple[float, float] | None = None) -> None:
+        """Send goal ``goal_id`` at ``target`` (local frame; default the world's goal) and wait
+        until the vehicle stops within the goal tolerance of it."""
+        self.target = self.goal_local if target is None else target
+        self._set_phase(f"goal #{goal_id} ({self.target[0]:.1f}, {self.target[1]:.1f}) sent")
+        goal = m.Goal(goal_id=goal_id, x=self.target[0], y=self.target[1], z=self.altitude)
+        if not hasattr(self, "_goal_pub"):
+            self._goal_pub = self.bus.publisher(self.keys.goal, m.Goal, cache=1)   # a restarted planner gets it
+        pub = self._goal_pub
         # The goal is re-sent until the planner answers it (a late subscriber misses one put);
         # "planning" (e.g. waiting for the first map) is not an answer yet.
         def answered() -> bool:
             pub.put(goal)
-            return any(s.goal_id == 1 and s.state != "planning" for s in self.obs.statuses)
+            return any(s.goal_id == goal_id and s.state != "planning" for s in self.obs.statuses)
 
         self.wait(answered, 60.0, "the global planner's answer to the goal", 1.0)
-        st = [s for s in self.obs.statuses if s.goal_id == 1 and s.state != "planning"][-1]
+        st = [s for s in self.obs.statuses if s.goal_id == goal_id and s.state != "planning"][-1]
         if st.state in ("refused", "failed"):
             raise MissionFailed(f"goal {st.state}: {st.reason}")
         self._set_phase("flying")
@@ -401,6 +414,8 @@ class Mission:
             self.arm()
             self.takeoff()
             self.fly_to_goal()
+            if self.cfg.return_home:
+                self.fly_to_goal(2, (0.0, 0.0))
             self.land()
             self._set_phase("done")
         except MissionFailed as exc:
@@ -449,6 +464,8 @@ class Mission:
             "samples_lost": missing + int(self.bus.counters.get("rx_missed.fc/state", 0)),
             "slam_error_m_median": round(float(np.median(slam_err)), 3) if len(slam_err) else None,
             "slam_error_m_max": round(float(slam_err.max()), 3) if len(slam_err) else None,
+            **loop_closure_figures(truth_at, slam_at, [c for _, c in o.corrections],
+                                   self._mapper_counter("loop_closures")),
             "scans_without_returns_fraction": no_return_fraction(o.scans, self.t_takeoff, self.t_landed),
             **self.scale_figures(path_len if reached else None),
             "phase": self.phase,
@@ -456,9 +473,15 @@ class Mission:
             "scenario": self.cfg.scenario,
             "seed": self.cfg.seed,
             "goal_local": list(self.goal_local),
+            "return_home": self.cfg.return_home,
             "altitude_m": self.altitude,
         }
         return rep
+
+    def _mapper_counter(self, name: str) -> int | None:
+        with self.obs.lock:
+            beats = list(self.obs.health.get("mapper", []))
+        return beats[-1][1].counters.get(name) if beats else None
 
     def scale_figures(self, flown_m: float | None) -> dict[str, Any]:
         """The route against the optimal one, the simulator's real-time factor over the flight
@@ -510,6 +533,33 @@ def no_return_fraction(scans: list[tuple[float, int]], t0: float | None, t1: flo
         return None
     n = [r for t, r in list(scans) if t0 <= t <= (math.inf if t1 is None else t1)]
     return round(sum(1 for r in n if r == 0) / len(n), 3) if n else None
+
+
+#: the SLAM error "at the end" of a flight: the median over its last this many poses
+END_POSES = 20
+
+
+def loop_closure_figures(truth: np.ndarray, slam: np.ndarray, corrections: list[m.SlamCorrection],
+                         closures: int | None) -> dict[str, Any]:
+    """``loop_closures`` (the mapper's count), ``corrections`` (slam/correction messages seen),
+    ``slam_error_before_closure_m`` (the largest SLAM error of the poses before the scan that
+    closed the first loop: the drift the closure found), ``slam_error_end_m`` (the median of the
+    last ``END_POSES`` poses' errors) and ``first_correction_m`` (how far it moved the map)."""
+    out: dict[str, Any] = {"loop_closures": closures, "corrections": len(corrections),
+                           "slam_error_before_closure_m": None, "slam_error_end_m": None,
+                           "first_correction_m": None}
+    slam = slam[np.argsort(slam[:, 0], kind="stable")] if len(slam) else slam
+    err = slam_errors(truth, slam)
+    if len(err) == 0:
+        return out
+    stamps = slam[(slam[:, 0] >= truth[0, 0]) & (slam[:, 0] <= truth[-1, 0]), 0]
+    out["slam_error_end_m"] = round(float(np.median(err[-END_POSES:])), 3)
+    first = next((c for c in corrections if c.closed_at > 0), None)
+    if first is not None:
+        before = err[stamps < first.closed_at]
+        out["slam_error_before_closure_m"] = round(float(before.max()), 3) if len(before) else None
+        out["first_correction_m"] = round(first.shift_m, 3)
+    return out
 
 
 def slam_errors(truth: np.ndarray, slam: np.ndarray) -> np.ndarray:

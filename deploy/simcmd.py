@@ -148,7 +148,8 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
         time.sleep(0.5)
         with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
             mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed,
-                                                              inflation_m=inflation, cruise_speed_mps=cruise))
+                                                              inflation_m=inflation, cruise_speed_mps=cruise,
+                                                              return_home=args.return_home))
             report = mission.run(services)
             grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
             if grid is not None:
@@ -165,7 +166,8 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
                   "flight_time_s", "path_length_m", "optimal_length_m", "path_ratio", "replans",
                   "link_dropouts", "samples_lost", "slam_error_m_max", "map_ghost_m2", "realtime_factor",
                   "realtime_factor_min_10s", "sim_overruns", "mapper_cpu_ms_per_scan", "mapper_map_mb",
-                  "mapper_process_cpu_ms_per_scan", "mapper_rss_mb")
+                  "mapper_process_cpu_ms_per_scan", "mapper_rss_mb", "loop_closures",
+                  "slam_error_before_closure_m", "slam_error_end_m")
     print("zenav sim: " + ("SUCCESS" if report.get("success") else "FAILED")
           + (f" ({report['error']})" if report.get("error") else ""))
     for k in keys_shown:

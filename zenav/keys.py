@@ -53,6 +53,8 @@ TABLE: tuple[KeyInfo, ...] = (
             "VFH polar histogram, blocked sectors, chosen direction"),
     KeyInfo("slam/pose", (m.Pose,), "pub", "mapper", "ground", "control",
             "SLAM pose estimate per scan"),
+    KeyInfo("slam/correction", (m.SlamCorrection,), "pub", "mapper", "ground", "control",
+            "a loop closure moved the map: how far, where, the corrected keyframes"),
     KeyInfo("map/grid", (m.GridDelta, m.MapTiles), "pub+queryable", "mapper", "ground", "bulk",
             "changed tiles of the sparse map; the whole map as tiles, in parts, on query"),
     KeyInfo("mission/goal", (m.Goal,), "pub", "ground station", "ground", "control",
@@ -94,6 +96,8 @@ class Keys:
     def histogram(self) -> str: return self._k("local/histogram")
     @property
     def slam_pose(self) -> str: return self._k("slam/pose")
+    @property
+    def slam_correction(self) -> str: return self._k("slam/correction")
     @property
     def map_grid(self) -> str: return self._k("map/grid")
     @property

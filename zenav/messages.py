@@ -575,6 +575,35 @@ class Pose(Message):
 
 @register
 @dataclass(kw_only=True)
+class SlamCorrection(Message):
+    """``slam/correction``: a loop closure moved the map.  Sent once the corrected map has gone
+    out on ``map/grid`` (``map_seq``: the first delta seq that holds all of it), so a receiver
+    that has applied delta ``map_seq`` plans on the corrected map.  ``shift_m``: the largest move
+    of any keyframe since the map was last drawn (translation plus yaw times 5 m); ``region``
+    (xmin, ymin, xmax, ymax): the keyframes that moved more than a cell, before and after;
+    ``newest_shift_m``: how far the loop closure moved the newest pose (the jump in
+    ``slam/pose``); ``closed_at``: the stamp of the scan that closed the first of the loops
+    this correction carries (its pose is the first corrected one); ``trajectory``: every
+    keyframe's corrected pose (x, y, yaw), oldest first, thinned evenly to at most 4096."""
+    TYPE = "slam_correction"
+    seq: int = spec(Int(1))
+    loop_closures: int = spec(Int(0))
+    keyframes: int = spec(Int(0))
+    shift_m: float = spec(Float(0.0, 1e6))
+    newest_shift_m: float = spec(Float(0.0, 1e6))
+    region: tuple[float, float, float, float] = spec(Vec(4, -POS, POS))
+    map_seq: int = spec(Int(0))
+    closed_at: float = spec(STAMP, default=0.0)
+    trajectory: np.ndarray = spec(Array("<f4", (None, 3), max_elems=3 * 4096, lo=-POS, hi=POS))
+
+    def check(self) -> None:
+        x0, y0, x1, y1 = self.region
+        if x0 > x1 or y0 > y1:
+            raise MessageError(f"slam_correction: region {self.region} has min > max")
+
+
+@register
+@dataclass(kw_only=True)
 class Grid(Message):
     """A dense occupancy grid (small maps: tools, tests, a dense window of the map).
     ``cells[row, col]``, row 0 at ``origin`` y, col 0 at ``origin`` x; -1 unknown, 0..100

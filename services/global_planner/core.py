@@ -157,6 +157,11 @@ class GlobalPlannerCore:
             d = Decision(True, Reason.NO_PATH, "vehicle position known: plan the waiting goal")
         return self._remember(d)
 
+    def map_corrected(self, region: Bounds, shift_m: float, stamp: float) -> Decision:
+        """A loop closure moved the map (``slam/correction``, its corrected map already handed
+        over by :meth:`set_map_source`): replan if it moved the map under the remaining path."""
+        return self._remember(self.monitor.on_correction(region, shift_m, stamp))
+
     def link_returned(self, stamp: float) -> Decision:
         """The onboard-ground link came back."""
         return self._remember(self.monitor.on_link_returned(stamp))

@@ -42,6 +42,7 @@ class Reason(str, Enum):
     PATH_BLOCKED = "path_blocked"
     STRAYED = "strayed"
     STALLED = "stalled"          # the local planner made no progress (GlobalPlannerCore.set_stalled)
+    MAP_CORRECTED = "map_corrected"  # a loop closure moved the map under the remaining path
     RATE_LIMITED = "rate_limited"
 
 
@@ -189,6 +190,27 @@ class ReplanMonitor:
     def on_map(self, checker: ValidityChecker, stamp: float, changed_region: Bounds | None = None) -> Decision:
         """New map (full grid, or a delta whose bounding box is ``changed_region``)."""
         return self._decide(stamp, checker=checker, changed_region=changed_region)
+
+    def on_correction(self, region: Bounds, shift_m: float, stamp: float) -> Decision:
+        """A loop closure moved the map by up to ``shift_m`` within ``region`` (slam/correction,
+        once the corrected map is in): replan when that is at least ``correction_m`` and the
+        region (grown by ``correction_m``) meets the remaining path."""
+        c = self.config
+        if self.goal is None or self.path is None or len(self.path) == 0:
+            return Decision(False, Reason.NONE, "no path to correct")
+        if self.vehicle_xy is not None and float(np.hypot(*(self.goal - self.vehicle_xy))) <= c.goal_tolerance_m:
+            return Decision(False, Reason.GOAL_REACHED, "vehicle is at the goal")
+        if not shift_m >= c.correction_m:
+            return Decision(False, Reason.NONE, f"map moved {shift_m:.2f} m (< {c.correction_m} m)")
+        ahead = remaining_path(self.path, self.vehicle_xy) if self.vehicle_xy is not None else self.path
+        if len(ahead) < 2:
+            ahead = np.vstack([ahead, ahead])
+        if not _touches(ahead[:-1], ahead[1:], region, c.correction_m).any():
+            return Decision(False, Reason.NONE, "the map moved away from the remaining path")
+        if stamp - self.last_replan_stamp < c.min_interval_s:
+            return Decision(False, Reason.RATE_LIMITED, f"map_corrected within {c.min_interval_s} s of the last replan")
+        self.last_replan_stamp = stamp
+        return Decision(True, Reason.MAP_CORRECTED, f"a loop closure moved the map under the path by up to {shift_m:.2f} m")
 
     def on_link_returned(self, stamp: float) -> Decision:
         """The link to the vehicle came back (liveliness token reappeared)."""

@@ -2,7 +2,9 @@
 
 Keys: subscribes ``map/grid`` (deltas; the full grid by query on start and after a gap),
 ``fc/state`` or ``slam/pose`` (vehicle position), ``mission/goal``, ``local/setpoint``
-(a local planner stuck in a VFH trap asks for a replan through ``stalled_s``); watches the
+(a local planner stuck in a VFH trap asks for a replan through ``stalled_s``),
+``slam/correction`` (a loop closure moved the map: handed to the core once the map copy holds
+the delta that completes it, and re-plans if the map moved under the path); watches the
 vehicle link (``health/router-onboard``); publishes ``path/global`` (with a sequence number)
 and ``path/status`` (state, the typed outcome ``code`` of :class:`~.problem.PlanCode`, and a
 human-readable reason: refused only for a goal in a known obstacle, not finite or beyond the
@@ -58,6 +60,8 @@ class GlobalPlannerService(Service):
         # recover: a restarted planner fetches the operator's current goal from the publisher's cache
         self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g), recover=True)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, lambda s, k: self._put("setpoint", s))
+        self.bus.subscribe(self.keys.slam_correction, msg.SlamCorrection, lambda c, k: self._put("correction", c))
+        self._correction: msg.SlamCorrection | None = None    # received, its map not yet all in
         self.link = LinkMonitor(self.bus, self.keys, self.settings.peer,
                                 on_change=lambda up, t: up and self._put("link", None), log=self.log)
 
@@ -82,10 +86,10 @@ class GlobalPlannerService(Service):
                 if self._fetch_full_grid() and self._map_changed(time.time(), None):
                     self._plan()
             if self._recheck_at is not None and time.monotonic() >= self._recheck_at:
-                # A blocked path or a stray found within min_interval_s of the last replan was
-                # rate-limited, not forgotten: look again now.
+                # A blocked path, a stray or a correction found within min_interval_s of the last
+                # replan was rate-limited, not forgotten: look again now.
                 self._recheck_at = None
-                if self.map.ready and self._map_changed(time.time(), None):
+                if self.map.ready and (self._map_changed(time.time(), None) | self._corrected(time.time())):
                     self._plan()
             try:
                 kind, item = self.inbox.get(timeout=0.2)
@@ -114,7 +118,7 @@ class GlobalPlannerService(Service):
                 if not self._fetch_full_grid():
                     return False
                 return self._map_changed(now, None)
-            return self._map_changed(now, self.map.changed_bounds(item))
+            return self._map_changed(now, self.map.changed_bounds(item)) | self._corrected(now)
         if kind == "goal":
             prev, self.goal = self.goal, item
             new = prev is None or prev.goal_id != item.goal_id
@@ -125,6 +129,10 @@ class GlobalPlannerService(Service):
             return d.replan or new      # a new goal always gets an answer; a re-send only if needed
         if kind == "link":
             return self.core.link_returned(now).replan
+        if kind == "correction":
+            self._correction = item
+            self.count("corrections")
+            return self._corrected(now)
         if kind == "setpoint":
             d = self.core.set_stalled(item.stalled_s, now)
             if d.replan:
@@ -137,6 +145,19 @@ class GlobalPlannerService(Service):
         """Hand the copy itself to the core: it cuts its planning window (and nothing more) out of
         the sparse tiles, now and at every re-plan.  Deltas are applied on this same thread."""
         return self._noted(self.core.set_map_source(self.map, now, changed_region=bounds)).replan
+
+    def _corrected(self, now: float) -> bool:
+        """Hand a received correction to the core once the copy holds its map (``map_seq``)."""
+        c = self._correction
+        if c is None or not self.map.ready or (self.map.seq or 0) < c.map_seq:
+            return False
+        d = self._noted(self.core.map_corrected(c.region, c.shift_m, now))
+        if d.reason is not Reason.RATE_LIMITED:
+            self._correction = None
+        if d.replan:
+            self.count("correction_replans")
+            self.log.info("%s: replanning", d.detail)
+        return d.replan
 
     def _noted(self, d: Any) -> Any:
         if d.reason is Reason.RATE_LIMITED and self._recheck_at is None:

@@ -36,15 +36,18 @@ class ReplanConfig:
         goal_tolerance_m: within this distance of the goal, nothing triggers a replan.
         same_goal_m: goals closer than this to the path's goal are "the same goal".
         min_interval_s: minimum time between two replans caused by map or deviation.
+        correction_m: replan when a loop closure (slam/correction) moved the map by at least
+            this much within this distance of the remaining path.
     """
 
     deviation_m: float = 2.0
     goal_tolerance_m: float = 0.5
     same_goal_m: float = 0.05
     min_interval_s: float = 1.0
+    correction_m: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s"):
+        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s", "correction_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")

@@ -26,6 +26,9 @@ Events (server -> page), all with ``"vehicle"``:
                map); a delta applies to the map base_seq of the same epoch.
     health     {services: {name: {alive, state, host, uptime_s, detail}}}
     goal       {goal_id, x, y, z}            a goal sent (by any ground station)
+    slam       {seq, loop_closures, keyframes, shift_m, newest_shift_m, region, age_from}
+               the last slam/correction: how many loop closures the mapper has made and how
+               far the last correction moved the map (``age_from``: its stamp, epoch s)
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ TRAIL_LEN = 2000
 TRAIL_MIN_STEP_M = 0.05
 POSE_SOURCES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)   # best first
 POSE_STALE_S = 1.0
-COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal")
+COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal", "slam")
 MAX_PENDING_DELTAS = 64
 FULL_MAP_PART_TILES = 1024     # tiles per page event of a full map
 STATE_FIELDS = ("seq", "armed", "mode", "landed", "position", "velocity", "yaw", "yaw_rate",
@@ -244,6 +247,12 @@ class VehicleView:
             ev = {"t": "goal", "vehicle": v, "goal_id": msg.goal_id, "x": msg.x, "y": msg.y,
                   "z": msg.z, "source": msg.source}
             self.latest["goal"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.SlamCorrection):
+            ev = {"t": "slam", "vehicle": v, "seq": msg.seq, "loop_closures": msg.loop_closures,
+                  "keyframes": msg.keyframes, "shift_m": _r(msg.shift_m), "newest_shift_m": _r(msg.newest_shift_m),
+                  "region": [_r(c) for c in msg.region], "age_from": _r(msg.stamp)}
+            self.latest["slam"] = ev
             out.append(ev)
         elif isinstance(msg, m.Health):
             out.append(self.on_health(msg.service, True, msg))

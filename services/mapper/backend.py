@@ -35,6 +35,16 @@ matching against its multi-resolution map, with the odometry prior) and adds the
 * **The corrected pose.**  The front end keeps its own frame; ``correction`` carries its
   newest node to that node's optimised pose, and every pose :meth:`process` returns is the
   front end's pose moved by it.  :meth:`trajectory` gives every scan's pose on the final graph.
+* **Live (the mapper service).**  With ``draw_map``, :attr:`live_map` is the corrected map kept
+  up to date: each new node's rays go into it from the node's optimised pose, and once a loop
+  closure has moved any node by more than ``BackendConfig.redraw_shift_m`` since it was drawn,
+  :attr:`redraw_due` says so and the map is traced again from every node's optimised pose, into
+  a new grid, as slam_toolbox regenerates its map from all scans.  That costs what a map update
+  costs, per node (5-10 ms for a 1600-beam scan of open ground): :meth:`redraw_job` takes a
+  snapshot of the poses and returns a :class:`RedrawJob` that may run on another thread (the
+  ray-tracing kernels release the GIL) while :meth:`process` goes on; :meth:`finish_redraw`
+  draws the nodes added meanwhile and swaps the new map in.  :meth:`redraw` does both at
+  once.  ``keep_trajectory=False`` keeps no list per scan (a flight of hours), only per node.
 
 Counters: ``loop_closures`` (accepted), ``loop_searches``, ``loop_rejected[reason]``, and the
 optimisation times (``optimisation_ms``) for the bench.
@@ -49,6 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from zenav.services.mapper.grid import GridLimitError, MultiResGrid, OccupancyGrid
 from zenav.services.mapper.loopsearch import LikelihoodImage, SearchWindow, search
 from zenav.services.mapper.posegraph import PoseGraph
 from zenav.services.mapper.slam import HectorSlam, ScanQuality, SlamConfig, compose, inverse, relative
@@ -71,6 +82,8 @@ class BackendConfig:
         yaw also per metre); odom_gate: how many of those sigmas the front end may disagree
         by before its edge is replaced by the odometry's (0: never compare);
         odom_check_below_score / odom_check_nodes: when the comparison is made (see above).
+    redraw_shift_m: with ``draw_map``, the live map is drawn again once a node moved this far
+        since it was drawn (translation plus yaw times ``SHIFT_ARM_M``): two cells.
     """
 
     loop_closure: bool = True
@@ -101,12 +114,61 @@ class BackendConfig:
     odom_gate: float = 3.0
     odom_check_below_score: float = 0.5
     odom_check_nodes: int = 30
+    redraw_shift_m: float = 0.1
 
     def __post_init__(self) -> None:
         if self.submap_nodes < 2 or self.search_every < 1 or self.max_candidates < 1:
             raise ValueError("need submap_nodes >= 2, search_every >= 1, max_candidates >= 1")
         if not (self.resolution > 0 and self.voxel_m > 0 and self.points_range_m > 0):
             raise ValueError("resolution, voxel_m and points_range_m must be > 0")
+        if not self.redraw_shift_m > 0:
+            raise ValueError("redraw_shift_m must be > 0")
+
+
+#: a node's yaw change counts as this lever arm (m) in its shift: a wall 5 m away moves by it
+SHIFT_ARM_M = 5.0
+
+
+@dataclass(frozen=True)
+class Correction:
+    """What the optimisations since the map was last drawn moved (see :meth:`GraphSlam.redraw`).
+
+    shift_m: the largest move of a node (translation + yaw x ``SHIFT_ARM_M``); newest_shift_m:
+    how far the last loop closure moved the newest node; region (xmin, ymin, xmax, ymax): the
+    nodes that moved more than a finest cell, where they were and where they are now;
+    closed_at: the stamp of the scan whose node closed the first of these loops."""
+
+    loop_closures: int
+    keyframes: int
+    shift_m: float
+    newest_shift_m: float
+    region: tuple[float, float, float, float]
+    closed_at: float = 0.0        # stamp of the scan that closed the first loop since the drawing
+
+
+class RedrawJob:
+    """The live map drawn again from a snapshot of the poses (see :meth:`GraphSlam.redraw_job`).
+    :meth:`run` touches only its own grid and what the snapshot holds: it may run on another
+    thread while the GraphSlam goes on; then hand it to :meth:`GraphSlam.finish_redraw`."""
+
+    def __init__(self, slam: GraphSlam, correction: Correction | None) -> None:
+        self.correction = correction
+        self.poses = [p.copy() for p in slam.est]
+        self.closures = slam.loop_closures
+        self.grid = slam._new_grid(self.poses[0] if self.poses else np.zeros(3))
+        self._slam = slam
+        self.map_limit = 0
+        self.ms = 0.0
+        self.done = False
+
+    def run(self) -> RedrawJob:
+        t0 = time.perf_counter()
+        for k, pose in enumerate(self.poses):
+            if not self._slam._draw(self.grid, k, pose, count=False):
+                self.map_limit += 1
+        self.ms = (time.perf_counter() - t0) * 1000.0
+        self.done = True
+        return self
 
 
 @dataclass
@@ -140,7 +202,8 @@ class GraphSlam:
 
     def __init__(self, config: SlamConfig | None = None, backend: BackendConfig | None = None,
                  initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 front: HectorSlam | None = None) -> None:
+                 front: HectorSlam | None = None, draw_map: bool = False,
+                 keep_trajectory: bool = True) -> None:
         self.front = front if front is not None else HectorSlam(config, initial_pose)
         self.config = backend or BackendConfig()
         c = self.config
@@ -164,6 +227,24 @@ class GraphSlam:
         self._images: OrderedDict[int, LikelihoodImage] = OrderedDict()
         self._scan_node: list[int] = []              # per processed scan: its node (-1 before one)
         self._scan_front: list[np.ndarray] = []      # per processed scan: the front end's pose
+        self.keep_trajectory = keep_trajectory
+        self._last_front: np.ndarray = self.front.pose.copy()
+        self.draw_map = draw_map
+        self.live = None                             # the live corrected map (draw_map), 1 level
+        self._drawn: list[np.ndarray] = []           # the pose each node was drawn at
+        self.redraws = 0
+        self.redraw_ms: list[float] = []
+        self._drawn_closures = 0                     # loop closures the live map was drawn after
+        self._closure_stamps: list[float] = []       # the closing scan's stamp of each closure since
+        self._stamped_closures = 0                   # closures before _closure_stamps[0]
+        # a front end resumed from a map without a back end (an older state file): the live
+        # map starts from that map, and every redraw too (its scans are not in the graph)
+        self._base = None
+        if draw_map and self.front.map_updates:
+            f = self.front.maps.finest
+            self._base = (f.tile_coords().copy(), f.tile_logodds().copy())
+        if draw_map:
+            self.live = self._new_grid(self.front.pose)
 
     # ------------------------------------------------------------------ front end pass-through
     @property
@@ -185,7 +266,7 @@ class GraphSlam:
     @property
     def pose(self) -> np.ndarray:
         """The corrected pose of the newest scan."""
-        return compose(self.correction, self._scan_front[-1] if self._scan_front else self.front.pose)
+        return compose(self.correction, self._last_front)
 
     def process(self, ranges: np.ndarray, angles: np.ndarray, stamp: float,
                 odom_prior: tuple[float, float, float] | np.ndarray | None = None,
@@ -199,11 +280,15 @@ class GraphSlam:
                 self._check_until = len(self.node_front) + self.config.odom_check_nodes
         if updated:
             odom = None if odom_prior is None else np.asarray(odom_prior, dtype=np.float64).reshape(3)
-            self._add_node(fpose, self.front.last_points, odom)
             res = self.front.config.finest_resolution
             self.node_rays.append((thin(self.front.last_points, res), thin(self.front.last_free, res)))
-        self._scan_node.append(len(self.node_front) - 1)
-        self._scan_front.append(fpose)
+            closures = self.loop_closures
+            self._add_node(fpose, self.front.last_points, odom)
+            self._closure_stamps.extend([float(stamp)] * (self.loop_closures - closures))
+        self._last_front = fpose
+        if self.keep_trajectory:
+            self._scan_node.append(len(self.node_front) - 1)
+            self._scan_front.append(fpose)
         return compose(self.correction, fpose), quality, updated
 
     # ------------------------------------------------------------------ back end
@@ -261,6 +346,9 @@ class GraphSlam:
             self.est[k] = new
         self.correction = compose(new, inverse(fpose))
         self.optimisation_ms.append((time.perf_counter() - t0) * 1000.0)
+        if self.draw_map:
+            self._draw(self.live, k, self.est[k])
+            self._drawn.append(self.est[k].copy())
 
     def _finish(self, sm: _Submap) -> None:
         anchor = self.est[sm.anchor]
@@ -318,35 +406,204 @@ class GraphSlam:
             closed = True
         return closed
 
-    def corrected_map(self, levels: int = 1):
-        """A fresh grid (``levels`` levels at the front end's resolutions) of every node's scan
-        ray-traced from its optimised pose, as the front end would have built it there."""
-        from zenav.services.mapper.grid import MultiResGrid
+    def _new_grid(self, start: np.ndarray, levels: int = 1):
         fc = self.front.config
-        est = self.graph.poses() if len(self.node_front) else np.zeros((0, 3))
-        start = est[0] if len(est) else np.zeros(3)
         grid = MultiResGrid(levels, fc.finest_resolution, fc.initial_size_m, (float(start[0]), float(start[1])),
                             fc.grid, fc.grow_chunk, fc.max_map_bytes)
-        lx, ly, _ = fc.laser_offset
-        for pose, (hits, free) in zip(est, self.node_rays):
-            c, s = math.cos(pose[2]), math.sin(pose[2])
-            ends = _moved(np.vstack([hits, free]).astype(np.float64), pose) if len(hits) + len(free) else None
-            if ends is None:
-                continue
-            hit = np.zeros(len(ends), dtype=np.bool_)
-            hit[:len(hits)] = True
-            sensor = (pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly)
-            grid.update(sensor, ends, hit, weak_from=len(hits))
+        if self._base is not None and levels == 1:
+            grid.levels[0] = OccupancyGrid.from_tiles(*self._base, fc.finest_resolution, fc.grid)
         return grid
+
+    def _draw(self, grid, k: int, pose: np.ndarray, count: bool = True) -> bool:
+        """Node ``k``'s rays into ``grid`` from ``pose``; False when the memory limit refused it
+        (counted in the front end's ``map_limit`` with ``count``)."""
+        hits, free = self.node_rays[k]
+        if len(hits) + len(free) == 0:
+            return True
+        lx, ly, _ = self.front.config.laser_offset
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        ends = _moved(np.vstack([hits, free]).astype(np.float64), pose)
+        hit = np.zeros(len(ends), dtype=np.bool_)
+        hit[:len(hits)] = True
+        sensor = (pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly)
+        try:
+            grid.update(sensor, ends, hit, weak_from=len(hits))
+        except GridLimitError:
+            if count:
+                self.front.rejected["map_limit"] += 1
+            return False
+        return True
+
+    def corrected_map(self, levels: int = 1):
+        """A new grid (``levels`` levels at the front end's resolutions) of every node's scan
+        ray-traced from its optimised pose, as the front end would have built it there."""
+        est = self.graph.poses() if len(self.node_front) else np.zeros((0, 3))
+        grid = self._new_grid(est[0] if len(est) else np.zeros(3), levels)
+        for k, pose in enumerate(est):
+            self._draw(grid, k, pose)
+        return grid
+
+    # ------------------------------------------------------------------ live map (draw_map)
+    @property
+    def live_map(self):
+        """The corrected map, kept up to date (finest level; None without ``draw_map``)."""
+        return None if self.live is None else self.live.finest
+
+    def _closed_at_since(self, closures: int) -> float:
+        """The stamp of the scan that closed loop number ``closures + 1`` (0: none since)."""
+        i = closures - self._stamped_closures
+        return self._closure_stamps[i] if 0 <= i < len(self._closure_stamps) else 0.0
+
+    def pending_correction(self) -> Correction | None:
+        """How far the graph moved the nodes since they were drawn (None: less than a cell)."""
+        if not self._drawn:
+            return None
+        est = np.asarray(self.est)
+        drawn = np.asarray(self._drawn)
+        dyaw = np.abs(np.remainder(est[:, 2] - drawn[:, 2] + math.pi, 2 * math.pi) - math.pi)
+        shift = np.hypot(*(est[:, :2] - drawn[:, :2]).T) + dyaw * SHIFT_ARM_M
+        moved = shift > self.front.config.finest_resolution
+        if not moved.any():
+            return None
+        both = np.vstack([est[moved, :2], drawn[moved, :2]])
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        return Correction(self.loop_closures, len(est), float(shift.max()), self.last_correction_m,
+                          (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+                          self._closed_at_since(self._drawn_closures))
+
+    @property
+    def redraw_due(self) -> bool:
+        """A loop closure moved some node by more than ``redraw_shift_m`` since it was drawn."""
+        if not (self.draw_map and self.loop_closures > self._drawn_closures):
+            return False
+        c = self.pending_correction()
+        return c is not None and c.shift_m > self.config.redraw_shift_m
+
+    def redraw_job(self) -> RedrawJob:
+        """A snapshot of the poses to draw the live map again from (see :class:`RedrawJob`)."""
+        if not self.draw_map:
+            raise RuntimeError("redraw: this GraphSlam keeps no live map (draw_map=False)")
+        return RedrawJob(self, self.pending_correction())
+
+    def finish_redraw(self, job: RedrawJob) -> Correction | None:
+        """Swap in the map ``job`` drew, with the nodes added since its snapshot drawn into it
+        too; returns what moved between the previous drawing and the snapshot."""
+        if not job.done:
+            raise RuntimeError("finish_redraw: the job has not run")
+        n = len(job.poses)
+        for k in range(n, len(self.est)):
+            self._draw(job.grid, k, self.est[k])
+        self.front.rejected["map_limit"] += job.map_limit
+        self.live = job.grid
+        self._drawn = job.poses + [p.copy() for p in self.est[n:]]
+        self._stamped_closures, self._closure_stamps = job.closures, self._closure_stamps[
+            job.closures - self._stamped_closures:]
+        self._drawn_closures = job.closures
+        self.redraws += 1
+        self.redraw_ms.append(job.ms)
+        return job.correction
+
+    def redraw(self) -> Correction | None:
+        """Draw the live map again from the current poses, here and now (a new
+        :attr:`live_map` object); returns what moved since the last drawing."""
+        return self.finish_redraw(self.redraw_job().run())
 
     # ------------------------------------------------------------------ results
     def trajectory(self) -> np.ndarray:
-        """Every processed scan's pose on the current graph, (N, 3)."""
+        """Every processed scan's pose on the current graph, (N, 3) (with ``keep_trajectory``;
+        without it, every node's)."""
+        if not self.keep_trajectory:
+            return self.graph.poses() if len(self.node_front) else np.zeros((0, 3))
         est = self.graph.poses() if len(self.node_front) else np.zeros((0, 3))
         out = np.empty((len(self._scan_front), 3))
         for i, (n, f) in enumerate(zip(self._scan_node, self._scan_front)):
             out[i] = f if n < 0 else compose(est[n], relative(self.node_front[n], f))
         return out
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """The back end as arrays (per-node lists flattened with offsets) and a JSON-able
+        dict of counters: with the front end's own state, :meth:`restore` continues from it."""
+        n = len(self.node_front)
+
+        def ragged(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+            off = np.zeros(len(lists) + 1, dtype=np.int64)
+            off[1:] = np.cumsum([len(p) for p in lists]) if lists else []
+            flat = np.vstack(lists).astype(np.float32) if lists and off[-1] else np.zeros((0, 2), np.float32)
+            return flat, off
+
+        g = self.graph.state()
+        arrays: dict[str, np.ndarray] = {
+            "graph_guesses": g["guesses"], "graph_poses": g["poses"],
+            "graph_edges": np.array(g["edges"], dtype=np.float64).reshape(-1, 9),
+            "node_front": np.array(self.node_front, dtype=np.float64).reshape(n, 3),
+            "node_odom": np.array([o if o is not None else np.full(3, np.nan) for o in self.node_odom],
+                                  dtype=np.float64).reshape(n, 3),
+            "submap_anchors": np.array([sm.anchor for sm in self.submaps], dtype=np.int64),
+            "submap_sizes": np.array([len(sm.nodes) for sm in self.submaps], dtype=np.int64),
+            "correction": np.asarray(self.correction, dtype=np.float64),
+            "last_front": np.asarray(self._last_front, dtype=np.float64),
+        }
+        for name, lists in (("points", self.node_points), ("hits", [r[0] for r in self.node_rays]),
+                            ("free", [r[1] for r in self.node_rays])):
+            arrays[f"node_{name}"], arrays[f"node_{name}_offsets"] = ragged(lists)
+        meta = {"disagreements": self.disagreements, "loop_closures": self.loop_closures,
+                "loop_searches": self.loop_searches, "loop_rejected": dict(self.loop_rejected),
+                "last_correction_m": self.last_correction_m, "implausible_seen": self._implausible_seen,
+                "weak": self._weak, "check_until": self._check_until}
+        return arrays, meta
+
+    @classmethod
+    def restore(cls, front: HectorSlam, arrays: dict[str, np.ndarray], meta: dict,
+                backend: BackendConfig | None = None, draw_map: bool = False,
+                keep_trajectory: bool = True) -> GraphSlam:
+        """A GraphSlam continuing from :meth:`state` output, around the resumed ``front``."""
+        g = cls(backend=backend, front=front, draw_map=False, keep_trajectory=keep_trajectory)
+        n = len(arrays["node_front"])
+        for name in ("graph_guesses", "graph_poses", "node_odom"):
+            if len(arrays[name]) != n:
+                raise ValueError(f"back end state: {len(arrays[name])} {name} for {n} nodes")
+
+        def unragged(name: str) -> list[np.ndarray]:
+            flat, off = arrays[f"node_{name}"], arrays[f"node_{name}_offsets"]
+            if len(off) != n + 1 or off[-1] != len(flat) or np.any(np.diff(off) < 0):
+                raise ValueError(f"back end state: node_{name} offsets do not match {n} nodes")
+            return [np.asarray(flat[off[i]:off[i + 1]], dtype=np.float32) for i in range(n)]
+
+        g.graph = PoseGraph.from_state({"guesses": arrays["graph_guesses"], "poses": arrays["graph_poses"],
+                                        "edges": arrays["graph_edges"].tolist()}, loop_kernel=g.config.loop_kernel)
+        g.node_front = [np.array(p, dtype=np.float64) for p in arrays["node_front"]]
+        g.node_odom = [None if np.isnan(o).any() else np.array(o, dtype=np.float64) for o in arrays["node_odom"]]
+        g.node_points = unragged("points")
+        g.node_rays = list(zip(unragged("hits"), unragged("free")))
+        g.est = list(g.graph.poses())
+        start = 0
+        for anchor, size in zip(arrays["submap_anchors"].tolist(), arrays["submap_sizes"].tolist()):
+            if anchor != start or size < 1 or anchor + size > n:
+                raise ValueError("back end state: submaps do not tile the nodes")
+            sm = _Submap(anchor=int(anchor), nodes=list(range(anchor, anchor + size)))
+            if size == g.config.submap_nodes:
+                g._finish(sm)
+            g.submaps.append(sm)
+            start += size
+        if start != n:
+            raise ValueError("back end state: submaps do not tile the nodes")
+        g.correction = np.array(arrays["correction"], dtype=np.float64)
+        g._last_front = np.array(arrays["last_front"], dtype=np.float64)
+        g.disagreements = int(meta["disagreements"])
+        g.loop_closures = int(meta["loop_closures"])
+        g.loop_searches = int(meta["loop_searches"])
+        g.loop_rejected.update(meta["loop_rejected"])
+        g.last_correction_m = float(meta["last_correction_m"])
+        g._implausible_seen = int(meta["implausible_seen"])
+        g._weak = bool(meta["weak"])
+        g._check_until = int(meta["check_until"])
+        g._drawn_closures = g._stamped_closures = g.loop_closures
+        if draw_map:
+            g.draw_map = True
+            g.live = g.corrected_map(levels=1)
+            g._drawn = [p.copy() for p in g.est]
+        return g
 
     def stats(self) -> dict:
         ms = np.array(self.optimisation_ms) if self.optimisation_ms else np.zeros(1)

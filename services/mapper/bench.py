@@ -56,14 +56,21 @@ def _warm_up() -> None:
     slam.matcher._search(slam.maps.levels[-1], np.zeros((4, 2)), np.zeros(3))
 
 
+#: with --live, the redraw pacing of the mapper service (redraw_interval_s 5 s) in scans at 10 Hz
+LIVE_REDRAW_SCANS = 50
+
+
 def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
-            progress: bool = True, backend: BackendConfig | None = None
+            progress: bool = True, backend: BackendConfig | None = None, live: bool = False
             ) -> tuple[np.ndarray, np.ndarray, float, GraphSlam]:
     """Replay ``lasers`` through the front end and the back end (``backend``, default
     :class:`BackendConfig`); returns (stamps, every scan's pose on the final graph, seconds in
     process(), slam); the CPU seconds of those calls are in ``slam.bench_cpu_s`` and the front
-    end's own poses in ``slam.bench_front_poses``."""
-    slam = GraphSlam(config, backend or BackendConfig())
+    end's own poses in ``slam.bench_front_poses``.  ``live``: as the mapper service runs it,
+    drawing the corrected map as it goes and again after loop closures (at most every
+    ``LIVE_REDRAW_SCANS`` scans), the drawing timed with the rest."""
+    slam = GraphSlam(config, backend or BackendConfig(), draw_map=live)
+    last_redraw = -LIVE_REDRAW_SCANS
     stamps = np.empty(len(lasers))
     poses = np.empty((len(lasers), 3))
     spent = cpu = 0.0
@@ -73,6 +80,9 @@ def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
         pose, _, _ = slam.process(rec.ranges, rec.angles, rec.stamp,
                                   odom_prior=rec.odom if use_odometry else None,
                                   max_range=rec.max_range)
+        if live and i - last_redraw >= LIVE_REDRAW_SCANS and slam.redraw_due:
+            slam.redraw()
+            last_redraw = i
         spent += time.perf_counter() - t0
         cpu += time.thread_time() - c0
         stamps[i] = rec.stamp
@@ -123,6 +133,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="ignore the log's wheel odometry (scan matching alone)")
     ap.add_argument("--no-loop-closure", action="store_true",
                     help="the front end alone (no loop-closure search; the graph only chains scans)")
+    ap.add_argument("--live", action="store_true",
+                    help="as the mapper service runs: the corrected map drawn as it goes and again "
+                         f"after loop closures (at most every {LIVE_REDRAW_SCANS} scans), timed too")
     ap.add_argument("--max-scans", type=int, default=0, help="use only the first N scans")
     ap.add_argument("--synthetic-beams", type=int, default=1600,
                     help="also time synthetic scans with this many beams (0: skip)")
@@ -144,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     config = SlamConfig()
     _warm_up()
     backend = BackendConfig(loop_closure=not args.no_loop_closure)
-    stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress, backend)
+    stamps, poses, spent, slam = run_log(lasers, config, not args.no_odometry, progress, backend, args.live)
     n = len(lasers)
     st = slam.stats()
     out: dict[str, object] = {
@@ -167,7 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         "odometry_disagreements": st["disagreements"],
         "optimisation_ms_median": st["optimisation_ms_median"],
         "optimisation_ms_p99": st["optimisation_ms_p99"],
+        "live": args.live,
     }
+    if args.live:
+        r = np.array(slam.redraw_ms) if slam.redraw_ms else np.zeros(1)
+        out.update({"redraws": slam.redraws, "redraw_ms_median": float(np.median(r)),
+                    "redraw_ms_max": float(r.max())})
     print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
           f"{out['scans_per_s']:.0f} scans/s (one core; {out['scans_per_cpu_s']:.0f} per CPU "
           f"second), prior: "
@@ -178,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{st['optimisation_ms_median']:.2f} ms median, {st['optimisation_ms_p99']:.1f} ms p99; "
           f"{st['disagreements']} matches disagreed with the odometry (edge from odometry)"
           + ("" if backend.loop_closure else " (--no-loop-closure)"))
+    if args.live:
+        print(f"  live map: drawn again {out['redraws']} times, {out['redraw_ms_median']:.0f} ms median, "
+              f"{out['redraw_ms_max']:.0f} ms max (included in the rate)")
     if args.relations:
         relations = read_relations(args.relations)
         errs = relation_errors(stamps, poses, relations)
@@ -197,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(inverse(rel)∘est order: {out['trans_error_m_mean_other_order']:.4f} m)")
     if args.png:
         t0 = time.perf_counter()
-        grid = slam.corrected_map().finest if backend.loop_closure else slam.maps.finest
+        grid = (slam.corrected_map().finest if backend.loop_closure
+                else slam.live_map if args.live else slam.maps.finest)
         rebuilt = time.perf_counter() - t0
         export_png(grid, args.png, trajectory=poses)
         print(f"  map written to {args.png}" + (f" (rebuilt from the graph's {st['nodes']} nodes in "

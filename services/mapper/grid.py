@@ -206,7 +206,7 @@ def _slot(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp: np.nda
     return s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)     # nogil: the mapper redraws a map on a thread of its own
 def update_kernel(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp: np.ndarray,
                   txy: np.ndarray, geo: np.ndarray, used: np.ndarray, stamp: int, res: float,
                   sx: float, sy: float, ends: np.ndarray, hit: np.ndarray,
@@ -283,7 +283,7 @@ def update_kernel(index: np.ndarray, pool: np.ndarray, marks: np.ndarray, tstamp
     return changed
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def plan_kernel(ends: np.ndarray, sx: float, sy: float, inv: float, index: np.ndarray,
                 geo: np.ndarray) -> tuple[int, int, int, int, int, int]:
     """Tile bounding box ``(lo_x, lo_y, hi_x, hi_y)`` of a scan's end points and sensor (as

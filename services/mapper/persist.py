@@ -5,6 +5,9 @@
   its resolution, the pose, the odometry reference and the counters in one ``.npz``, written
   atomically (temporary file in the same directory, fsync, rename), so a crash mid-write
   leaves the previous file intact.  Version 1 files (one dense array per level) still load.
+  Saving a :class:`~.backend.GraphSlam` adds its pose graph (nodes, edges, each node's points
+  and rays, submaps, counters: version 3); :func:`load_graph_state` resumes it, and resumes
+  an older file's map with a new graph.
 * :func:`export_map_server`: ROS ``map_server`` YAML + binary PGM (P5) of a grid (the
   bounding box of its tiles).
 * :func:`export_png`: a PNG of a grid (optionally with a trajectory), coarsened
@@ -21,11 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from zenav.gridsync import coarsen
+from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.grid import OccupancyGrid
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
 
-STATE_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+STATE_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 PNG_MAX_PIXELS = 4000
 """export_png coarsens a map wider or taller than this many cells."""
 
@@ -55,8 +59,10 @@ def _atomic_write(path: Path, write) -> None:
         pass
 
 
-def save_state(slam: HectorSlam, path: str | Path) -> None:
-    """Write the full SLAM state to ``path`` (.npz) atomically."""
+def save_state(slam: HectorSlam | GraphSlam, path: str | Path) -> None:
+    """Write the full SLAM state (with a GraphSlam's back end) to ``path`` (.npz) atomically."""
+    graph = slam if isinstance(slam, GraphSlam) else None
+    slam = slam.front if graph is not None else slam
     st = slam.state()
     arrays: dict[str, np.ndarray] = {}
     for k, g in enumerate(slam.maps.levels):
@@ -77,6 +83,10 @@ def save_state(slam: HectorSlam, path: str | Path) -> None:
                                   else np.zeros(3))
     arrays["has_last_odom"] = np.array(st["last_odom"] is not None)
     arrays["last_odom"] = st["last_odom"] if st["last_odom"] is not None else np.zeros(3)
+    if graph is not None:
+        b_arrays, b_meta = graph.state()
+        arrays.update({f"backend_{k}": v for k, v in b_arrays.items()})
+        meta["backend"] = b_meta
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     _atomic_write(Path(path), lambda fh: np.savez_compressed(fh, **arrays))
 
@@ -125,6 +135,24 @@ def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam
     slam.map_updates = int(meta["map_updates"])
     slam.rejected.update(meta["rejected"])
     return slam
+
+
+def load_graph_state(path: str | Path, config: SlamConfig | None = None,
+                     backend: BackendConfig | None = None, draw_map: bool = False,
+                     keep_trajectory: bool = True) -> GraphSlam:
+    """A :class:`GraphSlam` resumed from :func:`save_state` output: its pose graph when the file
+    holds one, else (an older file, a front end's) the map with a new graph.  Errors as
+    :func:`load_state`."""
+    front = load_state(path, config)
+    with np.load(Path(path), allow_pickle=False) as z:
+        meta = json.loads(bytes(z["meta"]).decode())
+        if "backend" not in meta:
+            return GraphSlam(backend=backend, front=front, draw_map=draw_map, keep_trajectory=keep_trajectory)
+        arrays = {k[len("backend_"):]: z[k] for k in z.files if k.startswith("backend_")}
+    try:
+        return GraphSlam.restore(front, arrays, meta["backend"], backend, draw_map, keep_trajectory)
+    except (KeyError, TypeError, IndexError) as exc:
+        raise ValueError(f"{path}: bad back end state ({exc!r})") from exc
 
 
 def _image_rows(grid: OccupancyGrid) -> np.ndarray:

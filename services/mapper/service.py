@@ -2,8 +2,18 @@
 
 Keys: subscribes ``lidar/scan`` and, with ``use_odometry``, ``fc/state``; publishes
 ``slam/pose`` per scan (recoverable after a link outage), ``map/grid`` as deltas of changed
-tiles within a link budget (bulk; see tiles.TilePublisher), and answers queries on
-``map/grid`` with the whole published map as its tiles, in samples of bounded size.
+tiles within a link budget (bulk; see tiles.TilePublisher), ``slam/correction`` after a loop
+closure, and answers queries on ``map/grid`` with the whole published map as its tiles, in
+samples of bounded size.
+
+The SLAM is :class:`~.backend.GraphSlam`: the Hector front end and the loop-closing pose graph.
+``slam/pose`` is the corrected pose; the published map is the corrected map (the graph's
+live map): each keyframe is drawn into it from its optimised pose, and after a loop closure
+that moved keyframes by more than ``backend.redraw_shift_m`` the whole map is drawn again
+from the optimised poses (at most every ``redraw_interval_s``, on a thread of its own while
+the SLAM goes on).  The changed tiles go out as
+ordinary deltas; once all of them are out, ``slam/correction`` says how far and where the map
+moved, and at which map seq the corrected map is complete.
 
 Config ``[services.mapper]`` (defaults):
     use_odometry = true        fc/state position + yaw as the matcher's prior; the map frame
@@ -17,8 +27,11 @@ Config ``[services.mapper]`` (defaults):
     export_dir = ""            on exit also write map.yaml + map.pgm (ROS map_server) + map.png
     levels = 3  finest_resolution = 0.05  map_update_distance = 0.2  map_update_angle = 0.1
     max_range = 40.0  no_return_free_range = 10.0               (see slam.SlamConfig)
+    redraw_interval_s = 5.0    least time between two redraws of the corrected map
     [services.mapper.matcher] / [services.mapper.grid]: MatcherConfig / GridParams fields, e.g.
     prior_weight_xy, prior_weight_yaw (how much the odometry prior counts against the scan)
+    [services.mapper.backend] (and .backend.window): BackendConfig (SearchWindow) fields, e.g.
+    loop_closure = false to run the front end alone
 The data folder is :func:`zenav.config.data_dir` (``$ZENAV_DATA``, else ``~/.local/share/zenav``).
 
 The SLAM (numba kernels) is imported, configured and resumed by ``load()``, after the
@@ -46,10 +59,12 @@ from zenav.service import Service
 from zenav.services.mapper.tiles import PublishConfig, TilePublisher
 
 if TYPE_CHECKING:
-    from zenav.services.mapper.slam import HectorSlam, SlamConfig
+    from zenav.services.mapper.backend import BackendConfig, Correction, GraphSlam, RedrawJob
+    from zenav.services.mapper.slam import SlamConfig
 
 _PUBLISH_KEYS = {f.name for f in fields(PublishConfig)}
-_SHELL_KEYS = {"use_odometry", "state_file", "resume", "save_period_s", "export_dir"} | _PUBLISH_KEYS
+_SHELL_KEYS = {"use_odometry", "state_file", "resume", "save_period_s", "export_dir",
+               "redraw_interval_s"} | _PUBLISH_KEYS
 #: scans over which the median CPU time per scan is taken (health counter scan_cpu_us_median)
 CPU_WINDOW = 100
 
@@ -60,6 +75,10 @@ ODOM_MATCH_S = 10.0
 #: a scan newer than the newest fc/state by more than this (and less than ODOM_MATCH_S) is
 #: dropped: its prior would be where the vehicle was seconds ago
 ODOM_STALE_S = 0.3
+#: slam/correction goes out once the corrected map's tiles are all sent, or after this long
+CORRECTION_ANNOUNCE_MAX_S = 15.0
+#: keyframes carried by slam/correction (thinned evenly; the message's limit)
+CORRECTION_TRAJECTORY_MAX = 4096
 
 
 def slam_config(cfg: dict[str, Any]) -> SlamConfig:
@@ -69,7 +88,7 @@ def slam_config(cfg: dict[str, Any]) -> SlamConfig:
     from zenav.services.mapper.matcher import MatcherConfig
     from zenav.services.mapper.slam import SlamConfig
     slam_keys = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
-    unknown = set(cfg) - slam_keys - _SHELL_KEYS - {"matcher", "grid"}
+    unknown = set(cfg) - slam_keys - _SHELL_KEYS - {"matcher", "grid", "backend"}
     if unknown:
         raise ValueError(f"unknown services.mapper setting(s) {sorted(unknown)}")
     kw: dict[str, Any] = {k: cfg[k] for k in slam_keys if k in cfg}
@@ -83,6 +102,24 @@ def slam_config(cfg: dict[str, Any]) -> SlamConfig:
         if sub:
             kw[name] = cls(**sub)
     return SlamConfig(**kw)
+
+
+def backend_config(cfg: dict[str, Any]) -> BackendConfig:
+    """BackendConfig from ``[services.mapper.backend]`` (its ``window`` sub-table: SearchWindow)."""
+    from zenav.services.mapper.backend import BackendConfig
+    from zenav.services.mapper.loopsearch import SearchWindow
+    sub = dict(cfg.get("backend", {}))
+    names = {f.name for f in fields(BackendConfig)}
+    bad = set(sub) - names
+    if bad:
+        raise ValueError(f"unknown services.mapper.backend setting(s) {sorted(bad)}")
+    if "window" in sub:
+        win = dict(sub["window"])
+        bad = set(win) - {f.name for f in fields(SearchWindow)}
+        if bad:
+            raise ValueError(f"unknown services.mapper.backend.window setting(s) {sorted(bad)}")
+        sub["window"] = SearchWindow(**win)
+    return BackendConfig(**sub)
 
 
 class MapperService(Service):
@@ -99,8 +136,14 @@ class MapperService(Service):
         self.export_dir = c.get("export_dir", "")
         sf = c.get("state_file", f"mapper-{self.keys.vehicle}.npz")
         self.state_file = Path(sf) if Path(sf).is_absolute() else data_dir() / sf
-        self.slam: HectorSlam | None = None
+        self.redraw_interval = float(c.get("redraw_interval_s", 5.0))
+        self.slam: GraphSlam | None = None
+        self._last_redraw = -math.inf
+        self._announce: tuple[Correction, float] | None = None   # redrawn, not yet announced
+        self._redraw_job: RedrawJob | None = None                # drawing on its thread
+        self._correction_seq = 0
         self.pose_pub = self.bus.publisher(self.keys.slam_pose, msg.Pose, cache=1000)
+        self.correction_pub = self.bus.publisher(self.keys.slam_correction, msg.SlamCorrection, cache=1)
         self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
         self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
         self._odom: tuple[float, float, float, float] | None = None      # x, y, yaw, stamp
@@ -117,15 +160,18 @@ class MapperService(Service):
     def load(self) -> None:
         """The SLAM settings (numba kernels behind them) and the saved map, after the token:
         scans queue meanwhile, and a query finds no map yet, as before the first delta."""
-        from zenav.services.mapper.persist import load_state
+        from zenav.services.mapper.persist import load_graph_state
         self.slam_cfg = slam_config(self.cfg)
+        self.backend_cfg = backend_config(self.cfg)
         self.tiles = TilePublisher(self.slam_cfg.finest_resolution, self.slam_cfg.grow_chunk,
                                    epoch=time.time_ns() // 1_000_000, config=self.pub_cfg)
         if bool(self.cfg.get("resume", True)) and self.state_file.exists():
             try:
-                slam = load_state(self.state_file, self.slam_cfg)
-                self.tiles.prime(slam.maps.finest)          # receivers query it whole
-                self.log.info("resumed the map from %s (%d scans)", self.state_file, slam.scans_processed)
+                slam = load_graph_state(self.state_file, self.slam_cfg, self.backend_cfg,
+                                        draw_map=True, keep_trajectory=False)
+                self.tiles.prime(slam.live_map)              # receivers query it whole
+                self.log.info("resumed the map from %s (%d scans, %d keyframes, %d loop closures)",
+                              self.state_file, slam.scans_processed, len(slam.node_front), slam.loop_closures)
                 self.slam = slam
             except (OSError, ValueError) as exc:
                 self.log.error("cannot resume from %s (%s): starting a new map", self.state_file, exc)
@@ -163,6 +209,7 @@ class MapperService(Service):
             if scan is not None:
                 self._process(scan)
             now = time.monotonic()
+            self._redraw(now)
             if now >= next_pub:
                 next_pub = now + self.publish_period
                 self._publish_map()
@@ -194,9 +241,10 @@ class MapperService(Service):
             if self.use_odometry and odom is None:
                 self.count("scans_waiting_for_odometry")
                 return
-            from zenav.services.mapper.slam import HectorSlam
+            from zenav.services.mapper.backend import GraphSlam
             start = (odom[0], odom[1], odom[2]) if odom is not None else (0.0, 0.0, 0.0)
-            self.slam = HectorSlam(self.slam_cfg, initial_pose=start)
+            self.slam = GraphSlam(self.slam_cfg, self.backend_cfg, initial_pose=start, draw_map=True,
+                                  keep_trajectory=False)
             self.log.info("new map at pose (%.2f, %.2f, %.1f deg)", start[0], start[1], math.degrees(start[2]))
         prior = (odom[0], odom[1], odom[2]) if (self.use_odometry and odom is not None) else None
         t0 = time.thread_time()
@@ -212,18 +260,60 @@ class MapperService(Service):
                                    yaw=float(math.remainder(pose[2], 2 * math.pi)),
                                    quality=float(min(max(quality.score, 0.0), 1.0)), scan_stamp=s.stamp))
 
+    def _redraw(self, now: float) -> None:
+        """Draw the corrected map again after a loop closure moved it: paced, on a thread of
+        its own (the SLAM goes on meanwhile), swapped in here once drawn."""
+        slam = self.slam
+        if slam is None:
+            return
+        job = self._redraw_job
+        if job is not None:
+            if not job.done:
+                return
+            self._redraw_job = None
+            moved = slam.finish_redraw(job)
+            self.count("map_redraws")
+            if moved is not None:
+                self.log.info("loop closure #%d: map redrawn from %d keyframes in %.0f ms (moved up to "
+                              "%.2f m, newest pose %.2f m)", moved.loop_closures, moved.keyframes, job.ms,
+                              moved.shift_m, moved.newest_shift_m)
+                self._announce = (moved, now + CORRECTION_ANNOUNCE_MAX_S)
+            return
+        if now - self._last_redraw < self.redraw_interval or not slam.redraw_due:
+            return
+        self._last_redraw = now
+        self._redraw_job = slam.redraw_job()
+        threading.Thread(target=self._redraw_job.run, name="mapper-redraw", daemon=True).start()
+
     def _publish_map(self) -> None:
         if self.slam is None or self.tiles is None:
             return
-        g = self.slam.maps.finest
-        delta = self.tiles.collect(g, time.monotonic())
-        if delta is None:
-            return
-        self.delta_pub.put(delta)
-        self.count("map_deltas")
-        cpu = self._cpu_median_us()
-        self.detail = (f"map {g.n_tiles} tiles ({self.slam.maps.nbytes / 1e6:.1f} MB), seq {delta.seq}, "
-                       f"{self.slam.scans_processed} scans, cpu/scan {cpu / 1000:.1f} ms")
+        g = self.slam.live_map
+        now = time.monotonic()
+        delta = self.tiles.collect(g, now)
+        if delta is not None:
+            self.delta_pub.put(delta)
+            self.count("map_deltas")
+            cpu = self._cpu_median_us()
+            self.detail = (f"map {g.n_tiles} tiles ({(self.slam.maps.nbytes + g.nbytes) / 1e6:.1f} MB), seq {delta.seq}, "
+                           f"{self.slam.scans_processed} scans, {self.slam.loop_closures} loop closures, "
+                           f"cpu/scan {cpu / 1000:.1f} ms")
+        if self._announce is not None and (self.tiles.waiting == 0 or now >= self._announce[1]):
+            self._announce_correction(self._announce[0])
+            self._announce = None
+
+    def _announce_correction(self, c: Correction) -> None:
+        traj = np.asarray(self.slam.est, dtype=np.float32).reshape(-1, 3)
+        if len(traj) > CORRECTION_TRAJECTORY_MAX:
+            traj = traj[np.linspace(0, len(traj) - 1, CORRECTION_TRAJECTORY_MAX).astype(np.int64)]
+        traj = traj.copy()
+        traj[:, 2] = np.remainder(traj[:, 2] + math.pi, 2 * math.pi) - math.pi
+        self._correction_seq += 1
+        self.correction_pub.put(msg.SlamCorrection(
+            seq=self._correction_seq, loop_closures=c.loop_closures, keyframes=c.keyframes,
+            shift_m=c.shift_m, newest_shift_m=c.newest_shift_m, region=c.region,
+            map_seq=self.tiles.seq, closed_at=c.closed_at, trajectory=traj))
+        self.count("corrections_announced")
 
     def _cpu_median_us(self) -> int:
         return int(np.median(self._cpu_us)) if self._cpu_us else 0
@@ -245,10 +335,23 @@ class MapperService(Service):
             out["scans_processed"] = self.slam.scans_processed
             out["map_updates"] = self.slam.map_updates
             out["scan_cpu_us_median"] = self._cpu_median_us()     # CPU per scan, last CPU_WINDOW scans
-            out["map_bytes"] = self.slam.maps.nbytes              # allocated tiles + index, all levels
-            out["map_tiles"] = self.slam.maps.finest.n_tiles
+            live = self.slam.live_map
+            # allocated tiles + index: the front end's levels and the corrected map
+            out["map_bytes"] = self.slam.maps.nbytes + (live.nbytes if live is not None else 0)
+            out["map_tiles"] = live.n_tiles if live is not None else self.slam.maps.finest.n_tiles
             for k, v in self.slam.rejected.items():
                 out[f"slam_rejected.{k}"] = int(v)
+            s = self.slam
+            out["keyframes"] = len(s.node_front)
+            out["loop_closures"] = s.loop_closures
+            out["loop_searches"] = s.loop_searches
+            for k, v in s.loop_rejected.items():
+                out[f"loop_rejected.{k}"] = int(v)
+            out["odometry_disagreements"] = s.disagreements
+            out["last_correction_mm"] = int(round(s.last_correction_m * 1000))
+            out["redraw_ms_last"] = int(round(s.redraw_ms[-1])) if s.redraw_ms else 0
+            recent = s.optimisation_ms[-CPU_WINDOW:]
+            out["optimisation_us_median"] = int(np.median(recent) * 1000) if recent else 0
         if self.tiles is not None:
             out["map_published_bytes"] = self.tiles.sent_bytes    # compressed, what a query answers
             out["map_delta_bytes"] = self.tiles.bytes_sent        # tile payload sent so far
@@ -263,6 +366,7 @@ class MapperService(Service):
             from zenav.services.mapper.persist import export_map_server, export_png
             d = self.host_cfg.resolve(self.export_dir)
             d.mkdir(parents=True, exist_ok=True)
-            export_map_server(self.slam.maps.finest, d / "map.yaml")
-            export_png(self.slam.maps.finest, d / "map.png")
+            grid = self.slam.corrected_map(levels=1).finest
+            export_map_server(grid, d / "map.yaml")
+            export_png(grid, d / "map.png")
             self.log.info("map exported to %s", d)

@@ -105,6 +105,7 @@ class TilePublisher:
         (see :attr:`PublishConfig.min_change`) since they were last sent."""
         if self._grid_id != id(grid):                 # a new grid object: look at every tile
             self._grid_id, self._stamp = id(grid), -2
+            self._vanished(grid)
         slots = grid.touched_since(self._stamp)
         self._stamp = grid.stamp
         if not len(slots):
@@ -128,6 +129,19 @@ class TilePublisher:
                 continue
             old = self._waiting.get(key)
             self._waiting[key] = (key not in self.sent, old[1] if old else self._round, data)
+
+    def _vanished(self, grid: OccupancyGrid) -> None:
+        """Tiles sent before that a new grid (a map drawn again after a loop closure) does not
+        hold go out as unknown, so receivers drop what the old drawing put there."""
+        have = {(int(x), int(y)) for x, y in grid.tile_coords().tolist()}
+        gone = [k for k in self.sent if k not in have]
+        if not gone:
+            return
+        unknown = zlib.compress(np.full(self.tile * self.tile, -1, dtype=np.int8).tobytes(), self.config.zlib_level)
+        self._round += 1
+        for key in gone:
+            if self.sent[key] != unknown:
+                self._waiting[key] = (False, self._round, unknown)
 
     def prime(self, grid: OccupancyGrid) -> None:
         """Publish ``grid`` as it is (a resumed map) as map 1 of this run without a delta:

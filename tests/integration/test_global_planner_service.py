@@ -79,4 +79,22 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 4 and s.state != "planning"), None), 10.0)
     assert st and st.state == "ok", st
     assert np.allclose(paths[-1].points[-1], (136.0, 10.0)) and st.code == "ok"
+
+    # A loop closure moved the map under the path: the correction waits for the delta that
+    # completes the corrected map (map_seq 3), then the path is planned again.
+    corr = bus.publisher(K.slam_correction, m.SlamCorrection)
+    n = len(paths)
+    corr.put(m.SlamCorrection(seq=1, loop_closures=1, keyframes=40, shift_m=0.9, newest_shift_m=0.4,
+                              region=(40.0, 5.0, 60.0, 15.0), map_seq=3, trajectory=np.zeros((0, 3), np.float32)))
+    assert not wait_for(lambda: len(paths) > n, 2.0)
+    bus.publisher(K.map_grid, m.GridDelta, bulk=True).put(
+        m.GridDelta(seq=3, base_seq=2, epoch=0, resolution=RES, tile=64, tiles=[]))
+    assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
+    st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
+    assert st.reason.startswith("map_corrected"), st
+    # one far from the path changes nothing
+    n = len(paths)
+    corr.put(m.SlamCorrection(seq=2, loop_closures=2, keyframes=41, shift_m=0.9, newest_shift_m=0.4,
+                              region=(40.0, 40.0, 60.0, 50.0), map_seq=3, trajectory=np.zeros((0, 3), np.float32)))
+    assert not wait_for(lambda: len(paths) > n, 2.0)
     assert svc.poll() is None

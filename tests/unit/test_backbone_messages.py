@@ -31,6 +31,9 @@ def samples() -> dict[str, m.Message]:
                    reason="obstacle 2.1 m at 10 deg"),
         m.Pose(seq=4, x=1.5, y=-0.5, yaw=-3.0, covariance=np.eye(3) * 0.01, quality=0.93,
                scan_stamp=1700000000.0),
+        m.SlamCorrection(seq=2, loop_closures=5, keyframes=120, shift_m=0.84, newest_shift_m=0.31,
+                         region=(-3.0, 1.0, 12.5, 9.0), map_seq=41,
+                         trajectory=np.array([[0.0, 0.0, 0.1], [0.2, 0.0, 0.1]], dtype=np.float32)),
         m.Grid(seq=7, resolution=0.05, origin=(-10.0, -12.5), cells=cells),
         m.GridDelta(seq=8, base_seq=7, epoch=1700000000123, resolution=0.05, tile=32,
                     tiles=[(0, 0, cells[:32, :32]), (-3, 2, cells[8:40, 18:50])]),
@@ -165,6 +168,8 @@ def test_value_range_and_cross_field_reasons():
     assert "not one of" in _reason(_pack({**sp, "mode": "warp"}), m.Setpoint)
     cmd = _body(m.Command(action="takeoff", altitude=2.0))
     assert "altitude" in _reason(_pack({**cmd, "altitude": None}), m.Command)
+    sc = _body(samples()["slam_correction"])
+    assert "min > max" in _reason(_pack({**sc, "region": [5.0, 0.0, 1.0, 2.0]}), m.SlamCorrection)
     grid = _body(samples()["grid"])
     cells = np.frombuffer(grid["cells"]["data"], np.int8).copy()
     cells[0] = 101

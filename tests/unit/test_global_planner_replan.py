@@ -127,6 +127,22 @@ def test_monitor_refused_goal_waits_for_change():
     assert mon.set_goal((15.0, 2.0), stamp=3.1).reason == Reason.NEW_GOAL
 
 
+def test_a_loop_closure_that_moved_the_map_under_the_path_replans_once():
+    mon = ReplanMonitor(ReplanConfig(min_interval_s=1.0, correction_m=0.3))
+    assert not mon.on_correction((0.0, 0.0, 20.0, 10.0), 1.0, stamp=0.0).replan        # no path yet
+    mon.set_goal(tuple(GOAL), stamp=0.0)
+    mon.path_published(PATH, tuple(GOAL))
+    mon.on_pose((2.0, 5.0), stamp=0.1)
+    assert not mon.on_correction((0.0, 0.0, 20.0, 10.0), 0.1, stamp=5.0).replan         # moved too little
+    assert not mon.on_correction((0.0, 10.0, 20.0, 20.0), 2.0, stamp=5.0).replan        # away from the path
+    assert not mon.on_correction((-5.0, 3.0, 1.0, 7.0), 2.0, stamp=5.0).replan          # behind the vehicle
+    d = mon.on_correction((12.0, 4.0, 14.0, 6.0), 0.8, stamp=5.0)
+    assert d.replan and d.reason == Reason.MAP_CORRECTED and "0.80 m" in d.detail
+    assert mon.on_correction((12.0, 4.0, 14.0, 6.0), 0.8, stamp=5.5).reason == Reason.RATE_LIMITED
+    mon.on_pose(tuple(GOAL), stamp=7.0)
+    assert mon.on_correction((12.0, 4.0, 20.0, 6.0), 0.8, stamp=7.0).reason == Reason.GOAL_REACHED
+
+
 def test_config_validation():
     with pytest.raises(ValueError):
         ReplanConfig(deviation_m=-1.0)

@@ -228,6 +228,11 @@ def test_view_scan_path_histogram_map_events() -> None:
     assert v.on_message(_delta(3, 2)) == [] and v.map.needs_full
     full = v.snapshot()[0]
     assert full["t"] == "map" and full["kind"] == "full" and full["parts"] == 1 and full["seq"] == 1
+    (sl,) = v.on_message(m.SlamCorrection(seq=1, loop_closures=3, keyframes=80, shift_m=0.61, newest_shift_m=0.2,
+                                          region=(0.0, 1.0, 4.0, 5.0), map_seq=4,
+                                          trajectory=np.zeros((2, 3), np.float32), stamp=1.7e9))
+    assert sl["t"] == "slam" and sl["loop_closures"] == 3 and sl["shift_m"] == 0.61 and sl["age_from"] == 1.7e9
+    assert any(e["t"] == "slam" for e in v.snapshot())     # a page selecting the vehicle sees it
     hv = v.on_health("mapper", True, m.Health(service="mapper", host="ground"))
     assert hv["services"]["mapper"]["alive"] and hv["services"]["mapper"]["host"] == "ground"
     assert not v.on_health("mapper", False)["services"]["mapper"]["alive"]

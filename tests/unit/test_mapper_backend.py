@@ -4,6 +4,7 @@ false loop candidate all along its length) never closes; the pose graph survives
 from __future__ import annotations
 
 import math
+import threading
 from collections import Counter
 
 import numpy as np
@@ -53,11 +54,14 @@ def _laps(n_per_lap: int, laps: int) -> np.ndarray:
     return np.vstack([one] * laps + [one[:1]])
 
 
-def _run(world: World, truth: np.ndarray, loop_closure: bool, yaw_per_m=0.6, scale=1.01) -> GraphSlam:
+def _run(world: World, truth: np.ndarray, loop_closure: bool, yaw_per_m=0.6, scale=1.01,
+         on_scan=None, **kw) -> GraphSlam:
     front = DriftingFront(world, truth, yaw_per_m, scale)
-    g = GraphSlam(backend=BackendConfig(loop_closure=loop_closure), front=front)  # type: ignore[arg-type]
+    g = GraphSlam(backend=BackendConfig(loop_closure=loop_closure), front=front, **kw)  # type: ignore[arg-type]
     for i, p in enumerate(truth):
         g.process(cast_scan(world, p, ANG, noise_std=0.01, rng=np.random.default_rng(i)), ANG, 0.1 * i)
+        if on_scan is not None:
+            on_scan(g)
     return g
 
 
@@ -96,6 +100,50 @@ def test_a_drifting_loop_closes_and_the_error_drops():
     assert _on_walls(plain.corrected_map().finest, world) < 0.5          # 0.29: walls smeared by the drift
     st = closed.stats()
     assert st["loop_closures"] == closed.loop_closures and st["optimisation_ms_p99"] >= st["optimisation_ms_median"]
+
+
+def test_the_live_map_is_drawn_again_when_a_loop_closure_moves_it():
+    """The service's map: each keyframe drawn where the graph put it when it came, so the
+    drift smears it, until a closure makes a redraw due; drawn again, its walls are the world's,
+    and the correction says how far and where it moved."""
+    world = office_world()
+    truth = _laps(100, 2)
+    seen: list = []
+    smeared: list[float] = []
+
+    jobs: list = []
+
+    def shell(g: GraphSlam) -> None:           # what the mapper service does after each scan
+        if jobs:                               # the first redraw ran on a thread meanwhile
+            job, thread, n = jobs[0]
+            if len(g.node_front) >= n + 5:     # five nodes came while it drew
+                thread.join(timeout=60)
+                seen.append(g.finish_redraw(job))
+                jobs.clear()
+                assert len(g._drawn) == len(g.est) and g.live_map is job.grid.finest
+            return
+        if g.redraw_due:
+            if not seen:
+                smeared.append(_on_walls(g.live_map, world))
+                job = g.redraw_job()
+                t = threading.Thread(target=job.run)
+                t.start()
+                jobs.append((job, t, len(g.node_front)))
+                return
+            seen.append(g.redraw())
+
+    g = _run(world, truth, loop_closure=True, on_scan=shell, draw_map=True, keep_trajectory=False)
+    assert g.loop_closures >= 3 and seen and all(c is not None for c in seen)
+    first = seen[0]
+    assert first.shift_m > g.config.redraw_shift_m and first.loop_closures >= 1
+    assert 0.0 < first.closed_at < 0.1 * len(truth)                # the closing scan's stamp
+    x0, y0, x1, y1 = first.region
+    assert x1 - x0 > 1.0 and y1 - y0 > 1.0            # the drifted part of the lap moved
+    assert smeared[0] < 0.8                            # before: walls doubled by the drift
+    assert _on_walls(g.live_map, world) > 0.95         # after the last redraw
+    assert g.redraws == len(seen) and len(g.redraw_ms) == len(seen)
+    assert len(g.trajectory()) == len(g.node_front)    # no per-scan list kept
+    assert not g._scan_front
 
 
 def test_a_symmetric_corridor_never_closes_a_loop():

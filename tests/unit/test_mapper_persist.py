@@ -54,6 +54,49 @@ def test_resumed_mapper_continues_exactly_like_an_uninterrupted_one(tmp_path: Pa
     assert list(tmp_path.joinpath("state").iterdir()) == [f]   # no temporary left
 
 
+def test_the_graph_slam_resumes_its_pose_graph_and_continues_alike(tmp_path: Path) -> None:
+    """The loop-closing mapper restarted mid-loop: the resumed one has the same keyframes,
+    edges, loop closures and live map, and goes on as the uninterrupted one does."""
+    from zenav.services.mapper.backend import BackendConfig, GraphSlam
+    from zenav.services.mapper.persist import load_graph_state
+
+    def feed(g: GraphSlam, lo: int, hi: int) -> list[np.ndarray]:
+        out = []
+        for i in range(lo, hi):
+            out.append(g.process(SCANS[i % 60], ANGLES, 0.1 * i, odom_prior=TRUTH[i % 60], max_range=30.0)[0])
+            if g.redraw_due:
+                g.redraw()
+        return out
+
+    be = BackendConfig(submap_nodes=5)
+    straight = GraphSlam(CFG, be, initial_pose=tuple(TRUTH[0]), draw_map=True, keep_trajectory=False)
+    poses_straight = feed(straight, 0, 150)
+    first = GraphSlam(CFG, be, initial_pose=tuple(TRUTH[0]), draw_map=True, keep_trajectory=False)
+    feed(first, 0, 100)
+    f = tmp_path / "mapper.npz"
+    save_state(first, f)
+    resumed = load_graph_state(f, CFG, be, draw_map=True, keep_trajectory=False)
+    assert len(resumed.node_front) == len(first.node_front) > 20
+    assert resumed.loop_closures == first.loop_closures and resumed.graph.loops == first.graph.loops
+    assert len(resumed.graph.edges) == len(first.graph.edges)
+    # rebuilt from its edges, the graph converges a little further than the incremental one had
+    np.testing.assert_allclose(resumed.graph.poses(), first.graph.poses(), atol=5e-3)
+    assert np.array_equal(resumed.live_map.to_int8(), resumed.corrected_map().finest.to_int8())
+    first_closures = first.loop_closures
+    del first
+    poses_resumed = feed(resumed, 100, 150)
+    truth = np.array([TRUTH[i % 60] for i in range(100, 150)])
+    err_straight = np.hypot(*(np.array(poses_straight[100:])[:, :2] - truth[:, :2]).T)
+    err_resumed = np.hypot(*(np.array(poses_resumed)[:, :2] - truth[:, :2]).T)
+    assert err_resumed.max() < err_straight.max() + 0.02, (err_straight.max(), err_resumed.max())
+    assert np.abs(np.array(poses_straight[100:]) - np.array(poses_resumed)).max() < 0.05
+    assert resumed.loop_closures >= straight.loop_closures - 2 and resumed.loop_closures > first_closures
+    # an older file (a front end's, no graph) resumes its map with a new graph
+    save_state(resumed.front, f)
+    again = load_graph_state(f, CFG, be, draw_map=True)
+    assert len(again.node_front) == 0 and again.live_map.n_tiles == resumed.front.maps.finest.n_tiles
+
+
 def test_a_failed_save_leaves_the_previous_file_intact(tmp_path: Path) -> None:
     slam = HectorSlam(CFG, initial_pose=tuple(TRUTH[0]))
     _feed(slam, 0, 5)
@@ -132,7 +175,7 @@ def test_a_sparse_map_far_out_saves_its_tiles_only_and_exports(tmp_path: Path) -
     with np.load(f) as z:
         assert z["level0_tiles"].shape == (g.n_tiles, 2)
         assert z["level0_logodds"].shape == (g.n_tiles, 64, 64)
-        assert json.loads(bytes(z["meta"]).decode())["version"] == 2
+        assert json.loads(bytes(z["meta"]).decode())["version"] == persist.STATE_VERSION == 3
     back = load_state(f, CFG)
     for ga, gb in zip(slam.maps.levels, back.maps.levels):
         assert ga.origin_cells == gb.origin_cells and np.array_equal(ga.logodds, gb.logodds)

@@ -116,6 +116,24 @@ def test_a_new_grid_object_is_published_whole() -> None:
         pub.collect(OccupancyGrid(0.1), 2.0)
 
 
+def test_a_redrawn_map_clears_the_tiles_it_no_longer_holds() -> None:
+    """A loop closure draws the map again, somewhere else: a receiver applying the deltas holds
+    the new drawing, and nothing of the old one where the new one has no tile."""
+    g = OccupancyGrid(0.05)
+    _scan(g, 5.0, 5.0)
+    pub = TilePublisher(0.05, 64, epoch=1, config=PublishConfig(link_budget_bytes_s=0))
+    copy = MapCopy()
+    assert copy.apply(_wire(pub.collect(g, 0.0)))
+    h = OccupancyGrid(0.05)
+    _scan(h, 25.0, 5.0)                               # 20 m away: no tile in common
+    d = pub.collect(h, 1.0)
+    assert d is not None and copy.apply(_wire(d))
+    assert pub.collect(h, 2.0) is None                # nothing left to send
+    ys, xs = np.nonzero(copy.cells >= 0)
+    x = copy.origin[0] + (xs + 0.5) * 0.05
+    assert len(x) and x.min() > 25.0 - 8.5            # every known cell is the new drawing's
+
+
 def test_cells_that_only_wobble_are_not_sent_again() -> None:
     """A tile goes out again when a cell became known or moved by min_change points since
     it was last sent; the receiver's map then stays within min_change of the SLAM's."""

@@ -13,7 +13,7 @@
     vehicle: params.get("vehicle") || "", vehicles: [],
     map: null,                     // {epoch, seq, res, tile, tiles, chunks, box, complete, drawn}
     pose: null, trail: [], path: null, scan: null, setpoint: null, histogram: null,
-    goal: null, state: null, plan: null, health: {},
+    goal: null, state: null, plan: null, health: {}, slam: null,
     counts: { pose: 0, map: 0, path: 0, state: 0, scan: 0, reply: 0, errors: 0 },
   };
   const view = { cx: 0, cy: 0, scale: 20, auto: true };
@@ -64,6 +64,7 @@
       case "histogram": S.histogram = ev; drawHistogram(); break;
       case "scan": S.scan = ev.points; S.counts.scan++; break;
       case "goal": S.goal = ev; break;
+      case "slam": onSlam(ev); break;
       case "health": S.health = ev.services; showHealth(); break;
       case "reply": onReply(ev); break;
       default: break;
@@ -72,9 +73,9 @@
 
   function resetVehicle() {
     Object.assign(S, { map: null, pose: null, trail: [], path: null, scan: null, setpoint: null,
-                       histogram: null, goal: null, state: null, plan: null, health: {} });
+                       histogram: null, goal: null, state: null, plan: null, health: {}, slam: null });
     view.auto = true;
-    showState(); showSetpoint(); showHealth(); drawHistogram();
+    showState(); showSetpoint(); showHealth(); drawHistogram(); showSlam();
   }
   function selectVehicle(name, tell) {
     if (name !== S.vehicle) resetVehicle();
@@ -244,6 +245,20 @@
     setText("plan", `goal ${ev.goal_id}: ${ev.state}${code}${ev.reason ? " (" + ev.reason + ")" : ""}`, bad ? "bad" : ev.state === "ok" ? "ok" : "warn");
     if (bad) log(`goal ${ev.goal_id} ${ev.state}${code}: ${ev.reason}`, "bad");
   }
+  function onSlam(ev) {
+    const first = !S.slam || S.slam.seq !== ev.seq;
+    S.slam = ev;
+    showSlam();
+    if (first) log(`loop closure: map corrected by up to ${fmt(ev.shift_m)} m (${ev.loop_closures} closures)`);
+  }
+  function showSlam() {
+    const c = S.slam;
+    if (!c) { setText("slam", "no loop closure yet"); return; }
+    const age = Math.max(0, Date.now() / 1000 - c.age_from);
+    setText("slam", `${c.loop_closures} loop closures, last moved the map ${fmt(c.shift_m)} m ` +
+                    `(${age < 120 ? Math.round(age) + " s" : Math.round(age / 60) + " min"} ago)`,
+            c.shift_m > 1.0 ? "warn" : "ok");
+  }
   function onReply(ev) {
     S.counts.reply++;
     const what = pending.get(ev.id) || "request";
@@ -404,4 +419,5 @@
   drawHistogram();
   connect();
   requestAnimationFrame(frame);
+  setInterval(showSlam, 1000);          // the correction's age
 })();
