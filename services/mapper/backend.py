@@ -27,7 +27,9 @@ matching against its multi-resolution map, with the odometry prior) and adds the
   submaps (not the latest ``skip_recent_submaps``) whose points lie within
   ``search_radius_m`` of its current estimate, nearest first, at most ``max_candidates``:
   branch and bound over ``window`` around the estimated relative pose, refused when ambiguous
-  (a symmetric corridor) or below the window's score.  An accepted match is a loop edge from
+  (a symmetric corridor) or below the window's score, or when it disagrees with the odometry
+  between the two nodes by more than ``loop_odom_gate`` of its sigmas over the path between
+  them (counted as ``odometry_disagrees``).  An accepted match is a loop edge from
   the submap's anchor to the node (with a robust kernel) and iSAM2 re-optimises the graph.
 * **The corrected map.**  Each node also keeps what its scan put into the map (end points and
   no-return rays, thinned to the finest cell); :meth:`corrected_map` ray-traces them again
@@ -82,6 +84,16 @@ class BackendConfig:
         yaw also per metre); odom_gate: how many of those sigmas the front end may disagree
         by before its edge is replaced by the odometry's (0: never compare);
         odom_check_below_score / odom_check_nodes: when the comparison is made (see above).
+        loop_odom_gate: a loop closure is refused when it disagrees with the odometry between its
+            two nodes by more than this many of the odometry's sigmas over the path between them
+            (0: never).  The defaults describe wheel odometry (the real logs): a few per cent of
+            the distance, which a closure after tens of metres never reaches.  An autopilot's EKF
+            is far better: say so in ``odom_sigma_*`` and wrong closures are caught.
+    odom_prior_sigma_xy / odom_prior_sigma_yaw: with an odometry that does not drift (an
+        autopilot's EKF with GPS: its frame is the map's), each node also gets the odometry's
+        pose as an absolute prior of this standard deviation (0: none, as for wheel odometry,
+        which drifts): the graph then fuses the scan matches with it, and the map stays in the
+        frame the vehicle flies in, where a match slides (along a corridor, across an open field).
     redraw_shift_m: with ``draw_map``, the live map is drawn again once a node moved this far
         since it was drawn (translation plus yaw times ``SHIFT_ARM_M``): two cells.
     """
@@ -114,6 +126,9 @@ class BackendConfig:
     odom_gate: float = 3.0
     odom_check_below_score: float = 0.5
     odom_check_nodes: int = 30
+    loop_odom_gate: float = 3.0
+    odom_prior_sigma_xy: float = 0.0
+    odom_prior_sigma_yaw: float = 0.0
     redraw_shift_m: float = 0.1
 
     def __post_init__(self) -> None:
@@ -211,6 +226,8 @@ class GraphSlam:
         self.node_front: list[np.ndarray] = []       # the front end's pose of each node
         self.node_odom: list[np.ndarray | None] = []  # the odometry at each node (when given)
         self.disagreements = 0                        # sequential edges taken from odometry
+        self._odom_chain: list[tuple[float, float, int]] = []   # per node: odometry distance, turn, breaks
+        self._odom_to_map: np.ndarray | None = None   # odometry frame -> map frame (odom_prior_*)
         self._implausible_seen = 0
         self._weak = False                            # weak front-end evidence since the last node
         self._check_until = -1                        # compare with odometry up to this node
@@ -320,7 +337,26 @@ class GraphSlam:
         k = self.graph.add_node(guess)
         if edge is not None:
             self.graph.add_edge(k - 1, k, edge[0], edge[1])
+        if c.odom_prior_sigma_xy > 0 and c.odom_prior_sigma_yaw > 0 and odom is not None and not implausible:
+            if self._odom_to_map is None:
+                self._odom_to_map = compose(guess, inverse(odom))     # the odometry's frame in the map's
+            self.graph.add_prior(k, compose(self._odom_to_map, odom),
+                                 (c.odom_prior_sigma_xy, c.odom_prior_sigma_xy, c.odom_prior_sigma_yaw))
         self.node_odom.append(None if odom is None else odom.copy())
+        # the odometry chain up to this node: distance, turn, and breaks (no odometry, or an
+        # increment the front end found implausible) for the loop closures' odometry gate
+        if self._odom_chain:
+            d, a, b = self._odom_chain[-1]
+            prev = self.node_odom[-2]
+            if odom is None or prev is None or implausible:
+                b += 1
+            else:
+                inc = relative(prev, odom)
+                d += math.hypot(inc[0], inc[1])
+                a += abs(float(inc[2]))
+            self._odom_chain.append((d, a, b))
+        else:
+            self._odom_chain.append((0.0, 0.0, 0 if odom is not None else 1))
         self.node_front.append(fpose.copy())
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         p = p[np.hypot(p[:, 0], p[:, 1]) <= c.points_range_m]
@@ -400,6 +436,9 @@ class GraphSlam:
             if not r.ok:
                 self.loop_rejected[r.reason] += 1
                 continue
+            if not self._odometry_allows(sm.anchor, k, r.pose):
+                self.loop_rejected["odometry_disagrees"] += 1
+                continue
             self.graph.add_edge(sm.anchor, k, r.pose, (c.loop_sigma_xy, c.loop_sigma_xy, c.loop_sigma_yaw),
                                 loop=True)
             self.loop_closures += 1
@@ -433,6 +472,29 @@ class GraphSlam:
                 self.front.rejected["map_limit"] += 1
             return False
         return True
+
+    def _odometry_allows(self, i: int, k: int, rel: np.ndarray) -> bool:
+        """A loop edge ``rel`` (node ``k`` seen from node ``i``) within ``loop_odom_gate``
+        standard deviations of what the odometry says of the same two nodes, its uncertainty
+        grown over the odometry's path between them (``odom_sigma_*``).  Without an unbroken
+        odometry chain between them (no odometry, an implausible increment), or with the gate
+        off (0), every edge passes.  A scan that matches a place seen from another side (one
+        truck in a field, seen end-on going and coming back) can score best a truck-width off:
+        where the odometry is good (an autopilot's EKF) this check catches it."""
+        c = self.config
+        if c.loop_odom_gate <= 0:
+            return True
+        a, b = self.node_odom[i], self.node_odom[k]
+        (di, ai, bi), (dk, ak, bk) = self._odom_chain[i], self._odom_chain[k]
+        if a is None or b is None or bi != bk:
+            return True
+        inc = relative(a, b)
+        d, turn = dk - di, ak - ai
+        sxy = c.odom_sigma_xy + c.odom_sigma_xy_per_m * d
+        syaw = c.odom_sigma_yaw + c.odom_sigma_yaw_per_rad * turn + c.odom_sigma_yaw_per_m * d
+        diff = relative(inc, np.asarray(rel, dtype=np.float64))
+        return (math.hypot(diff[0], diff[1]) <= c.loop_odom_gate * sxy
+                and abs(float(diff[2])) <= c.loop_odom_gate * syaw)
 
     def corrected_map(self, levels: int = 1):
         """A new grid (``levels`` levels at the front end's resolutions) of every node's scan
@@ -542,6 +604,10 @@ class GraphSlam:
             "submap_anchors": np.array([sm.anchor for sm in self.submaps], dtype=np.int64),
             "submap_sizes": np.array([len(sm.nodes) for sm in self.submaps], dtype=np.int64),
             "correction": np.asarray(self.correction, dtype=np.float64),
+            "odom_chain": np.array(self._odom_chain, dtype=np.float64).reshape(n, 3),
+            "graph_priors": np.array(g["priors"], dtype=np.float64).reshape(-1, 7),
+            "odom_to_map": (np.full(3, np.nan) if self._odom_to_map is None
+                            else np.asarray(self._odom_to_map, dtype=np.float64)),
             "last_front": np.asarray(self._last_front, dtype=np.float64),
         }
         for name, lists in (("points", self.node_points), ("hits", [r[0] for r in self.node_rays]),
@@ -571,7 +637,11 @@ class GraphSlam:
             return [np.asarray(flat[off[i]:off[i + 1]], dtype=np.float32) for i in range(n)]
 
         g.graph = PoseGraph.from_state({"guesses": arrays["graph_guesses"], "poses": arrays["graph_poses"],
-                                        "edges": arrays["graph_edges"].tolist()}, loop_kernel=g.config.loop_kernel)
+                                        "edges": arrays["graph_edges"].tolist(),
+                                        "priors": arrays["graph_priors"].tolist() if "graph_priors" in arrays else []},
+                                       loop_kernel=g.config.loop_kernel)
+        if "odom_to_map" in arrays and np.all(np.isfinite(arrays["odom_to_map"])):
+            g._odom_to_map = np.array(arrays["odom_to_map"], dtype=np.float64)
         g.node_front = [np.array(p, dtype=np.float64) for p in arrays["node_front"]]
         g.node_odom = [None if np.isnan(o).any() else np.array(o, dtype=np.float64) for o in arrays["node_odom"]]
         g.node_points = unragged("points")
@@ -589,6 +659,13 @@ class GraphSlam:
         if start != n:
             raise ValueError("back end state: submaps do not tile the nodes")
         g.correction = np.array(arrays["correction"], dtype=np.float64)
+        if "odom_chain" in arrays:
+            chain = arrays["odom_chain"]
+            if len(chain) != n:
+                raise ValueError(f"back end state: {len(chain)} odom_chain rows for {n} nodes")
+            g._odom_chain = [(float(d), float(a), int(b)) for d, a, b in chain]
+        else:
+            g._odom_chain = [(0.0, 0.0, k + 1) for k in range(n)]      # unknown: no gate
         g._last_front = np.array(arrays["last_front"], dtype=np.float64)
         g.disagreements = int(meta["disagreements"])
         g.loop_closures = int(meta["loop_closures"])

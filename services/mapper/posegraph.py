@@ -53,6 +53,7 @@ class PoseGraph:
         self._new_values = gtsam.Values()
         self._estimate: gtsam.Values | None = None
         self.edges: list[Edge] = []
+        self.priors: list[tuple[int, tuple[float, float, float], tuple[float, float, float]]] = []
         self.guesses: list[np.ndarray] = []     # the pose each node was added with
         self.loops = 0
         self.updates = 0
@@ -89,6 +90,20 @@ class PoseGraph:
         self.edges.append(Edge(i, j, (float(r[0]), float(r[1]), float(r[2])),
                                (float(s[0]), float(s[1]), float(s[2])), bool(loop)))
 
+    def add_prior(self, k: int, pose: np.ndarray, sigma: tuple[float, float, float]) -> None:
+        """Node ``k`` is at ``pose`` (map frame) within ``sigma``: an absolute measurement (an
+        autopilot's EKF position), with a Huber kernel against its glitches."""
+        if not 0 <= k < len(self.guesses):
+            raise ValueError(f"prior on unknown node {k}")
+        p = np.asarray(pose, dtype=np.float64).reshape(3)
+        sg = np.asarray(sigma, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(p)) and np.all(sg > 0)):
+            raise ValueError(f"prior on node {k}: bad pose {p} or sigma {sg}")
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345),
+                                               gtsam.noiseModel.Diagonal.Sigmas(sg))
+        self._new_factors.add(gtsam.PriorFactorPose2(k, _pose2(p), noise))
+        self.priors.append((k, (float(p[0]), float(p[1]), float(p[2])), (float(sg[0]), float(sg[1]), float(sg[2]))))
+
     def optimise(self, extra_iterations: int = 0) -> None:
         """Hand the new nodes and edges to iSAM2 (and iterate ``extra_iterations`` more times:
         after a loop closure the first update is a single Gauss-Newton step)."""
@@ -124,7 +139,8 @@ class PoseGraph:
     def state(self) -> dict:
         return {"guesses": np.array(self.guesses, dtype=np.float64).reshape(-1, 3),
                 "poses": self.poses(),
-                "edges": [(e.i, e.j, *e.rel, *e.sigma, int(e.loop)) for e in self.edges]}
+                "edges": [(e.i, e.j, *e.rel, *e.sigma, int(e.loop)) for e in self.edges],
+                "priors": [(k, *p, *sg) for k, p, sg in self.priors]}
 
     @classmethod
     def from_state(cls, state: dict, **kwargs) -> PoseGraph:
@@ -135,5 +151,7 @@ class PoseGraph:
         for row in state["edges"]:
             i, j = int(row[0]), int(row[1])
             g.add_edge(i, j, np.array(row[2:5]), tuple(row[5:8]), loop=bool(row[8]))
+        for row in state.get("priors", []):
+            g.add_prior(int(row[0]), np.array(row[1:4]), tuple(row[4:7]))
         g.optimise(extra_iterations=2)
         return g

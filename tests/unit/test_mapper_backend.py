@@ -171,11 +171,13 @@ def test_the_pose_graph_survives_a_restart():
             g.add_edge(k - 1, k, step, (0.02, 0.02, 0.01))
             p = compose(p, step)
     g.add_edge(0, 29, np.array([0.3, 0.2, 0.1]), (0.05, 0.05, 0.01), loop=True)
+    g.add_prior(15, g.guesses[15] + np.array([0.2, 0.0, 0.0]), (0.3, 0.3, 0.05))
     g.optimise(extra_iterations=3)
     before = g.poses()
     again = PoseGraph.from_state(g.state())
-    assert len(again) == len(g) and again.loops == 1
-    np.testing.assert_allclose(again.poses(), before, atol=1e-6)
+    assert len(again) == len(g) and again.loops == 1 and again.priors == g.priors
+    # iSAM2 relinearises only past a threshold: rebuilt from scratch it lands within millimetres
+    np.testing.assert_allclose(again.poses(), before, atol=1e-2)
 
 
 class JumpingFront(DriftingFront):
@@ -224,3 +226,56 @@ def test_a_well_scored_correction_is_evidence_and_stands():
     for i, p in enumerate(truth):
         g.process(cast_scan(world, p, ANG), ANG, 0.1 * i, odom_prior=p)
     assert g.disagreements == 0 and _errors(g, truth)[25:].min() > 0.5
+
+
+EKF = dict(odom_sigma_xy=0.1, odom_sigma_xy_per_m=0.005, odom_sigma_yaw=0.02, odom_sigma_yaw_per_m=0.002)
+
+
+def test_a_loop_closure_the_odometry_contradicts_is_refused(monkeypatch):
+    """A scan that matches a place seen from another side can score best a truck-width off.
+    Every match the search returns here is 1.5 m off the truth: with an odometry as good as an
+    autopilot's EKF each is refused (and counted); with wheel odometry's uncertainty, after
+    tens of metres, it cannot be told apart and the graph bends."""
+    import zenav.services.mapper.backend as backend
+    real = backend.search
+
+    def off_by_a_truck_width(image, pts, initial, window):
+        r = real(image, pts, initial, window)
+        if r.ok:
+            r = type(r)(**{**r.__dict__, "pose": compose(r.pose, np.array([0.0, 1.5, 0.0]))})
+        return r
+
+    monkeypatch.setattr(backend, "search", off_by_a_truck_width)
+    world = office_world()
+    truth = _laps(100, 2)
+    runs = {}
+    for name, kw in (("ekf", EKF), ("wheels", {})):
+        front = DriftingFront(world, truth, 0.0, 1.0)       # the front end and the odometry are exact
+        g = GraphSlam(backend=BackendConfig(**kw), front=front)  # type: ignore[arg-type]
+        for i, p in enumerate(truth):
+            g.process(cast_scan(world, p, ANG), ANG, 0.1 * i, odom_prior=p)
+        runs[name] = g
+    ekf, wheels = runs["ekf"], runs["wheels"]
+    assert ekf.loop_closures == 0 and ekf.loop_rejected["odometry_disagrees"] >= 3, ekf.stats()
+    assert _errors(ekf, truth).max() < 0.05
+    assert wheels.loop_closures >= 3 and _errors(wheels, truth).max() > 0.3
+
+
+def test_an_absolute_odometry_prior_holds_a_sliding_front_end():
+    """Along a bare corridor a scan matcher slides (here 4 % long): with an EKF's pose as each
+    keyframe's prior the graph stays with it, and the map in the frame the vehicle flies in."""
+    corridor = World(np.array([[-40.0, -1.5, 40.0, -1.5], [-40.0, 1.5, 40.0, 1.5]]))
+    xs = np.arange(-25.0, 25.0, 0.25)
+    truth = np.column_stack([xs, np.zeros_like(xs), np.zeros_like(xs)])
+    errs = {}
+    for prior in (0.0, 0.3):
+        front = DriftingFront(corridor, truth, 0.0, 1.04)
+        g = GraphSlam(backend=BackendConfig(loop_closure=False, odom_prior_sigma_xy=prior,
+                                            odom_prior_sigma_yaw=0.05 if prior else 0.0, **EKF),
+                      front=front)  # type: ignore[arg-type]
+        for i, p in enumerate(truth):
+            g.process(cast_scan(corridor, p, ANG), ANG, 0.1 * i, odom_prior=p)
+        errs[prior] = _errors(g, truth)
+        assert len(g.graph.priors) == (len(g.node_front) if prior else 0)
+    assert errs[0.0].max() > 1.5                   # 4 % of 50 m
+    assert errs[0.3].max() < 0.3, errs[0.3].max()
