@@ -126,10 +126,11 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
                              or 0) >= 2, 40)
     assert wait_for(lambda: browser.find_element("id", "fc_link").text == "up", 20)
     assert browser.find_element("id", "conn").text == "connected"
-    # ---- a loop closure (slam/correction) shows in the SLAM row and the log
+    # ---- a loop closure (slam/correction) shows in the SLAM row and the log (its region far
+    # from the flight: the running global planner, which hears it too, has nothing to re-plan)
     assert "no loop closure yet" in browser.find_element("id", "slam").text
     bus.publisher(Keys(VEHICLE).slam_correction, m.SlamCorrection).put(m.SlamCorrection(
-        seq=1, loop_closures=4, keyframes=30, shift_m=0.42, newest_shift_m=0.1, region=(0.0, 0.0, 5.0, 5.0),
+        seq=1, loop_closures=4, keyframes=30, shift_m=0.42, newest_shift_m=0.1, region=(300.0, 300.0, 305.0, 305.0),
         map_seq=1, trajectory=np.zeros((0, 3), np.float32)))
     assert wait_for(lambda: "4 loop closures, last moved the map 0.42 m" in browser.find_element("id", "slam").text, 10)
     assert wait_for(lambda: _log_has(browser, "loop closure: map corrected by up to 0.42 m"), 5)

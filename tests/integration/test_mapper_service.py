@@ -3,6 +3,8 @@ parts, health counters, resume."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -64,8 +66,11 @@ def test_mapper_maps_a_replayed_log_serves_the_grid_and_resumes(procs, router_po
     c = health[-1].counters
     assert 0 < c["scan_cpu_us_median"] < 1_000_000 and c["map_bytes"] > c["map_tiles"] * 20_000
     assert c["map_delta_bytes"] > 0 and c["map_published_bytes"] > 0
-    # a restarted mapper resumes the saved map (saved on exit)
+    # the loop-closing back end runs in the service: keyframes, searches, their counters
+    assert c["keyframes"] > 50 and c["loop_searches"] > 0 and "loop_closures" in c, c
+    # a restarted mapper resumes the saved map and its pose graph (saved on exit)
     processed = health[-1].counters["scans_processed"]
+    keyframes, closures = c["keyframes"], c["loop_closures"]
     mapper.terminate()
     assert mapper.wait(20) == 0
     assert (tmp_path / "data/mapper-uav1.npz").exists()
@@ -76,3 +81,7 @@ def test_mapper_maps_a_replayed_log_serves_the_grid_and_resumes(procs, router_po
     assert wait_for(lambda: health and health[-1].counters.get("scans_processed", 0) >= processed, 30.0), \
         procs.output(mapper2)
     assert "resumed the map" in procs.output(mapper2)
+    c2 = health[-1].counters
+    assert c2["keyframes"] >= keyframes and c2["loop_closures"] >= closures, (c, c2)
+    resumed = re.search(r"resumed the map from \S+ \((\d+) scans, (\d+) keyframes", procs.output(mapper2))
+    assert resumed and int(resumed.group(2)) >= keyframes, procs.output(mapper2)[-1500:]
