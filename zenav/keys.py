@@ -51,6 +51,8 @@ TABLE: tuple[KeyInfo, ...] = (
             "ENU velocity + yaw rate with a time-to-live"),
     KeyInfo("local/histogram", (m.Histogram,), "pub", "local_planner", "onboard", "bulk",
             "VFH polar histogram, blocked sectors, chosen direction"),
+    KeyInfo("local/target", (m.LocalTarget,), "pub", "fc_bridge", "onboard", "control",
+            "the operator's goto, flown by the local planner with avoidance; inactive: back to the path"),
     KeyInfo("slam/pose", (m.Pose,), "pub", "mapper", "ground", "control",
             "SLAM pose estimate per scan"),
     KeyInfo("slam/correction", (m.SlamCorrection,), "pub", "mapper", "ground", "control",
@@ -94,6 +96,8 @@ class Keys:
     def setpoint(self) -> str: return self._k("local/setpoint")
     @property
     def histogram(self) -> str: return self._k("local/histogram")
+    @property
+    def local_target(self) -> str: return self._k("local/target")
     @property
     def slam_pose(self) -> str: return self._k("slam/pose")
     @property

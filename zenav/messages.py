@@ -561,6 +561,19 @@ class Setpoint(Message):
 
 @register
 @dataclass(kw_only=True)
+class LocalTarget(Message):
+    """``local/target``: the operator's direct target (``goto``), handed by fc_bridge to the
+    local planner, which flies straight to it with its obstacle avoidance and stops there
+    (world ENU, m).  ``active`` False: back to the global path (``resume``).  Newer ``seq``
+    wins."""
+    TYPE = "local_target"
+    seq: int = spec(Int(0))
+    active: bool = spec(Bool())
+    position: tuple[float, float, float] = spec(Vec(3, -POS, POS), default=(0.0, 0.0, 0.0))
+
+
+@register
+@dataclass(kw_only=True)
 class Pose(Message):
     """``slam/pose``: the mapper's 2-D pose estimate in the map frame (ENU)."""
     TYPE = "pose"

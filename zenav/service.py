@@ -75,7 +75,9 @@ class Service:
     @classmethod
     def check_settings(cls, cfg: zconfig.HostConfig) -> None:
         """Refuse unknown keys in ``[services.<name>]`` (ConfigError), when the class names its
-        ``setting_keys``."""
+        ``setting_keys``.  A service whose settings parse cheaply also parses them here (raising
+        ValueError / TypeError on a bad value), so a bad value is reported before the bus opens
+        and whether or not a router answers."""
         if cls.setting_keys is not None:
             zconfig.check_keys(cfg.service(cls.name), cls.setting_keys, f"services.{cls.name}")
 
@@ -183,9 +185,10 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
     """Run one service in this process until SIGTERM/SIGINT.  Returns the exit status."""
     log = zlog.setup(cls.name)
     try:
-        cls.check_settings(cfg)     # before the bus: a typo is reported as such, router or not
-    except zconfig.ConfigError as exc:
-        log.error(zlog.kv("bad configuration", error=str(exc)))
+        cls.check_settings(cfg)     # before the bus: a typo or a bad value is reported, router or not
+    except (zconfig.ConfigError, ValueError, TypeError) as exc:
+        log.error(zlog.kv("bad configuration", service=cls.name, error=str(exc)))
+        log.debug("check_settings() raised", exc_info=True)
         return 2
     try:
         bus_cfg = BusConfig.from_section(cfg.bus)

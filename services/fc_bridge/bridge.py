@@ -146,6 +146,9 @@ class FcBridge:
         self._conn_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._operator: tuple[np.ndarray, float | None] | None = None
+        #: set by the service: hands a goto's target to the local planner (see direct_target)
+        self.on_direct_target: Any = None
+        self._planner_note = ""
         self._taking_off = False
         self._streams_requested = False
         self._streams_asked_at: float | None = None
@@ -218,10 +221,23 @@ class FcBridge:
     def to_world(self, position_ekf: np.ndarray) -> np.ndarray:
         return np.asarray(position_ekf, float) + self._offset
 
+    def direct_target(self, position_world: np.ndarray | None) -> bool:
+        """Hand a goto's target (None: release it) to the local planner, through
+        :attr:`on_direct_target` (the service's ``local/target``); False when there is none to
+        fly it (no callback, or it says no local planner is alive)."""
+        fn = self.on_direct_target
+        return bool(fn(None if position_world is None else np.asarray(position_world, float))) if fn else False
+
+    def planner_note(self) -> str:
+        """The local planner's last setpoint, mode and reason (for a goto's reply)."""
+        return self._planner_note
+
     # ------------------------------------------------------------------ caller API
-    def offer_setpoint(self, velocity: Any, yaw_rate: float, ttl_s: float, seq: int = 0) -> None:
+    def offer_setpoint(self, velocity: Any, yaw_rate: float, ttl_s: float, seq: int = 0, note: str = "") -> None:
         """A local/setpoint (ENU).  Raises SetpointError (counted) when refused.  Ignored while
-        an operator target (goto/hold) is latched."""
+        an operator target (hold, or a goto without a local planner) is latched.  ``note``:
+        the planner's mode and reason, quoted in a goto's reply."""
+        self._planner_note = note
         with self._state_lock:
             latched = self._operator is not None
         if latched:

@@ -92,6 +92,8 @@ class Ops(Protocol):
     def want_mode(self, request: ModeRequest | None) -> None: ...
     def to_ekf(self, position_world: np.ndarray) -> np.ndarray: ...
     def to_world(self, position_ekf: np.ndarray) -> np.ndarray: ...
+    def direct_target(self, position_world: np.ndarray | None) -> bool: ...
+    def planner_note(self) -> str: ...
 
 
 def is_transient(texts: list[StatusText]) -> bool:
@@ -281,6 +283,7 @@ class Commander:
             return Result.refuse("not armed")
         if not s.on_ground:
             return Result.refuse(f"wrong state: already airborne (landed state {s.landed})")
+        self.ops.direct_target(None)            # a goto of an earlier flight is over
         ap = s.autopilot
         if ap is Autopilot.ARDUPILOT:
             self.ops.want_mode(offboard_request(ap))
@@ -336,6 +339,7 @@ class Commander:
             return Result.refuse("not armed")
         if s.on_ground:
             return Result.refuse("wrong state: on the ground")
+        self.ops.direct_target(None)
         ap = s.autopilot
         req = land_request(ap)
         if is_landing(ap, s.mode):
@@ -405,6 +409,7 @@ class Commander:
             return refusal
         ap = self.autopilot
         self.ops.set_operator_target(None)
+        self.ops.direct_target(None)                # a goto's target is released too
         self.ops.want_mode(offboard_request(ap))
         refusal = self.ensure_mode(offboard_request(ap), deadline)
         if refusal is not None:
@@ -423,6 +428,9 @@ class Commander:
         if target[2] < 0.3:
             return Result.refuse(f"wrong request: target altitude {target[2]:.2f} m above home is below 0.3 m "
                                  "(use land)")
+        if self.ops.direct_target(target_world):
+            return self._goto_avoiding(target, target_world, deadline)
+        # no local planner to fly it: the autopilot flies straight there, blind
         self.ops.set_operator_target(target, None)
         self.ops.want_mode(offboard_request(ap))
         refusal = self.ensure_mode(offboard_request(ap), deadline)
@@ -434,4 +442,30 @@ class Commander:
         if s2 is None:
             d = float(np.linalg.norm(np.asarray(self.snap.position) - target))
             return Result.refuse(f"aborted: {why}" if why else f"timeout: {d:.2f} m from the target (still going)")
-        return Result.ok(f"reached ({target_world[0]:.2f}, {target_world[1]:.2f}, {target_world[2]:.2f})")
+        return Result.ok(f"reached ({target_world[0]:.2f}, {target_world[1]:.2f}, {target_world[2]:.2f}) "
+                         "without avoidance (no local planner)")
+
+    def _goto_avoiding(self, target: np.ndarray, target_world: np.ndarray, deadline: float) -> Result:
+        """The local planner flies the goto (its avoidance in the loop, as ArduPilot's own
+        proximity avoidance stays in GUIDED): the bridge streams its setpoints and waits for the
+        vehicle to stop at the target.  A target it cannot reach (inside an obstacle, behind a
+        wall) ends in a timeout that says where the vehicle is and what the planner is doing;
+        the vehicle then hovers where the avoidance stopped it until ``resume`` or ``hold``."""
+        ap = self.autopilot
+        self.ops.set_operator_target(None)
+        self.ops.want_mode(offboard_request(ap))
+        refusal = self.ensure_mode(offboard_request(ap), deadline)
+        if refusal is not None:
+            return refusal
+        tol = self.t.goto_tolerance_m
+        s2, why = self.wait_effect(
+            lambda s: float(np.linalg.norm(np.asarray(s.position) - target)) < tol
+            and float(np.linalg.norm(np.asarray(s.velocity)[:2])) < self.t.hold_speed_mps,
+            deadline, self._offboard_abort(ap))
+        if s2 is None:
+            d = float(np.linalg.norm(np.asarray(self.snap.position) - target))
+            note = self.ops.planner_note()
+            return Result.refuse(f"aborted: {why}" if why else
+                                 f"timeout: {d:.2f} m from the target; local planner: {note or 'no setpoint'}")
+        return Result.ok(f"reached ({target_world[0]:.2f}, {target_world[1]:.2f}, {target_world[2]:.2f}) "
+                         "with avoidance")

@@ -6,7 +6,9 @@ Keys (vehicle-relative, from zenav.keys):
               once instead of after the setpoint's TTL
   publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz), from the
                                               autopilot's first heartbeat and position on
-  queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto
+  queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto, resume
+  publishes   local/target    LocalTarget     a goto's target, for the local planner to fly with its
+                                              avoidance (docs/autopilots.md, "goto"); released by resume
 
 ``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``
 (see services/fc_bridge/README.md).  The MAVLink work runs on the bridge's own threads, so a
@@ -19,6 +21,7 @@ import argparse
 import json
 import logging
 import threading
+import time
 
 from zenav import messages as msg
 from zenav.link import LinkMonitor, peer_of
@@ -46,14 +49,25 @@ class FcBridgeService(Service):
             out.append(f"services.fc_bridge.signing_key_file={json.dumps(a.signing_key_file)}")
         return out
 
+    @staticmethod
+    def _settings(cfg: dict, host_cfg: object) -> tuple[float, bool, str, BridgeConfig]:
+        """state_hz, land_on_land_setpoint, peer and the BridgeConfig of ``[services.fc_bridge]``
+        (ValueError naming the key on a bad value: the flight-controller URL among them)."""
+        cfg = dict(cfg)
+        state_hz = float(cfg.pop("state_hz", 20.0))
+        if not 10.0 <= state_hz <= 100.0:
+            raise ValueError(f"state_hz must be in [10, 100], got {state_hz}")
+        land = bool(cfg.pop("land_on_land_setpoint", True))
+        peer = str(cfg.pop("peer", peer_of(host_cfg.host)))  # type: ignore[attr-defined]  # whose router is the ground link
+        return state_hz, land, peer, BridgeConfig.from_dict(cfg, base_dir=host_cfg.base_dir)  # type: ignore[attr-defined]
+
+    @classmethod
+    def check_settings(cls, cfg: object) -> None:
+        super().check_settings(cfg)  # type: ignore[arg-type]
+        cls._settings(cfg.service(cls.name), cfg)  # type: ignore[attr-defined]
+
     def configure(self) -> None:
-        cfg = dict(self.cfg)
-        self.state_hz = float(cfg.pop("state_hz", 20.0))
-        if not 10.0 <= self.state_hz <= 100.0:
-            raise ValueError(f"state_hz must be in [10, 100], got {self.state_hz}")
-        self.land_on_land_setpoint = bool(cfg.pop("land_on_land_setpoint", True))
-        peer = str(cfg.pop("peer", peer_of(self.host_cfg.host)))      # whose router is the ground link
-        self.bridge_cfg = BridgeConfig.from_dict(cfg, base_dir=self.host_cfg.base_dir)
+        self.state_hz, self.land_on_land_setpoint, peer, self.bridge_cfg = self._settings(self.cfg, self.host_cfg)
         # Recoverable: the ground gets every sample published while the link was down (60 s
         # at 20 Hz): telemetry that must not be lost (docs/architecture.md, "Key expressions").
         self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState, cache=1200)
@@ -63,6 +77,9 @@ class FcBridgeService(Service):
         self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
                            workers=4)
         self.bridge = FcBridge(self.bridge_cfg)
+        self._planner_alive = False
+        self.target_pub = self.bus.publisher(self.keys.local_target, msg.LocalTarget, cache=1)
+        self.bridge.on_direct_target = self.direct_target
         self.bus.watch_alive(self.keys.health("local_planner"), self.on_planner_alive)
         self._landing_thread: threading.Thread | None = None
         self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,
@@ -75,7 +92,7 @@ class FcBridgeService(Service):
             self._autopilot_land(sp.reason)
             return
         try:
-            self.bridge.offer_setpoint(sp.velocity, sp.yaw_rate, sp.ttl_s, sp.seq)
+            self.bridge.offer_setpoint(sp.velocity, sp.yaw_rate, sp.ttl_s, sp.seq, note=f"{sp.mode}: {sp.reason}")
         except SetpointError as exc:
             self.reject("setpoint", str(exc))
 
@@ -83,10 +100,23 @@ class FcBridgeService(Service):
         """The local planner's liveliness token vanished: its last setpoint is nobody's
         decision any more.  Drop it now, so the stream brakes within one tick (a crash shows
         in milliseconds; the TTL would let the vehicle fly on blind for up to 0.5 s)."""
+        self._planner_alive = alive
         if not alive:
             self.bridge.drop_setpoint()
             self.count("planner_lost_brakes")
             self.log.warning("local planner gone: braking now")
+
+    def direct_target(self, position_world: object) -> bool:
+        """A goto's target to the local planner on ``local/target`` (None: release it); False
+        when no local planner is alive to fly it.  The seq is the wall clock in ms, so a
+        restarted bridge's targets are still newer."""
+        if position_world is not None and not self._planner_alive:
+            return False
+        p = (0.0, 0.0, 0.0) if position_world is None else tuple(float(v) for v in position_world)  # type: ignore[union-attr]
+        self.target_pub.put(msg.LocalTarget(seq=time.time_ns() // 1_000_000, active=position_world is not None,
+                                            position=p))
+        self.count("targets_sent")
+        return True
 
     def _autopilot_land(self, why: str) -> None:
         """The local planner decided to land (link-loss policy): hand it to the autopilot's

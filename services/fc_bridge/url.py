@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import re
 from dataclasses import dataclass
 
@@ -64,6 +65,11 @@ def _host_port(rest: str, url: str) -> tuple[str, int]:
         raise UrlError(f"{url!r}: expected HOST:PORT")
     if not _HOST_RE.match(host):
         raise UrlError(f"{url!r}: bad host {host!r}")
+    if re.fullmatch(r"[0-9.]+", host):          # dotted numbers: an IPv4 address, or nothing
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise UrlError(f"{url!r}: {host!r} is not an IPv4 address") from None
     try:
         p = int(port)
     except ValueError:

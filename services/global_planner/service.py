@@ -42,6 +42,11 @@ class GlobalPlannerService(Service):
     name = "global_planner"
     setting_keys = PlannerSettings.keys()
 
+    @classmethod
+    def check_settings(cls, cfg: Any) -> None:
+        super().check_settings(cfg)
+        PlannerSettings.from_config(cfg.service(cls.name))
+
     def configure(self) -> None:
         self.settings = PlannerSettings.from_config(self.cfg)
         self.core: GlobalPlannerCore | None = None          # load() builds it

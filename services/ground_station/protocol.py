@@ -27,7 +27,7 @@ from zenav import keys as zkeys
 from zenav import messages as m
 
 MAX_FRAME = 4096
-PAGE_ACTIONS = ("arm", "takeoff", "land", "hold")
+PAGE_ACTIONS = ("arm", "takeoff", "land", "hold", "resume")
 GOAL_LIMIT_M = 1e4
 TAKEOFF_ALT_M = (0.3, 120.0)
 GOAL_Z_M = (0.2, 120.0)

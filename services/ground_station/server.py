@@ -35,6 +35,7 @@ class Backend(Protocol):
     """What the page server needs from the Zenoh side."""
 
     def vehicles(self) -> list[str]: ...
+    def default_vehicle(self) -> str: ...
     def view(self, vehicle: str) -> VehicleView: ...
     def lock(self) -> threading.Lock: ...
     def send_goal(self, vehicle: str, req: proto.GoalReq) -> dict[str, Any]: ...
@@ -218,7 +219,7 @@ class PageServer:
         await ws.prepare(request)
         vehicles = self.backend.vehicles()
         want = request.query.get("vehicle")
-        vehicle = want if want in vehicles else (vehicles[0] if vehicles else "")
+        vehicle = want if want in vehicles else self.backend.default_vehicle()
         c = Client(ws, vehicle)
         self.clients.add(c)
         self.count("ws_connect")

@@ -22,7 +22,6 @@ import argparse
 import logging
 import queue
 import threading
-import time
 from typing import Any
 
 from zenav import keys as zkeys
@@ -70,8 +69,9 @@ class GroundStationService(Service):
         self._last_goal_id = 0
         self._map_q: queue.Queue[str | None] = queue.Queue()
         self._map_pending: set[str] = set()
-        for v in list(c.get("vehicles", [])) or [self.keys.vehicle]:
-            self._view(zkeys.check_name(str(v), "vehicle name"))
+        self.configured = [zkeys.check_name(str(v), "vehicle name") for v in list(c.get("vehicles", []))]
+        for v in self.configured or [self.keys.vehicle]:
+            self._view(v)
         token = str(c.get("token", "") or "")
         if not token and c.get("token_file"):
             token = self.host_cfg.resolve(str(c["token_file"])).read_text().strip()
@@ -97,6 +97,17 @@ class GroundStationService(Service):
         with self._lock:
             return sorted(self.views)
 
+    def default_vehicle(self) -> str:
+        """What a page without ``?vehicle=`` opens on: this host's vehicle, else the first one
+        configured, else the first seen in name order ("" with none).  Not simply the first
+        name: a replayed recording's vehicle (or any other that sorts first) took the page."""
+        with self._lock:
+            seen = set(self.views)
+            for name in [self.keys.vehicle, *self.configured]:
+                if name in seen:
+                    return name
+            return sorted(seen)[0] if seen else ""
+
     def view(self, vehicle: str) -> VehicleView:
         return self.views[vehicle]
 
@@ -105,7 +116,10 @@ class GroundStationService(Service):
 
     def send_goal(self, vehicle: str, req: proto.GoalReq) -> dict[str, Any]:
         with self._lock:
-            gid = max(self._last_goal_id + 1, int(time.time() * 1000))
+            # small numbers an operator can read ("goal 3"), after every goal id seen on the
+            # bus (another station's, the mission's, the planner's answers): they were
+            # 13-digit timestamps
+            gid = self._last_goal_id + 1
             self._last_goal_id = gid
             pub = self._goal_pubs.get(vehicle)
             if pub is None:
@@ -181,6 +195,8 @@ class GroundStationService(Service):
                 return
             events = view.on_message(m)
             gap = view.map.needs_full and isinstance(m, msg.GridDelta)
+            if isinstance(m, (msg.Goal, msg.PlanStatus, msg.Path)):
+                self._last_goal_id = max(self._last_goal_id, int(m.goal_id))
         self.server.publish(vehicle, events)
         if gap:
             self.count("map_gaps")

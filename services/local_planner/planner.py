@@ -234,6 +234,8 @@ class LocalPlanner:
         self._hold_point: FloatArray | None = None
         self._progress_mark: tuple[float, float] | None = None  # (progress m, time s)
         self._stalled_s = 0.0
+        self._global: tuple[FloatArray, float] | None = None    # the global path (while a direct target flies)
+        self._direct: FloatArray | None = None                   # the operator's direct target (x, y, z)
 
     # ------------------------------------------------------------------ inputs
     def set_path(
@@ -253,11 +255,42 @@ class LocalPlanner:
             return PathVerdict(False, f"invalid path: {exc}")
         verdict = self.policy.offer_path(int(seq), float(stamp))
         if verdict.accepted:
-            self.follower.set_path(path, alt)
-            self._progress_mark = None
+            self._global = (path, alt)
+            if self._direct is None:          # an operator's direct target flies first
+                self.follower.set_path(path, alt)
+                self._progress_mark = None
         else:
             self.stats.rejected_paths += 1
         return verdict
+
+    def set_direct_target(self, target: NDArray[np.floating] | None) -> str:
+        """The operator's direct target (x, y, z ENU; a ``goto``): flown straight from where the
+        vehicle is, with the same avoidance as a path, to a stop there; global paths that come
+        meanwhile wait.  None: back to the global path (or a hover without one).  Raises
+        ValueError for a target that is not three finite numbers."""
+        if target is None:
+            if self._direct is None:
+                return "no direct target"          # nothing to release: the path flies on as it was
+            self._direct = None
+            if self._global is not None:
+                self.follower.set_path(*self._global)
+            else:
+                self.follower.clear()
+            self._progress_mark = None
+            return "back to the global path" if self._global is not None else "no global path: hovering"
+        t = np.asarray(target, dtype=float).reshape(-1)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"direct target must be three finite numbers, got {target!r}")
+        here = t[:2] if self._state is None else np.asarray(self._state.position[:2], float)
+        start = here if float(np.hypot(*(t[:2] - here))) > 1e-3 else here - np.array([1e-3, 0.0])
+        self._direct = t.copy()
+        self.follower.set_path(np.vstack([start, t[:2]]), float(t[2]))
+        self._progress_mark = None
+        return f"direct to ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f})"
+
+    @property
+    def direct_target(self) -> FloatArray | None:
+        return None if self._direct is None else self._direct.copy()
 
     def update_link(self, up: bool, now: float) -> LinkTransition | None:
         """Report the ground link state; returns the transition to log, if any."""

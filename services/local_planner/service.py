@@ -1,6 +1,8 @@
 """local_planner service shell: scans + vehicle state + global path -> setpoints.
 
-Keys: subscribes ``lidar/scan``, ``fc/state``, ``path/global``; watches the ground link
+Keys: subscribes ``lidar/scan``, ``fc/state``, ``path/global``, ``local/target`` (the
+operator's ``goto`` from fc_bridge: flown straight, with avoidance, ahead of the path until it
+is released); watches the ground link
 (``health/router-ground``); publishes ``local/setpoint`` (control, with a TTL) once per scan
 and on a timer, and ``local/histogram`` (bulk) once per scan.
 
@@ -29,6 +31,11 @@ SHELL_KEYS = ("tick_hz", "peer")
 class LocalPlannerService(Service):
     name = "local_planner"
 
+    @classmethod
+    def check_settings(cls, cfg: object) -> None:
+        super().check_settings(cfg)  # type: ignore[arg-type]
+        LocalPlannerConfig.from_mapping(cfg.service(cls.name), ignore=SHELL_KEYS)  # type: ignore[attr-defined]
+
     def configure(self) -> None:
         self.setpoint_pub = self.bus.publisher(self.keys.setpoint, msg.Setpoint)
         self.hist_pub = self.bus.publisher(self.keys.histogram, msg.Histogram, bulk=True)
@@ -43,6 +50,8 @@ class LocalPlannerService(Service):
         self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         # recover: a restarted local planner fetches the current path from the planner's cache
         self.bus.subscribe(self.keys.path, msg.Path, self.on_path, recover=True)
+        self._target_seq = -1
+        self.bus.subscribe(self.keys.local_target, msg.LocalTarget, self.on_target, recover=True)
         self.link = LinkMonitor(self.bus, self.keys, self.cfg.get("peer", peer_of(self.host_cfg.host)),
                                 on_change=self.on_link, log=self.log)
 
@@ -68,6 +77,16 @@ class LocalPlannerService(Service):
             self.log.info("path #%d accepted (%d points, %s)", p.seq, len(p.points), verdict.reason)
         else:
             self.reject("path", f"#{p.seq}: {verdict.reason}")
+
+    def on_target(self, t: msg.LocalTarget, key: str) -> None:
+        with self._lock:
+            if t.seq <= self._target_seq:
+                self.reject("target", f"#{t.seq}: not newer than #{self._target_seq}")
+                return
+            self._target_seq = t.seq
+            what = self.planner.set_direct_target(np.asarray(t.position, float) if t.active else None)
+        self.count("targets")
+        self.log.info("operator target #%d: %s", t.seq, what)
 
     def on_link(self, up: bool, _t: float) -> None:
         with self._lock:

@@ -186,6 +186,12 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     assert wait_for(lambda: browser.find_element("id", "mode").text == "GUIDED", 10)
     assert wait_for(lambda: (_js(browser, "window.zenav.S.map && window.zenav.S.map.seq") or 0) >= 2, 10)
 
+    # ---- hold, then resume from the page: the local planner flies again
+    _click(browser, "btn-hold")
+    assert wait_for(lambda: _log_has(browser, "hold: ok"), 30), procs.output(fc)[-2000:]
+    _click(browser, "btn-resume")
+    assert wait_for(lambda: _log_has(browser, "resume: ok"), 30), procs.output(fc)[-2000:]
+
     # ---- land from the page: the autopilot's mode changes on the page
     _click(browser, "btn-land")
     assert wait_for(lambda: browser.find_element("id", "mode").text == "LAND", 20), procs.output(fc)[-2000:]
@@ -193,6 +199,11 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     for p in (sim, fc, lidar, lp, gs):
         assert p.poll() is None, procs.output(p)[-2000:]
     assert not _js(browser, "window.zenav.S.counts.errors")
+    # ---- the vehicle's side goes silent: the panel and the header say the state is stale
+    stop_process(fc)
+    assert wait_for(lambda: "no fc/state for" in browser.find_element("id", "fc_link").text, 10)
+    assert "?" in browser.find_element("id", "armed").text
+    assert "no vehicle data" in browser.find_element("id", "conn").text
     # ---- the recording of that flight: complete, plotted
     stop_process(rec)
     assert rec.returncode == 0, procs.output(rec)[-2000:]

@@ -135,6 +135,21 @@ def test_a_bad_setting_is_one_line_that_names_it(router_port, service, setting, 
     assert "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.parametrize("service,args,named", [
+    ("global_planner", ["--set", 'services.global_planner.budget_s="soon"'], "budget_s: 'soon'"),
+    ("local_planner", ["--set", 'services.local_planner.follower.cruise_speed="wide"'], "cruise_speed: 'wide'"),
+    ("fc_bridge", ["--fc", "udpin:999.1.1.1:14550"], "'999.1.1.1' is not an IPv4 address"),
+])
+def test_a_bad_value_is_reported_before_any_router_answers(service, args, named):
+    """Value errors used to be reported only once a router answered (configure() runs after the
+    bus opens), and `--fc udpin:999.1.1.1:14550` was retried for ever: both are refused at once,
+    here with nothing listening on the endpoint."""
+    r = zenav("run", service, "--connect", f"tcp/127.0.0.1:{free_port()}", *args, timeout=30)
+    assert r.returncode == 2, r.stderr
+    assert "bad configuration" in r.stderr and named in r.stderr, r.stderr
+    assert "waiting for the router" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_a_malformed_endpoint_is_named_not_taken_for_a_missing_router():
     for cmd in (("echo", "fc/state"), ("run", "lidar")):
         r = zenav(*cmd, "--connect", "bogus", timeout=30)

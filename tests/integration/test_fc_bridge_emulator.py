@@ -88,6 +88,19 @@ def test_refusals_setpoint_following_and_ttl_brake_in_one_flight() -> None:
                 b.offer_setpoint(bad, 0.0, 0.5)
         assert b.health()["setpoint.refused"] == 2 and b.last_decision == "brake"
 
+        # with a local planner to fly it, a goto is its target, not a blind position target: the
+        # bridge hands it over and streams the planner's setpoints (none here: it brakes), and the
+        # timeout says what the planner did
+        targets: list = []
+        b.on_direct_target = lambda p: targets.append(None if p is None else tuple(p)) or True
+        here = runner.sim.truth().position
+        r = b.command("goto", target=(3.0, 0.0, 2.0), timeout_s=2.0)
+        assert not r.success and r.reason.startswith("timeout:") and "local planner: no setpoint" in r.reason, r.reason
+        assert targets == [(3.0, 0.0, 2.0)] and b.last_decision == "brake"
+        assert np.linalg.norm(runner.sim.truth().position[:2] - here[:2]) < 0.3     # it did not fly there blind
+        assert b.command("resume").success and targets[-1] is None                 # resume releases it
+        b.on_direct_target = None
+
         assert b.command("land").success
         assert runner.autopilot.mode == "LAND"
         assert b.health()["cmd.takeoff.refused"] >= 2

@@ -164,6 +164,21 @@ def test_page_requests_validated_and_bridged(procs, router_port, bus_factory) ->
             status_pub.put(m.PlanStatus(goal_id=r["goal_id"], state="refused", reason="goal in obstacle"))
             pl = await _recv_until(ws, lambda e: e["t"] == "plan")
             assert pl["state"] == "refused" and pl["goal_id"] == r["goal_id"]
+            # goal ids are small numbers that follow every goal id seen (they were timestamps)
+            assert r["goal_id"] < 1000
+            status_pub.put(m.PlanStatus(goal_id=41, state="ok", reason="another station's goal"))
+            await _recv_until(ws, lambda e: e["t"] == "plan" and e["goal_id"] == 41)
+            await ws.send_str('{"op":"goal","id":9,"x":3.0,"y":-1.0}')
+            r2 = await _recv_until(ws, lambda e: e["t"] == "reply" and e["id"] == 9)
+            assert r2["ok"] and r2["goal_id"] == 42, r2
+            # ---- another vehicle (a replayed recording's, whose name sorts first) appears: a
+            # fresh page still opens on this station's own vehicle
+            m_pub = bus.publisher(Keys("aaa-replay").fc_state, m.VehicleState)
+            m_pub.put(m.VehicleState(mode="GUIDED", position=(0, 0, 1)))
+            await _recv_until(ws, lambda e: e["t"] == "vehicles" and "aaa-replay" in e["vehicles"])
+            async with s.ws_connect(f"http://127.0.0.1:{port}/ws") as ws2:
+                hello = await _recv_until(ws2, lambda e: e["t"] == "hello")
+                assert hello["vehicle"] == "uav1" and "aaa-replay" in hello["vehicles"], hello
             # ---- state and map deltas flow to the page
             state_pub.put(m.VehicleState(mode="LAND", armed=True, position=(1, 2, 3)))
             st = await _recv_until(ws, lambda e: e["t"] == "state")

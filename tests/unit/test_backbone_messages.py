@@ -31,6 +31,7 @@ def samples() -> dict[str, m.Message]:
                    reason="obstacle 2.1 m at 10 deg"),
         m.Pose(seq=4, x=1.5, y=-0.5, yaw=-3.0, covariance=np.eye(3) * 0.01, quality=0.93,
                scan_stamp=1700000000.0),
+        m.LocalTarget(seq=1766361600123, active=True, position=(10.0, 0.0, 1.8)),
         m.SlamCorrection(seq=2, loop_closures=5, keyframes=120, shift_m=0.84, newest_shift_m=0.31,
                          region=(-3.0, 1.0, 12.5, 9.0), map_seq=41,
                          trajectory=np.array([[0.0, 0.0, 0.1], [0.2, 0.0, 0.1]], dtype=np.float32)),

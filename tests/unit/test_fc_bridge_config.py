@@ -24,6 +24,7 @@ def test_defaults_and_overrides(tmp_path: Path) -> None:
 @pytest.mark.parametrize("cfg, err", [
     ({"fc_url": "udpin:1.2.3.4:5"}, ValueError),           # typo: unknown key
     ({"fc": "udp:1.2.3.4:5"}, ValueError),                 # ambiguous URL
+    ({"fc": "udpin:999.1.1.1:14550"}, ValueError),        # not an address: was retried for ever
     ({"rate_hz": 1.0}, ValueError),                        # too slow for PX4 OFFBOARD
     ({"mav_type": "drone"}, ValueError),
     ({"signing_key_file": "/nonexistent/key"}, SigningError),

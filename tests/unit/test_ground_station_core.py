@@ -32,7 +32,7 @@ def test_valid_requests_parse() -> None:
     assert proto.parse_request('{"op":"goal","id":3,"x":1,"y":2,"z":3}').z == 3.0
     assert proto.parse_request('{"op":"command","id":1,"action":"takeoff","altitude":2.5}') == \
         proto.CommandReq(1, "takeoff", 2.5)
-    for a in ("arm", "land", "hold"):
+    for a in ("arm", "land", "hold", "resume"):
         assert proto.parse_request(json.dumps({"op": "command", "id": 2, "action": a})).action == a
     assert proto.parse_request('{"op":"map_full"}') == proto.MapFull()
     assert proto.parse_request('{"op":"ping","id":0}') == proto.Ping(0)

@@ -180,3 +180,41 @@ def test_u_trap_reports_a_stall_and_stays_safe() -> None:
         assert world.surface_distance(vehicle.position[0], vehicle.position[1]) - 0.55 >= MIN_CLEARANCE
         vehicle.step(out.velocity, out.yaw_rate, 0.1)
     assert max(stalls) > 10.0
+
+
+def _fly_direct(world: World2D, target: tuple[float, float, float], duration_s: float = 40.0,
+                path: list[list[float]] | None = None) -> tuple[LocalPlanner, ClosedLoopResult]:
+    """An operator's goto as the local planner flies it: from hover at the origin (on the
+    global ``path``, when given), straight to ``target`` with the avoidance in the loop."""
+    planner = LocalPlanner(LocalPlannerConfig())
+    if path is not None:
+        assert planner.set_path(np.array(path, float), seq=1, stamp=1.0, altitude=ALTITUDE).accepted
+    assert planner.set_direct_target(np.array(target, float)).startswith("direct to")
+    vehicle = PointVehicle(position=np.array([0.0, 0.0, ALTITUDE]))
+    return planner, run_closed_loop(planner, world, vehicle, lidar=Lidar2D(n_beams=720, noise_std=0.02, seed=3),
+                                    duration_s=duration_s)
+
+
+def test_a_goto_into_a_truck_stops_short_of_it_with_clearance():
+    """Issue: `goto 10 0 1.8` in paper-truck, a point inside the truck, flew into it at 3.6 m/s.
+    Flown by the local planner, the avoidance keeps the vehicle clear; it never gets there."""
+    truck = World2D((Box(6.5, -0.75, 13.5, 0.75),))
+    _, r = _fly_direct(truck, (10.0, 0.0, ALTITUDE))
+    assert r.min_clearance >= MIN_CLEARANCE, r.min_clearance
+    assert not r.goal_reached                            # it looks for a way in, and stays clear
+
+
+def test_a_goto_past_an_obstacle_goes_round_it_and_stops_there_and_resume_rejoins_the_path():
+    box = World2D((Box(4.0, -1.0, 5.0, 1.0),))
+    planner, r = _fly_direct(box, (9.0, 0.0, ALTITUDE), path=[[0.0, 0.0], [0.0, 8.0]])
+    assert r.goal_reached and r.min_clearance >= MIN_CLEARANCE
+    assert math.hypot(r.positions[-1, 0] - 9.0, r.positions[-1, 1]) < 0.5
+    assert r.speeds[-1] < 0.05
+    # a global path that comes meanwhile waits; resume hands the vehicle back to it
+    assert planner.set_path(np.array([[9.0, 0.0], [9.0, 6.0]]), seq=2, stamp=2.0, altitude=ALTITUDE).accepted
+    np.testing.assert_allclose(planner.direct_target, [9.0, 0.0, ALTITUDE])
+    assert planner.set_direct_target(None) == "back to the global path"
+    assert planner.direct_target is None
+    np.testing.assert_allclose(planner.follower.path[-1], [9.0, 6.0])
+    with pytest.raises(ValueError, match="three finite"):
+        planner.set_direct_target(np.array([1.0, math.nan, 2.0]))

@@ -57,7 +57,7 @@
       case "map": onMap(ev); break;
       case "pose": onPose(ev); break;
       case "trail": S.trail = ev.points.slice(); break;
-      case "state": S.state = ev; S.counts.state++; showState(); break;
+      case "state": onState(ev); break;
       case "path": S.path = ev; S.counts.path++; break;
       case "plan": onPlan(ev); break;
       case "setpoint": S.setpoint = ev; showSetpoint(); break;
@@ -220,6 +220,33 @@
   }
   const fmt = (v, n = 2) => (typeof v === "number" ? v.toFixed(n) : "–");
   function setText(id, text, cls) { const e = $(id); e.textContent = text; e.className = cls || ""; }
+  // fc/state older than this is stale: the panel says so instead of showing the last values as live
+  const STATE_STALE_MS = 2000, STATUSTEXT_SHOWN_MS = 60000;
+  function onState(ev) {
+    const prev = S.state;
+    S.state = ev; S.counts.state++; S.stateAt = Date.now();
+    if (ev.statustext && (!prev || prev.statustext !== ev.statustext)) S.statusAt = Date.now();
+    showState();
+  }
+  const ageText = (ms) => (ms < 120000 ? `${Math.round(ms / 1000)} s` : `${Math.round(ms / 60000)} min`);
+  function showStale() {                 // once a second: the panel and the header say how old the state is
+    const s = S.state;
+    if (!s) return;
+    const age = Date.now() - S.stateAt;
+    const stale = age > STATE_STALE_MS;
+    $("state").classList.toggle("stale", stale);
+    if (stale) {
+      setText("fc_link", `no fc/state for ${ageText(age)} (last: ${s.fc_link})`, "bad");
+      setText("armed", `${s.armed ? "ARMED" : "disarmed"}? (${ageText(age)} old)`, "bad");
+      if (ws && ws.readyState === 1) { $("conn").textContent = `connected, no vehicle data for ${ageText(age)}`; $("conn").className = "warn"; }
+    } else if (ws && ws.readyState === 1 && $("conn").className !== "ok") { setConn(true); }
+    showStatusText();
+  }
+  function showStatusText() {
+    const s = S.state;
+    const age = Date.now() - (S.statusAt || 0);
+    $("statustext").textContent = s && s.statustext && age < STATUSTEXT_SHOWN_MS ? `${s.statustext} (${ageText(age)} ago)` : "";
+  }
   function showState() {
     const s = S.state;
     if (!s) { for (const id of ["mode", "armed", "landed", "battery", "fc_link", "ground_link", "autopilot", "position"]) setText(id, "–"); return; }
@@ -232,7 +259,8 @@
     setText("ground_link", s.ground_link, s.ground_link === "up" ? "ok" : s.ground_link === "lost" ? "bad" : "warn");
     setText("autopilot", s.autopilot);
     setText("position", `${fmt(s.position[0])}, ${fmt(s.position[1])}, ${fmt(s.position[2])}`);
-    $("statustext").textContent = s.statustext || "";
+    $("state").classList.remove("stale");
+    showStatusText();
   }
   function showSetpoint() {
     const sp = S.setpoint;
@@ -419,5 +447,5 @@
   drawHistogram();
   connect();
   requestAnimationFrame(frame);
-  setInterval(showSlam, 1000);          // the correction's age
+  setInterval(() => { showSlam(); showStale(); }, 1000);   // ages: the correction, fc/state, STATUSTEXT
 })();
