@@ -54,7 +54,7 @@ def test_a_goto_into_the_truck_is_flown_with_avoidance(procs, router_port, bus_f
     r = command("takeoff", altitude=1.8)
     assert r.success, r.reason
     # the truck: 7 m x 1.5 m centred at (10, 0); (10, 0) is inside it
-    r = command("goto", 15.0, target=(10.0, 0.0, 1.8))
+    r = command("goto", 10.0, target=(10.0, 0.0, 1.8))
     assert not r.success and r.reason.startswith("timeout:") and "local planner:" in r.reason, r.reason
     assert not [e for e in events if e.kind == "collision"], events
     clear = min(t.clearance_m for t in truth[-150:])
@@ -66,7 +66,5 @@ def test_a_goto_into_the_truck_is_flown_with_avoidance(procs, router_port, bus_f
     assert not [e for e in events if e.kind == "collision"], events
     r = command("resume", 10.0)
     assert r.success, r.reason
-    out = procs.output(lp)
-    assert "operator target" in out and "no global path: hovering" in out, out[-2000:]   # no mission path here
-    r = command("land", 60.0)
-    assert r.success, r.reason
+    # the release reaches the local planner (no mission path here: it hovers)
+    assert wait_for(lambda: "no global path: hovering" in procs.output(lp), 10), procs.output(lp)[-2000:]

@@ -5,7 +5,8 @@ from the EKF and a weak odometry prior for the scan matcher (as with an optical-
 so the SLAM slides along the hall.  Back in the lobby the mapper recognises it, closes the
 loop, draws the map again from the corrected keyframes and announces the correction on
 slam/correction; the SLAM error at the end is far below the drift it had before the closure
-(measured: 1.12 m before, 0.03 m at the end; 0.47 m at the end with loop closure off)."""
+(measured at 1.5 m/s: 1.12 m before, 0.03 m at the end, 0.47 m at the end with loop closure
+off; at the test's 2.5 m/s: 0.48 m before, 0.017 m at the end)."""
 
 from __future__ import annotations
 
@@ -23,13 +24,15 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 GPS_DENIED = ["--set", "services.mapper.backend.odom_prior_sigma_xy=0",
               "--set", "services.mapper.matcher.prior_weight_xy=0.5",
               "--set", "services.mapper.matcher.prior_weight_yaw=0.5"]
+# nothing to avoid down the hall: 2.5 m/s instead of 1.5 (the suite's time is short)
+FAST = ["--set", "services.local_planner.follower.cruise_speed=2.5"]
 
 
 def fly(tmp_path, attempt: int) -> tuple[subprocess.CompletedProcess, dict, object]:
     out = tmp_path / f"out{attempt}"
     env = {k: v for k, v in os.environ.items() if k != "ZENAV_DATA"}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", "hall", "--return-home",
-                        "--isolated", "--vehicle", f"lp{os.getpid()}", "--out", str(out), *GPS_DENIED],
+                        "--isolated", "--vehicle", f"lp{os.getpid()}", "--out", str(out), *GPS_DENIED, *FAST],
                        cwd=REPO, capture_output=True, text=True, timeout=560, env=env)
     return r, json.loads((out / "report.json").read_text()), out
 
