@@ -9,7 +9,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 KERNELS_STAMP := $(VENV)/.kernels
-KERNEL_SRC := $(wildcard services/global_planner/*.py)
+KERNEL_SRC := $(wildcard services/global_planner/*.py services/mapper/*.py)
 
 .PHONY: sim test venv clean system-deps-sim system-deps-test bytecode kernels
 # the system packages must be there before the venv is built
@@ -34,12 +34,14 @@ venv: system-deps-sim $(STAMP)
 bytecode: $(STAMP)
 	@$(PY) -m compileall -q zenav services sim deploy
 
-# Compile the global planner's numba kernels into numba's cache (services/global_planner/
-# __pycache__) once per checkout: cold, it takes 20-60 s, which the first planner process
-# would otherwise spend before it answers its first goal.
+# Compile the global planner's and the mapper's numba kernels into numba's cache (their
+# __pycache__) once per checkout: cold, it takes 20-60 s, which the first planner process would
+# otherwise spend before it answers its first goal, and every test and mapper process before the
+# cache is written.
 $(KERNELS_STAMP): $(STAMP) $(KERNEL_SRC)
-	@echo "compiling the planner kernels (once per checkout, up to a minute)"
+	@echo "compiling the planner and mapper kernels (once per checkout, up to a minute or two)"
 	@$(PY) -c 'from zenav.services.global_planner.planners import warm_up; warm_up()'
+	@$(PY) -c 'from zenav.services.mapper.backend import warm_up; warm_up()'
 	@touch $(KERNELS_STAMP)
 
 kernels: $(KERNELS_STAMP)

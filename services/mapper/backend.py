@@ -698,3 +698,21 @@ class GraphSlam:
                 "loop_rejected": dict(self.loop_rejected),
                 "optimisation_ms_median": float(np.median(ms)),
                 "optimisation_ms_p99": float(np.percentile(ms, 99))}
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every mapper kernel once: the grid's ray tracing and
+    int8 views, the matcher's, and the loop search's.  ``make`` runs it once per checkout (cold,
+    it takes tens of seconds, which the first mapper process, test or bench would pay)."""
+    from zenav.services.mapper.synthetic import beam_angles, cast_scan, loop_trajectory, office_world
+    world = office_world()
+    ang = beam_angles(180)
+    g = GraphSlam(SlamConfig(initial_size_m=20.0), BackendConfig(submap_nodes=2, skip_recent_submaps=0), draw_map=True)
+    for i, p in enumerate(loop_trajectory(12)):
+        g.process(cast_scan(world, p, ang), ang, float(i), odom_prior=p, max_range=30.0)
+    g.front.matcher._search(g.maps.levels[-1], np.zeros((4, 2)), np.zeros(3))
+    live = g.live_map
+    live.int8_tiles(np.arange(live.n_tiles))
+    pts = np.asarray(g.node_points[-1], dtype=np.float64)
+    search(LikelihoodImage(pts, 0.05, 2), pts, np.zeros(3))
+    g.redraw()
