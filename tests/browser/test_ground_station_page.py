@@ -150,6 +150,9 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
 
     # ---- click a goal on the map: a path is drawn, the vehicle moves along it
     goal = (6.0, 4.0)
+    # the view follows the vehicle and the growing map: hold it still, or the click lands
+    # where the point was a frame ago (a goal meant for 9.4 m was sent to 11.0 m)
+    _js(browser, "(window.zenav.view.auto = false, true)")
     sx, sy = _js(browser, f"window.zenav.worldToScreen({goal[0]}, {goal[1]})")
     cw, ch = _js(browser, "[document.getElementById('map').width, document.getElementById('map').height]")
     from selenium.webdriver.common.action_chains import ActionChains
@@ -167,6 +170,7 @@ def test_page_against_running_sim(procs, router_port, bus_factory, browser, tmp_
     assert _js(browser, "window.zenav.S.trail.length") > 10
 
     # ---- a goal on the truck (mapped face at x = 9.25 m) is refused by the real planner
+    _js(browser, "(window.zenav.view.auto = false, true)")
     sx, sy = _js(browser, "window.zenav.worldToScreen(9.4, 0.0)")
     ActionChains(browser).move_to_element_with_offset(
         browser.find_element("id", "map"), int(sx - cw / 2), int(sy - ch / 2)).click().perform()
