@@ -26,7 +26,7 @@ import numpy as np
 
 from .planners import make_planner
 from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker, obstacle_distance
-from .replan import Bounds, Decision, Reason, ReplanMonitor
+from .replan import Bounds, Decision, Reason, ReplanMonitor, near_term_same
 from .settings import PlannerSettings
 from .window import (
     DenseMap,
@@ -56,6 +56,7 @@ class PlanOutcome:
     trigger: str
     result: PlanResult
     tag: Any = None
+    kept: bool = False      # planned, not to be published: the flown path was kept (see .replan)
 
     @property
     def success(self) -> bool:
@@ -86,6 +87,8 @@ class GlobalPlannerCore:
         self._distance: np.ndarray | None = None          # obstacle distance field of the window
         self._slack_checker: ValidityChecker | None = None   # built lazily, per window
         self._pending = Reason.NONE
+        self._keep_ahead: float | None = None     # the pending replan may keep the flown path
+        self.kept_paths = 0
         self._goal_tag: Any = None
         self._refusal: tuple[PlanResult, tuple[float, float], Any] | None = None
         self._waiting_pose = False
@@ -187,18 +190,29 @@ class GlobalPlannerCore:
     def plan(self, stamp: float) -> PlanOutcome:
         """Plan from the vehicle to the goal now; always returns an outcome to publish.  A goal
         refused on receipt is answered first (see :attr:`wants_plan`)."""
-        self.seq += 1
         if self._refusal is not None:
+            self.seq += 1
             result, xy, tag = self._refusal
             self._refusal = None
             return PlanOutcome(self.seq, stamp, xy, Reason.NEW_GOAL.value, result, tag)
         trigger = self._pending.value
-        self._pending = Reason.NONE
+        keep_ahead, flown = self._keep_ahead, self.monitor.flown_path()
+        self._pending, self._keep_ahead = Reason.NONE, None
         goal = self.monitor.goal
         goal_xy = (math.nan, math.nan) if goal is None else (float(goal[0]), float(goal[1]))
         result = self._precondition()
+        watched = None
         if result is None:
-            result = self._plan_to(goal_xy)
+            result, watched = self._plan_to(goal_xy)
+        h = self.settings.replan.blocked_horizon_m
+        if result.success and keep_ahead is not None and flown is not None and \
+                near_term_same(flown, result.path, h, self.settings.replan.same_path_m):
+            self.monitor.keep_path(keep_ahead)
+            self.kept_paths += 1
+            return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag, kept=True)
+        self.seq += 1
+        if watched is not None:
+            self.monitor.path_published(watched, goal_xy)
         if result.code is PlanCode.NO_POSE:
             self._waiting_pose = True           # set_pose plans when the position arrives
         elif not result.success and goal is not None:
@@ -208,6 +222,13 @@ class GlobalPlannerCore:
     # -- helpers -------------------------------------------------------------------------
     def _remember(self, decision: Decision) -> Decision:
         if decision.replan:
+            # only a block beyond the horizon may keep the flown path; any other trigger, or a
+            # nearer block, among those a plan answers at once means publishing
+            h = self.settings.replan.blocked_horizon_m
+            far = h > 0 and decision.reason is Reason.PATH_BLOCKED and decision.ahead_m > h
+            first = self._pending is Reason.NONE
+            self._keep_ahead = (min(decision.ahead_m, self._keep_ahead if self._keep_ahead is not None else math.inf)
+                                if far and (first or self._keep_ahead is not None) else None)
             self._pending = decision.reason
         return decision
 
@@ -220,7 +241,9 @@ class GlobalPlannerCore:
             return PlanResult.failure(PlanCode.NO_POSE, "vehicle position unknown")
         return None
 
-    def _plan_to(self, goal_xy: tuple[float, float]) -> PlanResult:
+    def _plan_to(self, goal_xy: tuple[float, float]) -> tuple[PlanResult, np.ndarray | None]:
+        """A plan to the goal, and the path to watch for blocks once it is published (the
+        planned part: see below)."""
         s = self.settings
         assert self._source is not None and self.monitor.vehicle_xy is not None
         src = self._source
@@ -238,14 +261,14 @@ class GlobalPlannerCore:
                                                               if s.unknown_as == "occupied" else "")
             return PlanResult.failure(PlanCode.GOAL_BLOCKED,
                                       f"goal ({gx:.2f}, {gy:.2f}) is {where}; the vehicle keeps "
-                                      f"{s.inflation_radius_m:.2f} m from obstacles (inflation_radius_m)")
+                                      f"{s.inflation_radius_m:.2f} m from obstacles (inflation_radius_m)"), None
         vehicle = (float(self.monitor.vehicle_xy[0]), float(self.monitor.vehicle_xy[1]))
         half = 0.5 * s.window_margin_m
         if self._stale or self.window is None or not (self.window.covers(vehicle, half)
                                                       and self.window.covers(goal_xy, half)):
             failed = self._build()
             if failed is not None:
-                return failed
+                return failed, None
         result, start, end = self._plan_in_margins(goal_xy)
         if result.code is PlanCode.GOAL_BLOCKED:     # free at the map's resolution, not on this grid
             result = PlanResult.failure(PlanCode.UNREACHABLE,
@@ -256,21 +279,22 @@ class GlobalPlannerCore:
             # no way inside the window: once, a much wider one (a long wall across the corridor)
             failed = self._build(wide=True)
             if failed is not None:
-                return result
+                return result, None
             self.wide_windows += 1
             result, start, end = self._plan_in_margins(goal_xy)
+        watched = None
         if result.success:
             # watch the planned part; the lead-in from a snapped start (the vehicle's real
             # position, inside the margin by definition) and the lead-out to a goal snapped on a
             # coarse grid (free at the map's resolution) must not count as "blocked"
-            self.monitor.path_published(result.path, goal_xy)
+            watched = result.path
             path = result.path
             if not np.allclose(vehicle, start):
                 path = np.vstack([vehicle, path])
             if not np.allclose(goal_xy, end):
                 path = np.vstack([path, goal_xy])
             result.path = path
-        return result
+        return result, watched
 
     def _build(self, wide: bool = False) -> PlanResult | None:
         """(Re)build the planning window and its checkers from the map; a failed result when the

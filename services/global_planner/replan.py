@@ -8,6 +8,17 @@ path.  A goal already reached never triggers.  :class:`ReplanMonitor` adds the l
 shell needs: the path it published, and a minimum interval between replans for the
 "strayed"/"blocked" triggers (the vehicle keeps reporting while the new plan is computed).
 All times are caller-supplied stamps (seconds), so the logic is deterministic and testable.
+
+A block far ahead.  Flying along a wall, the lidar sees the wall only so far ahead (at a
+grazing angle the returns thin out): the path rounds the wall's known end, and as the vehicle
+advances the known end advances with it and blocks the path again, every second.  A path
+blocked more than ``blocked_horizon_m`` ahead is therefore re-planned but not necessarily
+re-published: when the new plan agrees with the one being flown over the horizon
+(:func:`near_term_same`), the flown one is kept (:meth:`ReplanMonitor.keep_path`: the vehicle
+flies the same way either way, and the map ahead will change again before it gets there), and
+the new plan is published once the block comes within the horizon (:meth:`ReplanMonitor.on_pose`)
+or a plan turns away from the flown one within it.  This is the receding-horizon collision check
+of fast UAV planners (replan when the trajectory collides within a safety horizon).
 """
 
 from __future__ import annotations
@@ -24,8 +35,8 @@ from .settings import ReplanConfig
 if TYPE_CHECKING:      # annotations only: the policy imports without the checker's scipy and numba
     from .problem import ValidityChecker
 
-__all__ = ["Bounds", "Decision", "Reason", "ReplanConfig", "ReplanMonitor", "decide", "path_blocked",
-           "project_on_path", "remaining_path"]
+__all__ = ["Bounds", "Decision", "Reason", "ReplanConfig", "ReplanMonitor", "blocked_distance", "decide",
+           "near_term_same", "path_blocked", "project_on_path", "remaining_path"]
 
 Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (ENU metres)
 
@@ -48,11 +59,13 @@ class Reason(str, Enum):
 
 @dataclass(frozen=True)
 class Decision:
-    """Outcome of :func:`decide`: ``replan`` and a ``reason`` with a human-readable ``detail``."""
+    """Outcome of :func:`decide`: ``replan`` and a ``reason`` with a human-readable ``detail``;
+    for ``path_blocked``, ``ahead_m`` is how far along the remaining path the block is."""
 
     replan: bool
     reason: Reason
     detail: str = ""
+    ahead_m: float = math.inf
 
 
 def project_on_path(path: np.ndarray, xy: np.ndarray) -> tuple[float, int, np.ndarray]:
@@ -76,6 +89,46 @@ def remaining_path(path: np.ndarray, xy: np.ndarray) -> np.ndarray:
     p = np.asarray(path, dtype=float).reshape(-1, 2)
     _, i, point = project_on_path(p, xy)
     return np.vstack([point, p[i + 1:]])
+
+
+def arc_length(path: np.ndarray) -> np.ndarray:
+    """Cumulative length (N,) of a polyline at its vertices (0 at the first)."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(p) < 2:
+        return np.zeros(len(p))
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+
+
+def position_on_path(path: np.ndarray, xy: np.ndarray) -> float:
+    """Arc length (m) along ``path`` of the point of it closest to ``xy``."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    _, i, point = project_on_path(p, xy)
+    return float(arc_length(p)[i] + np.hypot(*(point - p[i])))
+
+
+def resample(path: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points (len(s), 2) of ``path`` at arc lengths ``s`` (clipped to the path's ends)."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    cum = arc_length(p)
+    if len(p) == 1 or cum[-1] <= 0.0:
+        return np.repeat(p[:1], len(s), axis=0)
+    s = np.clip(np.asarray(s, dtype=float), 0.0, cum[-1])
+    return np.stack([np.interp(s, cum, p[:, 0]), np.interp(s, cum, p[:, 1])], axis=-1)
+
+
+def near_term_same(flown: np.ndarray, new: np.ndarray, horizon_m: float, tolerance_m: float) -> bool:
+    """Whether ``new`` (a plan from the vehicle) stays within ``tolerance_m`` of ``flown`` (the
+    path being flown, from the vehicle on) over its first ``horizon_m``: the vehicle would fly
+    the same way for that long on either.  The first metre is left out (the new plan starts at
+    the vehicle, the flown path at the vehicle's projection on it)."""
+    f = np.asarray(flown, dtype=float).reshape(-1, 2)
+    n = np.asarray(new, dtype=float).reshape(-1, 2)
+    if len(f) == 0 or len(n) == 0:
+        return False
+    s = np.arange(min(1.0, horizon_m), horizon_m + 1e-9, 0.25)
+    if len(f) == 1:
+        f = np.vstack([f, f])
+    return all(project_on_path(f, q)[0] <= tolerance_m for q in resample(n, s))
 
 
 def _touches(a: np.ndarray, b: np.ndarray, region: Bounds, margin: float) -> np.ndarray:
@@ -104,6 +157,22 @@ def path_blocked(path: np.ndarray, checker: ValidityChecker, region: Bounds | No
     ok = checker.segments_valid(a[idx], b[idx])
     bad = idx[~ok]
     return int(bad[0]) if len(bad) else -1
+
+
+def blocked_distance(path: np.ndarray, checker: ValidityChecker, region: Bounds | None = None) -> float:
+    """Arc length (m) along ``path`` to its first blocked point (inf: free; ``region`` as in
+    :func:`path_blocked`).  Found by sampling the first blocked segment at half a cell; a segment
+    whose traversal clips a blocked corner the samples miss counts from its start."""
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    i = path_blocked(p, checker, region)
+    if i < 0:
+        return math.inf
+    a, b = p[i], p[i + 1]
+    length = float(np.hypot(*(b - a)))
+    n = max(2, int(math.ceil(length / (0.5 * checker.resolution))) + 1)
+    t = np.linspace(0.0, 1.0, n)
+    bad = np.flatnonzero(~checker.points_valid(a + t[:, None] * (b - a)))
+    return float(arc_length(p)[i] + (t[bad[0]] * length if len(bad) else 0.0))
 
 
 def decide(*, goal: np.ndarray | None, path: np.ndarray | None, path_goal: np.ndarray | None,
@@ -139,9 +208,9 @@ def decide(*, goal: np.ndarray | None, path: np.ndarray | None, path_goal: np.nd
         return Decision(True, Reason.LINK_RETURNED, "link to the vehicle returned")
     ahead = remaining_path(path, pos) if pos is not None else np.asarray(path, dtype=float)
     if checker is not None:
-        bad = path_blocked(ahead, checker, changed_region)
-        if bad >= 0:
-            return Decision(True, Reason.PATH_BLOCKED, f"segment {bad} of the remaining path is blocked")
+        dist = blocked_distance(ahead, checker, changed_region)
+        if dist < math.inf:
+            return Decision(True, Reason.PATH_BLOCKED, f"the remaining path is blocked {dist:.1f} m ahead", dist)
     if pos is not None:
         dist, _, _ = project_on_path(path, pos)
         if dist > config.deviation_m:
@@ -164,6 +233,7 @@ class ReplanMonitor:
         self.path_goal: np.ndarray | None = None
         self.vehicle_xy: np.ndarray | None = None
         self.last_replan_stamp = -math.inf
+        self.block_s: float | None = None     # arc length along self.path of a block kept (keep_path)
 
     def set_goal(self, goal: tuple[float, float], stamp: float) -> Decision:
         """The operator's goal (mission/goal)."""
@@ -174,18 +244,47 @@ class ReplanMonitor:
         """Record the path the shell published (planned to ``goal``)."""
         self.path = np.asarray(path, dtype=float).reshape(-1, 2)
         self.path_goal = np.asarray(goal, dtype=float).reshape(2)
+        self.block_s = None
+
+    def keep_path(self, ahead_m: float) -> None:
+        """The path stays the one published although it is blocked ``ahead_m`` ahead of the
+        vehicle (beyond the horizon, and a new plan agreed with it there): :meth:`on_pose` asks
+        for a replan once the vehicle is within ``blocked_horizon_m`` of that point."""
+        if self.path is None or len(self.path) == 0:
+            return
+        here = position_on_path(self.path, self.vehicle_xy) if self.vehicle_xy is not None else 0.0
+        self.block_s = here + float(ahead_m)
+
+    def flown_path(self) -> np.ndarray | None:
+        """The published path from the vehicle's projection on (None without a path)."""
+        if self.path is None or len(self.path) == 0:
+            return None
+        return remaining_path(self.path, self.vehicle_xy) if self.vehicle_xy is not None else self.path
 
     def plan_failed(self, goal: tuple[float, float]) -> None:
         """A refusal was published for ``goal``: do not retry it until something changes."""
         self.path = np.zeros((0, 2))
         self.path_goal = np.asarray(goal, dtype=float).reshape(2)
+        self.block_s = None
 
     def on_pose(self, xy: tuple[float, float], stamp: float) -> Decision:
-        """New vehicle position (slam/pose or fc/state); a non-finite pose is ignored."""
+        """New vehicle position (slam/pose or fc/state); a non-finite pose is ignored.  A block
+        kept beyond the horizon (:meth:`keep_path`) re-plans once it is within it."""
         p = np.asarray(xy, dtype=float).reshape(2)
         if np.isfinite(p).all():
             self.vehicle_xy = p
-        return self._decide(stamp, check_map=False)
+        d = self._decide(stamp, check_map=False)
+        if d.replan or self.block_s is None or self.vehicle_xy is None or self.path is None:
+            return d
+        ahead = self.block_s - position_on_path(self.path, self.vehicle_xy)
+        if ahead > self.config.blocked_horizon_m or d.reason is Reason.GOAL_REACHED:
+            return d
+        if stamp - self.last_replan_stamp < self.config.min_interval_s:
+            return Decision(False, Reason.RATE_LIMITED, f"path_blocked within {self.config.min_interval_s} s of the last replan")
+        self.last_replan_stamp = stamp
+        self.block_s = None
+        return Decision(True, Reason.PATH_BLOCKED, f"the path kept is blocked {max(ahead, 0.0):.1f} m ahead, "
+                                                   f"within the {self.config.blocked_horizon_m:g} m horizon", ahead)
 
     def on_map(self, checker: ValidityChecker, stamp: float, changed_region: Bounds | None = None) -> Decision:
         """New map (full grid, or a delta whose bounding box is ``changed_region``)."""

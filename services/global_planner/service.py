@@ -187,6 +187,10 @@ class GlobalPlannerService(Service):
         goal = out.tag if isinstance(out.tag, msg.Goal) else self.goal
         goal_id = goal.goal_id if goal is not None else 0
         r, code = out.result, out.code
+        if out.kept:                # blocked far ahead, and the new plan goes the same way for now
+            self.log.debug("path #%d kept (%s): the new plan agrees over the next %.0f m", out.seq, out.trigger,
+                           self.settings.replan.blocked_horizon_m)
+            return
         if r.success:
             z = goal.z if goal is not None else 1.8
             length = r.length_m
@@ -223,6 +227,7 @@ class GlobalPlannerService(Service):
             out["window_builds"] = self.core.window_builds
             out["wide_windows"] = self.core.wide_windows
             out["slack_fallbacks"] = self.core.slack_fallbacks
+            out["paths_kept"] = self.core.kept_paths
         return out
 
     def shutdown(self) -> None:

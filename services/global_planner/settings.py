@@ -38,6 +38,13 @@ class ReplanConfig:
         min_interval_s: minimum time between two replans caused by map or deviation.
         correction_m: replan when a loop closure (slam/correction) moved the map by at least
             this much within this distance of the remaining path.
+        blocked_horizon_m: a path blocked farther ahead than this (along the path) is re-planned,
+            but the new plan is published only if it leaves the flown path within this distance
+            (by more than ``same_path_m``); otherwise the flown path is kept until the block is
+            this close (see :mod:`.replan`, "A block far ahead").  0: publish every replan.  The
+            default is three times the local planner's 2 m carrot look-ahead: 2.4 s at 2.5 m/s.
+        same_path_m: how far a new plan may run from the flown path over the horizon and still
+            count as the same way.
     """
 
     deviation_m: float = 2.0
@@ -45,9 +52,12 @@ class ReplanConfig:
     same_goal_m: float = 0.05
     min_interval_s: float = 1.0
     correction_m: float = 0.3
+    blocked_horizon_m: float = 6.0
+    same_path_m: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s", "correction_m"):
+        for name in ("deviation_m", "goal_tolerance_m", "same_goal_m", "min_interval_s", "correction_m",
+                     "blocked_horizon_m", "same_path_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")

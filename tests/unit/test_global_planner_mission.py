@@ -486,3 +486,46 @@ def test_the_core_plans_from_a_sparse_copy_and_reads_only_its_window() -> None:
     assert far.plan(0.0).success
     bad = GlobalPlannerCore(PlannerSettings(seed=1))
     assert not bad.set_map_source(MapCopy(), 0.0).replan and bad.bad_maps == 1   # no resolution yet
+
+
+def _along_a_wall(horizon_m: float) -> tuple[int, int, float]:
+    """Fly east along a wall (y = 2) seen only 14 m ahead of the vehicle, to a goal behind it:
+    published paths, kept paths, and the nearest a block ever came on the path being flown."""
+    ox, oy, w, h = -10.0, -10.0, 70.0, 30.0
+    core = None
+    published = kept = 0
+    nearest = math.inf
+    for step in range(25):
+        x = 1.5 * step
+        cells = np.full((int(h / RES), int(w / RES)), -1, np.int8)
+        put(cells, (ox, oy), -10.0, x + 10.0, -6.0, 2.0, 0)              # cleared around the vehicle
+        put(cells, (ox, oy), -5.0, min(x + 14.0, 45.0), 2.0, 2.1, 100)   # the wall, as far as seen
+        if core is None:
+            core = core_at((50.0, 8.0), cells, (ox, oy), vehicle=(x, 0.0), replan=ReplanConfig(blocked_horizon_m=horizon_m))
+            out = core.plan(0.0)
+            assert out.success
+            published += 1
+            continue
+        replan = core.set_pose((x, 0.0), float(step)).replan
+        replan = core.set_map(cells, RES, (ox, oy), float(step)).replan or replan
+        if replan:
+            out = core.plan(float(step))
+            assert out.success, out.result.reason
+            kept += out.kept
+            published += not out.kept
+        chk = ValidityChecker(PlanningProblem(cells, RES, (ox, oy), (x, 0.0), (50.0, 8.0), inflation_radius_m=R))
+        from zenav.services.global_planner.replan import blocked_distance
+        nearest = min(nearest, blocked_distance(core.monitor.flown_path(), chk))
+    return published, kept, nearest
+
+
+def test_a_wall_revealed_as_the_vehicle_flies_along_it_keeps_the_path_until_the_block_is_near():
+    """The wall's known end moves ahead with the vehicle and blocks the path that rounds it, every
+    step.  Publishing each re-plan sends a new path every second; with the horizon the flown path
+    is kept while the new plans agree with it, and the block never comes nearer than the horizon
+    less one step."""
+    every, _, _ = _along_a_wall(horizon_m=0.0)
+    published, kept, nearest = _along_a_wall(horizon_m=6.0)
+    assert every >= 15
+    assert published <= every / 2 and kept >= every / 2, (published, kept, every)
+    assert nearest > 6.0 - 1.5 - 0.5, nearest

@@ -1,4 +1,5 @@
-"""Replanning decisions: new goal, blocked path, strayed vehicle, link returned."""
+"""Replanning decisions: new goal, blocked path (near or beyond the horizon), strayed vehicle, link
+returned."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ from zenav.services.global_planner.replan import (
     Reason,
     ReplanConfig,
     ReplanMonitor,
+    blocked_distance,
     decide,
+    near_term_same,
     path_blocked,
     project_on_path,
     remaining_path,
@@ -148,3 +151,34 @@ def test_config_validation():
         ReplanConfig(deviation_m=-1.0)
     with pytest.raises(ValueError):
         ReplanConfig(min_interval_s=math.inf)
+
+
+def test_blocked_distance_is_the_arc_length_to_the_first_blocked_point():
+    chk = checker(with_block(14.0, 15.0, 3.0, 7.0))           # inflated by 0.3 m: blocked from x = 13.7
+    assert blocked_distance(PATH, chk) == pytest.approx(12.75, abs=0.1)
+    assert blocked_distance(PATH, checker(empty())) == math.inf
+    d = decide(goal=GOAL, path=PATH, path_goal=GOAL, vehicle_xy=np.array([5.0, 5.0]), checker=chk)
+    assert d.reason == Reason.PATH_BLOCKED and d.ahead_m == pytest.approx(8.75, abs=0.1) and " m ahead" in d.detail
+
+
+def test_near_term_same_compares_the_first_metres_only():
+    flown = np.array([[0.0, 0.0], [20.0, 0.0]])
+    later = np.array([[0.0, 0.1], [8.0, 0.0], [12.0, 6.0]])           # leaves the flown path at 8 m
+    assert near_term_same(flown, later, horizon_m=6.0, tolerance_m=0.5)
+    assert not near_term_same(flown, later, horizon_m=10.0, tolerance_m=0.5)
+    assert not near_term_same(flown, np.array([[0.0, 0.0], [4.0, 3.0]]), horizon_m=6.0, tolerance_m=0.5)
+
+
+def test_a_kept_block_replans_once_the_vehicle_is_within_the_horizon():
+    mon = ReplanMonitor(ReplanConfig(min_interval_s=1.0, blocked_horizon_m=6.0))
+    mon.set_goal(tuple(GOAL), stamp=0.0)
+    mon.path_published(PATH, tuple(GOAL))
+    assert not mon.on_pose((2.0, 5.0), stamp=1.0).replan
+    mon.keep_path(ahead_m=11.0)                                   # blocked at x = 13
+    assert not mon.on_pose((6.0, 5.1), stamp=2.0).replan           # 7 m ahead
+    d = mon.on_pose((7.5, 5.0), stamp=3.0)                         # 5.5 m ahead
+    assert d.replan and d.reason == Reason.PATH_BLOCKED and d.ahead_m == pytest.approx(5.5)
+    assert not mon.on_pose((8.0, 5.0), stamp=5.0).replan           # asked once; the plan answers it
+    mon.keep_path(ahead_m=20.0)
+    mon.path_published(PATH, tuple(GOAL))                          # a published path clears the block
+    assert not mon.on_pose((9.0, 5.0), stamp=9.0).replan
