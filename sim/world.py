@@ -861,6 +861,23 @@ def rasterize(world: World, resolution: float, *, altitude: float | None = None,
     return OccupancyGrid2D(occupied=occ, origin=(float(lo_a[0]), float(lo_a[1])), resolution=float(resolution))
 
 
+def hidden_obstacles(world: World, body: tuple[float, float], scan_z: float, margin: float = 0.2) -> list[str]:
+    """Names of the obstacles (the pop-up's included) that a vehicle whose body spans heights
+    ``body`` (bottom, top; m) could strike while a 2-D lidar scanning at ``scan_z`` misses them:
+    one that reaches within ``margin`` of the body's span but not ``margin`` past the scan plane
+    on both sides.  A world without any is one a 2-D lidar can fly: everything is either seen
+    or flown over.  The margin stands for the scan plane's tilt (2 degrees move it 0.1 m at 3 m)."""
+    obstacles = list(world.obstacles) + ([world.popup.obstacle] if world.popup is not None else [])
+    out = []
+    for obs in obstacles:
+        z0, z1 = obs.z_range
+        strikes = z1 > body[0] - margin and z0 < body[1] + margin
+        seen = z0 <= scan_z - margin and z1 >= scan_z + margin
+        if strikes and not seen:
+            out.append(obs.name)
+    return out
+
+
 def moved_obstacle(obs: Obstacle, xy: Sequence[float], yaw: float | None = None) -> Obstacle:
     """A copy of ``obs`` with its footprint centred on ``xy`` (and optionally re-yawed)."""
     if isinstance(obs, Cylinder):

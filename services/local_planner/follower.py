@@ -33,6 +33,13 @@ class FollowerConfig:
 
     lookahead: float = 2.0
     """Carrot distance along the path beyond the progress point (m)."""
+    near_lookaheads: tuple[float, ...] = (1.0, 0.5)
+    """Nearer carrots (m of arc beyond the progress), tried in this order by the avoidance after
+    the carrot when its sector is blocked (``VfhConfig.path_clearance``): round a corner the
+    line to the carrot cuts the corner, the line to a nearer point of the path does not."""
+    check_ahead: float = 3.0
+    """Length of the path ahead (m of arc from the progress) the avoidance checks against the
+    scan before it flies along the path through a blocked sector."""
     cruise_speed: float = 1.5
     """Speed asked for along the path (m/s)."""
     goal_tolerance: float = 0.5
@@ -51,7 +58,9 @@ class FollowerConfig:
     def __post_init__(self) -> None:
         positive = ("lookahead", "cruise_speed", "goal_tolerance", "approach_decel",
                     "progress_window", "kp_z", "vz_max")
-        bad = [f"{name} > 0" for name in positive if not getattr(self, name) > 0.0]
+        bad = [f"{name} > 0" for name in positive + ("check_ahead",) if not getattr(self, name) > 0.0]
+        if not all(isinstance(v, (int, float)) and 0.0 < v < self.lookahead for v in self.near_lookaheads):
+            bad.append("0 < near_lookaheads < lookahead")
         if not 0.0 <= self.min_approach_speed <= self.cruise_speed:
             bad.append("0 <= min_approach_speed <= cruise_speed")
         if bad:
@@ -77,6 +86,10 @@ class FollowerCommand:
     remaining: float
     """Path length left beyond the progress point (m)."""
     goal_reached: bool
+    carrots: FloatArray | None = None
+    """``(M, 2)``: the carrot, then the nearer carrots (``near_lookaheads``)."""
+    path_ahead: FloatArray | None = None
+    """``(K, 2)``: the path from the progress point over ``check_ahead`` metres of arc."""
 
 
 def validate_path(points: NDArray[np.floating]) -> FloatArray:
@@ -170,11 +183,11 @@ class PathFollower:
         if self._goal_reached:
             return FollowerCommand(math.nan, 0.0, vz, carrot, self._progress, cross_track,
                                    remaining, True)
-        delta = carrot - xy
-        direction = math.atan2(delta[1], delta[0]) if np.any(delta != 0.0) else 0.0
+        direction = _bearing(xy, carrot)
+        carrots = np.vstack([carrot] + [self._point_at(self._progress + d) for d in self.config.near_lookaheads])
         speed = self._approach_speed(max(to_goal, remaining))
         return FollowerCommand(direction, speed, vz, carrot, self._progress, cross_track,
-                               remaining, False)
+                               remaining, False, carrots, self._stretch(self._progress, self.config.check_ahead))
 
     # ------------------------------------------------------------------ internals
     def _advance(self, xy: FloatArray) -> float:
@@ -206,6 +219,13 @@ class PathFollower:
         self._progress = max(self._progress, s)
         return float(dist[best])
 
+    def _stretch(self, s: float, length: float) -> FloatArray:
+        """The path from arc length ``s`` over ``length`` metres: its points there and the
+        vertices in between."""
+        cum = self._cum
+        inner = self._path[(cum > s) & (cum < s + length)]
+        return np.vstack([self._point_at(s), inner, self._point_at(s + length)])
+
     def _point_at(self, s: float) -> FloatArray:
         """Path point at arc length ``s`` (clamped to the ends)."""
         path, cum = self._path, self._cum
@@ -221,3 +241,8 @@ class PathFollower:
         cfg = self.config
         v = math.sqrt(2.0 * cfg.approach_decel * max(distance - cfg.goal_tolerance / 2.0, 0.0))
         return float(min(cfg.cruise_speed, max(cfg.min_approach_speed, v)))
+
+
+def _bearing(frm: FloatArray, to: FloatArray) -> float:
+    delta = to - frm
+    return math.atan2(delta[1], delta[0]) if np.any(delta != 0.0) else 0.0

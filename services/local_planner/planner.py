@@ -358,12 +358,14 @@ class LocalPlanner:
         self._scan = cleaned
         return True
 
-    def _run_vfh(self, target: float, speed: float) -> VfhDecision:
+    def _run_vfh(self, target: float, speed: float, follow: FollowerCommand | None = None) -> VfhDecision:
         scan, state = self._scan, self._state
         assert scan is not None and state is not None
         pose = (state.position[0], state.position[1], state.yaw)
         decision = self.vfh.decide(scan.angles, scan.ranges, pose, state.velocity[:2], target, speed,
-                                   no_return_range=scan.range_max)
+                                   no_return_range=scan.range_max,
+                                   path_ahead=None if follow is None else follow.path_ahead,
+                                   carrots=None if follow is None else follow.carrots)
         self.stats.invalid_returns += decision.n_invalid
         self.stats.no_return_beams += decision.n_no_return
         self._histogram, self._blocked = decision.histogram, decision.blocked
@@ -375,7 +377,7 @@ class LocalPlanner:
         """VFH on a new scan; between scans (a timer tick) the last decision stands, since the
         old scan no longer matches the vehicle's pose.  The policy brakes once it is stale."""
         if fresh_scan or self._last_vfh is None:
-            vfh = self._run_vfh(follow.target_direction, follow.desired_speed)
+            vfh = self._run_vfh(follow.target_direction, follow.desired_speed, follow)
         else:
             vfh = self._last_vfh
             reason += "; no new scan, last avoidance decision kept"

@@ -32,15 +32,20 @@ Pipeline (numbers refer to the seed paper, VFH+ is Ulrich & Borenstein 1998):
    obstacle into its neighbours but never weakens a peak (a thin pole stays blocked).
 6. Binary histogram with hysteresis (VFH+): blocked above ``threshold_high``, free below
    ``threshold_low``, otherwise as in the previous decision (memory).
-7. Candidates (VFH+): runs of free sectors are valleys.  A wide valley (more than ``wide_valley``
+7. Room along the path (beyond VFH+): when the path direction's sector is blocked but the global
+   path ahead keeps ``path_clearance`` from every return of the scan, the vehicle flies towards
+   the carrot, or a nearer point of the path, whose line keeps that clearance too: the
+   thresholds block anything within 3.6 m, so a 3 m gap seen at an angle, or a 2.5 m corridor,
+   is closed in the histogram although the vehicle fits through with its margin.  Else:
+8. Candidates (VFH+): runs of free sectors are valleys.  A wide valley (more than ``wide_valley``
    sectors) offers its two borders moved ``wide_valley / 2`` sectors inwards plus the target
    direction if it lies between them; a narrow valley offers its centre.
-8. Cost (VFH+): ``mu_target * |c - target| + mu_heading * |c - heading| + mu_previous * |c -
+9. Cost (VFH+): ``mu_target * |c - target| + mu_heading * |c - heading| + mu_previous * |c -
    previous|`` (angles on the circle); the cheapest candidate wins.
-9. Output: the chosen (avoidance) unit vector blended with the global-path unit vector when the
+10. Output: the chosen (avoidance) unit vector blended with the global-path unit vector when the
    path direction is itself free; speed limited by clearance near the chosen direction (VFH's
    ``V' = V_max (1 - h_c / h_m)``, plus a braking-distance limit on the free travel along it)
-   and by the turn; zero velocity when every sector is blocked.
+   and by the turn; zero velocity when every sector is blocked and the path has no room.
 """
 
 from __future__ import annotations
@@ -113,6 +118,24 @@ class VfhConfig:
     blend: float = 0.5
     """Weight of the avoidance vector when it is blended with a *free* global-path vector
     (0: follow the path vector, 1: pure avoidance).  A blocked path vector is never blended in."""
+    path_clearance: float = 1.05
+    """Centre distance (m) the global path must keep from every return of the scan for the
+    avoidance to fly along it although its sector is blocked (0 disables).  The thresholds block
+    a sector with anything closer than 3.6 m in it, enlarged: seen at an angle from 2-4 m away, a
+    3 m gap between a shelf and a wall is closed in the histogram, every sector but the way back
+    is blocked, and the vehicle shuttles in front of a gap its global path goes through.  When
+    the path ahead keeps this clearance in the scan itself (the global planner's 1.05 m: vehicle
+    radius and the mission's 0.5 m; the enlargement's 1.15 m stops it in gaps the planner
+    passes), the vehicle flies towards a point of the path whose line keeps it too (see ``follow_free_travel``); a path that runs
+    into something (a wall the map did not have) gets the histogram's avoidance as before."""
+    follow_free_travel: float = 2.0
+    """How far (m) the line to a path point must keep ``path_clearance`` to be flown that way
+    (or the distance to the point plus ``stop_margin``, if that is less)."""
+    room_min_clearance: float = 0.25
+    """A vehicle already nearer than ``path_clearance`` to a return (pushed there by a gust, or a
+    path that hugs its inflation) may fly along the path when the path and the line keep at least
+    the distance it has now, never less than this surface clearance (m): otherwise the nearness
+    itself blocks every sector, and the vehicle brakes there for good."""
     v_max: float = 2.0
     """Speed cap (m/s)."""
     v_min_factor: float = 0.25
@@ -158,6 +181,10 @@ class VfhConfig:
             "min_valley >= 1": self.min_valley >= 1,
             "0 <= blend <= 1": 0.0 <= self.blend <= 1.0,
             "v_max > 0": self.v_max > 0.0,
+            "follow_free_travel >= 0": self.follow_free_travel >= 0.0,
+            "room_min_clearance >= 0": self.room_min_clearance >= 0.0,
+            "0 <= path_clearance <= vehicle_radius + safety_margin":
+                0.0 <= self.path_clearance <= self.vehicle_radius + self.safety_margin,
             "0 <= v_min_factor <= 1": 0.0 <= self.v_min_factor <= 1.0,
             "0 <= turn_min_factor <= 1": 0.0 <= self.turn_min_factor <= 1.0,
             "brake_decel > 0": self.brake_decel > 0.0,
@@ -292,6 +319,8 @@ class VectorFieldHistogram:
         target_direction: float,
         desired_speed: float,
         no_return_range: float = math.inf,
+        path_ahead: NDArray[np.floating] | None = None,
+        carrots: NDArray[np.floating] | None = None,
     ) -> VfhDecision:
         """Choose a direction and a speed for one scan.
 
@@ -303,6 +332,11 @@ class VectorFieldHistogram:
         ``desired_speed``: speed the path follower asks for (m/s, >= 0; 0 means hold).
         ``no_return_range``: how far a no-return (+inf) beam saw nothing (the scan's
         ``range_max``, m; inf: farther than anything that matters).
+        ``path_ahead``: the global path's next metres ``(K, 2)`` ENU from the vehicle's
+        projection on it, and ``carrots``: points of it ``(M, 2)``, the carrot (the target) first,
+        then nearer ones: with both, a blocked target sector is flown anyway towards the first
+        carrot whose line keeps ``path_clearance`` for ``follow_free_travel``, when the path
+        ahead keeps it too (``pose`` x, y place them).
         Raises ValueError on malformed input (shapes, NaN pose/target/speed).
         """
         ang, rng = self._validate_scan(angles, ranges)
@@ -354,24 +388,35 @@ class VectorFieldHistogram:
             n_invalid=n_invalid,
             n_no_return=n_no_return,
         )
-        if blocked.all():
+        target_free = not blocked[self._sector_of(target)]
+        # blocked in the histogram, yet the path ahead keeps its clearance in this very scan
+        room = None
+        if not target_free and want > 0.0 and cfg.path_clearance > 0.0 and path_ahead is not None \
+                and carrots is not None:
+            radius = min(cfg.path_clearance, (dist.min() if dist.size else math.inf) - 0.05)
+            if radius >= cfg.vehicle_radius + cfg.room_min_clearance:
+                room = self._room(bearing, dist_near, pose_arr[:2], path_ahead, carrots, radius)
+        if blocked.all() and room is None:
             self._memory.previous_direction = None
             return self._stop(VfhStatus.BLOCKED, "every sector is blocked", **common)
-
-        choice = self._choose(blocked, target, heading)
-        if choice is None:
-            self._memory.previous_direction = None
-            return self._stop(VfhStatus.BLOCKED, "no valley wide enough", **common)
-        if want == 0.0:
-            return self._stop(VfhStatus.HOLD, "zero desired speed", **common)
-
-        target_free = not blocked[self._sector_of(target)]
-        direction = self._blend(choice, target, target_free, blocked)
+        if room is not None:
+            direction = room
+        else:
+            choice = self._choose(blocked, target, heading)
+            if choice is None:
+                self._memory.previous_direction = None
+                return self._stop(VfhStatus.BLOCKED, "no valley wide enough", **common)
+            if want == 0.0:
+                return self._stop(VfhStatus.HOLD, "zero desired speed", **common)
+            direction = self._blend(choice, target, target_free, blocked)
         self._memory.previous_direction = direction
-        free_travel = self._free_travel(bearing, dist_near, direction)
+        free_travel = self._free_travel(bearing, dist_near, direction,
+                                        radius if room is not None else cfg.enlarge_radius)
         speed = self._speed(want, histogram, direction, heading, vel, free_travel)
-        status = VfhStatus.CLEAR if target_free else VfhStatus.AVOIDING
-        reason = "path direction free" if target_free else "path direction blocked, steering round"
+        status = VfhStatus.CLEAR if (target_free or room is not None) else VfhStatus.AVOIDING
+        reason = ("path direction free" if target_free else
+                  f"path clear in the scan, flying along it ({free_travel:.1f} m free)" if room is not None else
+                  "path direction blocked, steering round")
         if speed == 0.0:
             reason += "; braking: no free travel"
         velocity_out = speed * np.array([math.cos(direction), math.sin(direction)])
@@ -533,13 +578,38 @@ class VectorFieldHistogram:
         return choice if blocked[self._sector_of(blended)] else blended
 
     # ------------------------------------------------------------------ speed / yaw
-    def _free_travel(self, bearing: FloatArray, dist: FloatArray, direction: float) -> float:
-        """Distance along ``direction`` before the enlarged disc around the vehicle touches a
-        return (a swept corridor of half-width ``enlarge_radius``), from the returns inside the
-        avoidance range; inf when none of them is in the corridor."""
+    def _room(self, bearing: FloatArray, dist: FloatArray, xy: FloatArray, path_ahead: NDArray[np.floating],
+              carrots: NDArray[np.floating], radius: float) -> float | None:
+        """The direction towards the first of ``carrots`` whose line keeps ``radius`` from the
+        returns for ``follow_free_travel`` (or to the carrot plus ``stop_margin``), if the
+        polyline ``path_ahead`` keeps it from every return; else None."""
+        cfg = self.config
+        path = np.asarray(path_ahead, dtype=np.float64).reshape(-1, 2) - xy
+        pts = np.asarray(carrots, dtype=np.float64).reshape(-1, 2) - xy
+        if not (np.all(np.isfinite(path)) and np.all(np.isfinite(pts))) or len(pts) == 0:
+            return None
+        if dist.size and len(path):
+            obs = dist[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)
+            if _polyline_distance(obs, path) <= radius:
+                return None
+        for p in pts:
+            reach = float(np.hypot(p[0], p[1]))
+            if reach < 1e-6:
+                continue
+            way = math.atan2(p[1], p[0])
+            need = min(cfg.follow_free_travel, reach + cfg.stop_margin)
+            if self._free_travel(bearing, dist, way, radius) >= need:
+                return way
+        return None
+
+    def _free_travel(self, bearing: FloatArray, dist: FloatArray, direction: float,
+                     radius: float | None = None) -> float:
+        """Distance along ``direction`` before the disc of ``radius`` (default the enlargement
+        ``enlarge_radius``) around the vehicle touches a return (a swept corridor of that
+        half-width), from the returns inside the avoidance range; inf when none of them is in it."""
         if dist.size == 0:
             return math.inf
-        r = self.config.enlarge_radius
+        r = self.config.enlarge_radius if radius is None else radius
         rel = bearing - direction
         forward = dist * np.cos(rel)
         lateral = np.abs(dist * np.sin(rel))
@@ -590,3 +660,17 @@ class VectorFieldHistogram:
             reason=reason,
             **common,  # type: ignore[arg-type]
         )
+
+
+def _polyline_distance(points: FloatArray, path: FloatArray) -> float:
+    """Smallest distance from any of ``points`` (N, 2) to the polyline ``path`` (K, 2)."""
+    if len(points) == 0:
+        return math.inf
+    if len(path) == 1:
+        return float(np.hypot(*(points - path[0]).T).min())
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    t = np.clip(np.einsum("nkj,kj->nk", points[:, None, :] - a[None], ab) / denom, 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    return float(np.hypot(*(points[:, None, :] - closest).transpose(2, 0, 1)).min())

@@ -218,3 +218,34 @@ def test_a_goto_past_an_obstacle_goes_round_it_and_stops_there_and_resume_rejoin
     np.testing.assert_allclose(planner.follower.path[-1], [9.0, 6.0])
     with pytest.raises(ValueError, match="three finite"):
         planner.set_direct_target(np.array([1.0, math.nan, 2.0]))
+
+
+
+def test_a_gap_the_histogram_closes_is_flown_along_a_path_clear_in_the_scan():
+    """paper-room's west room, where the vehicle shuttled for 240 s: below a shelf's end, a
+    partition's end 3 m away and the door beyond.  Seen at an angle from here the gap is closed
+    in the histogram (anything within 3.6 m blocks its sector): every sector but the way back is
+    blocked, and VFH+ turns back.  The global path through the gap keeps 1.05 m from every
+    return of this very scan, so the vehicle flies along it, towards a point of the path whose
+    line keeps that clearance too."""
+    from zenav.services.local_planner.vfh import VectorFieldHistogram, VfhConfig, VfhStatus
+    world = World2D((Box(1.0, 3.6, 5.0, 4.4), Box(8.0, -2.0, 8.1, 3.5), Box(8.0, 6.5, 8.1, 12.0),
+                     Box(-2.0, -2.1, 18.0, -2.0)))
+    here = np.array([4.95, 1.96])
+    path = np.array([[4.95, 2.2], [5.9, 2.55], [6.3, 3.1], [6.6, 4.0], [7.0, 4.6], [8.0, 4.9]])
+    carrots = np.array([[6.3, 3.1], [5.9, 2.55], [5.4, 2.35]])           # 2 m, 1 m, 0.5 m ahead
+    target = math.atan2(*(carrots[0] - here)[::-1])
+    angles, ranges = Lidar2D(n_beams=1600, noise_std=0.0).scan(world, *here, 0.7)
+    pose = (*here, 0.7)
+    plain = VectorFieldHistogram(VfhConfig()).decide(angles, ranges, pose, (0.5, 0.0), target, 1.0)
+    assert plain.status is VfhStatus.AVOIDING and math.cos(plain.direction - target) < 0.0, "it turns back"
+    d = VectorFieldHistogram(VfhConfig()).decide(angles, ranges, pose, (0.5, 0.0), target, 1.0,
+                                                 path_ahead=path, carrots=carrots)
+    assert d.status is VfhStatus.CLEAR and d.speed > 0.0 and "path clear in the scan" in d.reason
+    assert math.cos(d.direction - target) > 0.9                          # on along the path
+    assert d.free_travel >= 1.0
+    # a path that runs into the partition is not flown through its blocked sector
+    into_wall = np.array([[4.95, 2.2], [7.0, 2.6], [9.0, 3.0]])
+    w = VectorFieldHistogram(VfhConfig()).decide(angles, ranges, pose, (0.5, 0.0), target, 1.0,
+                                                 path_ahead=into_wall, carrots=carrots)
+    assert w.status is not VfhStatus.CLEAR

@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from zenav.sim.world import BUILTIN_WORLDS, Box, Cylinder, WorldError, load_world, parse_world, rasterize
+from zenav.sim.world import (
+    BUILTIN_WORLDS,
+    Box,
+    Cylinder,
+    WorldError,
+    hidden_obstacles,
+    load_world,
+    parse_world,
+    rasterize,
+)
 
 
 def _minimal(**extra: object) -> dict:
@@ -122,3 +132,18 @@ def test_user_json_world_file_loads(tmp_path) -> None:
     path.write_text(json.dumps(_minimal(box=[{"center": [5.0, 0.0, 1.0], "size": [1.0, 1.0, 2.0]}])))
     world = load_world(path)
     assert world.name == "t" and len(world.obstacles) == 1
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "sim" / "worlds").glob("*.toml")))
+def test_every_world_is_seen_by_the_lidar_or_flown_over(name: str) -> None:
+    """At the world's mission altitude each obstacle is either in the lidar's scan plane (with a
+    margin for tilt) or below the vehicle's body: paper-room's 1.8 m table stood between the
+    body's bottom (1.5 m) and the scan plane (1.93 m), and the vehicle flew into it unseen."""
+    from zenav.sim.lidar import LidarConfig
+    from zenav.sim.simulator import VehicleConfig
+    v = VehicleConfig()
+    for seed in (1, 2, 3):
+        world = load_world(name, seed=seed)
+        bottom = world.mission_altitude                      # the autopilot's altitude is the CoM's above its rest
+        scan_z = bottom + v.height / 2.0 + LidarConfig().mount_offset[2]
+        assert hidden_obstacles(world, (bottom, bottom + v.height), scan_z) == [], (name, seed)
