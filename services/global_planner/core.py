@@ -188,8 +188,10 @@ class GlobalPlannerCore:
         return self._refusal is not None or self._pending is not Reason.NONE
 
     def plan(self, stamp: float) -> PlanOutcome:
-        """Plan from the vehicle to the goal now; always returns an outcome to publish.  A goal
-        refused on receipt is answered first (see :attr:`wants_plan`)."""
+        """Plan from the vehicle to the goal now; returns the outcome to publish, or one marked
+        ``kept`` that is not (the path being flown stays: blocked beyond the horizon, and the
+        new plan goes the same way or finds none yet; see :mod:`.replan`).  A goal refused on
+        receipt is answered first (see :attr:`wants_plan`)."""
         if self._refusal is not None:
             self.seq += 1
             result, xy, tag = self._refusal
@@ -205,8 +207,11 @@ class GlobalPlannerCore:
         if result is None:
             result, watched = self._plan_to(goal_xy)
         h = self.settings.replan.blocked_horizon_m
-        if result.success and keep_ahead is not None and flown is not None and \
-                near_term_same(flown, result.path, h, self.settings.replan.same_path_m):
+        same_way = result.success and near_term_same(flown, result.path, h, self.settings.replan.same_path_m) \
+            if flown is not None else False
+        # a block beyond the horizon: keep flying the flown path while the new plan goes the same
+        # way, or while no way is found (the map ahead changes again before the vehicle is there)
+        if keep_ahead is not None and flown is not None and (same_way or result.code is PlanCode.UNREACHABLE):
             self.monitor.keep_path(keep_ahead)
             self.kept_paths += 1
             return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag, kept=True)

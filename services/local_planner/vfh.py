@@ -126,16 +126,18 @@ class VfhConfig:
     is blocked, and the vehicle shuttles in front of a gap its global path goes through.  When
     the path ahead keeps this clearance in the scan itself (the global planner's 1.05 m: vehicle
     radius and the mission's 0.5 m; the enlargement's 1.15 m stops it in gaps the planner
-    passes), the vehicle flies towards a point of the path whose line keeps it too (see ``follow_free_travel``); a path that runs
-    into something (a wall the map did not have) gets the histogram's avoidance as before."""
+    passes), the vehicle flies towards a point of the path whose line keeps the enlargement (see
+    ``follow_free_travel``); a path that runs into something (a wall the map did not have) gets
+    the histogram's avoidance as before."""
     follow_free_travel: float = 2.0
-    """How far (m) the line to a path point must keep ``path_clearance`` to be flown that way
-    (or the distance to the point plus ``stop_margin``, if that is less)."""
+    """How far (m) the line to a path point must keep the enlargement (``vehicle_radius +
+    safety_margin``, the margin the histogram keeps) to be flown that way (or the distance to
+    the point plus ``stop_margin``, if that is less)."""
     room_min_clearance: float = 0.25
-    """A vehicle already nearer than ``path_clearance`` to a return (pushed there by a gust, or a
-    path that hugs its inflation) may fly along the path when the path and the line keep at least
-    the distance it has now, never less than this surface clearance (m): otherwise the nearness
-    itself blocks every sector, and the vehicle brakes there for good."""
+    """A vehicle already nearer than the enlargement to a return (pushed there by a gust, or a
+    corner cut) may still fly along the path (which keeps ``path_clearance``) when the line to
+    the path point keeps the distance it has now less 5 cm, and that is at least this surface
+    clearance (m): otherwise its nearness blocks every sector, and it brakes there for good."""
     v_max: float = 2.0
     """Speed cap (m/s)."""
     v_min_factor: float = 0.25
@@ -393,7 +395,7 @@ class VectorFieldHistogram:
         room = None
         if not target_free and want > 0.0 and cfg.path_clearance > 0.0 and path_ahead is not None \
                 and carrots is not None:
-            radius = min(cfg.path_clearance, (dist.min() if dist.size else math.inf) - 0.05)
+            radius = min(cfg.enlarge_radius, (dist.min() if dist.size else math.inf) - 0.05)
             if radius >= cfg.vehicle_radius + cfg.room_min_clearance:
                 room = self._room(bearing, dist_near, pose_arr[:2], path_ahead, carrots, radius)
         if blocked.all() and room is None:
@@ -582,7 +584,8 @@ class VectorFieldHistogram:
               carrots: NDArray[np.floating], radius: float) -> float | None:
         """The direction towards the first of ``carrots`` whose line keeps ``radius`` from the
         returns for ``follow_free_travel`` (or to the carrot plus ``stop_margin``), if the
-        polyline ``path_ahead`` keeps it from every return; else None."""
+        polyline ``path_ahead`` keeps ``path_clearance`` from every return (the full clearance,
+        whatever the vehicle's own: the path pulls it back out); else None."""
         cfg = self.config
         path = np.asarray(path_ahead, dtype=np.float64).reshape(-1, 2) - xy
         pts = np.asarray(carrots, dtype=np.float64).reshape(-1, 2) - xy
@@ -590,7 +593,7 @@ class VectorFieldHistogram:
             return None
         if dist.size and len(path):
             obs = dist[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)
-            if _polyline_distance(obs, path) <= radius:
+            if _polyline_distance(obs, path) <= cfg.path_clearance:
                 return None
         for p in pts:
             reach = float(np.hypot(p[0], p[1]))

@@ -529,3 +529,21 @@ def test_a_wall_revealed_as_the_vehicle_flies_along_it_keeps_the_path_until_the_
     assert every >= 15
     assert published <= every / 2 and kept >= every / 2, (published, kept, every)
     assert nearest > 6.0 - 1.5 - 0.5, nearest
+
+
+def test_no_way_found_past_a_block_far_ahead_keeps_the_flown_path_until_the_block_is_near():
+    """A wall across the whole window 20 m ahead: no way round it on this map.  The vehicle
+    keeps the path it flies (the map there changes again before it arrives) and hears of the
+    failure once the block is within the horizon."""
+    cells, origin = take_off_map(half=30.0)
+    core = core_at((25.0, 0.0), cells, origin, vehicle=(0.0, 0.0), window_margin_m=5.0)
+    assert core.plan(0.0).success
+    put(cells, origin, 20.0, 20.2, -30.0, 30.0, 100)
+    assert core.set_map(cells, RES, origin, 2.0).reason is Reason.PATH_BLOCKED
+    out = core.plan(2.0)
+    assert out.kept and out.code is PlanCode.UNREACHABLE
+    assert not core.set_pose((8.0, 0.0), 3.0).replan              # 11 m from the block
+    d = core.set_pose((14.0, 0.0), 4.0)                            # 5 m
+    assert d.replan and d.reason is Reason.PATH_BLOCKED
+    out = core.plan(4.0)
+    assert not out.kept and out.code is PlanCode.UNREACHABLE
