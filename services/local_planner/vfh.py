@@ -133,10 +133,10 @@ class VfhConfig:
     """How far (m) the line to a path point must keep the enlargement (``vehicle_radius +
     safety_margin``, the margin the histogram keeps) to be flown that way (or the distance to
     the point plus ``stop_margin``, if that is less)."""
-    room_min_clearance: float = 0.25
+    room_min_clearance: float = 0.45
     """A vehicle already nearer than the enlargement to a return (pushed there by a gust, or a
     corner cut) may still fly along the path (which keeps ``path_clearance``) when the line to
-    the path point keeps the distance it has now less 5 cm, and that is at least this surface
+    the path point keeps the distance it has now less 2 cm, and that is at least this surface
     clearance (m): otherwise its nearness blocks every sector, and it brakes there for good."""
     v_max: float = 2.0
     """Speed cap (m/s)."""
@@ -395,7 +395,7 @@ class VectorFieldHistogram:
         room = None
         if not target_free and want > 0.0 and cfg.path_clearance > 0.0 and path_ahead is not None \
                 and carrots is not None:
-            radius = min(cfg.enlarge_radius, (dist.min() if dist.size else math.inf) - 0.05)
+            radius = min(cfg.enlarge_radius, (dist.min() if dist.size else math.inf) - 0.02)
             if radius >= cfg.vehicle_radius + cfg.room_min_clearance:
                 room = self._room(bearing, dist_near, pose_arr[:2], path_ahead, carrots, radius)
         if blocked.all() and room is None:
