@@ -198,7 +198,8 @@ class GlobalPlannerCore:
             self._refusal = None
             return PlanOutcome(self.seq, stamp, xy, Reason.NEW_GOAL.value, result, tag)
         trigger = self._pending.value
-        keep_ahead, flown = self._keep_ahead, self.monitor.flown_path()
+        keep_ahead = self._keep_ahead
+        flown = self.monitor.flown_path() if keep_ahead is not None else None
         self._pending, self._keep_ahead = Reason.NONE, None
         goal = self.monitor.goal
         goal_xy = (math.nan, math.nan) if goal is None else (float(goal[0]), float(goal[1]))
@@ -206,12 +207,11 @@ class GlobalPlannerCore:
         watched = None
         if result is None:
             result, watched = self._plan_to(goal_xy)
-        h = self.settings.replan.blocked_horizon_m
-        same_way = result.success and near_term_same(flown, result.path, h, self.settings.replan.same_path_m) \
-            if flown is not None else False
         # a block beyond the horizon: keep flying the flown path while the new plan goes the same
         # way, or while no way is found (the map ahead changes again before the vehicle is there)
-        if keep_ahead is not None and flown is not None and (same_way or result.code is PlanCode.UNREACHABLE):
+        r = self.settings.replan
+        if flown is not None and (result.code is PlanCode.UNREACHABLE or (
+                result.success and near_term_same(flown, result.path, r.blocked_horizon_m, r.same_path_m))):
             self.monitor.keep_path(keep_ahead)
             self.kept_paths += 1
             return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag, kept=True)
@@ -231,9 +231,12 @@ class GlobalPlannerCore:
             # nearer block, among those a plan answers at once means publishing
             h = self.settings.replan.blocked_horizon_m
             far = h > 0 and decision.reason is Reason.PATH_BLOCKED and decision.ahead_m > h
-            first = self._pending is Reason.NONE
-            self._keep_ahead = (min(decision.ahead_m, self._keep_ahead if self._keep_ahead is not None else math.inf)
-                                if far and (first or self._keep_ahead is not None) else None)
+            if not far:
+                self._keep_ahead = None
+            elif self._pending is Reason.NONE:
+                self._keep_ahead = decision.ahead_m
+            elif self._keep_ahead is not None:
+                self._keep_ahead = min(self._keep_ahead, decision.ahead_m)
             self._pending = decision.reason
         return decision
 

@@ -187,9 +187,9 @@ class GlobalPlannerService(Service):
         goal = out.tag if isinstance(out.tag, msg.Goal) else self.goal
         goal_id = goal.goal_id if goal is not None else 0
         r, code = out.result, out.code
-        if out.kept:                # blocked far ahead, and the new plan goes the same way for now
-            self.log.debug("path #%d kept (%s): the new plan agrees over the next %.0f m", out.seq, out.trigger,
-                           self.settings.replan.blocked_horizon_m)
+        if out.kept:        # blocked beyond the horizon: the new plan goes the same way, or finds none yet
+            self.log.debug("path #%d kept (%s, new plan %s): blocked beyond the %.0f m horizon", out.seq,
+                           out.trigger, out.code.value, self.settings.replan.blocked_horizon_m)
             return
         if r.success:
             z = goal.z if goal is not None else 1.8

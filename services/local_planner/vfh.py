@@ -392,12 +392,12 @@ class VectorFieldHistogram:
         )
         target_free = not blocked[self._sector_of(target)]
         # blocked in the histogram, yet the path ahead keeps its clearance in this very scan
-        room = None
+        room, room_travel = None, math.inf
         if not target_free and want > 0.0 and cfg.path_clearance > 0.0 and path_ahead is not None \
                 and carrots is not None:
             radius = min(cfg.enlarge_radius, (dist.min() if dist.size else math.inf) - 0.02)
             if radius >= cfg.vehicle_radius + cfg.room_min_clearance:
-                room = self._room(bearing, dist_near, pose_arr[:2], path_ahead, carrots, radius)
+                room, room_travel = self._room(bearing, dist_near, pose_arr[:2], path_ahead, carrots, radius)
         if blocked.all() and room is None:
             self._memory.previous_direction = None
             return self._stop(VfhStatus.BLOCKED, "every sector is blocked", **common)
@@ -412,8 +412,7 @@ class VectorFieldHistogram:
                 return self._stop(VfhStatus.HOLD, "zero desired speed", **common)
             direction = self._blend(choice, target, target_free, blocked)
         self._memory.previous_direction = direction
-        free_travel = self._free_travel(bearing, dist_near, direction,
-                                        radius if room is not None else cfg.enlarge_radius)
+        free_travel = room_travel if room is not None else self._free_travel(bearing, dist_near, direction)
         speed = self._speed(want, histogram, direction, heading, vel, free_travel)
         status = VfhStatus.CLEAR if (target_free or room is not None) else VfhStatus.AVOIDING
         reason = ("path direction free" if target_free else
@@ -581,29 +580,31 @@ class VectorFieldHistogram:
 
     # ------------------------------------------------------------------ speed / yaw
     def _room(self, bearing: FloatArray, dist: FloatArray, xy: FloatArray, path_ahead: NDArray[np.floating],
-              carrots: NDArray[np.floating], radius: float) -> float | None:
+              carrots: NDArray[np.floating], radius: float) -> tuple[float | None, float]:
         """The direction towards the first of ``carrots`` whose line keeps ``radius`` from the
         returns for ``follow_free_travel`` (or to the carrot plus ``stop_margin``), if the
         polyline ``path_ahead`` keeps ``path_clearance`` from every return (the full clearance,
-        whatever the vehicle's own: the path pulls it back out); else None."""
+        whatever the vehicle's own: the path pulls it back out), and its free travel at that
+        radius; (None, inf) when there is none."""
         cfg = self.config
         path = np.asarray(path_ahead, dtype=np.float64).reshape(-1, 2) - xy
         pts = np.asarray(carrots, dtype=np.float64).reshape(-1, 2) - xy
         if not (np.all(np.isfinite(path)) and np.all(np.isfinite(pts))) or len(pts) == 0:
-            return None
+            return None, math.inf
         if dist.size and len(path):
             obs = dist[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)
             if _polyline_distance(obs, path) <= cfg.path_clearance:
-                return None
+                return None, math.inf
         for p in pts:
             reach = float(np.hypot(p[0], p[1]))
             if reach < 1e-6:
                 continue
             way = math.atan2(p[1], p[0])
             need = min(cfg.follow_free_travel, reach + cfg.stop_margin)
-            if self._free_travel(bearing, dist, way, radius) >= need:
-                return way
-        return None
+            travel = self._free_travel(bearing, dist, way, radius)
+            if travel >= need:
+                return way, travel
+        return None, math.inf
 
     def _free_travel(self, bearing: FloatArray, dist: FloatArray, direction: float,
                      radius: float | None = None) -> float:
