@@ -50,10 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .cases import generate
 from .maps import load_map
 from .optimal import optimal_path
 from .planners import FastChecker, make_planner, planner_names, warm_up
 from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker
+from .settings import PlannerSettings
 
 DEFAULT_CASES = Path(__file__).resolve().parent / "cases" / "cases.json"
 OMPL_NAMES = ["ompl_rrtstar", "ompl_informed_rrtstar", "ompl_bitstar"]
@@ -112,6 +114,7 @@ class PlannerStats:
 
         first = [r.first_solution_time_s for r in ok if math.isfinite(r.first_solution_time_s)]
         iters = [r.iterations for r in self.results if r.iterations > 0]
+        within_1s = [r for r in ok if r.time_s <= 1.0]
         return {
             "success_rate": len(ok) / len(self.results) if self.results else 0.0,
             "time_s_mean": mean(times),
@@ -120,39 +123,64 @@ class PlannerStats:
             "cost_m_mean": mean([r.cost for r in ok]),
             "first_solution_time_s_median": float(statistics.median(first)) if first else None,
             "iterations_median": float(statistics.median(iters)) if iters else None,
+            "time_s_max": max(times) if times else None,
+            "cost_m_max": max(r.cost for r in ok) if ok else None,
+            "success_within_1s_rate": len(within_1s) / len(self.results) if self.results else 0.0,
         }
 
 
-def load_cases(path: Path, budget_s: float) -> list[Case]:
-    """Read a cases JSON list of {"map_yaml", "start", "goal", "inflate_m"[, "name"]}."""
+def service_budget(budget_s: float | None = None) -> Budget:
+    """The service's stop rule (:class:`~.settings.PlannerSettings`): its ``budget_s`` (or the
+    given one) and its ``stop_margin`` to the lower bound."""
+    s = PlannerSettings()
+    return Budget(max_time_s=s.budget_s if budget_s is None else budget_s, bound_margin=s.stop_margin)
+
+
+def load_cases(path: Path, budget_s: float | None = None) -> list[Case]:
+    """Read a cases JSON list of {"map_yaml" | "generate", "start", "goal", "inflate_m"[, "name",
+    "unknown"]}: a map_server map, or a generated one (:mod:`.cases.generate`); ``unknown``
+    ("free", the default, or "occupied") is how unknown cells read.  The objective is the path's
+    length (``unknown_cost`` 1), the one the optimum is computed for.  Every query carries the
+    service's stop rule, with ``budget_s`` instead of the service's budget if given."""
     entries = json.loads(path.read_text())
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: expected a non-empty JSON list of cases")
     cases = []
     for i, e in enumerate(entries):
         try:
-            yaml_path = path.parent / e["map_yaml"]
             start, goal, inflate = e["start"], e["goal"], float(e["inflate_m"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: case {i} needs map_yaml, start, goal, inflate_m ({exc})") from exc
-        grid_map = load_map(yaml_path)
-        problem = PlanningProblem(grid_map.grid, grid_map.resolution, grid_map.origin,
-                                  (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
-                                  inflation_radius_m=inflate, budget=Budget(max_time_s=budget_s))
+            start, goal = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
+            unknown = str(e.get("unknown", "free"))
+            if unknown not in ("free", "occupied"):
+                raise ValueError(f"unknown must be 'free' or 'occupied', got {unknown!r}")
+            if "generate" in e:
+                spec = dict(e["generate"])
+                grid, res, origin = generate.from_spec(spec, (start, goal)), float(spec.get("resolution", 0.1)), (0.0, 0.0)
+            else:
+                grid_map = load_map(path.parent / e["map_yaml"])
+                grid, res, origin = grid_map.grid, grid_map.resolution, grid_map.origin
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"{path}: case {i} needs map_yaml or generate, start, goal, inflate_m ({exc})") from exc
+        problem = PlanningProblem(grid, res, origin, start, goal, inflation_radius_m=inflate,
+                                  unknown_as=unknown, unknown_cost=1.0,  # type: ignore[arg-type]
+                                  budget=service_budget(budget_s))
         checker = ValidityChecker(problem)
         checker.convex_corners()  # per-map preprocessing, not charged to any planner
-        cases.append(Case(str(e.get("name", Path(e["map_yaml"]).stem)), problem, checker))
+        name = e.get("name") or (Path(e["map_yaml"]).stem if "map_yaml" in e else f"case-{i}")
+        cases.append(Case(str(name), problem, checker))
     warm_up()  # numba compile / cache load outside the timed trials
     return cases
 
 
 def make_any_planner(name: str, overrides: dict[str, object] | None = None):
-    """zenav planner by registry name (with config overrides), or an OMPL adapter (``ompl_*``)."""
+    """zenav planner by registry name under the service's rule (no convergence window: the
+    budget's margin to the lower bound, or its time; config overrides on top), or an OMPL
+    adapter (``ompl_*``)."""
     if name in OMPL_NAMES:
         from .ompl_adapter import OmplPlanner
 
         return OmplPlanner(name)
-    return make_planner(name, **(overrides or {}))
+    return make_planner(name, **{"patience": None, **(overrides or {})})
 
 
 def anytime_planner(name: str, overrides: dict[str, object] | None = None):
@@ -239,10 +267,10 @@ def run_near_optimal(case: Case, planners: Sequence[str], trials: int, delta: fl
 def markdown_table(report: list[dict], budgets: list[dict[str, float]],
                    medians: list[dict[str, float | None]], cpus: list[dict[str, float | None]]) -> str:
     """The Table 1 layout, one row per case and planner."""
-    lines = ["| case | planner | success | time mean (ms) | time median (ms) | CPU median (ms) | "
+    lines = ["| case | planner | success | time mean (ms) | time median (ms) | time max (ms) | CPU median (ms) | "
              "first solution median (ms) | iterations median | nodes mean | "
-             "cost mean (m) | cost mean / opt | cost median / opt | budget (ms) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "cost mean (m) | cost mean / opt | cost median / opt | cost worst / opt | budget (ms) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-" if v is None else f"{v * scale:.{digits}f}"
@@ -252,12 +280,39 @@ def markdown_table(report: list[dict], budgets: list[dict[str, float]],
         for name, s in case["planners"].items():
             ratio = None if s["cost_m_mean"] is None or not opt else s["cost_m_mean"] / opt
             mratio = None if med[name] is None or not opt else med[name] / opt
+            wratio = None if s.get("cost_m_max") is None or not opt else s["cost_m_max"] / opt
             lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
-                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | {fmt(cpu[name], 1e3)} | "
+                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | "
+                         f"{fmt(s.get('time_s_max'), 1e3)} | {fmt(cpu[name], 1e3)} | "
                          f"{fmt(s['first_solution_time_s_median'], 1e3)} | {fmt(s['iterations_median'], digits=0)} | "
                          f"{fmt(s['nodes_mean'], digits=0)} | "
                          f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(mratio, digits=3)} | "
+                         f"{fmt(wratio, digits=3)} | "
                          f"{fmt(bud[name], 1e3)} |")
+    return "\n".join(lines)
+
+
+def verdict(report: list[dict], all_stats: list[dict[str, PlannerStats]], planner: str = MATCH_PLANNER) -> str:
+    """One line per case and one overall for the service's planner: success within 1 s, and the
+    per-trial cost / optimum (median and worst over every trial of every case)."""
+    lines = [f"{planner}, per case: success within 1 s, cost / optimum median and worst over its trials"]
+    ratios: list[float] = []
+    ok_all = n_all = 0
+    for case, stats in zip(report, all_stats):
+        st = stats.get(planner)
+        opt = case["optimal_cost_m"]
+        if st is None or not opt:
+            continue
+        r = [x.cost / opt for x in st.results if x.success]
+        ok = sum(1 for x in st.results if x.success and x.time_s <= 1.0)
+        ok_all += ok
+        n_all += len(st.results)
+        ratios += r
+        lines.append(f"  {case['case']}: {ok}/{len(st.results)}, median {statistics.median(r) if r else math.nan:.4f}, "
+                     f"worst {max(r) if r else math.nan:.4f}")
+    if ratios:
+        lines.append(f"  all cases: {ok_all}/{n_all} within 1 s; cost / optimum median {statistics.median(ratios):.4f}, "
+                     f"worst {max(ratios):.4f}")
     return "\n".join(lines)
 
 
@@ -302,7 +357,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write the results JSON here")
     ap.add_argument("--plot", type=Path, help="write a PNG of one path per planner per case")
     ap.add_argument("--budget-s", type=float, default=None,
-                    help="time budget of the zenav planners (s; default 1, with --far the service's budget_s)")
+                    help="time budget of the zenav planners (s; default: the service's budget_s)")
+    ap.add_argument("--near-budget-s", type=float, default=1.0,
+                    help="time cap of the near-optimal runs (s; default 1)")
+    ap.add_argument("--patience", type=int, default=None, metavar="K",
+                    help="add the family's convergence window (stop after K iterations with less than "
+                         "0.1 %% gain) to the service's rule: the rule before issue #20, for comparison")
     ap.add_argument("--ompl-time-s", default="match",
                     help="OMPL time budget in s, or 'match' = median time of modified_rrt_star_smart")
     ap.add_argument("--planners", default=",".join(ALL_PLANNERS), help="comma-separated planner names")
@@ -329,7 +389,6 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--trials must be >= 1")
     if args.far:
         from .bench_far import run as run_far
-        from .settings import PlannerSettings
 
         budget = args.budget_s if args.budget_s is not None else PlannerSettings.budget_s
         summaries, table = run_far(args.trials, budget, args.unknown_cost)
@@ -338,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
             args.json.write_text(json.dumps({"far": summaries}, indent=2) + "\n")
         return 0
     if args.budget_s is None:
-        args.budget_s = 1.0
+        args.budget_s = PlannerSettings.budget_s
     planners = [p for p in args.planners.split(",") if p]
     unknown = [p for p in planners if p not in ALL_PLANNERS]
     if unknown or args.trials < 1:
@@ -361,6 +420,10 @@ def main(argv: list[str] | None = None) -> int:
         overrides["iterations_after_solution"] = args.after_solution
     if args.no_smoothing:
         overrides["smoothing"] = False
+    if args.patience is not None:
+        if args.patience < 1:
+            ap.error("--patience must be >= 1")
+        overrides["patience"] = args.patience
 
     cases = load_cases(args.cases, args.budget_s)
     if args.only:
@@ -381,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
             stats, extra = run_case(case, planners, args.trials, args.ompl_time_s, bar, overrides, equal)
             extras.append(extra)
             nears.append(run_near_optimal(case, planners, args.trials, args.near_optimal, opt_cost,
-                                          args.budget_s, bar, overrides) if near and math.isfinite(opt_cost) else {})
+                                          args.near_budget_s, bar, overrides) if near and math.isfinite(opt_cost) else {})
             all_stats.append(stats)
             optimal.append(opt_path)
             budgets.append({n: s.time_budget_s for n, s in stats.items()})
@@ -394,7 +457,12 @@ def main(argv: list[str] | None = None) -> int:
                     "delta": args.near_optimal, "target_cost_m": (1 + args.near_optimal) * opt_cost,
                     "planners": {n: s.summary() for n, s in nears[-1].items()}}
     cpus = [{n: s.cpu_median() for n, s in st.items()} for st in all_stats]
+    rule = (f"budget {args.budget_s * 1e3:.0f} ms or cost within {PlannerSettings.stop_margin:.0%} of the straight line"
+            + (f", or {args.patience} iterations without 0.1 % gain" if args.patience is not None else ""))
+    print(f"Under the service's stop rule ({rule}):\n")
     print(markdown_table(report, budgets, medians, cpus))
+    if MATCH_PLANNER in planners:
+        print("\n" + verdict(report, all_stats))
     if equal:
         rows = []
         for case_report, stats, extra in zip(report, all_stats, extras):

@@ -19,14 +19,15 @@ tested at the map's resolution): everything else is planned, through unknown spa
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from .planners import make_planner
 from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker, obstacle_distance
-from .replan import Bounds, Decision, Reason, ReplanMonitor, near_term_same
+from .replan import Bounds, Decision, Reason, ReplanMonitor, near_term_same, remaining_path
 from .settings import PlannerSettings
 from .window import (
     DenseMap,
@@ -73,9 +74,12 @@ class GlobalPlannerCore:
 
     def __init__(self, settings: PlannerSettings = PlannerSettings()) -> None:
         self.settings = settings
-        self.planner = make_planner(settings.planner)  # raises early on a bad configuration
+        # the service's stop rule: within stop_margin of the lower bound, or the budget (no
+        # convergence window: on a large map a hundred idle iterations are a few milliseconds)
+        self.planner = make_planner(settings.planner, patience=None)  # raises early on a bad configuration
         self.monitor = ReplanMonitor(settings.replan)
-        self.budget = Budget(max_time_s=settings.budget_s)
+        self.budget = Budget(max_time_s=settings.budget_s, bound_margin=settings.stop_margin)
+        self.improve_budget = Budget(max_time_s=settings.improve_budget_s, bound_margin=settings.stop_margin)
         self.window: Window | None = None        # the planning grid in use
         self.checker: ValidityChecker | None = None   # its base-margin checker
         self.seq = 0
@@ -89,6 +93,9 @@ class GlobalPlannerCore:
         self._pending = Reason.NONE
         self._keep_ahead: float | None = None     # the pending replan may keep the flown path
         self.kept_paths = 0
+        self.improved_paths = 0          # published by improve()
+        self.improve_runs = 0            # improvement rounds run to their end
+        self._improve_left = 0           # rounds still to try on the path last published
         self._goal_tag: Any = None
         self._refusal: tuple[PlanResult, tuple[float, float], Any] | None = None
         self._waiting_pose = False
@@ -216,13 +223,66 @@ class GlobalPlannerCore:
             self.kept_paths += 1
             return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag, kept=True)
         self.seq += 1
+        self._improve_left = 0
         if watched is not None:
             self.monitor.path_published(watched, goal_xy)
+            if not self._near_bound(result.path, result.cost):
+                self._improve_left = self.settings.improve_rounds
         if result.code is PlanCode.NO_POSE:
             self._waiting_pose = True           # set_pose plans when the position arrives
         elif not result.success and goal is not None:
             self.monitor.plan_failed(goal_xy)   # retried on a map change, not in a loop
         return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag)
+
+    # -- anytime: improving the path being flown ---------------------------------------
+    @property
+    def wants_improvement(self) -> bool:
+        """A background improvement round is due: the last path was ended by the budget, not by
+        the stop margin, no plan is pending and the path is neither kept past a far block nor
+        already improved ``improve_rounds`` times without gain."""
+        m = self.monitor
+        return (self._improve_left > 0 and not self.wants_plan and m.path is not None and len(m.path) > 1
+                and m.block_s is None and m.vehicle_xy is not None and m.goal is not None)
+
+    def improve(self, stamp: float, cancel: Callable[[], bool] | None = None) -> PlanOutcome | None:
+        """One improvement round (:attr:`wants_improvement`): plan again from the vehicle with the
+        ``improve_budget_s`` budget and a new seed; the outcome to publish (trigger ``improved``)
+        if the new path beats the rest of the path being flown by ``improve_margin``, else None.
+        ``cancel`` (polled during the search) abandons the round: the shell passes "input is
+        waiting", so the planner answers inputs first; an abandoned round is tried again later."""
+        if not self.wants_improvement:
+            return None
+        m, s = self.monitor, self.settings
+        assert m.path is not None and m.vehicle_xy is not None and m.goal is not None
+        goal_xy = (float(m.goal[0]), float(m.goal[1]))
+        if float(np.hypot(*(m.goal - m.vehicle_xy))) <= s.replan.goal_tolerance_m:
+            self._improve_left = 0
+            return None
+        ahead = remaining_path(m.path, m.vehicle_xy)
+        rest = np.vstack([m.vehicle_xy, ahead])
+        round_no = s.improve_rounds - self._improve_left + 1
+        result, watched = self._plan_to(goal_xy, self.improve_budget, cancel, seed_offset=7919 * round_no)
+        if cancel is not None and cancel():
+            return None                                    # abandoned: the same round runs again
+        self.improve_runs += 1
+        self._improve_left -= 1
+        if not result.success or watched is None or self.checker is None:
+            return None
+        before = self.checker.path_cost(rest)
+        after = self.checker.path_cost(result.path)
+        if not after < before * (1.0 - s.improve_margin):
+            return None
+        self.seq += 1
+        self.improved_paths += 1
+        self.monitor.path_published(watched, goal_xy)
+        self._improve_left = 0 if self._near_bound(result.path, result.cost) else s.improve_rounds
+        result.reason = f"{before:.2f} -> {after:.2f} m"
+        return PlanOutcome(self.seq, stamp, goal_xy, "improved", result, self._goal_tag)
+
+    def _near_bound(self, path: np.ndarray, cost: float) -> bool:
+        """The path's cost is within the stop margin of the lower bound (the straight line)."""
+        lb = float(np.hypot(*(path[-1] - path[0])))
+        return cost <= lb * (1.0 + self.settings.stop_margin)
 
     # -- helpers -------------------------------------------------------------------------
     def _remember(self, decision: Decision) -> Decision:
@@ -249,9 +309,12 @@ class GlobalPlannerCore:
             return PlanResult.failure(PlanCode.NO_POSE, "vehicle position unknown")
         return None
 
-    def _plan_to(self, goal_xy: tuple[float, float]) -> tuple[PlanResult, np.ndarray | None]:
+    def _plan_to(self, goal_xy: tuple[float, float], budget: Budget | None = None,
+                 cancel: Callable[[], bool] | None = None,
+                 seed_offset: int = 0) -> tuple[PlanResult, np.ndarray | None]:
         """A plan to the goal, and the path to watch for blocks once it is published (the
         planned part: see below)."""
+        run = (budget or self.budget, cancel, seed_offset)
         s = self.settings
         assert self._source is not None and self.monitor.vehicle_xy is not None
         src = self._source
@@ -277,7 +340,7 @@ class GlobalPlannerCore:
             failed = self._build()
             if failed is not None:
                 return failed, None
-        result, start, end = self._plan_in_margins(goal_xy)
+        result, start, end = self._plan_in_margins(goal_xy, run)
         if result.code is PlanCode.GOAL_BLOCKED:     # free at the map's resolution, not on this grid
             result = PlanResult.failure(PlanCode.UNREACHABLE,
                                         f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) keeps its clearance on the map "
@@ -289,7 +352,7 @@ class GlobalPlannerCore:
             if failed is not None:
                 return result, None
             self.wide_windows += 1
-            result, start, end = self._plan_in_margins(goal_xy)
+            result, start, end = self._plan_in_margins(goal_xy, run)
         watched = None
         if result.success:
             # watch the planned part; the lead-in from a snapped start (the vehicle's real
@@ -349,8 +412,8 @@ class GlobalPlannerCore:
     def _checker(self, inflation_m: float) -> ValidityChecker:
         return ValidityChecker(self._problem((0.0, 0.0), (0.0, 0.0), 0, inflation_m), distance=self._distance)
 
-    def _plan_in_margins(self, goal_xy: tuple[float, float]) -> tuple[PlanResult, tuple[float, float],
-                                                                      tuple[float, float]]:
+    def _plan_in_margins(self, goal_xy: tuple[float, float], run: tuple[Budget, Any, int]
+                         ) -> tuple[PlanResult, tuple[float, float], tuple[float, float]]:
         """Plan with the wider ``plan_slack_m`` inflation where it can work, else the base one.
 
         Under the wider margin the start snaps out as far as ``start_snap_m + plan_slack_m``
@@ -369,24 +432,28 @@ class GlobalPlannerCore:
             if self._slack_checker is None:
                 self._slack_checker = self._checker(wide)
             if self._slack_checker.point_valid(*goal_xy):
-                out = self._attempt(self._slack_checker, wide, s.start_snap_m + s.plan_slack_m + extra, 0.0, goal_xy)
+                out = self._attempt(self._slack_checker, wide, s.start_snap_m + s.plan_slack_m + extra, 0.0,
+                                    goal_xy, run)
                 if out[0].success:
                     return out
             self.slack_fallbacks += 1
         goal_snap = extra + math.sqrt(2.0) * w.resolution if extra > 0 else 0.0
-        return self._attempt(self.checker, base, s.start_snap_m + extra, goal_snap, goal_xy)
+        return self._attempt(self.checker, base, s.start_snap_m + extra, goal_snap, goal_xy, run)
 
     def _attempt(self, checker: ValidityChecker, inflation_m: float, snap_m: float, goal_snap_m: float,
-                 goal_xy: tuple[float, float]) -> tuple[PlanResult, tuple[float, float], tuple[float, float]]:
-        """One plan from the (snapped) vehicle position to the (snapped) goal under one inflation."""
+                 goal_xy: tuple[float, float], run: tuple[Budget, Any, int]
+                 ) -> tuple[PlanResult, tuple[float, float], tuple[float, float]]:
+        """One plan from the (snapped) vehicle position to the (snapped) goal under one inflation
+        (``run``: budget, cancel callback, seed offset)."""
         assert self.monitor.vehicle_xy is not None
         x, y = (float(v) for v in self.monitor.vehicle_xy)
         start = nearest_free(checker, (x, y), snap_m) or (x, y)
         end = goal_xy
         if goal_snap_m > 0:
             end = nearest_free(checker, goal_xy, goal_snap_m) or goal_xy
-        problem = self._problem(start, end, self.settings.seed + self.seq, inflation_m)
-        return self.planner.plan(problem, checker), start, end
+        budget, cancel, offset = run
+        problem = replace(self._problem(start, end, self.settings.seed + self.seq + offset, inflation_m), budget=budget)
+        return self.planner.plan(problem, checker, cancel=cancel), start, end
 
     def _problem(self, start: tuple[float, float], goal: tuple[float, float], seed: int,
                  inflation_m: float) -> PlanningProblem:

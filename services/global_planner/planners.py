@@ -537,6 +537,9 @@ def warm_up() -> None:
     _warm = True
 
 
+GUIDE_MODES = ("off", "weighted", "always")
+
+
 @dataclass(frozen=True)
 class RRTConfig:
     """Options of the RRT* family (see module docstring for which paper adds what).
@@ -562,10 +565,16 @@ class RRTConfig:
         min_improvement: relative cost decrease eps over the window that counts as progress.
         max_nodes: hard cap on the tree size.
         k_nearest: use the k-nearest neighbourhood (k = e (1 + 1/d) log n) instead of the radius.
-        guide: when the objective is weighted (unknown cells cost more, see
-            :meth:`.problem.ValidityChecker.path_cost`), seed the search with the coarse A* of
-            :mod:`.guide`: its path is the first solution (and RRT*-Smart's first beacons).  Never
-            used on a plain length objective, so the benchmark's known maps do not see it.
+        guide: seed the search with the quick coarse search of :mod:`.guide` (its path, pulled
+            taut by the final pass when ``smoothing`` is on, is the first solution and RRT*-Smart's
+            first beacons): ``"weighted"`` only when the objective is weighted (unknown cells cost
+            more, see :meth:`.problem.ValidityChecker.path_cost`: without it the family stays in
+            the straight line's homotopy class), ``"always"`` on every query without line of
+            sight (Modified RRT*-Smart: the any-angle search finds the corridor a large map's
+            shortest path takes, which sampling alone does not within a budget), ``"off"``.
+        informed: once a solution of cost c exists, uniform samples are drawn from the ellipse
+            of points x with |x - start| + |x - goal| <= c (Gammell et al.'s informed subset;
+            only they can shorten the path), within the map's bounds.
     """
 
     step_m: float = 1.0
@@ -585,9 +594,12 @@ class RRTConfig:
     min_improvement: float = 1e-3
     max_nodes: int = 50_000
     k_nearest: bool = False
-    guide: bool = True
+    guide: str = "weighted"
+    informed: bool = False
 
     def __post_init__(self) -> None:
+        if self.guide not in GUIDE_MODES:
+            raise ValueError(f"guide must be one of {', '.join(GUIDE_MODES)}, got {self.guide!r}")
         if not (self.step_m > 0 and math.isfinite(self.step_m)):
             raise ValueError(f"step_m must be finite and > 0, got {self.step_m!r}")
         if not 0 <= self.goal_bias < 1:
@@ -689,7 +701,10 @@ class RRTStarPlanner:
         self.config = config
         warm_up()
 
-    def plan(self, problem: PlanningProblem, checker: ValidityChecker | None = None) -> PlanResult:
+    def plan(self, problem: PlanningProblem, checker: ValidityChecker | None = None,
+             cancel: Callable[[], bool] | None = None) -> PlanResult:
+        """Solve ``problem``; ``cancel`` (polled every 64 iterations) ends the search early, as
+        the budget would (the best path so far is returned)."""
         t0 = time.perf_counter()
         checker, refusal = prepare(problem, checker)
         if refusal is not None:
@@ -697,7 +712,7 @@ class RRTStarPlanner:
             return refusal
         assert checker is not None
         try:
-            return _Search(self.config, problem, FastChecker.of(checker), t0).run()
+            return _Search(self.config, problem, FastChecker.of(checker), t0, cancel).run()
         except (ValueError, FloatingPointError, IndexError, MemoryError) as exc:  # never kill the caller's loop
             return PlanResult.failure(PlanCode.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}",
                                       time_s=time.perf_counter() - t0)
@@ -713,8 +728,11 @@ class _Search:
 
     compiled = True
 
-    def __init__(self, cfg: RRTConfig, problem: PlanningProblem, checker: FastChecker, t0: float):
+    def __init__(self, cfg: RRTConfig, problem: PlanningProblem, checker: FastChecker, t0: float,
+                 cancel: Callable[[], bool] | None = None):
         self.cfg = cfg
+        self.cancel = cancel
+        self.cancelled = False
         self.problem = problem
         self.checker = checker
         self.t0 = t0
@@ -726,7 +744,10 @@ class _Search:
         self.tree = _Tree(self.start)
         self.lower_bound = float(np.hypot(*(self.goal - self.start)))
         target = problem.budget.target_cost_m
-        self.good_enough = max(self.lower_bound * (1 + 1e-9), target if target is not None else 0.0)
+        # the stop rule's first test: within the budget's margin of the lower bound (the straight
+        # line: no path is shorter, none cheaper), or at most the target cost
+        self.good_enough = max(self.lower_bound * (1.0 + problem.budget.bound_margin),
+                               target if target is not None else 0.0)
         free_area = float(checker.free.sum()) * checker.resolution ** 2
         # RRT* (Karaman & Frazzoli, 2011) bound for d = 2: gamma > 2 (1 + 1/d)^(1/d) (mu / zeta_d)^(1/d)
         self.gamma = cfg.gamma if cfg.gamma is not None else 2.0 * math.sqrt(1.5) * math.sqrt(free_area / math.pi) * 1.1
@@ -739,6 +760,7 @@ class _Search:
         self._goal_xy = (float(self.goal[0]), float(self.goal[1]))
         self.goal_parent = -1
         self.best_path: np.ndarray | None = None
+        self.best_smoothed = False     # best_path already had the final pass (the guide's)
         self.best_cost = math.inf
         self.tree_goal_cost = math.inf
         self.beacons: np.ndarray | None = None
@@ -775,7 +797,35 @@ class _Search:
             return float(bx) + r * math.cos(a), float(by) + r * math.sin(a)
         if u() < cfg.goal_bias:
             return self._goal_xy
+        if cfg.informed and self.best_cost < math.inf:
+            q = self._informed()
+            if q is not None:
+                return q
         return self._lo_xy[0] + self._span_xy[0] * u(), self._lo_xy[1] + self._span_xy[1] * u()
+
+    def _informed(self) -> tuple[float, float] | None:
+        """A uniform draw from the ellipse |x - start| + |x - goal| <= best length (foci start and
+        goal) inside the map's bounds, or None after 8 draws outside them (the ellipse is then
+        mostly off the map and the box is the tighter set).  With a weighted objective the best
+        cost bounds the length too (every weight >= 1)."""
+        u = self._uniform
+        c = self.best_cost
+        cmin = self.lower_bound
+        if c <= cmin * (1 + 1e-12):
+            return None
+        a = 0.5 * c
+        b = 0.5 * math.sqrt(max(c * c - cmin * cmin, 0.0))
+        cx, cy = 0.5 * (self.start + self.goal)
+        dx, dy = (self.goal - self.start) / max(cmin, 1e-12)
+        lo, span = self._lo_xy, self._span_xy
+        for _ in range(8):
+            r = math.sqrt(u())
+            t = 2.0 * math.pi * u()
+            ex, ey = a * r * math.cos(t), b * r * math.sin(t)
+            x, y = cx + dx * ex - dy * ey, cy + dy * ex + dx * ey
+            if lo[0] <= x <= lo[0] + span[0] and lo[1] <= y <= lo[1] + span[1]:
+                return x, y
+        return None
 
     def _step_multiplier(self) -> float:
         """Eq. 5: the step is eta * U[lo, hi] (1.0 with a fixed step)."""
@@ -807,6 +857,9 @@ class _Search:
             return True
         if b.max_time_s is not None and time.perf_counter() - self.t0 >= b.max_time_s:
             return True
+        if self.cancel is not None and it % 64 == 0 and self.cancel():
+            self.cancelled = True
+            return True
         if self.tree.n >= self.cfg.max_nodes:
             return True
         if self.first_solution >= 0:
@@ -825,7 +878,7 @@ class _Search:
         it = 0
         if self.checker.segment_valid(self.start, self.goal) and (self.cfg.straight_to_goal or self.lower_bound <= self.cfg.step_m):
             self._try_goal(0, it)
-        if self.weighted and self.cfg.guide:
+        if self.first_solution < 0 and (self.cfg.guide == "always" or (self.cfg.guide == "weighted" and self.weighted)):
             self._seed_with_guide(it)
         if self.first_solution >= 0:
             self.history.append(self.best_cost)
@@ -849,16 +902,17 @@ class _Search:
         return self._result(it)
 
     def _seed_with_guide(self, it: int) -> None:
-        """A weighted objective: the cost-aware grid search's path (pruned under the cost) as the
-        first solution if it beats what the search has, and as RRT*-Smart's first beacons."""
+        """The coarse search's path (pulled taut by the final pass, or pruned) as the first
+        solution if it beats what the search has, and as RRT*-Smart's first beacons."""
         g = guide.cost_guide(self.checker, self.start, self.goal)
         if g is None:
             return
-        path = shortcut_weighted(g, self.checker)
-        cost = self.checker.path_cost(path)
+        path = smooth(g, self.checker, self.cfg.smoothing_tube_m) if self.cfg.smoothing else (
+            shortcut_weighted(g, self.checker) if self.weighted else shortcut(g, self.checker))
+        cost = self.checker.path_cost(path) if self.weighted else path_length(path)
         if cost >= self.best_cost - 1e-9:
             return
-        self.best_path, self.best_cost = path, cost
+        self.best_path, self.best_cost, self.best_smoothed = path, cost, self.cfg.smoothing
         if self.cfg.smart:
             self.beacons = path[1:-1] if len(path) > 2 else path
         if self.first_solution < 0:
@@ -945,7 +999,7 @@ class _Search:
             self.beacons = path[1:-1] if len(path) > 2 else path
         cost = self.checker.path_cost(path) if self.weighted else path_length(path)
         if cost < self.best_cost:
-            self.best_path, self.best_cost = path, cost
+            self.best_path, self.best_cost, self.best_smoothed = path, cost, False
         if self.first_solution < 0:
             self.first_solution = it
             self.first_solution_time = time.perf_counter() - self.t0
@@ -957,7 +1011,7 @@ class _Search:
                 PlanCode.TIMEOUT, f"no path within {it} iterations / {elapsed:.3f} s "
                 f"({self.tree.n} nodes)", nodes=self.tree.n, iterations=it, time_s=elapsed)
         path = self.best_path
-        if self.cfg.smoothing:
+        if self.cfg.smoothing and not self.best_smoothed:
             path = smooth(path, self.checker, self.cfg.smoothing_tube_m)
         cost = self.checker.path_cost(path) if self.weighted else path_length(path)
         elapsed = time.perf_counter() - self.t0
@@ -973,7 +1027,8 @@ BASE_CONFIGS: dict[str, RRTConfig] = {
     "rrt_star": RRTConfig(smoothing=True),
     "rrt_star_smart": RRTConfig(smart=True, smoothing=True),
     "modified_rrt_star_smart": RRTConfig(smart=True, straight_to_goal=True, goal_steering=0.5,
-                                         step_range=(1.0, 5.0), smoothing=True),
+                                         step_range=(1.0, 5.0), smoothing=True, guide="always",
+                                         informed=True),
 }
 
 

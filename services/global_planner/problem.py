@@ -97,12 +97,16 @@ class Budget:
 
     ``target_cost_m`` (optional) ends a query early, as soon as the best path is that short or
     shorter: "good enough" for an anytime planner, and the benchmark's time-to-near-optimal
-    protocol (``zenav bench planners``).
+    protocol (``zenav bench planners``).  ``bound_margin`` ends it as soon as the best cost is
+    within that relative margin of the query's lower bound (the straight line from start to
+    goal: no path is shorter, and none cheaper, every cost weight being >= 1); the default only
+    stops at the bound itself.  The service's rule is this margin or the time budget.
     """
 
     max_time_s: float | None = 1.0
     max_iterations: int | None = None
     target_cost_m: float | None = None
+    bound_margin: float = 1e-9
 
     def __post_init__(self) -> None:
         if self.max_time_s is None and self.max_iterations is None:
@@ -113,6 +117,8 @@ class Budget:
             raise ValueError(f"max_iterations must be > 0, got {self.max_iterations!r}")
         if self.target_cost_m is not None and not (math.isfinite(self.target_cost_m) and self.target_cost_m > 0):
             raise ValueError(f"target_cost_m must be finite and > 0, got {self.target_cost_m!r}")
+        if not (math.isfinite(self.bound_margin) and self.bound_margin >= 0):
+            raise ValueError(f"bound_margin must be finite and >= 0, got {self.bound_margin!r}")
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,11 @@ if TYPE_CHECKING:
     from zenav.services.global_planner.core import GlobalPlannerCore
 
 
+URGENT = frozenset({"goal", "link", "correction"})
+"""Inputs that end a background improvement round: a new goal, the link back, a loop closure.
+Poses (10 Hz and more), map deltas and setpoints would end every round long before its budget."""
+
+
 class GlobalPlannerService(Service):
     name = "global_planner"
     setting_keys = PlannerSettings.keys()
@@ -54,6 +59,7 @@ class GlobalPlannerService(Service):
         self.status_pub = self.bus.publisher(self.keys.path_status, msg.PlanStatus)
         self.map = MapCopy()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1000)
+        self._urgent = 0                      # URGENT inputs queued so far (ends an improvement round)
         self.goal: msg.Goal | None = None     # the last goal message received
         self._recheck_at: float | None = None
         if self.settings.pose_source == "slam":
@@ -80,6 +86,9 @@ class GlobalPlannerService(Service):
             self.inbox.put_nowait((kind, item))
         except queue.Full:
             self.count("inbox_overflow")
+            return
+        if kind in URGENT:
+            self._urgent += 1
 
     # ------------------------------------------------------------- worker
     def run(self) -> None:
@@ -96,6 +105,15 @@ class GlobalPlannerService(Service):
                 self._recheck_at = None
                 if self.map.ready and (self._map_changed(time.time(), None) | self._corrected(time.time())):
                     self._plan()
+            if self.core is not None and self.core.wants_improvement and self.inbox.empty():
+                # anytime: improve the path being flown while nothing else needs the planner; an
+                # operator's input ends the round at once, poses and map deltas wait for its end
+                # (at most improve_budget_s, like the replan rate limit)
+                seen = self._urgent
+                out = self.core.improve(time.time(), cancel=lambda: self._urgent != seen)
+                if out is not None:
+                    self._publish(out)
+                continue
             try:
                 kind, item = self.inbox.get(timeout=0.2)
             except queue.Empty:
@@ -183,7 +201,9 @@ class GlobalPlannerService(Service):
             self._plan_once()
 
     def _plan_once(self) -> None:
-        out = self.core.plan(time.time())
+        self._publish(self.core.plan(time.time()))
+
+    def _publish(self, out: Any) -> None:
         goal = out.tag if isinstance(out.tag, msg.Goal) else self.goal
         goal_id = goal.goal_id if goal is not None else 0
         r, code = out.result, out.code
@@ -228,6 +248,8 @@ class GlobalPlannerService(Service):
             out["wide_windows"] = self.core.wide_windows
             out["slack_fallbacks"] = self.core.slack_fallbacks
             out["paths_kept"] = self.core.kept_paths
+            out["paths_improved"] = self.core.improved_paths
+            out["improve_rounds"] = self.core.improve_runs
         return out
 
     def shutdown(self) -> None:

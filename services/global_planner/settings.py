@@ -80,7 +80,23 @@ class PlannerSettings:
         start_snap_m: a vehicle inside the inflated margin (close to a wall) plans from the
             nearest free cell within this distance; its real position stays the path's first point.
         occupied_threshold: occupancy percent at or above which a cell is an obstacle.
-        budget_s: time budget of one plan (the planner's search), seconds.
+        budget_s: time budget of one plan (the planner's search), seconds.  The stop rule: a plan
+            ends when its cost is within ``stop_margin`` of the lower bound (the straight line to
+            the goal) or when ``budget_s`` has run out, whichever comes first; a plan ended by the
+            budget is then improved in the background (``improve_*``).
+        stop_margin: relative margin to the lower bound that ends a plan (0.01: a path at most
+            1 % longer than the straight line cannot be shortened by more than that).
+        improve_budget_s: time budget of one background improvement round: while the vehicle
+            flies, the planner plans again from the vehicle's position with a new seed, and
+            publishes the result if it beats the rest of the path being flown by
+            ``improve_margin``.  A round is abandoned (and repeated later) when the operator or
+            the link needs the planner (a goal, the link back, a loop closure); poses and map
+            deltas wait for its end, so a block found meanwhile is answered at most this late.
+        improve_rounds: improvement rounds per path (each published path, improved or re-planned,
+            starts the count again); 0 turns background improvement off.
+        improve_margin: relative gain a round must make on the remaining path to be published
+            (0.02: a better path is sent only when it is at least 2 % shorter; smaller gains are
+            not worth a change of route).
         seed: base random seed; plan number k uses ``seed + k`` (reproducible logs).
 
     Unknown space and mission scale:
@@ -118,7 +134,11 @@ class PlannerSettings:
     plan_slack_m: float = 0.3
     start_snap_m: float = 1.0
     occupied_threshold: int = 50
-    budget_s: float = 0.5
+    budget_s: float = 0.2
+    stop_margin: float = 0.01
+    improve_budget_s: float = 0.5
+    improve_rounds: int = 2
+    improve_margin: float = 0.02
     seed: int = 0
     unknown_as: UnknownPolicy = "free"
     unknown_cost: float = 1.25
@@ -136,16 +156,18 @@ class PlannerSettings:
             if not ok:
                 raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
 
-        for name in ("inflation_radius_m", "plan_slack_m", "start_snap_m"):
+        for name in ("inflation_radius_m", "plan_slack_m", "start_snap_m", "stop_margin", "improve_margin"):
             v = getattr(self, name)
             need(math.isfinite(v) and v >= 0, name, "finite and >= 0")
-        for name in ("budget_s", "mission_radius_m", "window_margin_m", "window_max_resolution_m",
-                     "stalled_replan_s"):
+        for name in ("budget_s", "improve_budget_s", "mission_radius_m", "window_margin_m",
+                     "window_max_resolution_m", "stalled_replan_s"):
             v = getattr(self, name)
             need(math.isfinite(v) and v > 0, name, "finite and > 0")
         need(math.isfinite(self.unknown_cost) and self.unknown_cost >= 1.0, "unknown_cost",
              "finite and >= 1 (1: unknown space is free)")
         need(1 <= self.occupied_threshold <= 100, "occupied_threshold", "in 1..100")
+        need(self.improve_rounds >= 0, "improve_rounds", ">= 0")
+        need(self.improve_margin < 1, "improve_margin", "< 1")
         need(self.window_max_cells >= 10_000, "window_max_cells", ">= 10000")
         need(self.unknown_as in ("free", "occupied"), "unknown_as", "'free' or 'occupied'")
         need(self.pose_source in POSE_SOURCES, "pose_source", "fc_state or slam")

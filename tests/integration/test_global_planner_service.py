@@ -14,15 +14,22 @@ K = Keys("uav1")
 RES = 0.1
 
 
-def _grid(wall_gap_top: bool) -> np.ndarray:
-    """A 30 m x 20 m room with a wall at x = 10 m; the gap is at the top or at the bottom."""
+def _grid(top: bool, middle: bool = False) -> np.ndarray:
+    """A 30 m x 20 m room with a wall at x = 10 m, with gaps at the top (y 15-19 m) and / or in
+    the middle (y 8-12 m: on the straight line y = 10 m)."""
     g = np.zeros((200, 300), np.int8)
     g[:, 100:103] = 100
-    if wall_gap_top:
+    if top:
         g[150:190, 100:103] = 0
-    else:
-        g[10:50, 100:103] = 0
+    if middle:
+        g[80:120, 100:103] = 0
     return g
+
+
+def _delta(old: np.ndarray, new: np.ndarray, seq: int) -> m.GridDelta:
+    before, after = tiles_of_dense(old, (0, 0), 64), tiles_of_dense(new, (0, 0), 64)
+    changed = [(ix, iy, c) for (ix, iy), c in after.items() if not np.array_equal(before.get((ix, iy)), c)]
+    return m.GridDelta(seq=seq, base_seq=seq - 1, epoch=0, resolution=RES, tile=64, tiles=changed)
 
 
 def _valid(path: np.ndarray, cells: np.ndarray) -> bool:
@@ -30,7 +37,7 @@ def _valid(path: np.ndarray, cells: np.ndarray) -> bool:
     return ValidityChecker(pr).path_valid(path)
 
 
-def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_port, bus_factory):
+def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, router_port, bus_factory):
     bus = bus_factory(router_port)
     grid = {"msg": m.Grid(seq=1, resolution=RES, origin=(0.0, 0.0), cells=_grid(True))}
     bus.queryable(K.map_grid, None, lambda _r: grid["msg"], name="grid")      # the mapper's full-grid answer
@@ -54,18 +61,32 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
     assert _valid(np.asarray(p1.points), grid["msg"].cells)
     assert p1.points[:, 1].max() > 14.5                 # it goes through the gap at the top
 
-    # The mapper sees the gap close and a new one open at the bottom: a delta, then a replan.
-    new = _grid(False)
-    before, after = tiles_of_dense(grid["msg"].cells, (0, 0), 64), tiles_of_dense(new, (0, 0), 64)
-    changed = [(ix, iy, c) for (ix, iy), c in after.items() if not np.array_equal(before.get((ix, iy)), c)]
-    delta = m.GridDelta(seq=2, base_seq=1, epoch=0, resolution=RES, tile=64, tiles=changed)
-    grid["msg"] = m.Grid(seq=2, resolution=RES, origin=(0.0, 0.0), cells=new)
+    # Anytime: the mapper sees a second gap open in the middle.  The path through the top is not
+    # blocked, so nothing asks for a replan, but the background improvement finds the shorter
+    # way and publishes it.
+    deltas = bus.publisher(K.map_grid, m.GridDelta, bulk=True)
+    both = _grid(True, middle=True)
     n = len(paths)
-    bus.publisher(K.map_grid, m.GridDelta, bulk=True).put(delta)
-    assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)
+    deltas.put(_delta(grid["msg"].cells, both, 2))
+    grid["msg"] = m.Grid(seq=2, resolution=RES, origin=(0.0, 0.0), cells=both)
+    assert wait_for(lambda: len(paths) > n, 15.0), procs.output(svc)[-3000:]
     p2 = paths[-1]
-    assert p2.seq > p1.seq and _valid(np.asarray(p2.points), new)
-    assert p2.points[:, 1].min() < 5.5                  # now through the bottom gap
+    st = next(s for s in reversed(statuses) if s.path_seq == p2.seq)
+    assert st.reason.startswith("improved"), st
+    assert p2.seq > p1.seq and _valid(np.asarray(p2.points), both) and p2.cost_m < 0.98 * p1.cost_m
+    assert np.abs(p2.points[:, 1] - 10.0).max() < 1.0    # straight through the middle gap
+    assert not wait_for(lambda: len(paths) > n + 1, 2.0)    # within the stop margin: no more rounds
+
+    # The middle gap closes again: the path is blocked, a replan goes back through the top.
+    top = _grid(True)
+    n = len(paths)
+    deltas.put(_delta(both, top, 3))
+    grid["msg"] = m.Grid(seq=3, resolution=RES, origin=(0.0, 0.0), cells=top)
+    assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)
+    p3 = paths[-1]
+    assert p3.seq > p2.seq and _valid(np.asarray(p3.points), top) and p3.points[:, 1].max() > 14.5
+    st = next(s for s in reversed(statuses) if s.path_seq == p3.seq)
+    assert st.reason.startswith("path_blocked"), st
 
     # A goal inside the wall is refused with the reason, and the service lives on.
     goal.put(m.Goal(goal_id=2, x=10.1, y=10.0))
@@ -81,20 +102,19 @@ def test_plans_refuses_and_replans_when_the_map_blocks_the_path(procs, router_po
     assert np.allclose(paths[-1].points[-1], (136.0, 10.0)) and st.code == "ok"
 
     # A loop closure moved the map under the path: the correction waits for the delta that
-    # completes the corrected map (map_seq 3), then the path is planned again.
+    # completes the corrected map (map_seq 4), then the path is planned again.
     corr = bus.publisher(K.slam_correction, m.SlamCorrection)
     n = len(paths)
     corr.put(m.SlamCorrection(seq=1, loop_closures=1, keyframes=40, shift_m=0.9, newest_shift_m=0.4,
-                              region=(40.0, 5.0, 60.0, 15.0), map_seq=3, trajectory=np.zeros((0, 3), np.float32)))
+                              region=(40.0, 5.0, 60.0, 15.0), map_seq=4, trajectory=np.zeros((0, 3), np.float32)))
     assert not wait_for(lambda: len(paths) > n, 2.0)
-    bus.publisher(K.map_grid, m.GridDelta, bulk=True).put(
-        m.GridDelta(seq=3, base_seq=2, epoch=0, resolution=RES, tile=64, tiles=[]))
+    deltas.put(m.GridDelta(seq=4, base_seq=3, epoch=0, resolution=RES, tile=64, tiles=[]))
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
     st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
     assert st.reason.startswith("map_corrected"), st
     # one far from the path changes nothing
     n = len(paths)
     corr.put(m.SlamCorrection(seq=2, loop_closures=2, keyframes=41, shift_m=0.9, newest_shift_m=0.4,
-                              region=(40.0, 40.0, 60.0, 50.0), map_seq=3, trajectory=np.zeros((0, 3), np.float32)))
+                              region=(40.0, 40.0, 60.0, 50.0), map_seq=4, trajectory=np.zeros((0, 3), np.float32)))
     assert not wait_for(lambda: len(paths) > n, 2.0)
     assert svc.poll() is None

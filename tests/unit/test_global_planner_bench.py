@@ -14,7 +14,8 @@ from zenav.services.global_planner.problem import check_query
 CONTRACT_NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart", "ompl_rrtstar",
                   "ompl_informed_rrtstar", "ompl_bitstar"]
 STAT_KEYS = {"success_rate", "time_s_mean", "time_s_median", "nodes_mean", "cost_m_mean"}
-EXTRA_KEYS = {"first_solution_time_s_median", "iterations_median"}  # beyond the contract
+EXTRA_KEYS = {"first_solution_time_s_median", "iterations_median", "time_s_max", "cost_m_max",
+              "success_within_1s_rate"}  # beyond the contract
 
 
 def test_planner_names_are_the_contract():
@@ -78,6 +79,8 @@ def test_bench_end_to_end_json_table_plot(tmp_path):
     assert table.startswith("| case | planner |") and "modified_rrt_star_smart" in table
     assert "rrt_star_smart@equal_time" in table  # second table, not in the JSON contract
     assert "Time to a near-optimal path" in table
+    assert "Under the service's stop rule (budget 500 ms or cost within 1% of the straight line)" in r.stdout
+    assert "all cases: 2/2 within 1 s" in r.stdout
     assert out_png.stat().st_size > 1000 and out_png.read_bytes()[:4] == b"\x89PNG"
 
 

@@ -12,7 +12,7 @@ from zenav.services.global_planner.problem import PlanCode, PlanningProblem, Val
 from zenav.services.global_planner.replan import Reason
 
 RES = 0.1
-SETTINGS = PlannerSettings(inflation_radius_m=0.3, budget_s=2.0)
+SETTINGS = PlannerSettings(inflation_radius_m=0.3)
 
 
 def grid(block: tuple[float, float, float, float] | None = None) -> np.ndarray:
@@ -114,7 +114,7 @@ def _clearance(path: np.ndarray, g: np.ndarray) -> float:
 
 
 def test_plans_keep_the_slack_and_noise_inside_it_does_not_block():
-    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget_s=2.0)
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3)
     core = GlobalPlannerCore(settings)
     g = grid((9.0, 10.0, 0.0, 7.0))             # a wall from the bottom, a 3 m gap at the top
     core.set_map(g, RES, (0.0, 0.0), stamp=0.0)
@@ -133,7 +133,7 @@ def test_plans_keep_the_slack_and_noise_inside_it_does_not_block():
 
 def test_a_gap_only_the_base_inflation_passes_is_still_planned():
     # unknown space counts as occupied here: no way around the wall's ends beyond the map
-    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, budget_s=2.0, unknown_as="occupied")
+    settings = PlannerSettings(inflation_radius_m=0.3, plan_slack_m=0.3, unknown_as="occupied")
     core = GlobalPlannerCore(settings)
     g = grid((9.0, 10.0, 0.0, 4.5))
     g[int(5.5 / RES):, 90:100] = 100            # a 1.0 m gap: passable with 0.3 m, not with 0.6 m

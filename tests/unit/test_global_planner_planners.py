@@ -181,7 +181,8 @@ def test_convergence_window_is_exactly_the_documented_rule(name):
     iteration with a full window it had fallen by at least eps."""
     k, eps = 25, 1e-3
     prob = field_problem(seed=5, budget=Budget(max_time_s=None, max_iterations=20_000))
-    planner = make_planner(name, patience=k, min_improvement=eps, smoothing=False)
+    # without the coarse search's first solution (iteration 0, which no budget can replay)
+    planner = make_planner(name, patience=k, min_improvement=eps, smoothing=False, guide="off")
     full = planner.plan(prob)
     f, stop = full.first_solution_iteration, full.iterations
     assert full.success and stop - f >= k

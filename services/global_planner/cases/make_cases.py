@@ -4,7 +4,9 @@ Each case is a world rasterised by :func:`zenav.sim.world.rasterize` at the flig
 saved as a ROS map_server YAML + PGM next to this script, plus one entry in ``cases.json``
 ({"name", "map_yaml", "start", "goal", "inflate_m"}).  The paper-like case comes from
 ``paper-like.toml`` in this folder (the seed's Gazebo test redrawn), the others from the
-simulator's built-in scenarios.
+simulator's built-in scenarios.  The large cases (1000 x 1000 cells, 100 m square) are not stored
+as images: their entries carry a ``generate`` table that :mod:`.generate` turns into the same grid
+on every machine (seeded), and ``unknown`` says how their unknown cells read.
 
 Run: ``.venv/bin/python -m zenav.services.global_planner.cases.make_cases``
 """
@@ -31,6 +33,28 @@ CASES: list[tuple[str, str, float]] = [
 ]
 
 
+#: The generated cases: (name, generate table, start, goal, unknown cells read as).  Start and goal
+#: sit in opposite corners (or sides), so every route crosses the whole map.
+GENERATED: list[tuple[str, dict[str, object], list[float], list[float], str]] = [
+    ("maze-1000", {"kind": "maze", "seed": 1, "cell_m": 4.0}, [2.0, 2.0], [98.0, 98.0], "free"),
+    ("rooms-1000", {"kind": "rooms", "seed": 2, "room_m": 10.0, "door_m": 1.6, "open_walls": 0.05},
+     [5.0, 5.0], [95.0, 95.0], "free"),
+    ("field-1000", {"kind": "field", "seed": 3}, [2.0, 2.0], [98.0, 98.0], "free"),
+    ("maze-unknown-1000", {"kind": "maze", "seed": 4, "loops": 0.3, "unknown_patches": 15,
+                           "unknown_radius_m": 2.5}, [2.5, 2.5], [97.5, 97.5], "occupied"),
+    ("field-unknown-1000", {"kind": "field", "seed": 5, "unknown_patches": 40, "unknown_radius_m": 5.0},
+     [1.5, 50.0], [98.5, 50.0], "free"),
+]
+GENERATED_SIZE, GENERATED_RESOLUTION_M, GENERATED_INFLATE_M = 1000, 0.1, 0.6
+
+
+def generated_entries() -> list[dict[str, object]]:
+    """The cases.json entries of :data:`GENERATED`."""
+    return [{"name": name, "generate": {**spec, "size": GENERATED_SIZE, "resolution": GENERATED_RESOLUTION_M},
+             "start": start, "goal": goal, "inflate_m": GENERATED_INFLATE_M, "unknown": unknown}
+            for name, spec, start, goal, unknown in GENERATED]
+
+
 def build_case(name: str, world_ref: str, inflate_m: float) -> dict[str, object]:
     """Rasterise one world, write ``<name>.yaml``/``.pgm``, return its cases.json entry."""
     world = load_world(world_ref)
@@ -42,10 +66,11 @@ def build_case(name: str, world_ref: str, inflate_m: float) -> dict[str, object]
 
 
 def main() -> int:
-    entries = [build_case(*c) for c in CASES]
+    entries = [build_case(*c) for c in CASES] + generated_entries()
     (HERE / "cases.json").write_text(json.dumps(entries, indent=2) + "\n")
     for e in entries:
-        print(f"{e['name']}: {e['map_yaml']} start {e['start']} goal {e['goal']} inflate {e['inflate_m']} m")
+        print(f"{e['name']}: {e.get('map_yaml', 'generated')} start {e['start']} goal {e['goal']} "
+              f"inflate {e['inflate_m']} m")
     return 0
 
 
