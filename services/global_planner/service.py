@@ -110,7 +110,7 @@ class GlobalPlannerService(Service):
                 # operator's input ends the round at once, poses and map deltas wait for its end
                 # (at most improve_budget_s, like the replan rate limit)
                 seen = self._urgent
-                out = self.core.improve(time.time(), cancel=lambda: self._urgent != seen)
+                out = self.core.improve(time.time(), cancel=lambda seen=seen: self._urgent != seen)
                 if out is not None:
                     self._publish(out)
                 continue
