@@ -40,6 +40,7 @@ BENCHES: dict[str, Entry] = {
     "sim": Entry("zenav.sim.bench", "main", 3, "simulator real-time factor with the lidar at 10 Hz"),
     "fc_bridge": Entry("zenav.services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
     "missions": Entry("zenav.deploy.bench_missions", "main", 12, "the sim mission over random worlds"),
+    "chaos": Entry("zenav.deploy.bench_chaos", "main", 25, "every chaos scenario N times: delays and samples missing as statistics"),
     "recorder": Entry("zenav.services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
 }
 

@@ -96,6 +96,9 @@ class GlobalPlannerCore:
         self.improved_paths = 0          # published by improve()
         self.improve_runs = 0            # improvement rounds run to their end
         self._improve_left = 0           # rounds still to try on the path last published
+        self._improvable = False         # that path was ended by the budget, not the margin
+        self._armed_at = -math.inf       # when its rounds were last (re-)armed
+        self.improve_detail = ""         # what the last improvement round did, for the log
         self._goal_tag: Any = None
         self._refusal: tuple[PlanResult, tuple[float, float], Any] | None = None
         self._waiting_pose = False
@@ -127,7 +130,14 @@ class GlobalPlannerCore:
         previous = self.window
         self._build()
         region = changed_region if self.window is not None and self.window.same_lattice(previous) else None
-        return self._remember(self.monitor.on_map(self.checker, stamp, region))  # type: ignore[arg-type]
+        d = self._remember(self.monitor.on_map(self.checker, stamp, region))  # type: ignore[arg-type]
+        # the map changed: a shorter way may have opened (a door seen open, unknown space mapped
+        # free); the rounds of a path ended by the budget are armed again, at most every
+        # improve_rearm_s (mapping changes the map every second: a planner always busy is not)
+        if self._improvable and self._improve_left == 0 and stamp - self._armed_at >= self.settings.improve_rearm_s:
+            self._improve_left = self.settings.improve_rounds
+            self._armed_at = stamp
+        return d
 
     def set_goal(self, goal: tuple[float, float], stamp: float, tag: Any = None) -> Decision:
         """The operator's goal.  A goal no planner could serve whatever the map (not finite, beyond
@@ -223,11 +233,9 @@ class GlobalPlannerCore:
             self.kept_paths += 1
             return PlanOutcome(self.seq, stamp, goal_xy, trigger, result, self._goal_tag, kept=True)
         self.seq += 1
-        self._improve_left = 0
+        self._arm(stamp, watched is not None and not self._near_bound(result.path, result.cost))
         if watched is not None:
             self.monitor.path_published(watched, goal_xy)
-            if not self._near_bound(result.path, result.cost):
-                self._improve_left = self.settings.improve_rounds
         if result.code is PlanCode.NO_POSE:
             self._waiting_pose = True           # set_pose plans when the position arrives
         elif not result.success and goal is not None:
@@ -256,28 +264,37 @@ class GlobalPlannerCore:
         assert m.path is not None and m.vehicle_xy is not None and m.goal is not None
         goal_xy = (float(m.goal[0]), float(m.goal[1]))
         if float(np.hypot(*(m.goal - m.vehicle_xy))) <= s.replan.goal_tolerance_m:
-            self._improve_left = 0
+            self._improve_left, self._improvable = 0, False
             return None
         ahead = remaining_path(m.path, m.vehicle_xy)
         rest = np.vstack([m.vehicle_xy, ahead])
         round_no = s.improve_rounds - self._improve_left + 1
         result, watched = self._plan_to(goal_xy, self.improve_budget, cancel, seed_offset=7919 * round_no)
         if cancel is not None and cancel():
+            self.improve_detail = f"round {round_no} abandoned: input waiting"
             return None                                    # abandoned: the same round runs again
         self.improve_runs += 1
         self._improve_left -= 1
         if not result.success or watched is None or self.checker is None:
+            self.improve_detail = f"round {round_no}: no path ({result.code.value})"
             return None
         before = self.checker.path_cost(rest)
         after = self.checker.path_cost(result.path)
+        self.improve_detail = f"round {round_no}: {after:.2f} against {before:.2f} to go"
         if not after < before * (1.0 - s.improve_margin):
             return None
         self.seq += 1
         self.improved_paths += 1
         self.monitor.path_published(watched, goal_xy)
-        self._improve_left = 0 if self._near_bound(result.path, result.cost) else s.improve_rounds
+        self._arm(stamp, not self._near_bound(result.path, result.cost))
         result.reason = f"{before:.2f} -> {after:.2f} m"
         return PlanOutcome(self.seq, stamp, goal_xy, "improved", result, self._goal_tag)
+
+    def _arm(self, stamp: float, improvable: bool) -> None:
+        """A path was published: ``improve_rounds`` rounds for it, unless it needs none."""
+        self._improvable = improvable
+        self._improve_left = self.settings.improve_rounds if improvable else 0
+        self._armed_at = stamp
 
     def _near_bound(self, path: np.ndarray, cost: float) -> bool:
         """The path's cost is within the stop margin of the lower bound (the straight line)."""

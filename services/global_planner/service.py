@@ -113,6 +113,8 @@ class GlobalPlannerService(Service):
                 out = self.core.improve(time.time(), cancel=lambda seen=seen: self._urgent != seen)
                 if out is not None:
                     self._publish(out)
+                else:
+                    self.log.info("improvement %s", self.core.improve_detail)
                 continue
             try:
                 kind, item = self.inbox.get(timeout=0.2)

@@ -94,6 +94,9 @@ class PlannerSettings:
             deltas wait for its end, so a block found meanwhile is answered at most this late.
         improve_rounds: improvement rounds per path (each published path, improved or re-planned,
             starts the count again); 0 turns background improvement off.
+        improve_rearm_s: a map change arms the rounds of the path being flown again once they
+            are spent, at most this often (a shorter way may have been mapped; at most
+            ``improve_rounds x improve_budget_s`` of planning per this many seconds).
         improve_margin: relative gain a round must make on the remaining path to be published
             (0.02: a better path is sent only when it is at least 2 % shorter; smaller gains are
             not worth a change of route).
@@ -138,6 +141,7 @@ class PlannerSettings:
     stop_margin: float = 0.01
     improve_budget_s: float = 0.5
     improve_rounds: int = 2
+    improve_rearm_s: float = 5.0
     improve_margin: float = 0.02
     seed: int = 0
     unknown_as: UnknownPolicy = "free"
@@ -159,7 +163,7 @@ class PlannerSettings:
         for name in ("inflation_radius_m", "plan_slack_m", "start_snap_m", "stop_margin", "improve_margin"):
             v = getattr(self, name)
             need(math.isfinite(v) and v >= 0, name, "finite and >= 0")
-        for name in ("budget_s", "improve_budget_s", "mission_radius_m", "window_margin_m",
+        for name in ("budget_s", "improve_budget_s", "improve_rearm_s", "mission_radius_m", "window_margin_m",
                      "window_max_resolution_m", "stalled_replan_s"):
             v = getattr(self, name)
             need(math.isfinite(v) and v > 0, name, "finite and > 0")

@@ -39,16 +39,34 @@ def _chaos(scenario: str, tmp_path) -> dict:
     return report
 
 
+def _bench(scenario: str, tmp_path) -> tuple[dict, dict, str]:
+    """One run of a scenario through `zenav bench chaos`: (its report, the summary row, stdout)."""
+    out, js = tmp_path / "bench", tmp_path / "bench.json"
+    env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
+    r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "bench", "chaos", "--scenario", scenario,
+                        "--runs", "1", "--out", str(out), "--json", str(js)],
+                       cwd=REPO, capture_output=True, text=True, timeout=460, env=env)
+    data = json.loads(js.read_text())
+    assert (out / "timelines" / f"{scenario}-1.png").exists() and (out / "summary.md").exists()
+    return data["runs"][scenario][0], data["summary"][0], r.stdout + r.stderr[-2000:]
+
+
 def test_dropout_5s_is_detected_survived_and_nothing_is_lost(tmp_path):
-    r = chaos("dropout-5s", tmp_path)
-    assert r["_rc"] == 0 and r["success"], r["_stdout"]
-    assert r["collisions"] == 0
+    """Through `zenav bench chaos` (one run; a failed mission that did not collide is flown once
+    more, as in chaos())."""
+    r, row, out = _bench("dropout-5s", tmp_path / "a1")
+    if not r["success"] and r.get("collisions") == 0:
+        r, row, out = _bench("dropout-5s", tmp_path / "a2")
+    assert r["success"] and row["successes"] == row["runs"] == 1, out
+    assert r["collisions"] == 0 and row["collisions"] == 0
     assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5
     assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0
-    assert r["samples_missing"] == 0
+    assert row["resume_delay_s_median"] == row["resume_delay_s_max"] == r["resume_delay_s"]
+    assert r["samples_missing"] == 0 and row["samples_missing_total"] == 0
     # policy "continue": the vehicle kept flying its path while the ground was away
     assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3
     assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"]
+    assert "| dropout-5s | 1/1 | 0 |" in out
 
 
 def test_kill_each_service_comes_back_within_2s_and_the_vehicle_brakes(tmp_path):

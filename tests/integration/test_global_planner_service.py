@@ -65,23 +65,36 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     # blocked, so nothing asks for a replan, but the background improvement finds the shorter
     # way and publishes it.
     deltas = bus.publisher(K.map_grid, m.GridDelta, bulk=True)
+    mseq = [1]
+
+    def send(new: np.ndarray | None) -> None:
+        """The next map delta, as the mapper sends one every second (None: nothing changed)."""
+        mseq[0] += 1
+        old = grid["msg"].cells
+        if new is None:
+            deltas.put(m.GridDelta(seq=mseq[0], base_seq=mseq[0] - 1, epoch=0, resolution=RES, tile=64, tiles=[]))
+            new = old
+        else:
+            deltas.put(_delta(old, new, mseq[0]))
+        grid["msg"] = m.Grid(seq=mseq[0], resolution=RES, origin=(0.0, 0.0), cells=new)
+
     both = _grid(True, middle=True)
     n = len(paths)
-    deltas.put(_delta(grid["msg"].cells, both, 2))
-    grid["msg"] = m.Grid(seq=2, resolution=RES, origin=(0.0, 0.0), cells=both)
-    assert wait_for(lambda: len(paths) > n, 15.0), procs.output(svc)[-3000:]
+    send(both)
+    # the rounds may be spent before the delta is in (a loaded machine); the mapper's next
+    # deltas arm them again (improve_rearm_s)
+    assert wait_for(lambda: len(paths) > n or send(None), 20.0, period_s=1.0), procs.output(svc)[-3000:]
     p2 = paths[-1]
     st = next(s for s in reversed(statuses) if s.path_seq == p2.seq)
     assert st.reason.startswith("improved"), st
     assert p2.seq > p1.seq and _valid(np.asarray(p2.points), both) and p2.cost_m < 0.98 * p1.cost_m
     assert np.abs(p2.points[:, 1] - 10.0).max() < 1.0    # straight through the middle gap
-    assert not wait_for(lambda: len(paths) > n + 1, 2.0)    # within the stop margin: no more rounds
+    assert not wait_for(lambda: len(paths) > n + 1 or send(None), 7.0, period_s=1.0)  # within the margin: no rounds
 
     # The middle gap closes again: the path is blocked, a replan goes back through the top.
     top = _grid(True)
     n = len(paths)
-    deltas.put(_delta(both, top, 3))
-    grid["msg"] = m.Grid(seq=3, resolution=RES, origin=(0.0, 0.0), cells=top)
+    send(top)
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)
     p3 = paths[-1]
     assert p3.seq > p2.seq and _valid(np.asarray(p3.points), top) and p3.points[:, 1].max() > 14.5
@@ -98,23 +111,25 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     # ... while a goal far beyond the mapped area is planned towards through unknown space
     goal.put(m.Goal(goal_id=4, x=136.0, y=10.0))
     st = wait_for(lambda: next((s for s in statuses if s.goal_id == 4 and s.state != "planning"), None), 10.0)
-    assert st and st.state == "ok", st
-    assert np.allclose(paths[-1].points[-1], (136.0, 10.0)) and st.code == "ok"
+    assert st and st.state == "ok" and st.code == "ok", st
+    # the status and the path travel on keys of their own: either may arrive first
+    assert wait_for(lambda: np.allclose(paths[-1].points[-1], (136.0, 10.0)), 5.0), paths[-1].points[-1]
 
     # A loop closure moved the map under the path: the correction waits for the delta that
-    # completes the corrected map (map_seq 4), then the path is planned again.
+    # completes the corrected map (the next one), then the path is planned again.
     corr = bus.publisher(K.slam_correction, m.SlamCorrection)
     n = len(paths)
     corr.put(m.SlamCorrection(seq=1, loop_closures=1, keyframes=40, shift_m=0.9, newest_shift_m=0.4,
-                              region=(40.0, 5.0, 60.0, 15.0), map_seq=4, trajectory=np.zeros((0, 3), np.float32)))
+                              region=(40.0, 5.0, 60.0, 15.0), map_seq=mseq[0] + 1,
+                              trajectory=np.zeros((0, 3), np.float32)))
     assert not wait_for(lambda: len(paths) > n, 2.0)
-    deltas.put(m.GridDelta(seq=4, base_seq=3, epoch=0, resolution=RES, tile=64, tiles=[]))
+    send(None)
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
     st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
     assert st.reason.startswith("map_corrected"), st
     # one far from the path changes nothing
     n = len(paths)
     corr.put(m.SlamCorrection(seq=2, loop_closures=2, keyframes=41, shift_m=0.9, newest_shift_m=0.4,
-                              region=(40.0, 40.0, 60.0, 50.0), map_seq=4, trajectory=np.zeros((0, 3), np.float32)))
+                              region=(40.0, 40.0, 60.0, 50.0), map_seq=mseq[0], trajectory=np.zeros((0, 3), np.float32)))
     assert not wait_for(lambda: len(paths) > n, 2.0)
     assert svc.poll() is None

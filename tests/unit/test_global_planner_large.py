@@ -213,9 +213,15 @@ def test_improvement_rounds_end_and_new_inputs_come_first():
     assert core.plan(0.0).success
     assert core.improve(1.0) is None and core.improve(2.0) is None
     assert not core.wants_improvement and core.improve(3.0) is None and core.improve_runs == 2
-    core.set_goal((25.0, 12.0), 4.0)                          # a new goal: a plan is due, not a round
+    # the mapper's next deltas arm them again, but not more often than improve_rearm_s (5 s)
+    assert not core.set_map(_room(True, False), 0.1, (0.0, 0.0), 4.0).replan and not core.wants_improvement
+    core.set_map(_room(True, False), 0.1, (0.0, 0.0), 5.5)
+    assert core.wants_improvement and core.improve(6.0) is None and core.improve(6.5) is None
+    core.set_map(_room(True, False), 0.1, (0.0, 0.0), 7.0)
+    assert not core.wants_improvement and core.improve_runs == 4
+    core.set_goal((25.0, 12.0), 8.0)                          # a new goal: a plan is due, not a round
     assert core.wants_plan and not core.wants_improvement
-    assert core.plan(4.0).success and core.wants_improvement  # its path gets rounds of its own
+    assert core.plan(8.0).success and core.wants_improvement  # its path gets rounds of its own
     off = GlobalPlannerCore(PlannerSettings(improve_rounds=0))
     off.set_map(_room(True, False), 0.1, (0.0, 0.0), 0.0)
     off.set_pose((3.0, 10.0), 0.0)
@@ -225,6 +231,6 @@ def test_improvement_rounds_end_and_new_inputs_come_first():
 
 def test_improvement_settings_are_checked():
     for bad in ({"improve_rounds": -1}, {"improve_margin": 1.0}, {"improve_budget_s": 0.0},
-                {"stop_margin": -0.01}):
+                {"stop_margin": -0.01}, {"improve_rearm_s": 0.0}):
         with pytest.raises(ValueError):
             PlannerSettings(**bad)

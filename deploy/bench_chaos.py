@@ -1,0 +1,139 @@
+"""`zenav bench chaos --scenario NAME|all --runs N [--out DIR] [--json OUT]`: link faults as statistics.
+
+One chaos run (`zenav chaos`) shows whether a fault was survived once; a fault that bites one run
+in six passes such a table by luck.  This runs every chosen scenario N times, each a full
+`zenav chaos` in its own process with its own isolated ports (so the runs never talk to each
+other), shows a progress bar, and prints per scenario: success, collisions, the detect, brake and
+resume delays (median and max over the runs), and the samples missing (total and worst run).
+Every run's folder (report.json, logs, timeline.png) is kept under ``--out``, and the runs'
+timelines are gathered in ``OUT/timelines/`` (``<scenario>-<run>.png``).  Exit status 0 only if
+every run succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from zenav.deploy.chaos import SCENARIOS
+
+#: what each run's wall time may be beyond its flight limit: start-up, the faults' own length
+#: (dropout-30s), landing and shut-down
+MARGIN_S = 180.0
+
+#: (report key, column title) of the delays summarised as median and max
+DELAYS = (("detect_delay_s", "detect"), ("brake_delay_s", "brake"), ("resume_delay_s", "resume"))
+
+
+def run_once(scenario: str, mission: str, seed: int, out: Path, flight_timeout_s: float) -> dict[str, Any]:
+    """One `zenav chaos` in a process of its own; its report (or a failure saying why)."""
+    cmd = [sys.executable, "-m", "zenav.deploy.cli", "chaos", "--scenario", scenario, "--mission", mission,
+           "--seed", str(seed), "--out", str(out), "--timeout", str(flight_timeout_s)]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=flight_timeout_s + MARGIN_S)
+        (out / "stdout.txt").write_text(r.stdout + r.stderr)
+    except subprocess.TimeoutExpired as exc:
+        return {"success": False, "error": f"timed out after {exc.timeout:.0f} s", "wall_s": time.monotonic() - t0}
+    try:
+        rep = json.loads((out / "report.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return {"success": False, "error": f"no report ({exc}); exit {r.returncode}", "wall_s": time.monotonic() - t0}
+    rep["wall_s"] = round(time.monotonic() - t0, 1)
+    return rep
+
+
+def summarise(scenario: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The per-scenario row: counts, and each delay's median and max over the runs that have it."""
+    row: dict[str, Any] = {
+        "scenario": scenario, "runs": len(runs),
+        "successes": sum(1 for r in runs if r.get("success")),
+        "collisions": sum(int(r.get("collisions") or 0) for r in runs),
+    }
+    for key, _ in DELAYS:
+        vals = [float(r[key]) for r in runs if r.get(key) is not None]
+        row[f"{key}_median"] = round(statistics.median(vals), 3) if vals else None
+        row[f"{key}_max"] = round(max(vals), 3) if vals else None
+    missing = [int(r.get("samples_missing") or 0) for r in runs]
+    row["samples_missing_total"] = sum(missing)
+    row["samples_missing_worst"] = max(missing) if missing else 0
+    row["failures"] = [{"run": i + 1, "error": r.get("error") or r.get("phase")}
+                       for i, r in enumerate(runs) if not r.get("success")]
+    return row
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    def fmt(v: Any) -> str:
+        return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
+
+    head = ["scenario", "success", "collisions"] + [f"{t} delay median / max (s)" for _, t in DELAYS] + \
+        ["samples missing total / worst run"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["scenario"], f"{r['successes']}/{r['runs']}", str(r["collisions"])]
+        cells += [f"{fmt(r[f'{k}_median'])} / {fmt(r[f'{k}_max'])}" for k, _ in DELAYS]
+        cells.append(f"{r['samples_missing_total']} / {r['samples_missing_worst']}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="zenav bench chaos", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", default="all",
+                   help=f"a built-in scenario ({', '.join(SCENARIOS)}), a comma-separated list, or all")
+    p.add_argument("--runs", type=int, default=5, help="runs per scenario (default 5)")
+    p.add_argument("--mission", default="paper-truck", help="the sim world to fly (default paper-truck)")
+    p.add_argument("--seed", type=int, default=1, help="the world's seed (the same in every run)")
+    p.add_argument("--timeout", type=float, default=240.0, help="flight time limit of each run (s)")
+    p.add_argument("--out", default=None, help="keep the runs here (default: a new temporary folder)")
+    p.add_argument("--json", default=None, help="write the summary and every run's report here")
+    a = p.parse_args(argv)
+    names = list(SCENARIOS) if a.scenario == "all" else [s for s in a.scenario.split(",") if s]
+    bad = [n for n in names if n not in SCENARIOS]
+    if bad or not names:
+        p.error(f"unknown scenario(s) {', '.join(bad) or a.scenario!r}; built in: {', '.join(SCENARIOS)}, all")
+    if a.runs < 1:
+        p.error("--runs must be >= 1")
+    from tqdm import tqdm
+
+    base = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="zenav-bench-chaos-"))
+    timelines = base / "timelines"
+    timelines.mkdir(parents=True, exist_ok=True)
+    reports: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    jobs = [(n, k) for n in names for k in range(1, a.runs + 1)]
+    bar = tqdm(jobs, desc="chaos", unit="run", file=sys.stderr)
+    for name, k in bar:
+        bar.set_postfix_str(f"{name} run {k}/{a.runs}")
+        folder = base / name / f"run-{k}"
+        rep = run_once(name, a.mission, a.seed, folder, a.timeout)
+        reports[name].append(rep)
+        if (folder / "timeline.png").exists():
+            shutil.copyfile(folder / "timeline.png", timelines / f"{name}-{k}.png")
+        ok = sum(1 for rs in reports.values() for r in rs if r.get("success"))
+        done = sum(len(rs) for rs in reports.values())
+        bar.set_postfix_str(f"{name} run {k}/{a.runs}, {ok}/{done} ok")
+    bar.close()
+    rows = [summarise(n, reports[n]) for n in names]
+    table = markdown(rows)
+    print(table)
+    for r in rows:
+        for f in r["failures"]:
+            print(f"{r['scenario']} run {f['run']}: {f['error']}")
+    print(f"\nruns in {base}, timelines in {timelines}")
+    (base / "summary.md").write_text(table + "\n")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"summary": rows, "runs": reports}, indent=2) + "\n")
+    return 0 if all(r["successes"] == r["runs"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
