@@ -249,3 +249,52 @@ def test_outages_about_one_lease_long_never_leave_the_link_split(link):
         t.join(timeout=2)
         up_ground.close()
         up_onboard.close()
+
+
+@pytest.mark.timeout(180)
+def test_flapping_under_bulk_traffic_loses_no_sample_and_resumes_within_2s(link):
+    """`zenav chaos --scenario flapping` on the bare link: ten 1 s blackholes 1 s apart while
+    scans stream on the bulk priority and telemetry at 50 Hz on the control one.  Every
+    telemetry sample reaches the ground (the advanced subscriber recovers what an outage held
+    back), in order, and after the last flap the ground hears the vehicle live within 2 s."""
+    proxy, ob, gr, seen = link
+    rx: dict[int, float] = {}
+    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: rx.setdefault(s.seq, time.time()), recover=True)
+    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
+    scans = ob.publisher(K.scan, m.Scan, bulk=True)
+    stop = threading.Event()
+    sent: list[tuple[int, float]] = []
+
+    def telemetry() -> None:
+        seq = 0
+        while not stop.wait(0.02):
+            sent.append((seq, time.time()))
+            pub.put(m.VehicleState(seq=seq, mode="GUIDED"))
+            seq += 1
+
+    def bulk() -> None:
+        a = np.linspace(0, 6.2, 1600, dtype=np.float32)
+        while not stop.wait(0.1):
+            scans.put(m.Scan(angles=a, ranges=np.full(1600, 5.0, np.float32)))
+    threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
+    for t in threads:
+        t.start()
+    try:
+        assert wait_for(lambda: len(rx) > 25, 10.0)
+        flaps = parse_schedule([{"mode": "flap", "count": 10, "down_s": 1.0, "up_s": 1.0}])
+        proxy.run_schedule(flaps[:-1], block=True)          # ends with the tenth blackhole
+        proxy.set("pass")
+        t_back = time.time()
+        time.sleep(3.0)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=2)
+    last = sent[-1][0]
+    assert wait_for(lambda: len(rx) >= last + 1, 10.0), f"{len(rx)} of {last + 1} samples"
+    missing = sorted(set(range(last + 1)) - set(rx))
+    assert not missing, f"{len(missing)} samples lost: {missing[:20]}"
+    assert gr.counters.get("rx_missed.fc/state", 0) == 0
+    # live again: the first sample sent after the link's return arrived within 2 s of it
+    first = next(seq for seq, t in sent if t >= t_back)
+    assert rx[first] - t_back <= 2.0, f"resumed {rx[first] - t_back:.2f} s after the link's return"
