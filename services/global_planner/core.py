@@ -256,8 +256,9 @@ class GlobalPlannerCore:
         """One improvement round (:attr:`wants_improvement`): plan again from the vehicle with the
         ``improve_budget_s`` budget and a new seed; the outcome to publish (trigger ``improved``)
         if the new path beats the rest of the path being flown by ``improve_margin``, else None.
-        ``cancel`` (polled during the search) abandons the round: the shell passes "input is
-        waiting", so the planner answers inputs first; an abandoned round is tried again later."""
+        ``cancel`` (polled during the search) abandons the round: the shell passes "a goal, the
+        link's return or a loop closure arrived", so the planner answers those first; an
+        abandoned round is tried again later."""
         if not self.wants_improvement:
             return None
         m, s = self.monitor, self.settings

@@ -732,7 +732,6 @@ class _Search:
                  cancel: Callable[[], bool] | None = None):
         self.cfg = cfg
         self.cancel = cancel
-        self.cancelled = False
         self.problem = problem
         self.checker = checker
         self.t0 = t0
@@ -858,7 +857,6 @@ class _Search:
         if b.max_time_s is not None and time.perf_counter() - self.t0 >= b.max_time_s:
             return True
         if self.cancel is not None and it % 64 == 0 and self.cancel():
-            self.cancelled = True
             return True
         if self.tree.n >= self.cfg.max_nodes:
             return True

@@ -9,6 +9,8 @@ vehicle link (``health/router-onboard``); publishes ``path/global`` (with a sequ
 and ``path/status`` (state, the typed outcome ``code`` of :class:`~.problem.PlanCode`, and a
 human-readable reason: refused only for a goal in a known obstacle, not finite or beyond the
 mission radius; failed when no way is found now; planning while waiting for map or position).
+While the vehicle flies a path that the time budget ended, the worker improves it in idle time
+(:meth:`~.core.GlobalPlannerCore.improve`) and publishes a shorter one with trigger ``improved``.
 
 Config ``[services.global_planner]``: the fields of :class:`~.settings.PlannerSettings`, where
 every default is (and explained); unknown keys are refused.  The shell only translates: the core
@@ -114,7 +116,7 @@ class GlobalPlannerService(Service):
                 if out is not None:
                     self._publish(out)
                 else:
-                    self.log.info("improvement %s", self.core.improve_detail)
+                    self.log.debug("improvement %s", self.core.improve_detail)
                 continue
             try:
                 kind, item = self.inbox.get(timeout=0.2)
