@@ -12,12 +12,17 @@ dropout-1s` about one run in six): one router expires the link and reconnects, t
 merges the reconnect into its stale transport and never re-sends its declarations, and
 telemetry never crosses again although both TCP connections are up.  The router watches
 the other host's router (:class:`zenav.link.LinkMonitor`); when the peer's liveliness token
-stays alive without a heartbeat for ``router.split_repair_s`` (default 6 s on a router with
+stays alive without a heartbeat for ``router.split_repair_s`` (default 3 s on a router with
 no ``connect`` endpoints, i.e. the ground, which holds the accepted transport; 0 = off), it
-closes and reopens its Zenoh session (6 s: the degraded chaos link, 300 ms and 50 kB/s,
-delays heartbeats by up to ~4 s, and a false repair would cost a needless blip): the peer
+closes and reopens its Zenoh session (3 s: twelve missed 4 Hz heartbeats; a false repair costs
+a needless blip): the peer
 sees the link drop, reconnects to a fresh transport, and both sides exchange their
 declarations again.  Local clients reconnect by themselves within a retry period.
+The cause is removed by the leases (:mod:`zenav.deploy.routercfg`: the acceptor's is the
+longer, so the connector never expires the link first); the repair stays as the last resort.
+
+The heartbeat goes at :data:`HEARTBEAT_S` (4 Hz): the other host's :class:`LinkMonitor` sees a
+silent or frozen router within ``stale_s`` (1 s) of its last beat, whatever the leases.
 """
 
 from __future__ import annotations
@@ -37,6 +42,9 @@ from zenav.bus import Bus, BusConfig
 from zenav.deploy import routercfg
 from zenav.keys import Keys
 from zenav.link import LinkMonitor, peer_of
+
+HEARTBEAT_S = 0.25
+"""Period of the router's heartbeat on ``health/router-<host>``."""
 
 
 def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
@@ -65,7 +73,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 6.0))
+    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 3.0))
     keys = Keys(cfg.vehicle)
     t0 = time.monotonic()
     repairs = 0
@@ -102,7 +110,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
                     if peer is not None and peer.split_for() > repair_s:
                         split = True
                         break
-                    stop.wait(1.0)
+                    stop.wait(HEARTBEAT_S)
             finally:
                 if peer is not None:
                     peer.close()

@@ -7,9 +7,10 @@ traffic between the hosts is the router-to-router *link*, configured here from t
     listen = ["tcp/127.0.0.1:7447"]      # services of this host (loopback, plain TCP); the ground
                                          # router also listens for the link, e.g. "tls/10.42.0.1:7448"
     connect = []                         # onboard: the ground router's link endpoint(s)
-    lease_ms = 1000                      # a silent link is declared lost after ~lease
+    lease_ms = 1000                      # announced lease: the other router declares this one lost after
+                                         # ~lease of silence (default 1000 connecting, 2000 accepting)
     priority_links = true                # control (prio 1-5) and bulk (6-7) on separate connections
-    split_repair_s = 6.0                 # (default on a router without connect, 0 otherwise) see
+    split_repair_s = 3.0                 # (default on a router without connect, 0 otherwise) see
                                          # deploy/router.py: reopen the session on a split link
 
     [router.tls]                         # mutual TLS on the link (paths relative to this file)
@@ -30,7 +31,17 @@ What the generated configuration does:
   back-off capped at ``retry_max_ms`` (default 1 s), so the onboard router finds the ground
   router whenever the radio comes back; the vehicle never waits for the link.
 - multicast scouting is off and gossip is off: only the configured endpoints are ever used.
-- ``lease_ms`` with 4 keep-alives per lease: a silent link is detected in about one lease.
+- ``lease_ms`` with 4 keep-alives per lease: the other router expires this one after about one
+  of its leases of silence.  The router that *accepts* the link (no ``connect``: the ground)
+  announces 2000 ms by default, the one that connects 1000 ms, so after an outage about a lease
+  long it is always the acceptor that expires the link first.  The other way round (equal
+  leases race) the connector expired it, reconnected, and the acceptor merged the new link into
+  its stale transport without sending its declarations again: a *split* link
+  (eclipse-zenoh/zenoh#2806), telemetry stopped until the split repair (deploy/router.py)
+  reopened the session, 6.7 s after the link's return, in 3 of 8 runs of ten 1 s flaps
+  (tests/chaos/test_chaos_proxy.py); with the longer acceptor lease, 0 of 8.  The vehicle still
+  sees a silent ground within about a second: by the ground router's 4 Hz heartbeat
+  (:class:`zenav.link.LinkMonitor`, ``stale_s`` 1 s), not by its lease.
 - ``priority_links``: each connect endpoint becomes two, ``?prio=1-5`` (control: state,
   setpoints, goals, paths, commands at ``INTERACTIVE_HIGH``) and ``?prio=6-7`` (bulk: scans and
   maps at ``DATA_LOW``), and ``transport/unicast/max_links = 2``, so a map burst never queues a
@@ -307,6 +318,12 @@ def access_control_section(spec: AccessSpec) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- the router's config
 
+#: default ``lease_ms`` of the router that connects the link (onboard) and of the one that accepts
+#: it (ground): the acceptor's lease is the longer, so it always expires a silent link first
+CONNECTOR_LEASE_MS = 1000
+ACCEPTOR_LEASE_MS = 2000
+
+
 def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
                       connect: list[str] | None = None) -> BusConfig:
     """The router's :class:`BusConfig` from the host config (``listen``/``connect`` override
@@ -320,7 +337,7 @@ def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
         raise RouterConfigError("[router.access] identifies the hosts by certificate: "
                                 "configure [router.tls] too")
     check_endpoints(listen, connect, tls)
-    lease_ms = int(r.get("lease_ms", 1000))
+    lease_ms = int(r.get("lease_ms", CONNECTOR_LEASE_MS if connect else ACCEPTOR_LEASE_MS))
     if not 100 <= lease_ms <= 60_000:
         raise RouterConfigError(f"router.lease_ms = {lease_ms}: use 100..60000 (1000 detects a "
                                 f"silent link in ~1 s)")

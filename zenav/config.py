@@ -7,7 +7,8 @@
     [router]                    # this host's Zenoh router (`zenav router`)
     listen = ["tcp/127.0.0.1:7447"]
     connect = []                # onboard: the ground router's endpoint(s)
-    lease_ms = 1000             # link-loss detection ~ lease
+    lease_ms = 1000             # announced link lease (default: 1000 connecting, 2000 accepting;
+                                # deploy/routercfg.py says why)
 
     [bus]                       # how this host's services reach their router
     connect = ["tcp/127.0.0.1:7447"]
@@ -37,7 +38,8 @@ DEFAULT_ROUTER_PORT = 7447
 
 DEFAULTS: dict[str, Any] = {
     "host": {"name": "local", "vehicle": DEFAULT_VEHICLE},
-    "router": {"listen": [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "connect": [], "lease_ms": 1000},
+    # router.lease_ms: its default depends on the router's role (zenav.deploy.routercfg)
+    "router": {"listen": [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "connect": []},
     "bus": {"connect": [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "mode": "client",
             "lease_ms": 1000, "shared_memory": False},
     "services": {},

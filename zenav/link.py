@@ -1,6 +1,7 @@
 """Link state between the hosts, from the other host's router: its liveliness token
 ``health/router-<peer>`` (gone within milliseconds of a reset, within about one lease of a
-silent link) and its 1 Hz heartbeat (stale after ``stale_s``: catches a frozen peer).
+silent link) and its 4 Hz heartbeat (stale after ``stale_s``, 1 s: a silent link or a frozen
+peer, within about a second whatever the routers' leases).
 
     mon = LinkMonitor(bus, keys, peer="ground", on_change=lambda up, t: ...)
     mon.up          # True / False / None (never seen)
@@ -29,7 +30,7 @@ def peer_of(host: str) -> str:
 class LinkMonitor:
     def __init__(self, bus: Bus, keys: Keys, peer: str, *,
                  on_change: Callable[[bool, float], None] | None = None,
-                 stale_s: float = 2.0, log: logging.Logger | None = None,
+                 stale_s: float = 1.0, log: logging.Logger | None = None,
                  clock: Callable[[], float] = time.monotonic):
         self.peer = peer
         self.key = keys.health(f"router-{peer}")

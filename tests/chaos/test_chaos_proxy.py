@@ -22,7 +22,7 @@ K = Keys("uav1")
 def link(procs, bus_factory):
     """ground router <- proxy <- onboard router, a bus client on each side."""
     ground, onboard = free_port(), free_port()
-    procs.router(ground, host="ground")
+    procs.router(ground, host="ground")          # accepts the link: lease 2 s; the onboard's 1 s
     proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground)).start()
     procs.router(onboard, connect=[proxy.port], host="onboard")
     ob, gr = bus_factory(onboard), bus_factory(ground)
@@ -40,7 +40,10 @@ def _first(seen, name, alive, after):
 
 
 def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
+    from zenav.link import LinkMonitor
     proxy, ob, gr, seen = link
+    mon = LinkMonitor(ob, K, "ground")
+    assert wait_for(lambda: mon.up, 5.0)
     got: list[int] = []
     gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: got.append(s.seq), recover=True)
     pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
@@ -58,8 +61,12 @@ def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
     t_cut = time.monotonic()
     proxy.set("blackhole")
     publish(150)                                   # 3 s of 50 Hz telemetry into the void
+    # the vehicle sees the silent ground within about a second, by its heartbeat (LinkMonitor),
+    # and the ground router's token goes within its lease (2 s: the acceptor expires first)
+    lost_at = mon.since if mon.up is False else None
+    assert lost_at is not None and lost_at - t_cut < 1.5, f"link loss seen after {lost_at and lost_at - t_cut} s"
     lost = _first(seen, "router-ground", False, t_cut)
-    assert lost is not None and lost < 1.5, f"link loss seen after {lost} s"
+    assert lost is not None and lost < 2.5, f"the ground router's token went after {lost} s"
     t_back = time.monotonic()
     proxy.set("pass")
     publish(25)
@@ -67,6 +74,7 @@ def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
     assert wait_for(lambda: len(got) >= seq, 10.0), f"{len(got)} of {seq}"
     assert got == list(range(seq)), "samples missing or out of order"
     assert gr.counters.get("rx_missed.fc/state", 0) == 0
+    mon.close()
 
 
 def test_too_small_a_cache_reports_the_loss(link):
@@ -193,6 +201,9 @@ def test_link_monitor_reports_loss_and_return(link):
         proxy.set("blackhole")
         assert wait_for(lambda: mon.up is False, 3.0)
         assert changes[-1][1] - t_cut < 1.5
+        # an outage longer than both leases (an outage about one lease long may end with the
+        # link up, then expired by the ground, then up again: a real drop, not a monitor fault)
+        time.sleep(2.5)
         proxy.set("pass")
         assert wait_for(lambda: mon.up is True, 5.0)
         assert [c[0] for c in changes] == [True, False, True]

@@ -91,7 +91,6 @@ class Deployment:
         router: dict[str, Any] = {
             "listen": [local, link] if name == "ground" else [local],
             "connect": [] if name == "ground" else [link],
-            "lease_ms": 1000,
             "tls": {"ca": str(self.certs / "ca.pem"), "cert": str(self.certs / f"{name}.pem"),
                     "key": str(self.certs / f"{name}.key")},
             "access": {"enabled": True},
