@@ -39,7 +39,7 @@ What the generated configuration does:
   its stale transport without sending its declarations again: a *split* link
   (eclipse-zenoh/zenoh#2806), telemetry stopped until the split repair (deploy/router.py)
   reopened the session, 6.7 s after the link's return, in 3 of 8 runs of ten 1 s flaps
-  (tests/chaos/test_chaos_proxy.py); with the longer acceptor lease, 0 of 8.  The vehicle still
+  (tests/chaos/test_chaos_proxy.py); with the longer acceptor lease, 0 of 14.  The vehicle still
   sees a silent ground within about a second: by the ground router's 4 Hz heartbeat
   (:class:`zenav.link.LinkMonitor`, ``stale_s`` 1 s), not by its lease.
 - ``priority_links``: each connect endpoint becomes two, ``?prio=1-5`` (control: state,

@@ -98,6 +98,20 @@ ROOM_MIN = (-3.0, -1.5)
 ROOM_MAX = (5.0, 2.5)
 
 
+def wall_room(top: bool, middle: bool = False):
+    """int8 grid at 0.1 m of a 30 m x 20 m room with a wall at x = 10 m, with gaps at the top
+    (y 15-19 m) and / or in the middle (y 8-12 m: on the straight line y = 10 m): the global
+    planner's tests of replans and background improvement."""
+    import numpy as np
+    g = np.zeros((200, 300), np.int8)
+    g[:, 100:103] = 100
+    if top:
+        g[150:190, 100:103] = 0
+    if middle:
+        g[80:120, 100:103] = 0
+    return g
+
+
 def room_range(a):
     """Range from the sensor to the walls of the ROOM_MIN..ROOM_MAX room along CCW angle ``a`` (rad)."""
     import numpy as np

@@ -1,14 +1,17 @@
-"""A cost-aware guide for the RRT* family when unknown space costs more than mapped free space.
+"""The quick coarse search that seeds the RRT* family: its path is a search's first solution
+and RRT*-Smart's first beacons, and the planner improves on it as usual.
 
-With ``unknown_cost > 1`` the objective (:meth:`.problem.ValidityChecker.path_cost`) may prefer a
-detour through mapped free space to the straight line through unknown space.  The family's
-search starts from the straight-to-goal connection and its convergence rule (no 0.1 % gain in
-100 iterations) rarely lets it leave that first homotopy class for a cheaper one far off the
-line, so a weighted search is seeded with this guide: A* over a coarse copy of the checker's
-grid (a coarse cell is blocked if any of its cells is, and costs ``1 + (k - 1) x`` its unknown
-fraction per metre; 8-connected without cutting corners, so the guide is collision-free on the
-fine grid too).  The planner takes it as its first solution and RRT*-Smart's first beacons, then
-improves on it as usual; without unknown cells (or with ``unknown_cost = 1``) it is never used.
+Both searches run on a coarse copy of the checker's grid (a coarse cell is blocked if any of
+its cells is; no corner cutting), so the guide is collision-free on the fine grid too.
+
+* A plain length objective (Modified RRT*-Smart, ``RRTConfig.guide = "always"``): Lazy Theta*,
+  any-angle, so the corridor it picks is the one a straight-line metric prefers.  On a large map
+  sampling alone does not find that corridor within a budget.
+* A weighted objective (``unknown_cost > 1``, every planner of the family): 8-connected A* where
+  a coarse cell costs ``1 + (k - 1) x`` its unknown fraction per metre.  The objective
+  (:meth:`.problem.ValidityChecker.path_cost`) may prefer a detour through mapped free space to
+  the straight line through unknown space, and without the guide the family stays in the
+  straight line's homotopy class.
 """
 
 from __future__ import annotations

@@ -9,21 +9,10 @@ from zenav.gridsync import tiles_of_dense
 from zenav.keys import Keys
 from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker
 from zenav.testing import wait_for
+from zenav.testing import wall_room as _grid
 
 K = Keys("uav1")
 RES = 0.1
-
-
-def _grid(top: bool, middle: bool = False) -> np.ndarray:
-    """A 30 m x 20 m room with a wall at x = 10 m, with gaps at the top (y 15-19 m) and / or in
-    the middle (y 8-12 m: on the straight line y = 10 m)."""
-    g = np.zeros((200, 300), np.int8)
-    g[:, 100:103] = 100
-    if top:
-        g[150:190, 100:103] = 0
-    if middle:
-        g[80:120, 100:103] = 0
-    return g
 
 
 def _delta(old: np.ndarray, new: np.ndarray, seq: int) -> m.GridDelta:

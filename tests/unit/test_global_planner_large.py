@@ -22,6 +22,7 @@ from zenav.services.global_planner.maps import GridMap, save_map
 from zenav.services.global_planner.optimal import optimal_path
 from zenav.services.global_planner.planners import FastChecker, make_planner
 from zenav.services.global_planner.problem import Budget, PlanningProblem, ValidityChecker
+from zenav.testing import wall_room as _room
 
 
 # -- generated maps -----------------------------------------------------------------------
@@ -170,22 +171,18 @@ def test_a_start_against_a_wall_joins_the_guide_grid():
 
 
 # -- anytime: improving the path being flown --------------------------------------------------
-def _room(top: bool, middle: bool) -> np.ndarray:
-    g = np.zeros((200, 300), np.int8)       # 30 m x 20 m, a wall at x = 10 m
-    g[:, 100:103] = 100
-    if top:
-        g[150:190, 100:103] = 0
-    if middle:
-        g[80:120, 100:103] = 0
-    return g
-
-
-def test_a_better_way_found_in_the_background_is_published_and_a_no_gain_round_is_not():
-    s = PlannerSettings(improve_budget_s=0.3, improve_rounds=2)
-    core = GlobalPlannerCore(s)
+def _core_in_room(**settings) -> GlobalPlannerCore:
+    """A core with the wall room (top gap only) as its map, the vehicle west of the wall and the
+    goal east of it: the way round through the top gap is 1.17 x the straight line."""
+    core = GlobalPlannerCore(PlannerSettings(**settings))
     core.set_map(_room(True, False), 0.1, (0.0, 0.0), 0.0)
     core.set_pose((3.0, 10.0), 0.0)
     core.set_goal((25.0, 10.0), 0.0)
+    return core
+
+
+def test_a_better_way_found_in_the_background_is_published_and_a_no_gain_round_is_not():
+    core = _core_in_room(improve_budget_s=0.3, improve_rounds=2)
     first = core.plan(0.0)
     assert first.success and first.result.cost > 1.1 * 22.0 and first.seq == 1
     assert core.wants_improvement                              # ended by the budget, not the margin
@@ -205,11 +202,7 @@ def test_a_better_way_found_in_the_background_is_published_and_a_no_gain_round_i
 
 
 def test_improvement_rounds_end_and_new_inputs_come_first():
-    s = PlannerSettings(improve_budget_s=0.2, improve_rounds=2)
-    core = GlobalPlannerCore(s)
-    core.set_map(_room(True, False), 0.1, (0.0, 0.0), 0.0)
-    core.set_pose((3.0, 10.0), 0.0)
-    core.set_goal((25.0, 10.0), 0.0)
+    core = _core_in_room(improve_budget_s=0.2, improve_rounds=2)
     assert core.plan(0.0).success
     assert core.improve(1.0) is None and core.improve(2.0) is None
     assert not core.wants_improvement and core.improve(3.0) is None and core.improve_runs == 2
@@ -222,10 +215,7 @@ def test_improvement_rounds_end_and_new_inputs_come_first():
     core.set_goal((25.0, 12.0), 8.0)                          # a new goal: a plan is due, not a round
     assert core.wants_plan and not core.wants_improvement
     assert core.plan(8.0).success and core.wants_improvement  # its path gets rounds of its own
-    off = GlobalPlannerCore(PlannerSettings(improve_rounds=0))
-    off.set_map(_room(True, False), 0.1, (0.0, 0.0), 0.0)
-    off.set_pose((3.0, 10.0), 0.0)
-    off.set_goal((25.0, 10.0), 0.0)
+    off = _core_in_room(improve_rounds=0)
     assert off.plan(0.0).success and not off.wants_improvement
 
 

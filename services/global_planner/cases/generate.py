@@ -64,8 +64,12 @@ def from_spec(spec: Mapping[str, Any], keep_known: tuple[tuple[float, float], ..
     return generate(kind, **kw)
 
 
-def _border(grid: np.ndarray, t: int) -> None:
+def _frame(grid: np.ndarray, span: int, t: int) -> np.ndarray:
+    """Close what the lattice of ``span`` cells leaves of the square, and the border (``t`` thick)."""
+    grid[span:, :] = OCCUPIED
+    grid[:, span:] = OCCUPIED
     grid[:t, :] = grid[-t:, :] = grid[:, :t] = grid[:, -t:] = OCCUPIED
+    return grid
 
 
 def _maze(rng: np.random.Generator, size: int, res: float, cell_m: float = 5.0, wall_m: float = 0.3,
@@ -109,11 +113,7 @@ def _maze(rng: np.random.Generator, size: int, res: float, cell_m: float = 5.0, 
             if north[i, j]:
                 r = edge(i + 1)
                 grid[max(r - t // 2, 0):r - t // 2 + t, edge(j):edge(j + 1) + t] = OCCUPIED
-    span = edge(n)
-    grid[span:, :] = OCCUPIED        # the lattice does not fill the square exactly
-    grid[:, span:] = OCCUPIED
-    _border(grid, t)
-    return grid
+    return _frame(grid, edge(n), t)
 
 
 def _rooms(rng: np.random.Generator, size: int, res: float, room_m: float = 12.0, wall_m: float = 0.3,
@@ -147,11 +147,7 @@ def _rooms(rng: np.random.Generator, size: int, res: float, room_m: float = 12.0
     for i in range(1, n):
         for j in range(n):
             wall(edge(i), edge(j), edge(j + 1), vertical=False)
-    span = edge(n)
-    grid[span:, :] = OCCUPIED
-    grid[:, span:] = OCCUPIED
-    _border(grid, t)
-    return grid
+    return _frame(grid, edge(n), t)
 
 
 def _field(rng: np.random.Generator, size: int, res: float, density: float = 0.12,
