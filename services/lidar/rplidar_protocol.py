@@ -551,17 +551,31 @@ class NodeStreamDecoder:
             return pos + j           # decide the phase once enough bytes are here
         # Smooth real data parsed at a wrong byte phase can look well formed for a while
         # (slowly varying distance bytes read as angles), so of the five phases starting
-        # at j..j+4 take the one whose angles keep INCREASING the longest, as a sweep does.
+        # at j..j+4 take the one with the longest run of well-formed nodes whose angles
+        # INCREASE, as a sweep does, and lock at the start of that run.  (A run, not a
+        # prefix: the true phase often starts with a node the junk overlaps.)
         d = np.mod(ang[NODE_LEN:] - ang[:-NODE_LEN], _Q6_FULL_TURN)
         rising = np.zeros(t, dtype=bool)
         rising[:-NODE_LEN] = (d > 0) & (d <= self.max_step_q6)
         good = ok & rising
         steps = np.arange(self.phase_nodes) * NODE_LEN
-        scores = [int(np.cumprod(good[j + ph + steps]).sum()) for ph in range(NODE_LEN)]
-        best = j + int(np.argmax(scores))
+        runs = [_longest_run(good[j + ph + steps]) for ph in range(NODE_LEN)]
+        ph = max(range(NODE_LEN), key=lambda k: runs[k][0])   # first phase on a tie
+        best = j + ph + NODE_LEN * runs[ph][1]
         self.stats.garbage_bytes += best
         self._synced = True
         return pos + best
+
+
+def _longest_run(flags: np.ndarray) -> tuple[int, int]:
+    """(length, start) of the first longest run of True in ``flags``; (0, 0) if none."""
+    f = np.concatenate(([False], flags.astype(bool), [False])).astype(np.int8)
+    edges = np.flatnonzero(np.diff(f))
+    if edges.size == 0:
+        return 0, 0
+    starts, ends = edges[0::2], edges[1::2]
+    k = int(np.argmax(ends - starts))
+    return int(ends[k] - starts[k]), int(starts[k])
 
 
 # --------------------------------------------------------------------------- express scan

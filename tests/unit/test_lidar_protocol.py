@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from zenav.services.lidar import rplidar_protocol as p
@@ -192,16 +192,27 @@ def test_decoders_never_raise_on_arbitrary_bytes(data: bytes, chunk: int, expres
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 7999), st.binary(min_size=1, max_size=12)),
                 max_size=4), st.integers(50, 2000))
+# five junk bytes inside a node, themselves shaped like one: the stream keeps its phase and
+# two well-formed but wrong nodes pass (the standard node has no checksum to catch them)
+@example(cuts=[(122, b"\x00\x00\x00\x01\x01")], chunk=50)
+# a resync whose true phase starts on a node the junk overlaps; once locked on a wrong
+# phase whose angles fell steadily for six nodes
+@example(cuts=[(1291, b"5E\xab"), (5623, b"\xf7I\x81\xfb\xd8\xea\\")], chunk=1376)
+# junk 70 bytes before the end: the phase is settled by the next sweep's nodes
+@example(cuts=[(7930, b"\x88DI\xc2:\xfb\xcf\xe0\xa3\xbe\x04")], chunk=866)
 def test_node_stream_keeps_real_nodes_through_random_insertions(
         cuts: list[tuple[int, bytes]], chunk: int) -> None:
     a, d = _revolution(1600)
-    raw = bytearray(p.encode_nodes(a, d, np.full(a.size, 20), np.zeros(a.size, bool)))
+    sweep = p.encode_nodes(a, d, np.full(a.size, 20), np.zeros(a.size, bool))
+    raw = bytearray(sweep)
     for pos, junk in sorted(cuts, reverse=True):
         raw[pos:pos] = junk
+    # the next sweep's first nodes follow, so a resync near the end can settle its phase
     dec = p.NodeStreamDecoder()
+    raw += sweep[:p.NODE_LEN * (dec.phase_nodes + 8)]
     parts = [dec.feed(bytes(raw[i:i + chunk])) for i in range(0, len(raw), chunk)]
     out = p.NodeBatch(*(np.concatenate(c) for c in zip(*parts)))
     # every insertion costs at most a few nodes, and nothing decoded is far off the truth
     assert len(out) >= 1600 - 2 - 8 * len(cuts)
     idx = np.clip(np.round(out.angle_deg / (360 / 1600)).astype(int), 0, 1599)
-    assert np.mean(np.abs(out.dist_mm - d[idx]) < 1.0) >= 1 - 2 * len(cuts) / 1600
+    assert np.count_nonzero(np.abs(out.dist_mm - d[idx]) >= 1.0) <= 2 * len(cuts)
