@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from zenav.deploy.faultproxy import FaultProxy, Step, load_schedule, parse_schedule
+from zenav.link import STALE_S
 
 #: built-in scenarios; ``at_s`` is the delay after the flight to the goal begins
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -175,6 +176,20 @@ def _link_cuts(faults: list[dict]) -> list[tuple[float, float | None]]:
     return cuts
 
 
+def detect_delays(lost: list[float], cuts: list[tuple[float, float | None]]) -> list[float]:
+    """Per cut the onboard noticed: seconds from the cut to the first fc/state stamped with
+    ``ground_link`` lost (``lost``: those stamps).  The loss a cut caused is seen before the
+    link's return, or within the heartbeat staleness of a short cut the link rode out; a
+    loss seen later belongs to a later cut, not to this one."""
+    out = []
+    for cut, back in cuts:
+        until = max(back if back is not None else math.inf, cut + STALE_S) + 0.5
+        seen = [t for t in lost if cut <= t <= until]
+        if seen:
+            out.append(min(seen) - cut)
+    return out
+
+
 def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     """The chaos metrics from what the ground saw (recovered samples included)."""
     o = mission.obs
@@ -183,11 +198,9 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         rx = list(o.state_rx)
         poses = [p for p in o.pose_seqs]
     cuts = _link_cuts(driver.faults)
-    detect, resume = [], []
-    for cut, back in cuts:
-        lost = [s.stamp for s in states if s.ground_link == "lost" and s.stamp >= cut]
-        if lost:
-            detect.append(min(lost) - cut)
+    resume: list[float] = []
+    detect = detect_delays([s.stamp for s in states if s.ground_link == "lost"], cuts)
+    for _cut, back in cuts:
         if back is not None:
             # resumed = the ground hears the vehicle live again: an fc/state sample stamped
             # after the restore (recovered ones from the outage do not count); a link that

@@ -12,7 +12,12 @@ to the ground router and applies a fault mode to everything in between:
     reset       close every connection with a TCP RST and refuse new ones while active
     delay       forward after ``delay_ms`` (+ uniform ``jitter_ms``), order preserved
     bandwidth   forward at most ``rate_bps`` bytes per second per direction (token bucket);
-                combinable with delay (mode "degraded")
+                combinable with delay (mode "degraded").  The connections share the rate
+                in turn, and each holds at most ``queue_s`` of it (default
+                :data:`FLOW_QUEUE_S`) before the proxy stops reading from its sender: a
+                slow radio behind a router with a queue per flow (fq_codel, as Linux and
+                most Wi-Fi drivers run), where a sender that outruns the link is pushed
+                back by TCP instead of filling an endless buffer
 
 A schedule is a list of steps ``{"mode": ..., "duration_s": ..., params}``; ``flap`` expands
 to ``count`` x (blackhole ``down_s``, pass ``up_s``).  Every transition is logged with a
@@ -43,6 +48,9 @@ log = logging.getLogger("zenav.faultproxy")
 
 MODES = ("pass", "blackhole", "reset", "delay", "bandwidth", "degraded")
 _CHUNK = 65536
+#: seconds of the link's rate one flow (one direction of one connection) may queue in the
+#: bandwidth and degraded modes before its sender is pushed back
+FLOW_QUEUE_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -51,12 +59,15 @@ class Fault:
     delay_ms: float = 0.0
     jitter_ms: float = 0.0
     rate_bps: float = 0.0            # bytes per second; 0 = unlimited
+    queue_s: float = FLOW_QUEUE_S    # per flow, when rate-limited: seconds of rate queued at most
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"fault mode {self.mode!r} is not one of {', '.join(MODES)}")
         if self.delay_ms < 0 or self.jitter_ms < 0 or self.rate_bps < 0:
             raise ValueError("delay_ms, jitter_ms and rate_bps must be >= 0")
+        if not self.queue_s > 0:
+            raise ValueError("queue_s must be > 0")
         if self.mode == "bandwidth" and self.rate_bps <= 0:
             raise ValueError("bandwidth mode needs rate_bps > 0")
 
@@ -67,6 +78,13 @@ class Fault:
         if self.rate_bps:
             extra.append(f"cap {self.rate_bps / 1000:g} kB/s")
         return self.mode + (f" ({', '.join(extra)})" if extra else "")
+
+    @property
+    def flow_limit(self) -> float:
+        """Bytes one flow may hold before the proxy stops reading its sender (inf: no limit)."""
+        if self.rate_bps > 0 and self.mode in ("bandwidth", "degraded"):
+            return max(self.rate_bps * self.queue_s, float(_CHUNK // 4))
+        return float("inf")
 
 
 @dataclass(frozen=True)
@@ -115,6 +133,8 @@ class _Pipe:
         self.pending = b""                                 # due data the socket did not take
         self.order = 0
         self.last_due = 0.0
+        self.nbytes = 0                                    # queued + pending
+        self.paused = False                                # not read: its queue is full
 
 
 @dataclass
@@ -281,8 +301,12 @@ class FaultProxy:
         self._sel.register(ss, selectors.EVENT_READ, (conn, conn.down))
 
     def _read(self, conn: _Conn, pipe: _Pipe) -> None:
+        room = self.fault.flow_limit - pipe.nbytes
+        if room <= 0:
+            self._pause(pipe)
+            return
         try:
-            data = pipe.src.recv(_CHUNK)
+            data = pipe.src.recv(int(min(_CHUNK, room)))
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
@@ -301,16 +325,38 @@ class FaultProxy:
             pipe.last_due = due
             pipe.order += 1
             heapq.heappush(pipe.queue, (due, pipe.order, data))
+            pipe.nbytes += len(data)
+            if pipe.nbytes >= f.flow_limit:
+                self._pause(pipe)
+
+    def _pause(self, pipe: _Pipe) -> None:
+        """Stop reading the pipe's sender until its queue drains (TCP pushes the sender back)."""
+        if not pipe.paused:
+            try:
+                self._sel.unregister(pipe.src)
+            except (KeyError, ValueError):
+                return
+            pipe.paused = True
+
+    def _resume(self, conn: _Conn, pipe: _Pipe) -> None:
+        if pipe.paused:
+            pipe.paused = False
+            self._sel.register(pipe.src, selectors.EVENT_READ, (conn, pipe))
 
     def _flush_all(self) -> None:
         with self._lock:
             f = self.fault
             now = time.monotonic()
-            for conn in list(self._conns):
+            conns = list(self._conns)
+            if len(conns) > 1:           # the connections take the shared rate in turn
+                self._conns.append(self._conns.pop(0))
+            for conn in conns:
                 for pipe in (conn.up, conn.down):
                     if not self._flush(pipe, f, now):
                         self._close(conn)
                         break
+                    if pipe.paused and pipe.nbytes < f.flow_limit:
+                        self._resume(conn, pipe)
 
     def _flush(self, pipe: _Pipe, f: Fault, now: float) -> bool:
         while pipe.queue and pipe.queue[0][0] <= now:
@@ -331,6 +377,7 @@ class FaultProxy:
             return False
         self.stats["bytes_" + pipe.name] += sent
         pipe.pending = pipe.pending[sent:]
+        pipe.nbytes -= sent
         return True
 
     def _close(self, conn: _Conn, rst: bool = False) -> None:

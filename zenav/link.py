@@ -21,6 +21,9 @@ from zenav import messages as msg
 from zenav.bus import Bus
 from zenav.keys import Keys
 
+#: a peer router's heartbeat older than this (s) means the link is down (4 Hz beats: four missed)
+STALE_S = 1.0
+
 
 def peer_of(host: str) -> str:
     """The other host of the two-host deployment."""
@@ -30,7 +33,7 @@ def peer_of(host: str) -> str:
 class LinkMonitor:
     def __init__(self, bus: Bus, keys: Keys, peer: str, *,
                  on_change: Callable[[bool, float], None] | None = None,
-                 stale_s: float = 1.0, log: logging.Logger | None = None,
+                 stale_s: float = STALE_S, log: logging.Logger | None = None,
                  clock: Callable[[], float] = time.monotonic):
         self.peer = peer
         self.key = keys.health(f"router-{peer}")

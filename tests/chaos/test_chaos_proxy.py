@@ -309,3 +309,58 @@ def test_flapping_under_bulk_traffic_loses_no_sample_and_resumes_within_2s(link)
     # live again: the first sample sent after the link's return arrived within 2 s of it
     first = next(seq for seq, t in sent if t >= t_back)
     assert rx[first] - t_back <= 2.0, f"resumed {rx[first] - t_back:.2f} s after the link's return"
+
+
+def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
+    """`zenav chaos --scenario degraded` on the bare link: 300 +- 50 ms and 50 kB/s each way
+    for 20 s, as the scenario does, while scans offer 160 kB/s on the bulk priority.  Scans
+    are thinned (Zenoh drops them at the sender once the link pushes back), telemetry on the
+    control priority is not: every sample arrives, in order, and neither end sees the link
+    drop.  (With a proxy that buffered without bound, the backlog outgrew the lease.)"""
+    from zenav.link import LinkMonitor
+    proxy, ob, gr, seen = link
+    mon = LinkMonitor(gr, K, "onboard")
+    rx: list[int] = []
+    scans_rx: list[float] = []
+    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: rx.append(s.seq), recover=True)
+    gr.subscribe(K.scan, m.Scan, lambda s, k: scans_rx.append(time.monotonic()))
+    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
+    scans = ob.publisher(K.scan, m.Scan, bulk=True)
+    stop = threading.Event()
+    sent = [0]
+
+    def telemetry() -> None:
+        while not stop.wait(0.05):
+            pub.put(m.VehicleState(seq=sent[0], mode="GUIDED"))
+            sent[0] += 1
+
+    def bulk() -> None:
+        a = np.linspace(0, 6.2, 2000, dtype=np.float32)
+        while not stop.wait(0.1):
+            scans.put(m.Scan(angles=a, ranges=np.full(2000, 5.0, np.float32)))
+    threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
+    for t in threads:
+        t.start()
+    try:
+        assert wait_for(lambda: mon.up is True and len(rx) > 10, 10.0)
+        lost_before = [c for c in seen.get("router-ground", []) if not c[1]]
+        proxy.set(Fault("degraded", delay_ms=300, jitter_ms=50, rate_bps=50_000))
+        t0 = time.monotonic()
+        ups = []
+        while time.monotonic() - t0 < 20.0:
+            ups.append(mon.up)
+            time.sleep(0.05)
+        n_scans = sum(1 for t in scans_rx if t > t0 + 1.0)
+        proxy.set("pass")
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=2)
+        mon.close()
+    assert wait_for(lambda: len(rx) >= sent[0], 10.0), f"{len(rx)} of {sent[0]} samples"
+    assert rx == list(range(sent[0])), "telemetry samples lost or out of order"
+    assert gr.counters.get("rx_missed.fc/state", 0) == 0
+    assert all(ups), "the ground saw the link drop under load"
+    assert [c for c in seen.get("router-ground", []) if not c[1]] == lost_before, \
+        "the onboard saw the ground router go"
+    assert n_scans >= 5, "the slow link must still pass scans"

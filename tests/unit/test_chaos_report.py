@@ -29,3 +29,14 @@ def test_a_kill_is_judged_on_the_samples_before_the_next_fault():
     states = [st(9.9, 1.6), st(10.8, 1.5, "unknown"), st(11.3, 1.5)]
     assert abs(fc_link_back_after(states, 10.0, until=14.0) - 1.3) < 1e-9
     assert fc_link_back_after(states, 10.0, until=11.0) is None
+
+
+def test_a_flap_the_link_rode_out_is_not_matched_to_a_later_loss():
+    from zenav.deploy.chaos import detect_delays
+    # flaps of 0.5 s at 10 s and 12 s ride through (the heartbeat is stale only after 1 s);
+    # a 3 s cut at 20 s is seen 1.02 s in; a 1 s cut at 30 s is seen just after its return
+    cuts = [(10.0, 10.5), (12.0, 12.5), (20.0, 23.0), (30.0, 31.0)]
+    lost = [21.02, 21.5, 22.9, 31.05]
+    assert [round(d, 2) for d in detect_delays(lost, cuts)] == [1.02, 1.05]
+    # the outage still running at the end of the run
+    assert [round(d, 2) for d in detect_delays([41.0], [(40.0, None)])] == [1.0]
