@@ -66,6 +66,8 @@ def summarise(scenario: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     missing = [int(r.get("samples_missing") or 0) for r in runs]
     row["samples_missing_total"] = sum(missing)
     row["samples_missing_worst"] = max(missing) if missing else 0
+    gaps = [float(r["onboard_bus_gap_s"]) for r in runs if r.get("onboard_bus_gap_s") is not None]
+    row["onboard_bus_gap_s_max"] = round(max(gaps), 3) if gaps else None
     row["failures"] = [{"run": i + 1, "error": r.get("error") or r.get("phase")}
                        for i, r in enumerate(runs) if not r.get("success")]
     return row
@@ -76,12 +78,13 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
 
     head = ["scenario", "success", "collisions"] + [f"{t} delay median / max (s)" for _, t in DELAYS] + \
-        ["samples missing total / worst run"]
+        ["samples missing total / worst run", "onboard bus gap max (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["scenario"], f"{r['successes']}/{r['runs']}", str(r["collisions"])]
         cells += [f"{fmt(r[f'{k}_median'])} / {fmt(r[f'{k}_max'])}" for k, _ in DELAYS]
         cells.append(f"{r['samples_missing_total']} / {r['samples_missing_worst']}")
+        cells.append(fmt(r.get("onboard_bus_gap_s_max")))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -14,7 +14,8 @@ speed at the kill, or under 0.3 m/s, before the next fault; None: it did not bra
 ``brake_delay_s`` (the longest of them), ``fc_link_back_s`` (a killed fc_bridge -> fc/state
 from a new bridge that talks to the autopilot: it streams setpoints again),
 ``resume_delay_s`` (link back -> the ground receives a live fc/state sample again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
-ground, plus unrecoverable misses), ``respawn_s`` (kill -> back on liveliness, per
+ground, plus unrecoverable misses), ``onboard_bus_gap_s`` (the longest silence of sim/truth at
+the onboard recorder while the faults ran: the vehicle's own bus must not stall), ``respawn_s`` (kill -> back on liveliness, per
 service), ``collisions`` and ``success``; plus ``timeline.png``.
 """
 
@@ -190,6 +191,24 @@ def detect_delays(lost: list[float], cuts: list[tuple[float, float | None]]) -> 
     return out
 
 
+def onboard_bus_gap(files: list[Path], keys: Any, span: tuple[float, float]) -> float | None:
+    """The longest silence (s) of sim/truth (20 Hz, from the simulator, never killed) at the
+    onboard recorder within ``span`` (wall clock): a link fault must never stall the vehicle's
+    own bus.  A killed onboard recorder shows as a gap of about its respawn time.  None: no
+    recording."""
+    from zenav.services.recorder.mcapio import RecordingError, read_records
+    t: list[float] = []
+    for f in files:
+        try:
+            t += [r.log_time_ns / 1e9 for r in read_records(f) if r.key == keys.sim_truth]
+        except (OSError, RecordingError):
+            continue
+    t = sorted(x for x in t if span[0] <= x <= span[1])
+    if len(t) < 2:
+        return None
+    return round(max(b - a for a, b in zip(t, t[1:])), 3)
+
+
 def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     """The chaos metrics from what the ground saw (recovered samples included)."""
     o = mission.obs
@@ -350,6 +369,9 @@ def run_chaos(args: argparse.Namespace) -> int:
         t_sup.join(timeout=60)
         proxy.close()
     report["restarts"] = {c.spec.name: c.restarts for c in sup.children if c.restarts}
+    if report.get("faults"):
+        span = (t_ref + report["faults"][0]["t_s"], t_ref + report["faults"][-1]["t_s"] + 5.0)
+        report["onboard_bus_gap_s"] = onboard_bus_gap(sorted(out.glob("recordings/*-onboard-*.mcap")), keys, span)
     save_report(out, report)
     keys_shown = ("success", "collisions", "detect_delay_s", "brake_s", "fc_link_back_s", "resume_delay_s",
                   "samples_missing", "respawn_s", "link_dropouts", "min_clearance_m")

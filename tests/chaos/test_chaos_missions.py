@@ -63,6 +63,9 @@ def test_dropout_5s_is_detected_survived_and_nothing_is_lost(tmp_path):
     assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0
     assert row["resume_delay_s_median"] == row["resume_delay_s_max"] == r["resume_delay_s"]
     assert r["samples_missing"] == 0 and row["samples_missing_total"] == 0
+    # the vehicle's own bus never stalled: a lost ground link must not hold onboard traffic
+    # (one fresh-clone run in about eleven saw 3.05 s, and the vehicle braked on stale inputs)
+    assert r["onboard_bus_gap_s"] is not None and r["onboard_bus_gap_s"] < 1.0, r["onboard_bus_gap_s"]
     # policy "continue": the vehicle kept flying its path while the ground was away
     assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3
     assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"]

@@ -10,10 +10,11 @@ from zenav.deploy.bench_chaos import main, markdown, summarise
 def test_a_scenario_row_gives_medians_maxima_totals_and_the_failed_runs():
     runs = [
         {"success": True, "collisions": 0, "detect_delay_s": 1.0, "brake_delay_s": None, "resume_delay_s": 0.5,
-         "samples_missing": 0},
+         "samples_missing": 0, "onboard_bus_gap_s": 0.08},
         {"success": False, "collisions": 1, "detect_delay_s": 1.2, "resume_delay_s": 6.8, "samples_missing": 4,
          "error": "collided"},
-        {"success": True, "collisions": 0, "detect_delay_s": 0.9, "resume_delay_s": 0.7, "samples_missing": 1},
+        {"success": True, "collisions": 0, "detect_delay_s": 0.9, "resume_delay_s": 0.7, "samples_missing": 1,
+         "onboard_bus_gap_s": 3.05},
         {"success": False, "error": "timed out after 420 s"},          # a run that produced no report
     ]
     row = summarise("flapping", runs)
@@ -22,9 +23,10 @@ def test_a_scenario_row_gives_medians_maxima_totals_and_the_failed_runs():
     assert row["resume_delay_s_median"] == 0.7 and row["resume_delay_s_max"] == 6.8
     assert row["brake_delay_s_median"] is None and row["brake_delay_s_max"] is None
     assert row["samples_missing_total"] == 5 and row["samples_missing_worst"] == 4
+    assert row["onboard_bus_gap_s_max"] == 3.05
     assert row["failures"] == [{"run": 2, "error": "collided"}, {"run": 4, "error": "timed out after 420 s"}]
     table = markdown([row])
-    assert "| flapping | 2/4 | 1 | 1 / 1.2 | - / - | 0.7 / 6.8 | 5 / 4 |" in table
+    assert "| flapping | 2/4 | 1 | 1 / 1.2 | - / - | 0.7 / 6.8 | 5 / 4 | 3.05 |" in table
 
 
 def test_unknown_scenarios_and_no_runs_are_refused():
