@@ -18,6 +18,7 @@ class Entry:
     attr: str
     issue: int
     doc: str
+    settings: str = ""     # a service's settings dataclass, "module:Class" (docs/configuration.md)
 
 
 SERVICES: dict[str, Entry] = {
@@ -28,7 +29,8 @@ SERVICES: dict[str, Entry] = {
     "global_planner": Entry("zenav.services.global_planner.service", "GlobalPlannerService", 7, "RRT*-Smart family -> path/global"),
     "sim": Entry("zenav.sim.service", "SimService", 3, "pybullet vehicle, lidar, emulated autopilot"),
     "ground_station": Entry("zenav.services.ground_station.service", "GroundStationService", 11, "web page for the operator"),
-    "recorder": Entry("zenav.services.recorder.service", "RecorderService", 11, "records every key to MCAP"),
+    "recorder": Entry("zenav.services.recorder.service", "RecorderService", 11, "records every key to MCAP",
+                      "zenav.services.recorder.settings:RecorderSettings"),
 }
 
 BENCHES: dict[str, Entry] = {

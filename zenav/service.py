@@ -37,6 +37,7 @@ from typing import Any, ClassVar
 from zenav import config as zconfig
 from zenav import log as zlog
 from zenav import messages as msg
+from zenav import settings as zsettings
 from zenav.bus import Bus, BusConfig
 from zenav.keys import Keys
 
@@ -46,9 +47,12 @@ class Service:
 
     name: ClassVar[str] = ""
     heartbeat_period_s: ClassVar[float] = 1.0
+    settings_class: ClassVar[type | None] = None
+    """The frozen settings dataclass ``[services.<name>]`` maps onto (:mod:`zenav.settings`):
+    loaded and checked before the bus opens, then ``self.settings``."""
     setting_keys: ClassVar[frozenset[str] | None] = None
-    """The keys of ``[services.<name>]`` this service reads; any other key is refused at start
-    (:func:`zenav.config.check_keys`).  None: the service checks its table itself."""
+    """For a service without ``settings_class``: the keys of ``[services.<name>]`` it reads;
+    any other key is refused at start (:func:`zenav.config.check_keys`)."""
     per_host: ClassVar[bool] = False
     """True for services that run on every host (the recorder): their health key is then
     ``health/<name>-<host>`` so the instances do not hide each other in `zenav status`."""
@@ -57,6 +61,7 @@ class Service:
         self.host_cfg = cfg
         self.check_settings(cfg)
         self.cfg: dict[str, Any] = cfg.service(self.name)     # [services.<name>]
+        self.settings: Any = self.load_settings(cfg)
         self.bus = bus
         self.keys = Keys(cfg.vehicle)
         self.log = log
@@ -78,8 +83,18 @@ class Service:
         ``setting_keys``.  A service whose settings parse cheaply also parses them here (raising
         ValueError / TypeError on a bad value), so a bad value is reported before the bus opens
         and whether or not a router answers."""
-        if cls.setting_keys is not None:
+        if cls.settings_class is not None:
+            cls.load_settings(cfg)
+        elif cls.setting_keys is not None:
             zconfig.check_keys(cfg.service(cls.name), cls.setting_keys, f"services.{cls.name}")
+
+    @classmethod
+    def load_settings(cls, cfg: zconfig.HostConfig) -> Any:
+        """``[services.<name>]`` as ``settings_class`` (None without one); ConfigError on an
+        unknown key or a bad value, naming it."""
+        if cls.settings_class is None:
+            return None
+        return zsettings.load(cls.settings_class, cfg.service(cls.name), f"services.{cls.name}")
 
     # ---------------------------------------------------------------- overridable
     @classmethod

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from zenav import keys as zkeys
+from zenav.services.recorder.settings import RecorderSettings
 
 
 def _deploy_cli() -> Any:
@@ -220,7 +221,7 @@ def add_parsers(subparsers: Any) -> None:
     s = subparsers.add_parser("record", help="record every key of the vehicle to an MCAP file")
     s.add_argument("--out", help="MCAP file (default recordings/<vehicle>-<host>-<UTC>.mcap)")
     s.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    s.add_argument("--flush-period", type=float, default=0.5,
+    s.add_argument("--flush-period", type=float, default=RecorderSettings.flush_period_s,
                    help="close a chunk at least this often (s): what a crash can lose")
     s.add_argument("--info", metavar="FILE", help="print what a recording holds and exit")
     common(s)

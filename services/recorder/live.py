@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from zenav.services.recorder.mcapio import McapRecorder
+from zenav.services.recorder.settings import RecorderSettings
 
 
 def default_dir() -> Path:
@@ -38,7 +39,7 @@ class LiveRecorder:
     """Subscribes ``key_expr`` on ``session`` and records every PUT sample to ``writer``."""
 
     def __init__(self, session: zenoh.Session, key_expr: str, writer: McapRecorder, *,
-                 max_queue: int = 20000, log: logging.Logger | None = None):
+                 max_queue: int = RecorderSettings.max_queue, log: logging.Logger | None = None):
         if max_queue < 1:
             raise ValueError("max_queue must be >= 1")
         self.writer = writer

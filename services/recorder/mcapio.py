@@ -34,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 from zenav import __version__ as ZENAV_VERSION  # noqa: N812
 from zenav import messages as m
 from zenav.services.recorder.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
+from zenav.services.recorder.settings import RecorderSettings
 
 PROFILE = "zenav"
 UNKNOWN_TYPE = "_unknown"
@@ -98,8 +99,8 @@ class WriterStats:
 class McapRecorder:
     """Appends zenav samples to an MCAP file.  Not thread-safe: one writer thread owns it."""
 
-    def __init__(self, out: str | Path | BinaryIO, *, flush_period_s: float = 0.5,
-                 chunk_size: int = 1 << 20, compression: str = "zstd",
+    def __init__(self, out: str | Path | BinaryIO, *, flush_period_s: float = RecorderSettings.flush_period_s,
+                 chunk_size: int = 1 << 20, compression: str = RecorderSettings.compression,
                  clock: Callable[[], float] = time.monotonic,
                  metadata: dict[str, str] | None = None):
         if flush_period_s <= 0:

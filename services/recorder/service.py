@@ -1,13 +1,7 @@
 """Recorder service shell: every zenav key of this host's vehicle to an MCAP file.
 
-    [services.recorder]
-    out_dir = "recordings"       # relative to the config file's folder; default
-                                 # $XDG_DATA_HOME/zenav/recordings (~/.local/share/...)
-    flush_period_s = 0.5         # a crash loses at most this much
-    max_queue = 20000            # samples waiting for the disk; beyond: dropped, counted
-    compression = "zstd"         # zstd | lz4 | none
-
-One file per run: ``<out_dir>/<vehicle>-<host>-<UTC>.mcap``.
+Settings: ``[services.recorder]``, :class:`.settings.RecorderSettings`.  One file per run:
+``<out_dir>/<vehicle>-<host>-<UTC>.mcap``.
 """
 
 from __future__ import annotations
@@ -16,11 +10,12 @@ import argparse
 from pathlib import Path
 
 from zenav.service import Service
+from zenav.services.recorder.settings import RecorderSettings
 
 
 class RecorderService(Service):
     name = "recorder"
-    setting_keys = frozenset({"out_dir", "flush_period_s", "compression", "max_queue"})
+    settings_class = RecorderSettings
     per_host = True          # one per host: health/recorder-<host>
 
     @classmethod
@@ -40,14 +35,13 @@ class RecorderService(Service):
         # is seen again sooner, and both hosts' recorders restart at once in a host restart
         from zenav.services.recorder.live import LiveRecorder, default_dir, default_path
         from zenav.services.recorder.mcapio import McapRecorder
-        out = self.cfg.get("out_dir")
-        out_dir = self.host_cfg.resolve(str(out)) if out else default_dir()
+        st: RecorderSettings = self.settings
+        out_dir = self.host_cfg.resolve(st.out_dir) if st.out_dir else default_dir()
         self.path = default_path(out_dir, self.keys.vehicle, self.host_cfg.host)
-        writer = McapRecorder(self.path, flush_period_s=float(self.cfg.get("flush_period_s", 0.5)),
-                              compression=str(self.cfg.get("compression", "zstd")),
+        writer = McapRecorder(self.path, flush_period_s=st.flush_period_s, compression=st.compression,
                               metadata={"vehicle": self.keys.vehicle, "host": self.host_cfg.host})
         self.rec = LiveRecorder(self.bus.session, self.keys.everything, writer,
-                                max_queue=int(self.cfg.get("max_queue", 20000)), log=self.log)
+                                max_queue=st.max_queue, log=self.log)
         self.detail = f"recording to {self.path}"
         self.log.info("recording %s to %s", self.keys.everything, self.path)
 

@@ -146,9 +146,12 @@ def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
     their defaults."""
     import logging
 
+    from zenav import settings as zsettings
+
     cls = _service_class(module, cls_name)
-    good = sorted(cls.setting_keys)[0]
-    cls(zconfig.load(overrides=[f"services.{cls.name}.{good}=1"]), None, logging.getLogger("t"))  # known: fine
+    known = zsettings.keys(cls.settings_class) if cls.settings_class else cls.setting_keys
+    good = sorted(known)[0]
+    cls(zconfig.load(), None, logging.getLogger("t"))                                # defaults: fine
     with pytest.raises(zconfig.ConfigError, match=rf"services\.{cls.name}.*{good}x"):
         cls(zconfig.load(overrides=[f"services.{cls.name}.{good}x=1"]), None, logging.getLogger("t"))
 
