@@ -196,7 +196,7 @@ def onboard_bus_gap(files: list[Path], keys: Any, span: tuple[float, float]) -> 
     onboard recorder within ``span`` (wall clock): a link fault must never stall the vehicle's
     own bus.  A killed onboard recorder shows as a gap of about its respawn time.  None: no
     recording."""
-    from zenav.services.recorder.mcapio import RecordingError, read_records
+    from zenav.recording.mcapio import RecordingError, read_records
     t: list[float] = []
     for f in files:
         try:

@@ -41,6 +41,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from zenav.sim.control import ControlLimits, Setpoint, wrap_pi
+from zenav.sim.settings import Personality, SimSettings
 from zenav.sim.simulator import MotorState, Truth, VehicleCommand
 
 log = logging.getLogger("zenav.sim.autopilot")
@@ -71,11 +72,6 @@ PX4_MODES: dict[str, tuple[int, int]] = {
 #: COM_OBL_RC_ACT values -> the PX4 mode entered on offboard loss (None: disarm).
 PX4_OFFBOARD_LOSS_ACTION: dict[int, str | None] = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "AUTO.RTL",
                                                     4: "AUTO.LAND", 5: "AUTO.LOITER", 6: None, 7: None}
-
-
-class Personality(enum.Enum):
-    ARDUCOPTER = "arducopter"
-    PX4 = "px4"
 
 
 class Behaviour(enum.Enum):
@@ -135,14 +131,14 @@ def px4_params() -> dict[str, Param]:
 class AutopilotConfig:
     """Emulator settings.  Delays default to realistic-but-short values; tests shorten them."""
 
-    personality: Personality = Personality.ARDUCOPTER
+    personality: Personality = Personality(SimSettings.personality)
     system_id: int = 1
     component_id: int = 1
     mav_type: int = mavlink.MAV_TYPE_OCTOROTOR
-    target: tuple[str, int] = ("127.0.0.1", 14550)   # where telemetry goes (SITL udpclient)
-    bind: tuple[str, int] = ("127.0.0.1", 0)          # local address (port 0: ephemeral)
+    target: tuple[str, int] = SimSettings.mavlink_target   # where telemetry goes (SITL udpclient)
+    bind: tuple[str, int] = SimSettings.mavlink_bind       # local address (port 0: ephemeral)
     signing_key: bytes | None = None                  # 32 bytes; None: no signing
-    ekf_ready_s: float = 8.0       # arming is refused before this (real cold start: ~40 s)
+    ekf_ready_s: float = SimSettings.ekf_ready_s   # arming is refused before this (real cold start: ~40 s)
     position_ready_s: float = 1.0  # modes needing a position (GUIDED, LOITER, ...) refused before this
     rc_fallback_s: float | None = 5.0  # ArduCopter: at this time the RC mode switch (STABILIZE) wins
     land_detect_s: float = 1.0     # on the ground this long = landed

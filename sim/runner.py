@@ -36,6 +36,7 @@ import numpy as np
 
 from zenav.sim.autopilot import AutopilotConfig, EmulatedAutopilot, Personality, load_signing_key
 from zenav.sim.lidar import LidarConfig
+from zenav.sim.settings import SimSettings, host_port
 from zenav.sim.simulator import SimEvent, Simulator, Truth
 from zenav.sim.world import load_world
 
@@ -50,9 +51,9 @@ ScanHook = Callable[[float, np.ndarray, np.ndarray], None]
 class RunnerConfig:
     """Loop rates and pacing."""
 
-    time_scale: float = 1.0    # simulation seconds per wall second; math.inf: as fast as possible
+    time_scale: float = SimSettings.time_scale  # simulation seconds per wall second; math.inf: as fast as possible
     control_hz: float = 100.0  # autopilot I/O + physics chunk
-    truth_hz: float = 20.0
+    truth_hz: float = SimSettings.truth_hz
     lidar_hz: float = 10.0
     log_every_s: float = 5.0   # wall seconds between real-time-factor log lines
 
@@ -255,7 +256,7 @@ class SimRunner:
                 log.exception("hook %r failed", fn)
 
 
-def make_runner(scenario: str, seed: int = 0, *, density: float | None = None,
+def make_runner(scenario: str, seed: int = SimSettings.seed, *, density: float | None = None,
                 autopilot: AutopilotConfig | None = None, runner: RunnerConfig | None = None,
                 lidar: LidarConfig | None = None, with_autopilot: bool = True) -> SimRunner:
     """Build world + simulator + autopilot + runner for a scenario (name or world file)."""
@@ -269,37 +270,34 @@ def make_runner(scenario: str, seed: int = 0, *, density: float | None = None,
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
-    """``"HOST:PORT"`` -> (host, port); an empty host means 127.0.0.1."""
-    host, _, port = text.rpartition(":")
+    """``"HOST:PORT"`` -> (host, port) for the command line (:func:`zenav.sim.settings.host_port`)."""
     try:
-        value = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
-    return host or "127.0.0.1", value
+        return host_port(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _default_rplidar_device() -> str:
     from zenav import DEFAULT_VEHICLE
-    from zenav.services.lidar.service import sim_device_path
+    from zenav.services.lidar.settings import sim_device_path
 
     return sim_device_path(DEFAULT_VEHICLE)
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m zenav.sim.runner", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenario", default="paper-truck", help="built-in world name or a .toml/.json file")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--density", type=float, default=None, help="forest density override (trees per m^2)")
-    p.add_argument("--personality", choices=[x.value for x in Personality], default="arducopter")
-    p.add_argument("--mavlink-target", type=parse_host_port, default=("127.0.0.1", 14550),
+    d = SimSettings
+    p.add_argument("--scenario", default=d.scenario, help="built-in world name or a .toml/.json file")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--density", type=float, default=d.density, help="forest density override (trees per m^2)")
+    p.add_argument("--personality", choices=[x.value for x in Personality], default=d.personality)
+    p.add_argument("--mavlink-target", type=parse_host_port, default=d.mavlink_target,
                    help="where the autopilot sends (SITL udpclient); connect with udpin:HOST:PORT")
-    p.add_argument("--mavlink-bind", type=parse_host_port, default=("127.0.0.1", 0),
+    p.add_argument("--mavlink-bind", type=parse_host_port, default=d.mavlink_bind,
                    help="local address of the autopilot's socket (port 0: ephemeral)")
     p.add_argument("--signing-key", default=None, help="file with the MAVLink 2 signing key (requires signing)")
-    p.add_argument("--ekf-ready", type=float, default=8.0, help="seconds after start before arming is allowed")
-    p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--ekf-ready", type=float, default=d.ekf_ready_s, help="seconds after start before arming is allowed")
+    p.add_argument("--time-scale", type=float, default=d.time_scale, help="simulated seconds per wall second")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--no-rplidar", action="store_true", help="do not start the emulated RPLidar pty")
     p.add_argument("--rplidar-device", default=None,

@@ -7,14 +7,8 @@ The vehicle's other interfaces are not Zenoh: the emulated autopilot speaks MAVL
 (fc_bridge connects with ``udpin:127.0.0.1:14550``) and the emulated RPLidar serves its
 serial protocol on a pty (the lidar service's ``source = "sim"`` device path).
 
-Config ``[services.sim]`` (defaults in brackets):
-    scenario ["paper-truck"]  seed [0]  density (forest override)  time_scale [1.0]
-    personality ["arducopter" | "px4"]  mavlink_target ["127.0.0.1:14550"]
-    mavlink_bind ["127.0.0.1:0"]  signing_key (key file; signing then required)
-    autopilot_params [docs/autopilots.md's recommended values: ArduCopter GUID_TIMEOUT = 1.0]  (a table
-    name = value loaded over the personality's defaults, as the param file of a real Pixhawk)
-    ekf_ready_s [8.0]  rplidar [true]  rplidar_device [/tmp/zenav-<vehicle>-rplidar]
-    truth_hz [20.0]  goal_radius [1.0]
+Settings: ``[services.sim]``, :class:`zenav.sim.settings.SimSettings` (``--scenario``, ``--seed``
+and the other options below are overrides of its keys).
 """
 
 from __future__ import annotations
@@ -28,16 +22,12 @@ import numpy as np
 
 from zenav import messages as msg
 from zenav.service import Service
-from zenav.services.lidar.service import sim_device_path
+from zenav.services.lidar.settings import sim_device_path
 from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key
-from zenav.sim.runner import RunnerConfig, SimRunner, make_runner, parse_host_port
+from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
+from zenav.sim.settings import SimSettings
 from zenav.sim.simulator import SimEvent, Truth
 from zenav.sim.world import clearance
-
-#: the autopilot parameters docs/autopilots.md ("ArduPilot (Copter 4.x)") tells users to
-#: set, so sim mode flies the configuration a real vehicle flies: a dead fc_bridge's last
-#: velocity target expires after 1 s, not ArduCopter's default 3 s
-RECOMMENDED_PARAMS: dict[str, dict[str, float]] = {"arducopter": {"GUID_TIMEOUT": 1.0}, "px4": {}}
 
 #: simulator event kinds -> (sim/events kind, detail prefix)
 _EVENT_KINDS = {"collision": ("collision", "contact with"), "collision_end": ("collision", "contact ended with"),
@@ -46,9 +36,7 @@ _EVENT_KINDS = {"collision": ("collision", "contact with"), "collision_end": ("c
 
 class SimService(Service):
     name = "sim"
-    setting_keys = frozenset({"signing_key", "personality", "mavlink_target", "mavlink_bind", "ekf_ready_s",
-                              "autopilot_params", "scenario", "seed", "density", "time_scale", "truth_hz",
-                              "goal_radius", "rplidar", "rplidar_device"})
+    settings_class = SimSettings
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -80,31 +68,25 @@ class SimService(Service):
         self.truth_pub = self.bus.publisher(self.keys.sim_truth, msg.SimTruth)
         self.event_pub = self.bus.publisher(self.keys.sim_events, msg.SimEvent, cache=64)  # recoverable
         self.bus.subscribe(self.keys.path, msg.Path, self.on_path)
-        c = self.cfg
-        key_file = c.get("signing_key")
-        ap = AutopilotConfig(personality=Personality(c.get("personality", "arducopter")),
-                             target=parse_host_port(str(c.get("mavlink_target", "127.0.0.1:14550"))),
-                             bind=parse_host_port(str(c.get("mavlink_bind", "127.0.0.1:0"))),
-                             signing_key=load_signing_key(key_file) if key_file else None,
-                             ekf_ready_s=float(c.get("ekf_ready_s", 8.0)),
-                             params=dict(c.get("autopilot_params", RECOMMENDED_PARAMS.get(
-                                 c.get("personality", "arducopter"), {}))))
-        self.scenario = str(c.get("scenario", "paper-truck"))
-        self.seed = int(c.get("seed", 0))
-        density = c.get("density")
+        st: SimSettings = self.settings
+        ap = AutopilotConfig(personality=Personality(st.personality), target=st.mavlink_target,
+                             bind=st.mavlink_bind,
+                             signing_key=load_signing_key(st.signing_key) if st.signing_key else None,
+                             ekf_ready_s=st.ekf_ready_s, params=st.params())
+        self.scenario, self.seed = st.scenario, st.seed
         self.runner: SimRunner = make_runner(
-            self.scenario, self.seed, density=None if density is None else float(density), autopilot=ap,
-            runner=RunnerConfig(time_scale=float(c.get("time_scale", 1.0)), truth_hz=float(c.get("truth_hz", 20.0))))
+            self.scenario, self.seed, density=st.density, autopilot=ap,
+            runner=RunnerConfig(time_scale=st.time_scale, truth_hz=st.truth_hz))
         self.runner.add_truth_hook(self.on_truth)
         self.runner.add_event_hook(self.on_event)
         self.world = self.runner.sim.world
-        self.goal_radius = float(c.get("goal_radius", 1.0))
+        self.goal_radius = st.goal_radius
         self._goal_reported = False
         self._popup_requested = threading.Event()
         self.rplidar: Any = None
-        if bool(c.get("rplidar", True)):
+        if st.rplidar:
             self.rplidar = self.runner.attach_rplidar(
-                device_path=str(c.get("rplidar_device", sim_device_path(self.host_cfg.vehicle))))
+                device_path=st.rplidar_device or sim_device_path(self.host_cfg.vehicle))
         assert self.runner.autopilot is not None
         host, port = self.runner.autopilot.address
         th, tp = ap.target

@@ -50,9 +50,6 @@ class Service:
     settings_class: ClassVar[type | None] = None
     """The frozen settings dataclass ``[services.<name>]`` maps onto (:mod:`zenav.settings`):
     loaded and checked before the bus opens, then ``self.settings``."""
-    setting_keys: ClassVar[frozenset[str] | None] = None
-    """For a service without ``settings_class``: the keys of ``[services.<name>]`` it reads;
-    any other key is refused at start (:func:`zenav.config.check_keys`)."""
     per_host: ClassVar[bool] = False
     """True for services that run on every host (the recorder): their health key is then
     ``health/<name>-<host>`` so the instances do not hide each other in `zenav status`."""
@@ -60,7 +57,6 @@ class Service:
     def __init__(self, cfg: zconfig.HostConfig, bus: Bus, log: logging.Logger):
         self.host_cfg = cfg
         self.check_settings(cfg)
-        self.cfg: dict[str, Any] = cfg.service(self.name)     # [services.<name>]
         self.settings: Any = self.load_settings(cfg)
         self.bus = bus
         self.keys = Keys(cfg.vehicle)
@@ -79,14 +75,10 @@ class Service:
 
     @classmethod
     def check_settings(cls, cfg: zconfig.HostConfig) -> None:
-        """Refuse unknown keys in ``[services.<name>]`` (ConfigError), when the class names its
-        ``setting_keys``.  A service whose settings parse cheaply also parses them here (raising
-        ValueError / TypeError on a bad value), so a bad value is reported before the bus opens
-        and whether or not a router answers."""
-        if cls.settings_class is not None:
-            cls.load_settings(cfg)
-        elif cls.setting_keys is not None:
-            zconfig.check_keys(cfg.service(cls.name), cls.setting_keys, f"services.{cls.name}")
+        """Load ``[services.<name>]`` (ConfigError on an unknown key or a bad value) before the
+        bus opens, so a bad setting is reported whether or not a router answers.  A service
+        overrides it to check more that needs no bus (a key file that must exist)."""
+        cls.load_settings(cfg)
 
     @classmethod
     def load_settings(cls, cfg: zconfig.HostConfig) -> Any:

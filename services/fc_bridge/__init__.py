@@ -6,4 +6,5 @@ re-assertion, PX4 stream gate), ``link`` (heartbeat monitor), ``signing`` (keys,
 ``url`` (connection URLs), ``telemetry`` (MAVLink -> ENU snapshot), ``commands`` (operator
 command sequencing).  I/O: ``connection`` (pymavlink transport), ``bridge`` (threads, no Zenoh),
 ``service`` (the Zenoh shell), ``bench`` and ``simlink`` (the emulated autopilot for tests).
+``settings``: ``[services.fc_bridge]``, each setting with its one default.
 """

@@ -5,7 +5,7 @@ every SET_POSITION_TARGET_LOCAL_NED the bridge sends.  Each run flies one sortie
 takeoff to 2 m, ``--expiries`` rounds of "stream 1 m/s velocity setpoints with a 0.3 s TTL
 for 1 s, then stop", land.  Reported (medians over ``--runs`` runs of each run's value):
 
-* stream period median / p99 / max gap (ms) at the configured 20 Hz;
+* stream period median / p99 / max gap (ms) at the default ``rate_hz``;
 * brake latency: from a setpoint's TTL expiry to the first zero-velocity target on the wire (ms);
 * command latency: arm, takeoff to 2 m, land (until the autopilot shows LAND), in seconds.
 
@@ -33,9 +33,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from tqdm import tqdm
 
 from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
+from zenav.services.fc_bridge.settings import FcBridgeSettings
 from zenav.services.fc_bridge.url import parse
 
 REPO = Path(__file__).resolve().parents[2]
+RATE_HZ = FcBridgeSettings.rate_hz      # the bridge's setpoint stream, as configured by default
 
 
 class Tap:
@@ -165,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     med = {k: statistics.median(r[k] for r in runs) for k in keys}
     print(f"fc_bridge on the wire (emulated ArduCopter, real UDP), medians of {a.runs} runs:")
     print(f"  setpoint stream period   {med['period_median_ms']:7.1f} ms (p99 {med['period_p99_ms']:.1f} ms, "
-          f"max gap {med['max_gap_ms']:.1f} ms; 20 Hz = 50 ms)")
+          f"max gap {med['max_gap_ms']:.1f} ms; {RATE_HZ:g} Hz = {1000.0 / RATE_HZ:g} ms)")
     print(f"  TTL expiry -> brake      {med['brake_latency_ms']:7.1f} ms (on the wire; requirement < 300 ms)")
     print(f"  arm                      {med['arm_s']:7.2f} s (incl. GUIDED, ACK and the armed bit in a 1 Hz heartbeat)")
     print(f"  takeoff to 2 m           {med['takeoff_2m_s']:7.2f} s")
@@ -178,10 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 3.5))
         ax.hist(np.concatenate([r["gaps_ms"] for r in runs]), bins=60)
-        ax.axvline(50.0, color="k", ls="--", lw=1)
+        ax.axvline(1000.0 / RATE_HZ, color="k", ls="--", lw=1)
         ax.set_xlabel("interval between SET_POSITION_TARGET_LOCAL_NED (ms)")
         ax.set_ylabel("count")
-        ax.set_title("fc_bridge setpoint stream at 20 Hz")
+        ax.set_title(f"fc_bridge setpoint stream at {RATE_HZ:g} Hz")
         fig.tight_layout()
         fig.savefig(a.plot, dpi=120)
     return 0

@@ -5,9 +5,9 @@ Two threads and the caller's:
 * ``fc-rx``: opens the link (reconnecting with back-off when it breaks or stays silent),
   decodes every message into :class:`~zenav.services.fc_bridge.telemetry.Telemetry`, feeds the
   heartbeat-based :class:`~zenav.services.fc_bridge.link.LinkMonitor`;
-* ``fc-tx``: at ``rate_hz`` (20 Hz) streams the target chosen by
+* ``fc-tx``: at ``rate_hz`` streams the target chosen by
   :func:`~zenav.services.fc_bridge.setpoints.decide` as SET_POSITION_TARGET_LOCAL_NED, sends the
-  bridge's own HEARTBEAT at 1 Hz, asks for telemetry streams when the link comes up, and
+  bridge's own HEARTBEAT at ``heartbeat_hz``, asks for telemetry streams when the link comes up, and
   re-asserts GUIDED on the ground (ArduPilot boot fall-back);
 * the caller: :meth:`offer_setpoint` (from ``local/setpoint``), :meth:`vehicle_state` (for
   ``fc/state``) and :meth:`command` (blocking; the stream goes on meanwhile).
@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,15 +32,15 @@ from zenav.services.fc_bridge.commands import Commander, Result, Timing
 from zenav.services.fc_bridge.connection import FcConnection, LinkError
 from zenav.services.fc_bridge.frames import wrap_pi
 from zenav.services.fc_bridge.link import LinkMonitor
-from zenav.services.fc_bridge.modes import Autopilot, ModeKeeper, ModeRequest, StreamWatch
+from zenav.services.fc_bridge.modes import MAV_TYPE, Autopilot, ModeKeeper, ModeRequest, StreamWatch
 from zenav.services.fc_bridge.setpoints import Limits, SetpointGate, VehicleView, decide
+from zenav.services.fc_bridge.settings import BridgeSettings, FcBridgeSettings
 from zenav.services.fc_bridge.signing import SigningClock, load_key
 from zenav.services.fc_bridge.telemetry import Telemetry
 from zenav.services.fc_bridge.url import FcUrl, parse
 
 log = logging.getLogger("fc_bridge")
 
-MAV_TYPE = {"onboard": 18, "gcs": 6}
 MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 8, 4
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
@@ -65,59 +65,31 @@ def measurement_time(s: Any, now: float) -> tuple[float, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class BridgeConfig:
-    url: FcUrl
-    rate_hz: float = 20.0                   # setpoint stream
-    heartbeat_hz: float = 1.0
-    link_timeout_s: float = 1.5             # lost after this long without an autopilot heartbeat
-    reopen_after_s: float = 5.0             # reopen the transport after this long without one
-    source_system: int = 1
-    source_component: int = 191             # MAV_COMP_ID_ONBOARD_COMPUTER
-    mav_type: str = "onboard"               # "onboard" (ONBOARD_CONTROLLER) or "gcs"
-    target_system: int | None = None        # None: the first autopilot heard
+class BridgeConfig(BridgeSettings):
+    """What :class:`FcBridge` runs with: the settings it takes as they are (their defaults and
+    ranges are those of :class:`~zenav.services.fc_bridge.settings.BridgeSettings`), plus the parsed
+    connection URL, the signing key and the limits and command timing tables.  Built from
+    ``[services.fc_bridge]`` by :meth:`from_settings`, or in code (tests, the benchmark)."""
+
+    url: FcUrl = field(kw_only=True)
     signing_key: bytes | None = None
     signing_timestamp_file: str | None = None
-    signing_link_id: int = 0
     limits: Limits = field(default_factory=Limits)
     timing: Timing = field(default_factory=Timing)
-    enu_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    request_streams: bool = True
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and 2.5 <= self.rate_hz <= 100):
-            raise ValueError(f"rate_hz must be in [2.5, 100] (PX4 needs > 2 Hz), got {self.rate_hz}")
-        if self.mav_type not in MAV_TYPE:
-            raise ValueError(f"mav_type must be one of {', '.join(MAV_TYPE)}")
-        if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
-            raise ValueError("source_system must be 1-255 and source_component 0-255")
-        if len(self.enu_offset) != 3 or not all(math.isfinite(v) for v in self.enu_offset):
-            raise ValueError("enu_offset must be 3 finite numbers")
 
     @classmethod
-    def from_dict(cls, cfg: dict[str, Any], base_dir: Any = None) -> BridgeConfig:
-        """From a ``[services.fc_bridge]`` table (docs/autopilots.md lists the keys)."""
-        from pathlib import Path
-        known = {"fc", "rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s", "source_system",
-                 "source_component", "mav_type", "target_system", "signing_key_file", "signing_timestamp_file",
-                 "signing_link_id", "max_speed_xy", "max_speed_z", "max_yaw_rate", "max_ttl_s", "enu_offset",
-                 "request_streams", "goto_tolerance_m", "takeoff_tolerance_m", "state_hz", "description"}
-        unknown = set(cfg) - known
-        if unknown:
-            raise ValueError(f"unknown [services.fc_bridge] key(s): {', '.join(sorted(unknown))}")
-
+    def from_settings(cls, st: FcBridgeSettings, base_dir: str | Path | None = None) -> BridgeConfig:
+        """From the service's settings: the URL parsed, the signing key read from its file
+        (:class:`~zenav.services.fc_bridge.signing.SigningError` when it cannot be), paths
+        relative to ``base_dir`` (the host file's folder; None: the working directory)."""
         def path(p: str) -> str:
             q = Path(p).expanduser()
             return str(q if q.is_absolute() or base_dir is None else Path(base_dir) / q)
 
-        key = load_key(path(cfg["signing_key_file"])) if cfg.get("signing_key_file") else None
-        lim = Limits(**{k: float(cfg[k]) for k in ("max_speed_xy", "max_speed_z", "max_yaw_rate", "max_ttl_s") if k in cfg})
-        timing = Timing(**{k: float(cfg[k]) for k in ("goto_tolerance_m", "takeoff_tolerance_m") if k in cfg})
-        kw: dict[str, Any] = {k: cfg[k] for k in ("rate_hz", "heartbeat_hz", "link_timeout_s", "reopen_after_s",
-                                                  "source_system", "source_component", "mav_type", "target_system",
-                                                  "signing_link_id", "request_streams") if k in cfg}
-        return cls(url=parse(str(cfg.get("fc", "udpin:127.0.0.1:14550"))), signing_key=key,
-                   signing_timestamp_file=path(cfg["signing_timestamp_file"]) if cfg.get("signing_timestamp_file") else None,
-                   limits=lim, timing=timing, enu_offset=tuple(float(v) for v in cfg.get("enu_offset", (0, 0, 0))), **kw)
+        core = {f.name: getattr(st, f.name) for f in fields(BridgeSettings)}
+        return cls(url=parse(st.fc), signing_key=load_key(path(st.signing_key_file)) if st.signing_key_file else None,
+                   signing_timestamp_file=path(st.signing_timestamp_file) if st.signing_timestamp_file else None,
+                   limits=st.limits, timing=st.commands, **core)
 
 
 def _copy(counter: collections.Counter[str]) -> dict[str, int]:

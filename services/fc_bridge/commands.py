@@ -19,11 +19,12 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Protocol
 
 import numpy as np
 
+from zenav.config import ConfigError
 from zenav.services.fc_bridge.modes import (
     Autopilot,
     ModeRequest,
@@ -33,6 +34,7 @@ from zenav.services.fc_bridge.modes import (
     offboard_request,
 )
 from zenav.services.fc_bridge.telemetry import Snapshot, StatusText, Telemetry
+from zenav.settings import Settings, setting
 
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_LAND = 21
@@ -64,17 +66,38 @@ class Result:
 
 
 @dataclass(frozen=True)
-class Timing:
-    ack_timeout_s: float = 1.5        # per attempt; the command is resent up to ack_tries times
-    ack_tries: int = 3
-    mode_effect_s: float = 3.0        # heartbeat showing the new mode
-    arm_effect_s: float = 3.0         # heartbeat showing the armed bit
-    arm_backoff_s: tuple[float, ...] = (1.0, 2.0, 4.0)
-    takeoff_tolerance_m: float = 0.15
-    takeoff_tolerance_frac: float = 0.05
-    goto_tolerance_m: float = 0.5
-    goto_max_distance_m: float = 500.0
-    hold_speed_mps: float = 0.3
+class Timing(Settings):
+    """How operator commands wait and what counts as done: the ``[services.fc_bridge.commands]``
+    table."""
+
+    ack_timeout_s: float = setting(1.5, "how long one attempt waits for the COMMAND_ACK before the command "
+                                   "is resent (with the next confirmation number)", unit="s", gt=0)
+    ack_tries: int = setting(3, "attempts per command before it ends in `timeout: no COMMAND_ACK`", ge=1)
+    mode_effect_s: float = setting(3.0, "how long an accepted mode change waits for a heartbeat showing the "
+                                   "new mode", unit="s", gt=0)
+    arm_effect_s: float = setting(3.0, "how long an accepted arm or disarm waits for a heartbeat showing the "
+                                  "armed bit change", unit="s", gt=0)
+    arm_backoff_s: tuple[float, ...] = setting((1.0, 2.0, 4.0), "waits between arming attempts while the "
+                                               "autopilot is not armable yet; the last repeats until the "
+                                               "command's timeout (never forced)", unit="s", gt=0)
+    takeoff_tolerance_m: float = setting(0.15, "a takeoff counts as reached this far below its altitude (or "
+                                         "takeoff_tolerance_frac of it, whichever is larger)", unit="m", ge=0)
+    takeoff_tolerance_frac: float = setting(0.05, "the same as a fraction of the takeoff altitude", ge=0, lt=1)
+    goto_tolerance_m: float = setting(0.5, "a goto counts as reached once the vehicle has stopped this close to "
+                                      "the target", unit="m", gt=0)
+    goto_max_distance_m: float = setting(500.0, "a goto target farther than this from the vehicle is refused",
+                                         unit="m", gt=0)
+    hold_speed_mps: float = setting(0.3, "below this speed the vehicle counts as stopped (hold, goto)",
+                                    unit="m/s", gt=0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.arm_backoff_s:
+            raise ConfigError("arm_backoff_s = []: needs at least one wait")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not all(math.isfinite(x) for x in (v if isinstance(v, tuple) else (v,))):
+                raise ConfigError(f"{f.name} = {v!r}: must be finite")
 
 
 class Ops(Protocol):

@@ -16,6 +16,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from zenav.services.fc_bridge.settings import BridgeSettings
 from zenav.services.fc_bridge.signing import SigningClock
 from zenav.services.fc_bridge.url import FcUrl
 
@@ -38,9 +39,10 @@ class LinkError(ConnectionError):
 class FcConnection:
     """One open MAVLink link to the autopilot."""
 
-    def __init__(self, url: FcUrl, *, source_system: int = 1, source_component: int = 191,
+    def __init__(self, url: FcUrl, *, source_system: int = BridgeSettings.source_system,
+                 source_component: int = BridgeSettings.source_component,
                  signing_key: bytes | None = None, signing_clock: SigningClock | None = None,
-                 link_id: int = 0, udp_client_timeout_s: float = 3.0):
+                 link_id: int = BridgeSettings.signing_link_id, udp_client_timeout_s: float = 3.0):
         self.url = url
         self.source_system, self.source_component = source_system, source_component
         self.key = signing_key

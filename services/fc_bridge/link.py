@@ -1,13 +1,15 @@
 """FC link monitor: the autopilot is "up" while its HEARTBEATs keep coming (1 Hz nominal),
-"lost" after ``timeout_s`` (1.5 s) of silence, "unknown" before the first one."""
+"lost" after ``timeout_s`` (the ``link_timeout_s`` setting) of silence, "unknown" before the first one."""
 
 from __future__ import annotations
 
 import math
 
+from zenav.services.fc_bridge.settings import BridgeSettings
+
 
 class LinkMonitor:
-    def __init__(self, timeout_s: float = 1.5):
+    def __init__(self, timeout_s: float = BridgeSettings.link_timeout_s):
         if not (math.isfinite(timeout_s) and timeout_s > 0):
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         self.timeout_s = timeout_s

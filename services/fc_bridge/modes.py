@@ -20,6 +20,8 @@ MAV_AUTOPILOT_PX4 = 12
 MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+#: MAV_TYPE of the bridge's own HEARTBEAT, by its ``mav_type`` setting
+MAV_TYPE = {"onboard": 18, "gcs": 6}     # ONBOARD_CONTROLLER, GCS
 
 
 class Autopilot(enum.Enum):

@@ -4,14 +4,14 @@ Keys (vehicle-relative, from zenav.keys):
   subscribes  local/setpoint  Setpoint        ENU velocity + yaw rate with a TTL
   watches     health/local_planner (liveliness): the planner gone (crashed, killed) brakes at
               once instead of after the setpoint's TTL
-  publishes   fc/state        VehicleState    at ``state_hz`` (default 20 Hz), from the
-                                              autopilot's first heartbeat and position on
+  publishes   fc/state        VehicleState    at ``state_hz``, from the autopilot's first
+                                              heartbeat and position on
   queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto, resume
   publishes   local/target    LocalTarget     a goto's target, for the local planner to fly with its
                                               avoidance (docs/autopilots.md, "goto"); released by resume
 
-``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``
-(see services/fc_bridge/README.md).  The MAVLink work runs on the bridge's own threads, so a
+``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``,
+:class:`.settings.FcBridgeSettings`.  The MAVLink work runs on the bridge's own threads, so a
 command waiting for its effect never stops the setpoint stream or the telemetry.
 """
 
@@ -24,15 +24,18 @@ import threading
 import time
 
 from zenav import messages as msg
+from zenav.config import HostConfig
 from zenav.link import LinkMonitor, peer_of
 from zenav.service import Service
 from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
 from zenav.services.fc_bridge.modes import is_landing
 from zenav.services.fc_bridge.setpoints import SetpointError
+from zenav.services.fc_bridge.settings import FcBridgeSettings
 
 
 class FcBridgeService(Service):
     name = "fc_bridge"
+    settings_class = FcBridgeSettings
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -49,29 +52,20 @@ class FcBridgeService(Service):
             out.append(f"services.fc_bridge.signing_key_file={json.dumps(a.signing_key_file)}")
         return out
 
-    @staticmethod
-    def _settings(cfg: dict, host_cfg: object) -> tuple[float, bool, str, BridgeConfig]:
-        """state_hz, land_on_land_setpoint, peer and the BridgeConfig of ``[services.fc_bridge]``
-        (ValueError naming the key on a bad value: the flight-controller URL among them)."""
-        cfg = dict(cfg)
-        state_hz = float(cfg.pop("state_hz", 20.0))
-        if not 10.0 <= state_hz <= 100.0:
-            raise ValueError(f"state_hz must be in [10, 100], got {state_hz}")
-        land = bool(cfg.pop("land_on_land_setpoint", True))
-        peer = str(cfg.pop("peer", peer_of(host_cfg.host)))  # type: ignore[attr-defined]  # whose router is the ground link
-        return state_hz, land, peer, BridgeConfig.from_dict(cfg, base_dir=host_cfg.base_dir)  # type: ignore[attr-defined]
-
     @classmethod
-    def check_settings(cls, cfg: object) -> None:
-        super().check_settings(cfg)  # type: ignore[arg-type]
-        cls._settings(cfg.service(cls.name), cfg)  # type: ignore[attr-defined]
+    def check_settings(cls, cfg: HostConfig) -> None:
+        """The settings, and the signing key file read, before the bus opens: a missing key
+        file is reported whether or not a router answers."""
+        super().check_settings(cfg)
+        BridgeConfig.from_settings(cls.load_settings(cfg), cfg.base_dir)
 
     def configure(self) -> None:
-        self.state_hz, self.land_on_land_setpoint, peer, self.bridge_cfg = self._settings(self.cfg, self.host_cfg)
+        st: FcBridgeSettings = self.settings
+        self.bridge_cfg = BridgeConfig.from_settings(st, self.host_cfg.base_dir)
         # Recoverable: the ground gets every sample published while the link was down (60 s
         # at 20 Hz): telemetry that must not be lost (docs/architecture.md, "Key expressions").
         self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState, cache=1200)
-        self.ground = LinkMonitor(self.bus, self.keys, peer, log=self.log)
+        self.ground = LinkMonitor(self.bus, self.keys, peer_of(self.host_cfg.host) if st.peer is None else st.peer, log=self.log)
         self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)
         # Several workers: a land or hold must not wait behind a takeoff that waits for altitude.
         self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
@@ -83,12 +77,12 @@ class FcBridgeService(Service):
         self.bus.watch_alive(self.keys.health("local_planner"), self.on_planner_alive)
         self._landing_thread: threading.Thread | None = None
         self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,
-                      self.bridge_cfg.rate_hz, self.state_hz, ", MAVLink 2 signing" if self.bridge_cfg.signing_key else "")
+                      self.bridge_cfg.rate_hz, st.state_hz, ", MAVLink 2 signing" if self.bridge_cfg.signing_key else "")
         self.bridge.start()
 
     # ------------------------------------------------------------------ inputs
     def on_setpoint(self, sp: msg.Setpoint, key: str) -> None:
-        if sp.mode == "land" and self.land_on_land_setpoint:
+        if sp.mode == "land" and self.settings.land_on_land_setpoint:
             self._autopilot_land(sp.reason)
             return
         try:
@@ -143,7 +137,7 @@ class FcBridgeService(Service):
     # ------------------------------------------------------------------ main loop
     def run(self) -> None:
         seq = 0
-        period = 1.0 / self.state_hz
+        period = 1.0 / self.settings.state_hz
         last_link = ""
         while self.sleep(period):
             if not self.bridge.has_state():

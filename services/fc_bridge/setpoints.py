@@ -19,11 +19,13 @@ All times are ``time.monotonic()`` seconds supplied by the caller.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from zenav.config import ConfigError
 from zenav.services.fc_bridge.targets import LocalNedTarget, brake_target, position_target, velocity_target
+from zenav.settings import Settings, setting
 
 
 class SetpointError(ValueError):
@@ -31,19 +33,23 @@ class SetpointError(ValueError):
 
 
 @dataclass(frozen=True)
-class Limits:
-    """What the bridge accepts from the local planner (larger is refused, not clipped)."""
+class Limits(Settings):
+    """What the bridge accepts from the local planner (larger is refused, not clipped): the
+    ``[services.fc_bridge.limits]`` table."""
 
-    max_speed_xy: float = 5.0      # m/s
-    max_speed_z: float = 2.0       # m/s
-    max_yaw_rate: float = 2.0      # rad/s
-    max_ttl_s: float = 2.0         # a longer TTL is shortened to this
+    max_speed_xy: float = setting(5.0, "a setpoint faster than this horizontally is refused (counted in "
+                                  "rejected.setpoint), not clipped", unit="m/s", gt=0)
+    max_speed_z: float = setting(2.0, "a setpoint climbing or descending faster than this is refused",
+                                 unit="m/s", gt=0)
+    max_yaw_rate: float = setting(2.0, "a setpoint turning faster than this is refused", unit="rad/s", gt=0)
+    max_ttl_s: float = setting(2.0, "a longer setpoint time-to-live is shortened to this", unit="s", gt=0)
 
     def __post_init__(self) -> None:
-        for name in ("max_speed_xy", "max_speed_z", "max_yaw_rate", "max_ttl_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        super().__post_init__()
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v):
+                raise ConfigError(f"{f.name} = {v!r}: must be finite")
 
 
 @dataclass(frozen=True)

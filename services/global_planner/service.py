@@ -5,15 +5,16 @@ Keys: subscribes ``map/grid`` (deltas; the full grid by query on start and after
 (a local planner stuck in a VFH trap asks for a replan through ``stalled_s``),
 ``slam/correction`` (a loop closure moved the map: handed to the core once the map copy holds
 the delta that completes it, and re-plans if the map moved under the path); watches the
-vehicle link (``health/router-onboard``); publishes ``path/global`` (with a sequence number)
+vehicle link (``health/router-<peer>``); publishes ``path/global`` (with a sequence number)
 and ``path/status`` (state, the typed outcome ``code`` of :class:`~.problem.PlanCode`, and a
 human-readable reason: refused only for a goal in a known obstacle, not finite or beyond the
 mission radius; failed when no way is found now; planning while waiting for map or position).
 While the vehicle flies a path that the time budget ended, the worker improves it in idle time
 (:meth:`~.core.GlobalPlannerCore.improve`) and publishes a shorter one with trigger ``improved``.
 
-Config ``[services.global_planner]``: the fields of :class:`~.settings.PlannerSettings`, where
-every default is (and explained); unknown keys are refused.  The shell only translates: the core
+Settings: ``[services.global_planner]``, :class:`~.settings.PlannerSettings` (every default,
+unit and range, loaded and checked by the service base before the bus opens: unknown keys and bad
+values are refused).  The shell only translates: the core
 (:class:`~.core.GlobalPlannerCore`) decides planning windows, refusals and replans.
 
 All core calls happen on one worker thread: Zenoh callbacks only queue their input, so a
@@ -47,15 +48,10 @@ Poses (10 Hz and more), map deltas and setpoints would end every round long befo
 
 class GlobalPlannerService(Service):
     name = "global_planner"
-    setting_keys = PlannerSettings.keys()
-
-    @classmethod
-    def check_settings(cls, cfg: Any) -> None:
-        super().check_settings(cfg)
-        PlannerSettings.from_config(cfg.service(cls.name))
+    settings_class = PlannerSettings
+    settings: PlannerSettings
 
     def configure(self) -> None:
-        self.settings = PlannerSettings.from_config(self.cfg)
         self.core: GlobalPlannerCore | None = None          # load() builds it
         self.path_pub = self.bus.publisher(self.keys.path, msg.Path, cache=1)   # late joiners get the last
         self.status_pub = self.bus.publisher(self.keys.path_status, msg.PlanStatus)

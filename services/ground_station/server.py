@@ -3,7 +3,7 @@
 It knows nothing of Zenoh: a :class:`Backend` gives it the vehicles, their views and the
 operator actions; the Zenoh side pushes page events with :meth:`PageServer.publish` (thread
 safe).  aiohttp runs on its own thread and event loop.  Each page has an :class:`Outbox`
-flushed every ``period_s`` (10 Hz by default), so a fast topic never floods a slow browser.
+flushed every ``period_s`` (:class:`.settings.GroundStationSettings`), so a fast topic never floods a slow browser.
 
 Routes: ``GET /`` (index.html), ``GET /static/<file>``, ``GET /ws`` (WebSocket).  With a
 token configured (see :mod:`auth`), all three require it.
@@ -24,6 +24,7 @@ from aiohttp import WSMsgType, web
 from zenav.log import RateLimited
 from zenav.services.ground_station import auth
 from zenav.services.ground_station import protocol as proto
+from zenav.services.ground_station.settings import GroundStationSettings
 from zenav.services.ground_station.view import Outbox, VehicleView
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -65,8 +66,9 @@ class Client:
 class PageServer:
     """Serves the page and bridges page events; start() / stop() from any thread."""
 
-    def __init__(self, backend: Backend, host: str = "127.0.0.1", port: int = 8080,
-                 token: str | None = None, period_s: float = 0.1,
+    def __init__(self, backend: Backend, host: str = GroundStationSettings.host,
+                 port: int = GroundStationSettings.port, token: str | None = None,
+                 period_s: float = GroundStationSettings.period_s,
                  log: logging.Logger | None = None,
                  count: Callable[[str], None] | None = None):
         self.token = auth.check_bind(host, token)

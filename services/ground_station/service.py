@@ -1,14 +1,6 @@
 """Ground station service shell: Zenoh <-> the operator's web page.
 
-    [services.ground_station]
-    host = "127.0.0.1"        # any other address needs a token
-    port = 8080
-    token = ""                # or token_file = "gs.token" (relative to the config file)
-    vehicles = []             # shown from the start; others appear when they publish
-    max_vehicles = 16
-    period_s = 0.1            # page update period
-    command_timeout_s = 8.0
-    goal_z = 1.8              # goal altitude when the page gives none
+Settings: ``[services.ground_station]``, :class:`.settings.GroundStationSettings`.
 
 Listens (every vehicle): all zenav keys (state, poses, scans, setpoints, histograms, paths,
 plan status, map deltas, goals, health) and the liveliness tokens of every service.  Sends:
@@ -33,6 +25,7 @@ from zenav.service import Service
 from zenav.services.ground_station import protocol as proto
 from zenav.services.ground_station.auth import AuthError
 from zenav.services.ground_station.server import PageServer
+from zenav.services.ground_station.settings import GroundStationSettings
 from zenav.services.ground_station.view import VehicleView
 
 MAP_RETRY_S = 5.0
@@ -40,13 +33,12 @@ MAP_RETRY_S = 5.0
 
 class GroundStationService(Service):
     name = "ground_station"
-    setting_keys = frozenset({"max_vehicles", "command_timeout_s", "goal_z", "vehicles", "token", "token_file",
-                              "host", "port", "period_s"})
+    settings_class = GroundStationSettings
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
-        p.add_argument("--host", help="address of the web page (default 127.0.0.1)")
-        p.add_argument("--port", type=int, help="port of the web page (default 8080)")
+        p.add_argument("--host", help=f"address of the web page (default {GroundStationSettings.host})")
+        p.add_argument("--port", type=int, help=f"port of the web page (default {GroundStationSettings.port})")
 
     @classmethod
     def config_overrides(cls, a: argparse.Namespace) -> list[str]:
@@ -59,27 +51,25 @@ class GroundStationService(Service):
 
     # ------------------------------------------------------------------ setup
     def configure(self) -> None:
-        c = self.cfg
+        st: GroundStationSettings = self.settings
         self._lock = threading.Lock()
         self.views: dict[str, VehicleView] = {}
-        self.max_vehicles = int(c.get("max_vehicles", 16))
-        self.command_timeout_s = float(c.get("command_timeout_s", 8.0))
-        self.goal_z = float(c.get("goal_z", 1.8))
+        self.max_vehicles = st.max_vehicles
+        self.command_timeout_s = st.command_timeout_s
+        self.goal_z = st.goal_z
         self._goal_pubs: dict[str, Publisher[msg.Goal]] = {}
         self._last_goal_id = 0
         self._map_q: queue.Queue[str | None] = queue.Queue()
         self._map_pending: set[str] = set()
-        self.configured = [zkeys.check_name(str(v), "vehicle name") for v in list(c.get("vehicles", []))]
+        self.configured = list(st.vehicles)
         for v in self.configured or [self.keys.vehicle]:
             self._view(v)
-        token = str(c.get("token", "") or "")
-        if not token and c.get("token_file"):
-            token = self.host_cfg.resolve(str(c["token_file"])).read_text().strip()
+        token = st.token
+        if not token and st.token_file:
+            token = self.host_cfg.resolve(st.token_file).read_text().strip()
         try:
-            self.server = PageServer(self, host=str(c.get("host", "127.0.0.1")),
-                                     port=int(c.get("port", 8080)), token=token or None,
-                                     period_s=float(c.get("period_s", 0.1)), log=self.log,
-                                     count=self.count)
+            self.server = PageServer(self, host=st.host, port=st.port, token=token or None,
+                                     period_s=st.period_s, log=self.log, count=self.count)
         except AuthError as exc:
             raise RuntimeError(str(exc)) from None
         all_types = tuple(msg.all_types().values())

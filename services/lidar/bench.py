@@ -76,7 +76,7 @@ def run_once(stream: bytes, mode: str, chunk: int) -> RunResult:
     """Feed ``stream`` through the pipeline in ``chunk``-byte reads; time every stage."""
     decoder = proto.CapsuleStreamDecoder() if mode == "express" else proto.NodeStreamDecoder()
     assembler = RevolutionAssembler(min_beams=16)
-    flt = ScanFilter(FilterConfig(min_range=0.15, max_range=16.0))
+    flt = ScanFilter(FilterConfig())                # the service's defaults
     dt = 1.0 / 16000.0
     t_dec = t_asm = t_flt = 0.0
     scans = 0

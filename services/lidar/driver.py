@@ -33,7 +33,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 import serial
@@ -50,10 +49,10 @@ from zenav.services.lidar.rplidar_protocol import (
     SampleRate,
 )
 from zenav.services.lidar.scan import Scan
+from zenav.services.lidar.settings import SCAN_MODES, LidarSettings, ScanMode
 
 log = logging.getLogger("zenav.lidar.rplidar")
 
-ScanMode = Literal["auto", "express", "standard"]
 _TWO_PI = np.float32(2.0 * math.pi)
 _DEG = np.float32(math.pi / 180.0)
 #: firmware from which A-series devices answer EXPRESS_SCAN (Slamtec SDK)
@@ -76,18 +75,17 @@ class LidarHealthError(RuntimeError):
 
 @dataclass(frozen=True)
 class RPLidarConfig:
-    """Driver settings (the service's ``[lidar.rplidar]`` section)."""
+    """Driver settings.  ``port``, ``baudrate``, ``scan_mode``, ``angle_offset``, ``inverted`` and
+    ``origin`` are ``[services.lidar]`` settings (meaning and defaults in
+    :class:`~.settings.LidarSettings`); the rest are the driver's own tuning."""
 
     port: str                               # e.g. /dev/ttyUSB0 or a udev/emulator symlink
-    baudrate: int = 115200                  # A1/A2: 115200, A3: 256000
-    scan_mode: ScanMode = "auto"            # auto: express when the firmware has it
+    baudrate: int = LidarSettings.baudrate
+    scan_mode: ScanMode = LidarSettings.scan_mode
     motor_pwm: int = proto.DEFAULT_MOTOR_PWM
-    #: rad, added to every CCW angle: the sensor's zero direction in the vehicle frame
-    angle_offset: float = 0.0
-    #: sensor mounted upside down: its clockwise sweep is counter-clockwise for the vehicle
-    inverted: bool = False
-    #: sensor origin in the body frame (x fwd, y left, z up), m; carried in every Scan
-    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    angle_offset: float = LidarSettings.angle_offset    # rad
+    inverted: bool = LidarSettings.inverted
+    origin: tuple[float, float, float] = LidarSettings.origin   # m, body frame
     frame: str = "lidar"
     #: most bytes taken per read call (after ``poll_period`` of accumulation)
     read_chunk: int = 16384
@@ -104,7 +102,7 @@ class RPLidarConfig:
     max_beams: int = 20000                  # a revolution without end is cut here
 
     def __post_init__(self) -> None:
-        if self.scan_mode not in ("auto", "express", "standard"):
+        if self.scan_mode not in SCAN_MODES:
             raise ValueError(f"scan_mode must be auto, express or standard: {self.scan_mode!r}")
         if not 0 <= self.motor_pwm <= proto.MAX_MOTOR_PWM:
             raise ValueError(f"motor_pwm must be in 0..{proto.MAX_MOTOR_PWM}")

@@ -25,16 +25,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from zenav.services.lidar.scan import Scan
+from zenav.services.lidar.settings import LidarSettings
 
 _TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
 class FilterConfig:
-    min_range: float = 0.15              # m (RPLidar A1/A2 blind zone)
-    max_range: float = 16.0              # m
-    #: bin width for downsampling in radians; 0 keeps every beam
-    angular_resolution: float = 0.0
+    """The filter's part of :class:`~.settings.LidarSettings` (meaning, units and defaults there)."""
+
+    min_range: float = LidarSettings.min_range              # m
+    max_range: float = LidarSettings.max_range              # m
+    angular_resolution: float = LidarSettings.angular_resolution   # rad; 0 keeps every beam
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_range) and math.isfinite(self.max_range)):
@@ -162,16 +164,19 @@ class LevelConfig:
     attitude and wrecks scan matching and avoidance alike.  Every beam is rotated by roll and
     pitch; returns that land within ``ground_margin_m`` of the ground, or farther than
     ``z_band_m`` above or below the sensor, are dropped; the rest keep their horizontal
-    components (angle and range in the level plane)."""
+    components (angle and range in the level plane).
 
-    ground_margin_m: float = 0.3      # a return this close to the ground is the ground
-    z_band_m: float = 1.0             # |height above/below the sensor| kept
-    #: the attitude used is not the attitude of every beam (fc/state lags, the head sweeps for
-    #: 0.1 s while the airframe rotates): at range r the beam's height is uncertain by about
-    #: r * sin(attitude_error_rad), which widens the ground margin with range
-    attitude_error_rad: float = 0.08
-    mount_height_m: float = 0.25      # sensor above the autopilot's reference point
-    ground_z_m: float = -0.2          # ground height in the autopilot's frame (z at rest ~ 0)
+    The fields are the levelling settings of :class:`~.settings.LidarSettings` (meaning, units
+    and defaults there).  ``attitude_error_rad``: the attitude used is not the attitude of every
+    beam (fc/state lags, the head sweeps for 0.1 s while the airframe rotates): at range r the
+    beam's height is uncertain by about r * sin(attitude_error_rad), which widens the ground
+    margin with range."""
+
+    ground_margin_m: float = LidarSettings.ground_margin_m        # m
+    z_band_m: float = LidarSettings.z_band_m                      # m, |height above/below the sensor| kept
+    attitude_error_rad: float = LidarSettings.attitude_error_rad  # rad
+    mount_height_m: float = LidarSettings.mount_height_m          # m
+    ground_z_m: float = LidarSettings.ground_z_m                  # m
 
     def __post_init__(self) -> None:
         for name in ("ground_margin_m", "z_band_m", "mount_height_m", "ground_z_m", "attitude_error_rad"):

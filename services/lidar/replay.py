@@ -17,14 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from zenav.services.lidar.carmen import LaserRecord, iter_log
+from zenav.recording.carmen import LaserRecord, iter_log
 from zenav.services.lidar.scan import Scan
+from zenav.services.lidar.settings import LidarSettings
 
 
 class CarmenReplay:
     """A :class:`~zenav.services.lidar.scan.ScanSource` over a CARMEN ``.clf`` log."""
 
-    def __init__(self, path: str | Path, *, speed: float = 1.0, loop: bool = False,
+    def __init__(self, path: str | Path, *, speed: float = LidarSettings.speed, loop: bool = LidarSettings.loop,
                  restamp: bool = False, default_max_range: float | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time) -> None:
@@ -105,12 +106,12 @@ class RecordingReplay:
     Invalid samples in the file (a recording of a buggy producer) are counted and skipped,
     never published."""
 
-    def __init__(self, path: str | Path, *, vehicle: str = "uav1", speed: float = 1.0,
-                 loop: bool = False, restamp: bool = False,
+    def __init__(self, path: str | Path, *, vehicle: str = "uav1", speed: float = LidarSettings.speed,
+                 loop: bool = LidarSettings.loop, restamp: bool = False,
                  clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time) -> None:
         from zenav.keys import Keys
-        from zenav.services.recorder.replay import check_speed
+        from zenav.recording.replay import check_speed
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(self.path)
@@ -132,8 +133,8 @@ class RecordingReplay:
 
     def scans(self) -> Iterator[Scan]:
         from zenav import messages as m
-        from zenav.services.recorder.mcapio import read_records
-        from zenav.services.recorder.replay import schedule
+        from zenav.recording.mcapio import read_records
+        from zenav.recording.replay import schedule
         while not self._stop.is_set():
             t_run0, wall0 = self._clock(), self._wall()
             records = (r for r in read_records(self.path) if r.key == self.key)

@@ -2,31 +2,14 @@
 
 Keys: publishes ``lidar/scan`` (bulk), ``health/lidar`` (heartbeat with source and filter counters).
 
-Config ``[services.lidar]`` (defaults in brackets):
-    source = "rplidar" | "sim" | "replay"          ["rplidar"]
-    port = "/dev/ttyUSB0"   baudrate = 115200      (rplidar; "sim" reads the simulator's
-                                                    emulated RPLidar, default device below)
-    scan_mode = "auto"      angle_offset = 0.0      inverted = false   origin = [0, 0, 0]
-    file = "log.clf"        speed = 1.0             loop = false        (replay: a CARMEN log,
-                                                    or a zenav .mcap recording's lidar/scan)
-    min_range = 0.15        max_range = 25.0        angular_resolution = 0.0   (filter, m / rad)
-                            a beam with no return (or beyond max_range) is published as +inf:
-                            a revolution with no return at all is a valid scan ("nothing within
-                            range_max"), counted as scans_without_returns; only a revolution
-                            with no usable beam at all is dropped (empty_scans)
-    level = true            project each scan into the level plane with fc/state's roll and pitch
-                            and drop ground returns (see filters.LevelConfig; scans pass as they
-                            are while no fresh attitude is known, counted as "unlevelled")
-    ground_margin_m = 0.3   z_band_m = 1.0   mount_height_m = 0.25   ground_z_m = -0.2
-    attitude_error_rad = 0.08  attitude error allowed for in the air: the ground margin grows by
-                            range x sin(this) (none while landed); a no-return beam tilted out of
-                            the z band before range_max is dropped too (it saw nothing of the
-                            flight level beyond the band), counted as dropped_no_return_out_of_band
-    attitude_timeout_s = 0.5
-    deskew = true           move every beam into the frame of the first beam's pose (fc/state
-                            position and yaw at each beam's time): a sweep taken while flying
-                            at 1.5 m/s and turning at 30 deg/s is otherwise smeared by 0.15 m
-                            and 3 deg (0.5 m at 10 m range)
+Settings: ``[services.lidar]``, :class:`.settings.LidarSettings` (source, serial device and
+mounting, replay, filter ranges, levelling and deskew).  A beam with no return (or beyond
+``max_range``) is published as +inf: a revolution with no return at all is a valid scan
+("nothing within range_max"), counted as scans_without_returns; only a revolution with no
+usable beam at all is dropped (empty_scans).  Levelling drops ground returns (counted
+dropped_ground_or_band) and no-returns tilted out of the height band before range_max
+(dropped_no_return_out_of_band); scans pass as they are while no fresh attitude is known
+(unlevelled).
 """
 
 from __future__ import annotations
@@ -36,8 +19,7 @@ import json
 import math
 import threading
 import time
-from dataclasses import replace
-from typing import Any
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -46,14 +28,10 @@ from zenav.history import StampedHistory
 from zenav.service import Service
 from zenav.services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan, relative_motion
 from zenav.services.lidar.scan import Scan, ScanSource
+from zenav.services.lidar.settings import SOURCES, LidarSettings
+from zenav.services.lidar.settings import sim_device_path as sim_device_path  # re-exported: the simulator's import
 
-SOURCES = ("rplidar", "sim", "replay")
 ATTITUDE_ERROR_GROUND = 0.0     # rad: on the ground the airframe is still
-
-
-def sim_device_path(vehicle: str) -> str:
-    """Where the simulator's emulated RPLidar appears (a symlink to its pty)."""
-    return f"/tmp/zenav-{vehicle}-rplidar"
 
 
 def no_return_range(scan: Scan, flt: FilterConfig) -> float:
@@ -73,10 +51,7 @@ def to_message(scan: Scan, flt: FilterConfig) -> msg.Scan:
 
 class LidarService(Service):
     name = "lidar"
-    setting_keys = frozenset({"source", "min_range", "max_range", "angular_resolution", "level", "ground_margin_m",
-                              "z_band_m", "mount_height_m", "ground_z_m", "attitude_error_rad", "attitude_timeout_s",
-                              "deskew", "file", "speed", "loop", "recording_vehicle", "port", "baudrate",
-                              "scan_mode", "angle_offset", "inverted", "origin"})
+    settings_class = LidarSettings
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -97,46 +72,37 @@ class LidarService(Service):
 
     def configure(self) -> None:
         self.pub = self.bus.publisher(self.keys.scan, msg.Scan, bulk=True)
-        c = self.cfg
-        self.source_kind = c.get("source", "rplidar")
-        if self.source_kind not in SOURCES:
-            raise ValueError(f"services.lidar.source {self.source_kind!r} is not one of {SOURCES}")
-        self.flt_cfg = FilterConfig(min_range=float(c.get("min_range", 0.15)),
-                                    max_range=float(c.get("max_range", 25.0)),
-                                    angular_resolution=float(c.get("angular_resolution", 0.0)))
+        st: LidarSettings = self.settings
+        self.source_kind = st.source
+        self.flt_cfg = FilterConfig(min_range=st.min_range, max_range=st.max_range,
+                                    angular_resolution=st.angular_resolution)
         self.filter = ScanFilter(self.flt_cfg)
-        self.level = bool(c.get("level", True))
-        self.level_cfg = LevelConfig(**{k: float(c[k]) for k in ("ground_margin_m", "z_band_m",
-                                                                 "mount_height_m", "ground_z_m",
-                                                                 "attitude_error_rad") if k in c})
-        self.attitude_timeout = float(c.get("attitude_timeout_s", 0.5))
+        self.level = st.level
+        self.level_cfg = LevelConfig(**{f.name: getattr(st, f.name) for f in fields(LevelConfig)})
+        self.attitude_timeout = st.attitude_timeout_s
         self._attitude: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
         # per-beam attitude and pose, by fc/state stamp: roll, pitch, z, x, y, yaw
         self._history = StampedHistory(6, seconds=2.0, max_extrapolation_s=0.06, angular=(0, 1, 5))
-        self.deskew = bool(c.get("deskew", True))
+        self.deskew = st.deskew
         if self.level:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
-        self.source = self._make_source(c)
+        self.source = self._make_source(st)
         self.published = 0
         self.detail = f"source {self.source_kind}"
 
-    def _make_source(self, c: dict[str, Any]) -> ScanSource:
-        if self.source_kind == "replay":
+    def _make_source(self, st: LidarSettings) -> ScanSource:
+        if st.source == "replay":
             from zenav.services.lidar.replay import CarmenReplay, RecordingReplay
-            if "file" not in c:
-                raise ValueError("services.lidar.file is required for source = replay")
-            path = self.host_cfg.resolve(c["file"])
-            kw = dict(speed=float(c.get("speed", 1.0)), loop=bool(c.get("loop", False)), restamp=True)
+            assert st.file is not None                  # LidarSettings requires it for replay
+            path = self.host_cfg.resolve(st.file)
+            kw = dict(speed=st.speed, loop=st.loop, restamp=True)
             if path.suffix == ".mcap":                  # a zenav recording
-                return RecordingReplay(path, vehicle=str(c.get("recording_vehicle", self.keys.vehicle)), **kw)
+                return RecordingReplay(path, vehicle=st.recording_vehicle or self.keys.vehicle, **kw)
             return CarmenReplay(path, **kw)             # a CARMEN log (.clf)
         from zenav.services.lidar.driver import RPLidarConfig, RPLidarDriver
-        default_port = sim_device_path(self.keys.vehicle) if self.source_kind == "sim" else "/dev/ttyUSB0"
-        return RPLidarDriver(RPLidarConfig(
-            port=str(c.get("port", default_port)), baudrate=int(c.get("baudrate", 115200)),
-            scan_mode=c.get("scan_mode", "auto"), angle_offset=float(c.get("angle_offset", 0.0)),
-            inverted=bool(c.get("inverted", False)),
-            origin=tuple(float(v) for v in c.get("origin", (0.0, 0.0, 0.0)))))
+        return RPLidarDriver(RPLidarConfig(port=st.serial_port(self.keys.vehicle), baudrate=st.baudrate,
+                                           scan_mode=st.scan_mode, angle_offset=st.angle_offset,
+                                           inverted=st.inverted, origin=st.origin))
 
     def run(self) -> None:
         # close() from another thread makes scans() return: wire it to the stop request.

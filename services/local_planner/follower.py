@@ -24,44 +24,42 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from zenav.settings import Settings, setting
+
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class FollowerConfig:
-    """Path-follower tuning; defaults for a multirotor cruising at 1-2 m/s."""
+class FollowerConfig(Settings):
+    """Path-follower tuning (``[services.local_planner.follower]``); defaults for a multirotor
+    cruising at 1-2 m/s."""
 
-    lookahead: float = 2.0
-    """Carrot distance along the path beyond the progress point (m)."""
-    near_lookaheads: tuple[float, ...] = (1.0, 0.5)
-    """Nearer carrots (m of arc beyond the progress), tried in this order by the avoidance after
-    the carrot when its sector is blocked (``VfhConfig.path_clearance``): round a corner the
-    line to the carrot cuts the corner, the line to a nearer point of the path does not."""
-    check_ahead: float = 3.0
-    """Length of the path ahead (m of arc from the progress) the avoidance checks against the
-    scan before it flies along the path through a blocked sector."""
-    cruise_speed: float = 1.5
-    """Speed asked for along the path (m/s)."""
-    goal_tolerance: float = 0.5
-    """The goal is reached within this horizontal distance of the path's end (m)."""
-    approach_decel: float = 0.8
-    """Deceleration planned for the approach to the end of the path (m/s^2)."""
-    min_approach_speed: float = 0.2
-    """Floor of the approach speed so the vehicle does not creep forever (m/s)."""
-    progress_window: float = 5.0
-    """How far ahead along the path (m of arc) the projection may move in one step."""
-    kp_z: float = 1.0
-    """P gain from altitude error to vertical speed (1/s)."""
-    vz_max: float = 1.0
-    """Vertical speed cap (m/s)."""
+    lookahead: float = setting(2.0, "carrot distance along the path beyond the progress point", unit="m", gt=0)
+    near_lookaheads: tuple[float, ...] = setting(
+        (1.0, 0.5), "nearer carrots (arc beyond the progress), tried in this order by the avoidance after the "
+        "carrot when its sector is blocked (vfh.path_clearance): round a corner the line to the carrot cuts it, "
+        "the line to a nearer path point does not; each < lookahead", unit="m", gt=0)
+    check_ahead: float = setting(3.0, "length of the path ahead (arc from the progress) the avoidance checks "
+                                 "against the scan before it flies along the path through a blocked sector",
+                                 unit="m", gt=0)
+    cruise_speed: float = setting(1.5, "speed asked for along the path", unit="m/s", gt=0)
+    goal_tolerance: float = setting(0.5, "the goal is reached within this horizontal distance of the path's end",
+                                    unit="m", gt=0)
+    approach_decel: float = setting(0.8, "deceleration planned for the approach to the end of the path",
+                                    unit="m/s^2", gt=0)
+    min_approach_speed: float = setting(0.2, "floor of the approach speed, so the vehicle does not creep for "
+                                        "ever; <= cruise_speed", unit="m/s", ge=0)
+    progress_window: float = setting(5.0, "how far ahead along the path (arc) the projection may move in one "
+                                     "step", unit="m", gt=0)
+    kp_z: float = setting(1.0, "P gain from altitude error to vertical speed", unit="1/s", gt=0)
+    vz_max: float = setting(1.0, "vertical speed cap", unit="m/s", gt=0)
 
     def __post_init__(self) -> None:
-        positive = ("lookahead", "cruise_speed", "goal_tolerance", "approach_decel",
-                    "progress_window", "kp_z", "vz_max")
-        bad = [f"{name} > 0" for name in positive + ("check_ahead",) if not getattr(self, name) > 0.0]
+        super().__post_init__()
+        bad = []
         if not all(isinstance(v, (int, float)) and 0.0 < v < self.lookahead for v in self.near_lookaheads):
             bad.append("0 < near_lookaheads < lookahead")
-        if not 0.0 <= self.min_approach_speed <= self.cruise_speed:
+        if not self.min_approach_speed <= self.cruise_speed:
             bad.append("0 <= min_approach_speed <= cruise_speed")
         if bad:
             raise ValueError(f"invalid FollowerConfig: need {', '.join(bad)}")

@@ -24,14 +24,13 @@ All times (scan / state stamps, ``now``) must come from one clock.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from zenav import config as zconfig
+from zenav.settings import Settings, setting
 
 from .follower import FollowerCommand, FollowerConfig, PathFollower, validate_path
 from .policy import LinkTransition, Mode, PathVerdict, PolicyConfig, SafetyPolicy
@@ -67,68 +66,23 @@ class VehicleState:
 
 
 @dataclass(frozen=True)
-class LocalPlannerConfig:
-    """All local-planner configuration; see each part for its documented defaults."""
+class LocalPlannerConfig(Settings):
+    """All local-planner configuration, the core's part of ``[services.local_planner]`` (the
+    service's table is :class:`.settings.LocalPlannerSettings`, this plus the shell's keys)."""
 
-    vfh: VfhConfig = field(default_factory=VfhConfig)
-    follower: FollowerConfig = field(default_factory=FollowerConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
-    setpoint_ttl_s: float = 0.5
-    """A setpoint older than this is void: fc_bridge brakes (docs/architecture.md, "Safety rules")."""
-    land_descent_speed: float = 0.5
-    """Vertical speed (m/s, downwards) sent in ``land`` mode, for a bridge without a LAND mode."""
-    hold_gain: float = 0.5
-    """P gain (1/s) pulling the vehicle back to where ``hold`` began (the path's end once the
-    goal is reached), so a velocity-only setpoint does not let wind drift it away."""
-    hold_speed_max: float = 0.5
-    """Speed cap (m/s) of that pull."""
-    stall_distance: float = 0.5
-    """Progress along the path (m) that counts as "moving on" for :attr:`LocalSetpoint.stalled_s`."""
-
-    def __post_init__(self) -> None:
-        if not self.setpoint_ttl_s > 0.0:
-            raise ValueError("setpoint_ttl_s must be > 0")
-        if not self.land_descent_speed > 0.0:
-            raise ValueError("land_descent_speed must be > 0")
-        if not (self.hold_gain >= 0.0 and self.hold_speed_max >= 0.0):
-            raise ValueError("hold_gain and hold_speed_max must be >= 0")
-        if not self.stall_distance > 0.0:
-            raise ValueError("stall_distance must be > 0")
-
-    @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], ignore: Iterable[str] = ()) -> LocalPlannerConfig:
-        """Build from a ``[services.local_planner]`` TOML table: top-level keys are this
-        class's scalars (``setpoint_ttl_s``, ``land_descent_speed``), sub-tables ``vfh``,
-        ``follower`` and ``policy`` the fields of those parts.  TOML has no null:
-        ``policy.link_lost_land_after_s = false`` (or ``"never"``) disables landing.  Top-level
-        keys named in ``ignore`` belong to the shell; any other unknown key is an error (a typo
-        must not fall back to a default silently)."""
-        skip = set(ignore)
-        parts: dict[str, Any] = {}
-        for name, part_cls in (("vfh", VfhConfig), ("follower", FollowerConfig),
-                               ("policy", PolicyConfig)):
-            sub = dict(table.get(name, {}))
-            if name == "policy" and sub.get("link_lost_land_after_s") in (False, "never"):
-                sub["link_lost_land_after_s"] = None
-            _check_fields(part_cls, sub, f"local_planner.{name}")
-            parts[name] = part_cls(**sub)
-        scalars = {k: v for k, v in table.items() if k not in parts and k not in skip}
-        _check_fields(cls, scalars, "local_planner", exclude=tuple(parts))
-        return cls(**parts, **scalars)
-
-
-def _check_fields(klass: type, values: dict[str, Any], where: str,
-                  exclude: tuple[str, ...] = ()) -> None:
-    """Refuse unknown keys; coerce each given value to its field's default type in place
-    (a wrong type is a ConfigError naming the key, not a TypeError deep in a check)."""
-    known = {f.name for f in fields(klass)} - set(exclude)
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown {where} setting(s) {unknown}; known: {sorted(known)}")
-    defaults = {f.name: f.default for f in fields(klass)}
-    for k in list(values):
-        if values[k] is not None:          # None: an optional setting switched off
-            values[k] = zconfig.coerce(values[k], defaults[k], f"services.{where}.{k}")
+    vfh: VfhConfig = setting(help="VFH+ obstacle avoidance", factory=VfhConfig)
+    follower: FollowerConfig = setting(help="carrot follower of the global path", factory=FollowerConfig)
+    policy: PolicyConfig = setting(help="onboard safety policy: stale inputs, link loss", factory=PolicyConfig)
+    setpoint_ttl_s: float = setting(0.5, "a setpoint older than this is void: fc_bridge brakes "
+                                    "(docs/architecture.md, \"Safety rules\")", unit="s", gt=0)
+    land_descent_speed: float = setting(0.5, "downward speed sent in land mode, for a bridge without a LAND "
+                                        "mode", unit="m/s", gt=0)
+    hold_gain: float = setting(0.5, "P gain pulling the vehicle back to where hold began (the path's end once "
+                               "the goal is reached), so a velocity-only setpoint does not let wind drift it "
+                               "away", unit="1/s", ge=0)
+    hold_speed_max: float = setting(0.5, "speed cap of that pull", unit="m/s", ge=0)
+    stall_distance: float = setting(0.5, "progress along the path that counts as moving on for the stall clock "
+                                    "(the setpoint's stalled_s)", unit="m", gt=0)
 
 
 @dataclass(frozen=True)

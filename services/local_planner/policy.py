@@ -12,10 +12,10 @@ Modes, by priority (the first that applies wins):
 2. ``brake``  -- the vehicle state or the lidar scan is missing or older than its timeout: without
    eyes, stop (zero velocity; the autopilot hovers).
 3. link lost -- per ``on_link_lost``:
-   ``"continue"`` (default): keep following the last path with avoidance, hold at its end;
+   ``"continue"``: keep following the last path with avoidance, hold at its end;
    ``"hold"``: hold where it is;  ``"land"``: land at once.
-   With ``continue`` and ``hold``, after ``link_lost_land_after_s`` (default 30 s) of continuous
-   loss the vehicle lands (``None`` disables landing).
+   With ``continue`` and ``hold``, after ``link_lost_land_after_s`` of continuous loss the
+   vehicle lands (``None`` disables landing).  Defaults: :class:`PolicyConfig`.
    A link that was never up (not reported yet, or down since start) is not a loss: there is
    nothing to lose, and the vehicle may still be on the pad.
 4. ``hold``   -- no path yet, or its goal is reached.
@@ -32,6 +32,8 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+
+from zenav.settings import Settings, setting
 
 
 class Mode(str, enum.Enum):
@@ -51,33 +53,45 @@ class LinkLostAction(str, enum.Enum):
     LAND = "land"
 
 
-@dataclass(frozen=True)
-class PolicyConfig:
-    """Safety policy; every field is configuration with a documented default."""
+def link_lost_action(value: object) -> LinkLostAction:
+    """``on_link_lost`` from its name (``"continue"``, ``"hold"``, ``"land"``) or the enum."""
+    try:
+        return LinkLostAction(value)
+    except ValueError:
+        allowed = ", ".join(repr(a.value) for a in LinkLostAction)
+        raise ValueError(f"on_link_lost must be one of {allowed}, got {value!r}") from None
 
-    on_link_lost: LinkLostAction = LinkLostAction.CONTINUE
-    """Link-loss action: ``continue`` the last path with avoidance and hold at its end,
-    ``hold`` in place, or ``land`` at once.  Strings are accepted."""
-    link_lost_land_after_s: float | None = 30.0
-    """After this long without link (s), land (with ``continue`` and ``hold``); None: never."""
-    scan_timeout_s: float = 0.5
-    """A scan older than this (s) brakes the vehicle (5 periods of a 10 Hz lidar)."""
-    state_timeout_s: float = 0.5
-    """A vehicle state older than this (s) brakes the vehicle."""
+
+def land_after(value: object) -> float | None:
+    """``link_lost_land_after_s`` as read from a config file: a number of seconds, or ``false``
+    / ``"never"`` (TOML has no null): never land."""
+    if value is None or value is False or value == "never":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError('expected a number of seconds, false or "never"')
+    return float(value)
+
+
+@dataclass(frozen=True)
+class PolicyConfig(Settings):
+    """Safety policy (``[services.local_planner.policy]``)."""
+
+    on_link_lost: LinkLostAction = setting(
+        LinkLostAction.CONTINUE, "what the vehicle does when the ground link is lost: continue the last path "
+        "with avoidance and hold at its end, hold in place, or land at once",
+        choices=tuple(a.value for a in LinkLostAction), parse=link_lost_action, doc_default='"continue"')
+    link_lost_land_after_s: float | None = setting(
+        30.0, "with continue and hold: land after this long without link, 0: as soon as it is lost (a 0 in a "
+        'config file once meant never, by an accident of 0 == false); false or "never": never land',
+        unit="s", ge=0, lt=math.inf, parse=land_after)
+    scan_timeout_s: float = setting(0.5, "a lidar scan older than this brakes the vehicle (5 periods of a 10 Hz "
+                                    "lidar)", unit="s", gt=0, lt=math.inf)
+    state_timeout_s: float = setting(0.5, "a vehicle state older than this brakes the vehicle", unit="s",
+                                     gt=0, lt=math.inf)
 
     def __post_init__(self) -> None:
-        try:
-            object.__setattr__(self, "on_link_lost", LinkLostAction(self.on_link_lost))
-        except ValueError as exc:
-            allowed = ", ".join(a.value for a in LinkLostAction)
-            raise ValueError(f"on_link_lost must be one of {allowed}, got {self.on_link_lost!r}") from exc
-        land_after = self.link_lost_land_after_s
-        if land_after is not None and not (math.isfinite(land_after) and land_after >= 0.0):
-            raise ValueError(f"link_lost_land_after_s must be >= 0 or None, got {land_after!r}")
-        for name in ("scan_timeout_s", "state_timeout_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be > 0, got {value!r}")
+        object.__setattr__(self, "on_link_lost", link_lost_action(self.on_link_lost))
+        super().__post_init__()
 
 
 @dataclass(frozen=True)

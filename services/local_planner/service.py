@@ -6,10 +6,9 @@ is released); watches the ground link
 (``health/router-ground``); publishes ``local/setpoint`` (control, with a TTL) once per scan
 and on a timer, and ``local/histogram`` (bulk) once per scan.
 
-Config ``[services.local_planner]``: the core's settings (see services/local_planner/planner.py,
-sub-tables ``vfh``, ``follower``, ``policy``), plus for the shell:
-    tick_hz = 10          setpoints keep flowing at this rate when scans stop (then: brake)
-    peer = "ground"       whose router token is the ground link
+Settings: ``[services.local_planner]``, :class:`.settings.LocalPlannerSettings` (the core's
+:class:`.planner.LocalPlannerConfig`, sub-tables ``vfh``, ``follower``, ``policy``, plus the
+shell's ``tick_hz`` and ``peer``).
 """
 
 from __future__ import annotations
@@ -23,24 +22,20 @@ import numpy as np
 from zenav import messages as msg
 from zenav.link import LinkMonitor, peer_of
 from zenav.service import Service
-from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
-
-SHELL_KEYS = ("tick_hz", "peer")
+from zenav.services.local_planner.planner import LocalPlanner, ScanData, VehicleState
+from zenav.services.local_planner.settings import LocalPlannerSettings
 
 
 class LocalPlannerService(Service):
     name = "local_planner"
-
-    @classmethod
-    def check_settings(cls, cfg: object) -> None:
-        super().check_settings(cfg)  # type: ignore[arg-type]
-        LocalPlannerConfig.from_mapping(cfg.service(cls.name), ignore=SHELL_KEYS)  # type: ignore[attr-defined]
+    settings_class = LocalPlannerSettings
 
     def configure(self) -> None:
+        st: LocalPlannerSettings = self.settings
         self.setpoint_pub = self.bus.publisher(self.keys.setpoint, msg.Setpoint)
         self.hist_pub = self.bus.publisher(self.keys.histogram, msg.Histogram, bulk=True)
-        self.planner = LocalPlanner(LocalPlannerConfig.from_mapping(self.cfg, ignore=SHELL_KEYS))
-        self.tick_s = 1.0 / float(self.cfg.get("tick_hz", 10.0))
+        self.planner = LocalPlanner(st)
+        self.tick_s = 1.0 / st.tick_hz
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._scan: ScanData | None = None
@@ -52,7 +47,7 @@ class LocalPlannerService(Service):
         self.bus.subscribe(self.keys.path, msg.Path, self.on_path, recover=True)
         self._target_seq = -1
         self.bus.subscribe(self.keys.local_target, msg.LocalTarget, self.on_target, recover=True)
-        self.link = LinkMonitor(self.bus, self.keys, self.cfg.get("peer", peer_of(self.host_cfg.host)),
+        self.link = LinkMonitor(self.bus, self.keys, peer_of(self.host_cfg.host) if st.peer is None else st.peer,
                                 on_change=self.on_link, log=self.log)
 
     # ------------------------------------------------------------- inputs (Zenoh threads)

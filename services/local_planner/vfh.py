@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from zenav.settings import Settings, setting
+
 TWO_PI = 2.0 * math.pi
 
 FloatArray = NDArray[np.float64]
@@ -75,122 +77,96 @@ def angle_diff(a: float, b: float) -> float:
 
 
 @dataclass(frozen=True)
-class VfhConfig:
-    """Tuning of the VFH+ planner.  Defaults suit a ~8 kg octocopter of radius 0.55 m flying at
-    1-2 m/s with a 360 degree lidar of 0.2-25 m range scanning at ~10 Hz."""
+class VfhConfig(Settings):
+    """Tuning of the VFH+ planner (``[services.local_planner.vfh]``).  Defaults suit a ~8 kg
+    octocopter of radius 0.55 m flying at 1-2 m/s with a 360 degree lidar of 0.2-25 m range
+    scanning at ~10 Hz."""
 
-    sector_deg: float = 5.0
-    """Angular width ``alpha`` of a histogram sector (360 / 5 = 72 sectors, as in VFH+)."""
-    sub_bins: int = 4
-    """Beams are first reduced to ``sub_bins`` bins per sector (closest return per bin) before
-    enlargement; more bins = less angular quantisation, slightly more work."""
-    d_max: float = 6.0
-    """Avoidance range (m): obstacles farther away do not weigh (``a - b d_max = 0``)."""
-    a: float = 1.0
-    """Eq. 3 constant ``a``; ``b = a / d_max`` follows from ``a - b d_max = 0``."""
-    certainty: float = 1.0
-    """Eq. 3 certainty ``c`` of a lidar return (1: a return is an obstacle)."""
-    vehicle_radius: float = 0.55
-    """Radius of the vehicle's circumscribed circle, props included (m)."""
-    safety_margin: float = 0.6
-    """Extra enlargement beyond the vehicle radius (m); the closed-loop tests ask for >= 0.5 m
-    surface clearance, the extra 0.1 m absorbs sector quantisation and braking lag."""
-    smoothing_l: int = 2
-    """Half-width ``l`` of the VFH triangular smoothing window, in sectors (0 disables)."""
-    threshold_high: float = 0.4
-    """Sector becomes blocked above this magnitude, in the units of ``a`` (with the defaults:
-    an obstacle closer than d_max (1 - 0.4 / a) = 3.6 m)."""
-    threshold_low: float = 0.25
-    """Sector becomes free again below this magnitude (obstacle farther than 4.5 m)."""
-    wide_valley: int = 6
-    """``s_max`` of VFH+: valleys wider than this many sectors (30 deg) are "wide"; their border
-    candidates sit ``s_max / 2`` sectors (15 deg) inside the valley.  VFH+ used 16 with sectors
-    that were not enlarged as conservatively; 6 keeps detours short since the enlargement
-    already holds the vehicle radius and the safety margin."""
-    min_valley: int = 1
-    """Valleys narrower than this many sectors are ignored."""
-    mu_target: float = 5.0
-    """Cost weight for deviating from the global-path (target) direction."""
-    mu_heading: float = 2.0
-    """Cost weight for turning away from the current heading (direction of motion)."""
-    mu_previous: float = 2.0
-    """Cost weight for switching away from the previous choice (stops flip-flopping)."""
-    blend: float = 0.5
-    """Weight of the avoidance vector when it is blended with a *free* global-path vector
-    (0: follow the path vector, 1: pure avoidance).  A blocked path vector is never blended in."""
-    path_clearance: float = 1.05
-    """Centre distance (m) the global path must keep from every return of the scan for the
-    avoidance to fly along it although its sector is blocked (0 disables).  The thresholds block
-    a sector with anything closer than 3.6 m in it, enlarged: seen at an angle from 2-4 m away, a
-    3 m gap between a shelf and a wall is closed in the histogram, every sector but the way back
-    is blocked, and the vehicle shuttles in front of a gap its global path goes through.  When
-    the path ahead keeps this clearance in the scan itself (the global planner's 1.05 m: vehicle
-    radius and the mission's 0.5 m; the enlargement's 1.15 m stops it in gaps the planner
-    passes), the vehicle flies towards a point of the path whose line keeps the enlargement (see
-    ``follow_free_travel``); a path that runs into something (a wall the map did not have) gets
-    the histogram's avoidance as before."""
-    follow_free_travel: float = 2.0
-    """How far (m) the line to a path point must keep the enlargement (``vehicle_radius +
-    safety_margin``, the margin the histogram keeps) to be flown that way (or the distance to
-    the point plus ``stop_margin``, if that is less)."""
-    room_min_clearance: float = 0.45
-    """A vehicle already nearer than the enlargement to a return (pushed there by a gust, or a
-    corner cut) may still fly along the path (which keeps ``path_clearance``) when the line to
-    the path point keeps the distance it has now less 2 cm, and that is at least this surface
-    clearance (m): otherwise its nearness blocks every sector, and it brakes there for good."""
-    v_max: float = 2.0
-    """Speed cap (m/s)."""
-    v_min_factor: float = 0.25
-    """Speed factor left at full obstacle magnitude near the chosen direction (VFH ``V'``)."""
-    clearance_cone_deg: float = 30.0
-    """Half-width of the cone around the chosen direction whose magnitude slows the vehicle."""
-    brake_decel: float = 1.5
-    """Deceleration (m/s^2) used for the braking-distance speed limit along the chosen direction."""
-    stop_margin: float = 0.3
-    """Free travel (m) kept in reserve by the braking-distance limit."""
-    turn_slow_deg: float = 90.0
-    """A turn of this size (or more) away from the current motion slows to ``turn_min_factor``."""
-    turn_min_factor: float = 0.3
-    """Speed factor at a turn of ``turn_slow_deg`` or more."""
-    heading_speed_min: float = 0.3
-    """Below this speed (m/s) the yaw, not the velocity, defines the current heading."""
-    yaw_gain: float = 1.5
-    """P gain (1/s) from yaw error to yaw rate (the nose points along the motion)."""
-    yaw_rate_max: float = 1.0
-    """Yaw rate cap (rad/s)."""
-    range_min: float = 0.2
-    """Shorter returns are invalid (m)."""
-    range_max: float = 25.0
-    """Longer returns are invalid (m)."""
-    blind_sectors_deg: tuple[tuple[float, float], ...] = ()
-    """Vehicle-frame bearing intervals ``(from, to)`` in degrees (CCW, from forward; may wrap
-    past 180) whose returns are dropped, e.g. where the lidar sees the vehicle's own arms or
-    legs.  Returns there are counted as invalid; nothing is seen in them."""
+    sector_deg: float = setting(5.0, "angular width alpha of a histogram sector (360 / 5 = 72 sectors, as in "
+                                "VFH+); must divide 360", unit="deg", gt=0, le=360)
+    sub_bins: int = setting(4, "beams are first reduced to this many bins per sector (closest return per bin) "
+                            "before enlargement; more bins: less angular quantisation, slightly more work", ge=1)
+    d_max: float = setting(6.0, "avoidance range: obstacles farther away do not weigh (a - b d_max = 0)",
+                           unit="m", gt=0)
+    a: float = setting(1.0, "Eq. 3 constant a, the magnitude of an obstacle at distance 0 (b = a / d_max "
+                       "follows); the thresholds are in its units", gt=0)
+    certainty: float = setting(1.0, "Eq. 3 certainty c of a lidar return (1: a return is an obstacle)",
+                               gt=0, le=1)
+    vehicle_radius: float = setting(0.55, "radius of the vehicle's circumscribed circle, props included",
+                                    unit="m", ge=0)
+    safety_margin: float = setting(0.6, "extra obstacle enlargement beyond the vehicle radius (the closed-loop "
+                                   "tests ask for >= 0.5 m surface clearance; the extra 0.1 m absorbs sector "
+                                   "quantisation and braking lag)", unit="m", ge=0)
+    smoothing_l: int = setting(2, "half-width l of the VFH triangular smoothing window (0 disables)",
+                               unit="sectors", ge=0)
+    threshold_high: float = setting(0.4, "a sector becomes blocked above this magnitude, in the units of a (with "
+                                    "the defaults: an obstacle closer than d_max (1 - 0.4 / a) = 3.6 m); "
+                                    ">= threshold_low", ge=0)
+    threshold_low: float = setting(0.25, "a sector becomes free again below this magnitude (with the defaults: "
+                                   "no obstacle closer than 4.5 m)", ge=0)
+    wide_valley: int = setting(6, "s_max of VFH+: valleys wider than this are wide, their border candidates sit "
+                               "s_max / 2 sectors inside (VFH+ used 16 with less conservative enlargement; 6 keeps "
+                               "detours short)", unit="sectors", ge=1)
+    min_valley: int = setting(1, "valleys narrower than this are ignored", unit="sectors", ge=1)
+    mu_target: float = setting(5.0, "cost weight for deviating from the global-path (target) direction", ge=0)
+    mu_heading: float = setting(2.0, "cost weight for turning away from the current heading (direction of "
+                                "motion)", ge=0)
+    mu_previous: float = setting(2.0, "cost weight for switching away from the previous choice (stops "
+                                 "flip-flopping)", ge=0)
+    blend: float = setting(0.5, "weight of the avoidance vector when blended with a free global-path vector "
+                           "(0: follow the path vector, 1: pure avoidance); a blocked path vector is never "
+                           "blended in", ge=0, le=1)
+    # Why path_clearance: the thresholds block a sector with anything closer than 3.6 m in it,
+    # enlarged; seen at an angle from 2-4 m away, a 3 m gap between a shelf and a wall is closed in
+    # the histogram, every sector but the way back is blocked, and the vehicle shuttles in front of
+    # a gap its global path goes through.  When the path ahead keeps this clearance in the scan
+    # itself (the global planner's 1.05 m: vehicle radius and the mission's 0.5 m; the
+    # enlargement's 1.15 m stops it in gaps the planner passes), the vehicle flies towards a point
+    # of the path whose line keeps the enlargement (follow_free_travel); a path that runs into
+    # something (a wall the map did not have) gets the histogram's avoidance as before.
+    path_clearance: float = setting(1.05, "centre distance the global path ahead must keep from every return of "
+                                    "the scan for the vehicle to fly along it although its sector is blocked (a "
+                                    "gap seen at an angle is closed in the histogram); the global planner's "
+                                    "1.05 m; at most vehicle_radius + safety_margin; 0 disables",
+                                    unit="m", ge=0)
+    follow_free_travel: float = setting(2.0, "how far the line to a path point must keep the enlargement "
+                                        "(vehicle_radius + safety_margin) to be flown that way (or the distance "
+                                        "to the point plus stop_margin, if less)", unit="m", ge=0)
+    room_min_clearance: float = setting(0.45, "a vehicle already nearer than the enlargement to a return (a gust, "
+                                        "a cut corner) may still fly along the path when the line to the path "
+                                        "point keeps its present distance less 2 cm, and that is at least this "
+                                        "surface clearance; otherwise it brakes there for good", unit="m", ge=0)
+    v_max: float = setting(2.0, "speed cap", unit="m/s", gt=0)
+    v_min_factor: float = setting(0.25, "speed factor left at full obstacle magnitude near the chosen direction "
+                                  "(VFH's V')", ge=0, le=1)
+    clearance_cone_deg: float = setting(30.0, "half-width of the cone round the chosen direction whose magnitude "
+                                        "slows the vehicle", unit="deg", ge=0)
+    brake_decel: float = setting(1.5, "deceleration of the braking-distance speed limit along the chosen "
+                                 "direction", unit="m/s^2", gt=0)
+    stop_margin: float = setting(0.3, "free travel kept in reserve by the braking-distance limit", unit="m", ge=0)
+    turn_slow_deg: float = setting(90.0, "a turn this large (or larger) away from the current motion slows to "
+                                   "turn_min_factor", unit="deg", gt=0)
+    turn_min_factor: float = setting(0.3, "speed factor at a turn of turn_slow_deg or more", ge=0, le=1)
+    heading_speed_min: float = setting(0.3, "below this speed the yaw, not the velocity, is the current heading",
+                                       unit="m/s", ge=0)
+    yaw_gain: float = setting(1.5, "P gain from yaw error to yaw rate (the nose points along the motion)",
+                              unit="1/s", ge=0)
+    yaw_rate_max: float = setting(1.0, "yaw rate cap", unit="rad/s", ge=0)
+    range_min: float = setting(0.2, "shorter lidar returns are invalid (dropped, counted)", unit="m", ge=0)
+    range_max: float = setting(25.0, "longer lidar returns are invalid (dropped, counted); > range_min",
+                               unit="m", gt=0)
+    blind_sectors_deg: tuple[tuple[float, float], ...] = setting(
+        (), "vehicle-frame bearing intervals [from, to] (CCW from forward, may wrap past 180) whose returns are "
+        "dropped, e.g. where the lidar sees the vehicle's own arms or legs", unit="deg")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         checks = {
-            "sector_deg must divide 360": self.sector_deg > 0.0
-            and abs(360.0 / self.sector_deg - round(360.0 / self.sector_deg)) < 1e-9,
-            "sub_bins >= 1": self.sub_bins >= 1,
-            "d_max > 0": self.d_max > 0.0,
-            "a > 0": self.a > 0.0,
-            "certainty in (0, 1]": 0.0 < self.certainty <= 1.0,
-            "vehicle_radius >= 0": self.vehicle_radius >= 0.0,
-            "safety_margin >= 0": self.safety_margin >= 0.0,
-            "smoothing_l >= 0": self.smoothing_l >= 0,
-            "0 <= threshold_low <= threshold_high": 0.0 <= self.threshold_low <= self.threshold_high,
-            "wide_valley >= 1": self.wide_valley >= 1,
-            "min_valley >= 1": self.min_valley >= 1,
-            "0 <= blend <= 1": 0.0 <= self.blend <= 1.0,
-            "v_max > 0": self.v_max > 0.0,
-            "follow_free_travel >= 0": self.follow_free_travel >= 0.0,
-            "room_min_clearance >= 0": self.room_min_clearance >= 0.0,
+            "sector_deg must divide 360": abs(360.0 / self.sector_deg - round(360.0 / self.sector_deg)) < 1e-9,
+            "0 <= threshold_low <= threshold_high": self.threshold_low <= self.threshold_high,
             "0 <= path_clearance <= vehicle_radius + safety_margin":
-                0.0 <= self.path_clearance <= self.vehicle_radius + self.safety_margin,
-            "0 <= v_min_factor <= 1": 0.0 <= self.v_min_factor <= 1.0,
-            "0 <= turn_min_factor <= 1": 0.0 <= self.turn_min_factor <= 1.0,
-            "brake_decel > 0": self.brake_decel > 0.0,
-            "0 <= range_min < range_max": 0.0 <= self.range_min < self.range_max,
+                self.path_clearance <= self.vehicle_radius + self.safety_margin,
+            "0 <= range_min < range_max": self.range_min < self.range_max,
         }
         for interval in self.blind_sectors_deg:
             if len(interval) != 2 or not all(math.isfinite(float(v)) for v in interval):

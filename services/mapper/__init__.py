@@ -2,6 +2,8 @@
 
 Modules
 -------
+settings   ``MapperSettings`` (``[services.mapper]``) and the cores' configuration classes
+           (GridParams, MatcherConfig, SlamConfig, SearchWindow, BackendConfig, PublishConfig)
 grid       sparse tiled log-odds occupancy grids (tiles on a world-anchored lattice,
            allocated where rays pass), bilinear interpolation + gradient, ray tracing,
            int8 export, the multi-resolution pyramid, the memory limit (numba kernels)

@@ -3,10 +3,11 @@
 Pure core, no Zenoh.  :class:`GraphSlam` wraps :class:`~.slam.HectorSlam` (the front end: scan
 matching against its multi-resolution map, with the odometry prior) and adds the back end:
 
-* **Nodes.**  Every scan the front end puts into its map (it moved 0.2 m or 0.1 rad) becomes a
-  node of the :class:`~.posegraph.PoseGraph`, joined to the previous node by the front end's
-  relative motion (a sequential edge, its uncertainty growing with the motion).  The node keeps
-  its end points (robot frame, thinned to ``voxel_m``, up to ``points_range_m``).
+* **Nodes.**  Every scan the front end puts into its map (it moved ``map_update_distance`` or
+  turned ``map_update_angle``) becomes a node of the :class:`~.posegraph.PoseGraph`, joined to
+  the previous node by the front end's relative motion (a sequential edge, its uncertainty
+  growing with the motion).  The node keeps its end points (robot frame, thinned to
+  ``voxel_m``, up to ``points_range_m``).
 * **Never worse than odometry without evidence.**  Where the log or the vehicle gives
   odometry, a sequential edge is checked against it when the front end's evidence for that
   motion is weak: a scan since the previous node whose match was rejected, forced or scored
@@ -57,92 +58,15 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter, OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from zenav.services.mapper.grid import GridLimitError, MultiResGrid, OccupancyGrid
-from zenav.services.mapper.loopsearch import LikelihoodImage, SearchWindow, search
+from zenav.services.mapper.loopsearch import LikelihoodImage, search
 from zenav.services.mapper.posegraph import PoseGraph
+from zenav.services.mapper.settings import BackendConfig
 from zenav.services.mapper.slam import HectorSlam, ScanQuality, SlamConfig, compose, inverse, relative
-
-
-@dataclass(frozen=True)
-class BackendConfig:
-    """Everything tunable in the back end (one configuration for every log and world).
-
-    loop_closure: False runs the front end alone (``zenav bench slam --no-loop-closure``).
-    submap_nodes: nodes per submap.  points_range_m / voxel_m: the points a node keeps.
-    search_every / search_radius_m / max_candidates / skip_recent_submaps: which searches run
-        (see the module docstring).  resample_nodes: a submap is searched again at most every
-        this many nodes (its neighbours' searches, a metre back, found what there was to find):
-        on MIT CSAIL it cut the searches 2378 -> 834 and the whole log from 31 to 77 scans/s
-        (ACES 68 -> 209), the error unchanged (0.0295 -> 0.0296 m; ACES 0.0411 m).  window: the branch-and-bound window and its verdicts.
-    resolution / blur_cells: the submaps' likelihood images.  image_cache: images (with their
-        pyramids) kept between searches.  search_max_points: a node's points are thinned to
-        at most this many, evenly, for its searches (a 1600-beam scan keeps ~800).
-    seq_sigma_*: a sequential edge's standard deviation, a fixed part plus a part per metre /
-        radian moved.  loop_sigma_*: a loop edge's; loop_kernel: its Cauchy width (sigmas).
-    odom_sigma_*: the odometry's uncertainty over one edge (fixed, per metre, per radian;
-        yaw also per metre); odom_gate: how many of those sigmas the front end may disagree
-        by before its edge is replaced by the odometry's (0: never compare);
-        odom_check_below_score / odom_check_nodes: when the comparison is made (see above).
-        loop_odom_gate: a loop closure is refused when it disagrees with the odometry between its
-            two nodes by more than this many of the odometry's sigmas over the path between them
-            (0: never).  The defaults describe wheel odometry (the real logs): a few per cent of
-            the distance, which a closure after tens of metres never reaches.  An autopilot's EKF
-            is far better: say so in ``odom_sigma_*`` and wrong closures are caught.
-    odom_prior_sigma_xy / odom_prior_sigma_yaw: with an odometry that does not drift (an
-        autopilot's EKF with GPS: its frame is the map's), each node also gets the odometry's
-        pose as an absolute prior of this standard deviation (0: none, as for wheel odometry,
-        which drifts): the graph then fuses the scan matches with it, and the map stays in the
-        frame the vehicle flies in, where a match slides (along a corridor, across an open field).
-    redraw_shift_m: with ``draw_map``, the live map is drawn again once a node moved this far
-        since it was drawn (translation plus yaw times ``SHIFT_ARM_M``): two cells.
-    """
-
-    loop_closure: bool = True
-    submap_nodes: int = 20
-    points_range_m: float = 20.0
-    voxel_m: float = 0.05
-    search_every: int = 2
-    resample_nodes: int = 6
-    search_radius_m: float = 10.0
-    max_candidates: int = 3
-    skip_recent_submaps: int = 2
-    window: SearchWindow = field(default_factory=SearchWindow)
-    resolution: float = 0.05
-    blur_cells: int = 2
-    image_cache: int = 8
-    search_max_points: int = 300
-    seq_sigma_xy: float = 0.02
-    seq_sigma_xy_per_m: float = 0.05
-    seq_sigma_yaw: float = 0.005
-    seq_sigma_yaw_per_rad: float = 0.05
-    loop_sigma_xy: float = 0.05
-    loop_sigma_yaw: float = 0.01
-    loop_kernel: float = 1.0
-    odom_sigma_xy: float = 0.05
-    odom_sigma_xy_per_m: float = 0.1
-    odom_sigma_yaw: float = 0.02
-    odom_sigma_yaw_per_rad: float = 0.1
-    odom_sigma_yaw_per_m: float = 0.03
-    odom_gate: float = 3.0
-    odom_check_below_score: float = 0.5
-    odom_check_nodes: int = 30
-    loop_odom_gate: float = 3.0
-    odom_prior_sigma_xy: float = 0.0
-    odom_prior_sigma_yaw: float = 0.0
-    redraw_shift_m: float = 0.1
-
-    def __post_init__(self) -> None:
-        if self.submap_nodes < 2 or self.search_every < 1 or self.max_candidates < 1:
-            raise ValueError("need submap_nodes >= 2, search_every >= 1, max_candidates >= 1")
-        if not (self.resolution > 0 and self.voxel_m > 0 and self.points_range_m > 0):
-            raise ValueError("resolution, voxel_m and points_range_m must be > 0")
-        if not self.redraw_shift_m > 0:
-            raise ValueError("redraw_shift_m must be > 0")
-
 
 #: a node's yaw change counts as this lever arm (m) in its shift: a wall 5 m away moves by it
 SHIFT_ARM_M = 5.0

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from zenav.services.lidar.carmen import LaserRecord, read_lasers, read_relations
+from zenav.recording.carmen import LaserRecord, read_lasers, read_relations
 from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.evaluate import relation_errors
 from zenav.services.mapper.persist import export_png

@@ -5,9 +5,10 @@ Conventions
 * World frame ENU, metres.  Cell ``(cx, cy)`` (integers, any sign) covers
   ``[cx * res, (cx + 1) * res) x [cy * res, (cy + 1) * res)``: the cell lattice is anchored at
   the world origin, so a cell never moves, whatever the map grows to.
-* Storage is **sparse**: square tiles of ``tile x tile`` cells (a power of two, 64 by default)
-  on a lattice anchored at the world origin too: tile ``(tx, ty)`` holds cells
-  ``tx * tile .. tx * tile + tile - 1`` (and the same in y), always the same world square.
+* Storage is **sparse**: square tiles of ``tile x tile`` cells (a power of two, by default
+  ``SlamConfig.grow_chunk``) on a lattice anchored at the world origin too: tile ``(tx, ty)``
+  holds cells ``tx * tile .. tx * tile + tile - 1`` (and the same in y), always the same
+  world square.
   A tile is allocated the first time a ray passes through it, so memory follows the area
   actually seen (a straight 500 m flight allocates a strip of tiles, not a square).
 * Layout: a small dense ``int32`` **index** over the tiles' bounding box (``-1``: no tile;
@@ -33,54 +34,20 @@ plain-array interface (index, pool, geometry scalars); the classes manage growth
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
+from zenav.services.mapper.settings import GridParams, SlamConfig
+from zenav.services.mapper.settings import logodds as logodds  # re-exported: it moved with GridParams
+
 UNKNOWN_INT8 = np.int8(-1)
-DEFAULT_TILE = 64
+DEFAULT_TILE = SlamConfig.grow_chunk
 
 # geometry vector of a grid, shared by every kernel (int64): tile shift, index origin and
 # size (tiles), bounding box of allocated tiles (cells, upper bounds exclusive)
 G_SHIFT, G_T0X, G_T0Y, G_NTX, G_NTY, G_X0, G_Y0, G_X1, G_Y1 = range(9)
 _NO_BOX = np.iinfo(np.int64).max
-
-
-def logodds(p: float) -> float:
-    """Log-odds ``ln(p / (1 - p))`` of a probability in (0, 1)."""
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"probability must be in (0, 1), got {p}")
-    return math.log(p / (1.0 - p))
-
-
-@dataclass(frozen=True)
-class GridParams:
-    """Sensor model of the grid update, as probabilities (Hector's update factors).
-
-    ``p_free`` / ``p_occ`` are the inverse sensor model for a traversed cell and an end
-    point cell; the log-odds are clamped to ``[l_min, l_max]`` so a map stays able to
-    forget moved obstacles.
-    """
-
-    p_free: float = 0.4
-    p_occ: float = 0.9
-    l_min: float = -4.0
-    l_max: float = 4.0
-
-    def __post_init__(self) -> None:
-        if not (0.0 < self.p_free < 0.5 < self.p_occ < 1.0):
-            raise ValueError("need 0 < p_free < 0.5 < p_occ < 1")
-        if not self.l_min < 0.0 < self.l_max:
-            raise ValueError("need l_min < 0 < l_max")
-
-    @property
-    def l_free(self) -> float:
-        return logodds(self.p_free)
-
-    @property
-    def l_occ(self) -> float:
-        return logodds(self.p_occ)
 
 
 # --------------------------------------------------------------------------- kernels
@@ -700,8 +667,8 @@ class MultiResGrid:
     (None: no limit) bounds the memory of all levels' tiles and indexes together.
     """
 
-    def __init__(self, levels: int = 3, finest: float = 0.05, size_m: float = 20.0,
-                 center: tuple[float, float] = (0.0, 0.0),
+    def __init__(self, levels: int = SlamConfig.levels, finest: float = SlamConfig.finest_resolution,
+                 size_m: float = 20.0, center: tuple[float, float] = (0.0, 0.0),
                  params: GridParams | None = None, grow_chunk: int = DEFAULT_TILE,
                  max_bytes: int | None = None) -> None:
         if levels < 1:

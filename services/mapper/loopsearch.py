@@ -33,22 +33,10 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from zenav.services.mapper.settings import BackendConfig, SearchWindow
+
 #: levels above the image in every pyramid (a block of 128 cells: 6.4 m at 0.05 m)
 MAX_DEPTH = 7
-
-
-@dataclass(frozen=True)
-class SearchWindow:
-    """Where to look, around an initial estimate of the scan's pose in the submap frame."""
-
-    xy_m: float = 4.0             # +- metres in x and y
-    yaw_rad: float = 0.35         # +- radians (20 deg)
-    min_score: float = 0.55       # a match scoring less is not a match
-    ambiguity_margin: float = 0.04   # a rival scoring within this of the best refuses the match
-    ambiguity_xy_m: float = 0.6   # what counts as a rival: this far from the best ...
-    ambiguity_yaw_rad: float = 0.1   # ... or turned this far
-    max_range_m: float = 30.0     # points beyond are ignored (and set the angular step)
-    min_structure: float = 0.1    # see structure(): a corridor scores 0.03, an office 0.4-0.5
 
 
 @dataclass(frozen=True)
@@ -77,8 +65,8 @@ class LikelihoodImage:
         margin_m: the image extends this far beyond the points (where a scan may fall).
     """
 
-    def __init__(self, points: np.ndarray, resolution: float = 0.05, blur_cells: int = 2,
-                 margin_m: float = 1.0) -> None:
+    def __init__(self, points: np.ndarray, resolution: float = BackendConfig.resolution,
+                 blur_cells: int = BackendConfig.blur_cells, margin_m: float = 1.0) -> None:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if not (math.isfinite(resolution) and resolution > 0):
             raise ValueError("resolution must be > 0")

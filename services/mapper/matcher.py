@@ -41,72 +41,7 @@ from zenav.services.mapper.grid import (
     _corners,
     interp_point,
 )
-
-
-@dataclass(frozen=True)
-class MatcherConfig:
-    """Gauss-Newton and match-quality settings.
-
-    iterations_coarse / iterations_fine: Gauss-Newton steps on every coarser level and on
-        the finest level (a level stops early when a step is below ``step_tol_*``).
-    max_step_yaw: clamp of one rotation step (Hector uses 0.2 rad).
-    prior_weight_xy / prior_weight_yaw: diagonal of ``W`` relative to the number of
-        points (``W = weight * n_points``), 0 disables the prior term.
-    min_points: fewer end points inside the map than this is a bad match.
-    min_score: mean occupancy probability at the end points on observed cells (finest
-        level) below this is a bad match (a well matched scan scores 0.6..0.9).
-    min_known_fraction: fewer end points than this share on observed cells is a bad match
-        (a scan thrown into unexplored space).
-    max_correction_xy / max_correction_yaw: a match moving this far from the prior is
-        rejected as a jump to a wrong local minimum.
-    min_hessian_eig: smallest eigenvalue of H / n_points below this means the scan does
-        not constrain the pose (reported; rejected only when ``reject_degenerate``).
-    search_*: when the Gauss-Newton result from the prior scores below
-        ``search_below_score`` (or fails), a correlative search on the coarsest level over
-        +-half_xy m and +-half_yaw rad (with at most ``search_max_points`` end points)
-        seeds a second Gauss-Newton run, and the better result wins.  Gauss-Newton alone
-        converges only within about 0.1 rad, too little for a fast turn with poor
-        odometry.  ``search_below_score = 0`` disables it.
-    wide_search_*: when even that has a support (score x known fraction) below
-        ``wide_search_below_score`` and the caller allows it, a search
-        over all headings (+-pi) and +-wide_search_half_xy m follows (a robot that turned
-        during a gap in the data); its heading may differ from the prior's by any amount,
-        its position by at most ``max_correction_xy``; it wins only with a support
-        (:attr:`MatchResult.support`) ``wide_search_margin`` above the local result.
-    """
-
-    iterations_coarse: int = 4
-    iterations_fine: int = 6
-    max_step_yaw: float = 0.2
-    step_tol_xy: float = 1e-4
-    step_tol_yaw: float = 1e-4
-    prior_weight_xy: float = 0.0
-    prior_weight_yaw: float = 0.0
-    min_points: int = 20
-    min_score: float = 0.4
-    min_known_fraction: float = 0.2
-    max_correction_xy: float = 0.5
-    max_correction_yaw: float = 0.7
-    min_hessian_eig: float = 1e-3
-    reject_degenerate: bool = False
-    search_below_score: float = 0.6
-    search_half_xy: float = 0.3
-    search_step_xy: float = 0.1
-    search_half_yaw: float = 0.6
-    search_step_yaw: float = 0.03
-    search_max_points: int = 180
-    wide_search_below_score: float = 0.5
-    wide_search_half_xy: float = 0.4
-    wide_search_margin: float = 0.1
-
-    def __post_init__(self) -> None:
-        if self.iterations_coarse < 0 or self.iterations_fine < 1:
-            raise ValueError("iterations must be >= 0 (coarse) and >= 1 (fine)")
-        for name in ("max_step_yaw", "max_correction_xy", "max_correction_yaw"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0")
-        if self.prior_weight_xy < 0 or self.prior_weight_yaw < 0:
-            raise ValueError("prior weights must be >= 0")
+from zenav.services.mapper.settings import MatcherConfig
 
 
 @dataclass(frozen=True)

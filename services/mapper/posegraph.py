@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from zenav.services.mapper.settings import BackendConfig
+
 
 @dataclass(frozen=True)
 class Edge:
@@ -42,7 +44,7 @@ class PoseGraph:
         relinearize_threshold / relinearize_skip: iSAM2's (see ``gtsam.ISAM2Params``).
     """
 
-    def __init__(self, loop_kernel: float = 1.0, relinearize_threshold: float = 0.01,
+    def __init__(self, loop_kernel: float = BackendConfig.loop_kernel, relinearize_threshold: float = 0.01,
                  relinearize_skip: int = 1) -> None:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(relinearize_threshold)

@@ -15,23 +15,8 @@ the SLAM goes on).  The changed tiles go out as
 ordinary deltas; once all of them are out, ``slam/correction`` says how far and where the map
 moved, and at which map seq the corrected map is complete.
 
-Config ``[services.mapper]`` (defaults):
-    use_odometry = true        fc/state position + yaw as the matcher's prior; the map frame
-                               then starts at the autopilot's pose (one frame for everything)
-    publish_period_s = 1.0     how often changed tiles go out
-    link_budget_bytes_s = 64000  map bytes/s on the link (tiles beyond it wait; 0: no limit)
-    query_part_bytes = 512000  bytes per sample of a query answer
-    min_change = 10            resend a tile when a cell moved this many points (tiles.PublishConfig)
-    state_file = "mapper-<vehicle>.npz" (in the data folder)      resume = true
-    save_period_s = 30.0       periodic save (and on exit, atomically)
-    export_dir = ""            on exit also write map.yaml + map.pgm (ROS map_server) + map.png
-    levels = 3  finest_resolution = 0.05  map_update_distance = 0.2  map_update_angle = 0.1
-    max_range = 40.0  no_return_free_range = 10.0               (see slam.SlamConfig)
-    redraw_interval_s = 5.0    least time between two redraws of the corrected map
-    [services.mapper.matcher] / [services.mapper.grid]: MatcherConfig / GridParams fields, e.g.
-    prior_weight_xy, prior_weight_yaw (how much the odometry prior counts against the scan)
-    [services.mapper.backend] (and .backend.window): BackendConfig (SearchWindow) fields, e.g.
-    loop_closure = false to run the front end alone
+Settings: ``[services.mapper]``, :class:`.settings.MapperSettings` (the SLAM front end's keys, the
+map publisher's, the shell's; sub-tables ``matcher``, ``grid``, ``backend`` and ``backend.window``).
 The data folder is :func:`zenav.config.data_dir` (``$ZENAV_DATA``, else ``~/.local/share/zenav``).
 
 The SLAM (numba kernels) is imported, configured and resumed by ``load()``, after the
@@ -46,9 +31,8 @@ import queue
 import threading
 import time
 from collections import deque
-from dataclasses import fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -56,15 +40,12 @@ from zenav import messages as msg
 from zenav.config import data_dir
 from zenav.history import StampedHistory
 from zenav.service import Service
-from zenav.services.mapper.tiles import PublishConfig, TilePublisher
+from zenav.services.mapper.settings import MapperSettings
+from zenav.services.mapper.tiles import TilePublisher
 
 if TYPE_CHECKING:
-    from zenav.services.mapper.backend import BackendConfig, Correction, GraphSlam, RedrawJob
-    from zenav.services.mapper.slam import SlamConfig
+    from zenav.services.mapper.backend import Correction, GraphSlam, RedrawJob
 
-_PUBLISH_KEYS = {f.name for f in fields(PublishConfig)}
-_SHELL_KEYS = {"use_odometry", "state_file", "resume", "save_period_s", "export_dir",
-               "redraw_interval_s"} | _PUBLISH_KEYS
 #: scans over which the median CPU time per scan is taken (health counter scan_cpu_us_median)
 CPU_WINDOW = 100
 
@@ -81,62 +62,16 @@ CORRECTION_ANNOUNCE_MAX_S = 15.0
 CORRECTION_TRAJECTORY_MAX = 4096
 
 
-def slam_config(cfg: dict[str, Any]) -> SlamConfig:
-    """SlamConfig from ``[services.mapper]``; sub-tables ``matcher`` and ``grid`` set
-    MatcherConfig and GridParams fields.  Unknown keys are refused (typos do not pass)."""
-    from zenav.services.mapper.grid import GridParams
-    from zenav.services.mapper.matcher import MatcherConfig
-    from zenav.services.mapper.slam import SlamConfig
-    slam_keys = {f.name for f in fields(SlamConfig)} - {"grid", "matcher"}
-    unknown = set(cfg) - slam_keys - _SHELL_KEYS - {"matcher", "grid", "backend"}
-    if unknown:
-        raise ValueError(f"unknown services.mapper setting(s) {sorted(unknown)}")
-    kw: dict[str, Any] = {k: cfg[k] for k in slam_keys if k in cfg}
-    if "laser_offset" in kw:
-        kw["laser_offset"] = tuple(float(v) for v in kw["laser_offset"])
-    for name, cls in (("matcher", MatcherConfig), ("grid", GridParams)):
-        sub = dict(cfg.get(name, {}))
-        bad = set(sub) - {f.name for f in fields(cls)}
-        if bad:
-            raise ValueError(f"unknown services.mapper.{name} setting(s) {sorted(bad)}")
-        if sub:
-            kw[name] = cls(**sub)
-    return SlamConfig(**kw)
-
-
-def backend_config(cfg: dict[str, Any]) -> BackendConfig:
-    """BackendConfig from ``[services.mapper.backend]`` (its ``window`` sub-table: SearchWindow)."""
-    from zenav.services.mapper.backend import BackendConfig
-    from zenav.services.mapper.loopsearch import SearchWindow
-    sub = dict(cfg.get("backend", {}))
-    names = {f.name for f in fields(BackendConfig)}
-    bad = set(sub) - names
-    if bad:
-        raise ValueError(f"unknown services.mapper.backend setting(s) {sorted(bad)}")
-    if "window" in sub:
-        win = dict(sub["window"])
-        bad = set(win) - {f.name for f in fields(SearchWindow)}
-        if bad:
-            raise ValueError(f"unknown services.mapper.backend.window setting(s) {sorted(bad)}")
-        sub["window"] = SearchWindow(**win)
-    return BackendConfig(**sub)
-
-
 class MapperService(Service):
     name = "mapper"
+    settings_class = MapperSettings
+    settings: MapperSettings
 
     def configure(self) -> None:
-        c = self.cfg
-        self.use_odometry = bool(c.get("use_odometry", True))
-        self.pub_cfg = PublishConfig(**{k: c[k] for k in _PUBLISH_KEYS if k in c})
-        self.publish_period = self.pub_cfg.publish_period_s
         self.tiles: TilePublisher | None = None             # load() makes it, for the SLAM's grid
         self._cpu_us: deque[int] = deque(maxlen=CPU_WINDOW)
-        self.save_period = float(c.get("save_period_s", 30.0))
-        self.export_dir = c.get("export_dir", "")
-        sf = c.get("state_file", f"mapper-{self.keys.vehicle}.npz")
+        sf = self.settings.state_file or f"mapper-{self.keys.vehicle}.npz"
         self.state_file = Path(sf) if Path(sf).is_absolute() else data_dir() / sf
-        self.redraw_interval = float(c.get("redraw_interval_s", 5.0))
         self.slam: GraphSlam | None = None
         self._last_redraw = -math.inf
         self._announce: tuple[Correction, float] | None = None   # redrawn, not yet announced
@@ -153,7 +88,7 @@ class MapperService(Service):
         self._lock = threading.Lock()
         self._pose_seq = 0
         self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
-        if self.use_odometry:
+        if self.settings.use_odometry:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.bus.queryable(self.keys.map_grid, None, self.on_grid_query, name="grid")
 
@@ -161,13 +96,13 @@ class MapperService(Service):
         """The SLAM settings (numba kernels behind them) and the saved map, after the token:
         scans queue meanwhile, and a query finds no map yet, as before the first delta."""
         from zenav.services.mapper.persist import load_graph_state
-        self.slam_cfg = slam_config(self.cfg)
-        self.backend_cfg = backend_config(self.cfg)
-        self.tiles = TilePublisher(self.slam_cfg.finest_resolution, self.slam_cfg.grow_chunk,
-                                   epoch=time.time_ns() // 1_000_000, config=self.pub_cfg)
-        if bool(self.cfg.get("resume", True)) and self.state_file.exists():
+        st = self.settings
+        self.slam_cfg = st.slam_config()
+        self.tiles = TilePublisher(st.finest_resolution, st.grow_chunk, epoch=time.time_ns() // 1_000_000,
+                                   config=st.publish_config())
+        if st.resume and self.state_file.exists():
             try:
-                slam = load_graph_state(self.state_file, self.slam_cfg, self.backend_cfg,
+                slam = load_graph_state(self.state_file, self.slam_cfg, st.backend,
                                         draw_map=True, keep_trajectory=False)
                 self.tiles.prime(slam.live_map)              # receivers query it whole
                 self.log.info("resumed the map from %s (%d scans, %d keyframes, %d loop closures)",
@@ -199,8 +134,8 @@ class MapperService(Service):
 
     # ------------------------------------------------------------- loop
     def run(self) -> None:
-        next_pub = time.monotonic() + self.publish_period
-        next_save = time.monotonic() + self.save_period
+        next_pub = time.monotonic() + self.settings.publish_period_s
+        next_save = time.monotonic() + self.settings.save_period_s
         while not self.stopping.is_set():
             try:
                 scan = self.scans.get(timeout=0.1)
@@ -211,16 +146,16 @@ class MapperService(Service):
             now = time.monotonic()
             self._redraw(now)
             if now >= next_pub:
-                next_pub = now + self.publish_period
+                next_pub = now + self.settings.publish_period_s
                 self._publish_map()
             if now >= next_save:
-                next_save = now + self.save_period
+                next_save = now + self.settings.save_period_s
                 self._save()
 
     def _process(self, s: msg.Scan) -> None:
         with self._lock:
             odom = self._odom
-            if self.use_odometry and odom is not None and self.slam is not None and \
+            if self.settings.use_odometry and odom is not None and self.slam is not None and \
                     ODOM_STALE_S < s.stamp - odom[3] < ODOM_MATCH_S:
                 # a scan newer than any odometry (the first scans after a link outage can
                 # beat fc/state): its prior would be where the vehicle was, seconds ago
@@ -238,15 +173,15 @@ class MapperService(Service):
         if self.slam is None:
             # The first scan defines the map frame: the autopilot's pose when it has one, so
             # the map, slam/pose, fc/state, goals and paths share one frame.
-            if self.use_odometry and odom is None:
+            if self.settings.use_odometry and odom is None:
                 self.count("scans_waiting_for_odometry")
                 return
             from zenav.services.mapper.backend import GraphSlam
             start = (odom[0], odom[1], odom[2]) if odom is not None else (0.0, 0.0, 0.0)
-            self.slam = GraphSlam(self.slam_cfg, self.backend_cfg, initial_pose=start, draw_map=True,
+            self.slam = GraphSlam(self.slam_cfg, self.settings.backend, initial_pose=start, draw_map=True,
                                   keep_trajectory=False)
             self.log.info("new map at pose (%.2f, %.2f, %.1f deg)", start[0], start[1], math.degrees(start[2]))
-        prior = (odom[0], odom[1], odom[2]) if (self.use_odometry and odom is not None) else None
+        prior = (odom[0], odom[1], odom[2]) if (self.settings.use_odometry and odom is not None) else None
         t0 = time.thread_time()
         pose, quality, _updated = self.slam.process(np.asarray(s.ranges), np.asarray(s.angles), s.stamp,
                                                     odom_prior=prior, max_range=s.range_max)
@@ -279,7 +214,7 @@ class MapperService(Service):
                               moved.shift_m, moved.newest_shift_m)
                 self._announce = (moved, now + CORRECTION_ANNOUNCE_MAX_S)
             return
-        if now - self._last_redraw < self.redraw_interval or not slam.redraw_due:
+        if now - self._last_redraw < self.settings.redraw_interval_s or not slam.redraw_due:
             return
         self._last_redraw = now
         self._redraw_job = slam.redraw_job()
@@ -362,9 +297,9 @@ class MapperService(Service):
         if getattr(self, "slam", None) is None:
             return
         self._save()
-        if self.export_dir:
+        if self.settings.export_dir:
             from zenav.services.mapper.persist import export_map_server, export_png
-            d = self.host_cfg.resolve(self.export_dir)
+            d = self.host_cfg.resolve(self.settings.export_dir)
             d.mkdir(parents=True, exist_ok=True)
             grid = self.slam.corrected_map(levels=1).finest
             export_map_server(grid, d / "map.yaml")

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from zenav.services.mapper.grid import GridLimitError, GridParams, MultiResGrid
-from zenav.services.mapper.matcher import MatcherConfig, MatchResult, ScanMatcher, wrap_angle
+from zenav.services.mapper.grid import GridLimitError, MultiResGrid
+from zenav.services.mapper.matcher import MatchResult, ScanMatcher, wrap_angle
+from zenav.services.mapper.settings import SlamConfig
 
 
 class ScanRejected(ValueError):
@@ -25,94 +26,6 @@ class ScanRejected(ValueError):
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
-
-
-@dataclass(frozen=True)
-class SlamConfig:
-    """Everything tunable in the SLAM front end (defaults used for both real logs).
-
-    levels / finest_resolution: the map pyramid; grow_chunk: the side (cells, a power of
-        two) of its tiles, allocated where rays pass; initial_size_m: the first extent of
-        the tile index (no tile is allocated for it).
-    max_map_bytes: memory limit of the whole pyramid's tiles (a map update that could pass
-        it is skipped and counted as "map_limit"; 1 GiB is about 400 000 m2 seen at 0.05 m).
-    grid: inverse sensor model (log-odds updates and clamps).
-    matcher: Gauss-Newton and match-quality settings.
-    map_update_distance / map_update_angle: the map is updated only after the pose moved
-        this far (m / rad) from the last update pose (Hector's thresholds).
-    min_range / max_range: usable readings; a reading >= the scan's max range, 0 or +inf
-        means "no return".  ``max_range`` caps the sensor's own.
-    no_return_free_range: no-return beams clear free space up to this distance, capped at the
-        usable max range (0: drop them).  A no-return beam saw nothing within the sensor's
-        range, so open ground is mapped as free, not left unknown.  It is weak evidence,
-        though: such a ray clears only cells that do not lean occupied and never erases a
-        wall (indoors, dark walls and glass read "no return" too: letting those rays erase
-        walls doubled the ACES map error, 0.073 -> 0.136 m).
-    no_return_max_returns: no-return beams clear only in a scan where at most this share of
-        the beams returned (1.0: in every scan).  Measured on the real logs, front end alone:
-        ACES 0.073 m without no-return clearing, 0.092 with it in every scan (0.136 when such
-        rays could erase walls); fr-clinic, a campus with open ground, 13.4 m with clearing
-        only where at most half the beams return, 3.2 m with it everywhere.  The back end
-        (loop closure) brings both to 0.04 / 0.14 m, so every scan clears.
-    min_valid_beams: a scan with fewer returns is not matched (nothing to match against):
-        the pose follows the odometry increment, the scan's free rays (and its few returns)
-        update the map as after any move, and the scan is counted in
-        ``rejected["unmatched_few_returns"]``.  Without odometry to follow, such a scan is
-        refused ("too_few_returns") and leaves the state untouched.
-    expected_beams: reject scans of any other length (None: any length).
-    laser_offset: (x, y, yaw) of the laser in the robot frame.
-    max_consecutive_rejects: after this many bad matches in a row the match is accepted
-        anyway (a robot that drove into unmapped space must be able to map it).
-    odom_max_speed / odom_max_yaw_rate: an odometry increment faster than this (m/s,
-        rad/s over the scan interval) is implausible: the scan is matched from the last
-        pose (zero motion) and, when that match is rejected or scores below
-        ``retry_below_score``, again from the odometry prediction; the better good match
-        wins (counted as "odometry_implausible").  Logged odometry can stall and then jump
-        (MIT CSAIL scans 1579-1584 turn by 1.5 rad in 0.2 s).
-    odom_gap: the matcher's all-headings search is allowed only without odometry, with
-        implausible odometry, or after a gap of more than this (s) between scans; a fresh
-        plausible odometry heading is trusted to within the local search window (a
-        corridor looks almost the same turned round).
-    """
-
-    levels: int = 3
-    finest_resolution: float = 0.05
-    initial_size_m: float = 40.0
-    grow_chunk: int = 64
-    max_map_bytes: int = 1 << 30
-    grid: GridParams = field(default_factory=GridParams)
-    matcher: MatcherConfig = field(default_factory=MatcherConfig)
-    map_update_distance: float = 0.2
-    map_update_angle: float = 0.1
-    min_range: float = 0.05
-    max_range: float = 40.0
-    # 10 m, well below the 25 m of an RPLidar A3 (16.4 m through its protocol): a "no return"
-    # only proves free space as far as the sensor reliably sees.  Dark or glancing surfaces
-    # (A3: 25 m on white, 10 m on black targets), glass and single-beam dropouts also come
-    # back empty, and the scan plane tilts with the airframe (3-5 deg in cruise is 0.5-0.9 m
-    # off the flight level at 10 m): beyond that "nothing" no longer describes the level.
-    no_return_free_range: float = 10.0
-    no_return_max_returns: float = 1.0
-    min_valid_beams: int = 20
-    expected_beams: int | None = None
-    laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    max_consecutive_rejects: int = 5
-    retry_below_score: float = 0.6
-    odom_max_speed: float = 3.0
-    odom_max_yaw_rate: float = 3.0
-    odom_gap: float = 1.0
-
-    def __post_init__(self) -> None:
-        if self.levels < 1 or not self.finest_resolution > 0:
-            raise ValueError("need levels >= 1 and finest_resolution > 0")
-        if self.map_update_distance < 0 or self.map_update_angle < 0:
-            raise ValueError("map update thresholds must be >= 0")
-        if not 0 <= self.min_range < self.max_range:
-            raise ValueError("need 0 <= min_range < max_range")
-        if self.min_valid_beams < 1:
-            raise ValueError("min_valid_beams must be >= 1")
-        if not (math.isfinite(self.no_return_free_range) and self.no_return_free_range >= 0):
-            raise ValueError("no_return_free_range must be finite and >= 0")
 
 
 @dataclass(frozen=True)

@@ -18,52 +18,15 @@ from __future__ import annotations
 
 import threading
 import zlib
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from zenav import messages as msg
+from zenav.services.mapper.settings import PublishConfig
 
 if TYPE_CHECKING:      # annotations only: the mapper shell imports this without the numba kernels
     from zenav.services.mapper.grid import OccupancyGrid
-
-
-@dataclass(frozen=True)
-class PublishConfig:
-    """How the map goes out (``[services.mapper]`` keys of the same names).
-
-    publish_period_s: how often the changed tiles are collected and sent.
-    link_budget_bytes_s: map bytes per second on the link, averaged over
-        ``budget_burst_s`` (tiles beyond it wait for the next period); 0: no limit.
-    budget_burst_s: how much unspent budget may accumulate (seconds of budget).
-    query_part_bytes: compressed bytes per sample of a query answer (a large map is
-        answered in several samples).
-    zlib_level: compression of the tiles (1 fast .. 9 small).
-    min_change: a tile is sent again only when one of its cells became known (or unknown)
-        or moved by at least this many percentage points since the tile was last sent
-        (1: every change).  Cells near walls and trees wobble by a few points with every
-        scan; without this, every such tile in lidar range would go out every period.
-    """
-
-    publish_period_s: float = 1.0
-    link_budget_bytes_s: int = 64_000
-    budget_burst_s: float = 2.0
-    query_part_bytes: int = 512_000
-    zlib_level: int = 6
-    min_change: int = 10
-
-    def __post_init__(self) -> None:
-        if not self.publish_period_s > 0:
-            raise ValueError("publish_period_s must be > 0")
-        if self.link_budget_bytes_s < 0 or not self.budget_burst_s > 0:
-            raise ValueError("link_budget_bytes_s must be >= 0 and budget_burst_s > 0")
-        if self.query_part_bytes < 1024:
-            raise ValueError("query_part_bytes must be >= 1024")
-        if not 0 <= self.zlib_level <= 9:
-            raise ValueError("zlib_level must be 0..9")
-        if not 1 <= self.min_change <= 101:
-            raise ValueError("min_change must be 1..101")
 
 
 class TilePublisher:

@@ -22,8 +22,8 @@ import numpy as np
 
 from zenav import messages as m
 from zenav.keys import Keys
-from zenav.services.recorder.mcapio import McapRecorder, read_all
-from zenav.services.recorder.replay import replay
+from zenav.recording.mcapio import McapRecorder, read_all
+from zenav.recording.replay import replay
 
 
 def synthetic_flight(seconds: float, seed: int = 0) -> list[tuple[int, str, bytes]]:

@@ -34,8 +34,8 @@ def _deploy_cli() -> Any:
 # ------------------------------------------------------------------------------ record
 
 def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav.recording.mcapio import McapRecorder
     from zenav.services.recorder.live import LiveRecorder, default_path
-    from zenav.services.recorder.mcapio import McapRecorder
     dcli = _deploy_cli()
     cfg = dcli._load_cfg(args)
     out = Path(args.out) if args.out else default_path("recordings", cfg.vehicle, cfg.host)
@@ -64,7 +64,7 @@ def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_info(path: str) -> int:
-    from zenav.services.recorder.mcapio import RecordingError, read_all, summarize
+    from zenav.recording.mcapio import RecordingError, read_all, summarize
     try:
         recs, res = read_all(path)
     except (RecordingError, OSError) as exc:
@@ -82,8 +82,8 @@ def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
     import zenoh
 
     from zenav.bus import BULK, CONTROL
-    from zenav.services.recorder.mcapio import read_all
-    from zenav.services.recorder.replay import check_speed, replay
+    from zenav.recording.mcapio import read_all
+    from zenav.recording.replay import check_speed, replay
     dcli = _deploy_cli()
     try:
         check_speed(args.speed)
@@ -166,8 +166,8 @@ def _progress(total: int, quiet: bool) -> Any:
 # ------------------------------------------------------------------------------ export / plot
 
 def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav.recording.mcapio import RecordingError, read_all
     from zenav.services.recorder import export
-    from zenav.services.recorder.mcapio import RecordingError, read_all
     if not args.csv and not args.png:
         print("zenav export: give --csv OUT (with --key K) and/or --png OUT", file=sys.stderr)
         return 2
@@ -197,8 +197,8 @@ def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_plot(args: argparse.Namespace, rest: list[str]) -> int:
+    from zenav.recording.mcapio import RecordingError, read_all
     from zenav.services.recorder import export
-    from zenav.services.recorder.mcapio import RecordingError, read_all
     try:
         recs, res = read_all(args.file)
     except (RecordingError, OSError) as exc:

@@ -21,7 +21,7 @@ import numpy as np
 
 from zenav import messages as m
 from zenav.gridsync import MapCopy
-from zenav.services.recorder.mcapio import Record
+from zenav.recording.mcapio import Record
 
 LINK_LEVEL = {"up": 1.0, "unknown": 0.5, "lost": 0.0}
 # trajectory sources, best first: the autopilot's estimate, SLAM, the sim's ground truth

@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from zenav.services.recorder.mcapio import McapRecorder
+from zenav.recording.mcapio import McapRecorder
 from zenav.services.recorder.settings import RecorderSettings
 
 

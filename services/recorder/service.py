@@ -33,8 +33,8 @@ class RecorderService(Service):
     def load(self) -> None:
         # the MCAP writer (mcap, zstd) loads after the liveliness token: a restarted recorder
         # is seen again sooner, and both hosts' recorders restart at once in a host restart
+        from zenav.recording.mcapio import McapRecorder
         from zenav.services.recorder.live import LiveRecorder, default_dir, default_path
-        from zenav.services.recorder.mcapio import McapRecorder
         st: RecorderSettings = self.settings
         out_dir = self.host_cfg.resolve(st.out_dir) if st.out_dir else default_dir()
         self.path = default_path(out_dir, self.keys.vehicle, self.host_cfg.host)

@@ -28,8 +28,8 @@ import pytest
 
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.recording.mcapio import read_all
 from zenav.services.recorder.export import extract_tracks, plot_png
-from zenav.services.recorder.mcapio import read_all
 from zenav.testing import free_port, stop_process, wait_for, wait_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(240)]

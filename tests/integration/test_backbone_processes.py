@@ -122,8 +122,9 @@ def test_a_service_without_its_router_says_it_waits_and_stops_on_a_signal(procs,
 
 @pytest.mark.parametrize("service,setting,named", [
     ("local_planner", 'services.local_planner.follower.cruise_speed="wide"',
-     "services.local_planner.follower.cruise_speed: 'wide'"),
-    ("global_planner", 'services.global_planner.budget_s="soon"', "services.global_planner.budget_s: 'soon'"),
+     "services.local_planner.follower.cruise_speed = 'wide': expected a number"),
+    ("global_planner", 'services.global_planner.budget_s="soon"',
+     "services.global_planner.budget_s = 'soon': expected a number"),
     ("fc_bridge", "services.fc_bridge.no_such_key=1", "no_such_key"),
 ])
 def test_a_bad_setting_is_one_line_that_names_it(router_port, service, setting, named):
@@ -136,8 +137,8 @@ def test_a_bad_setting_is_one_line_that_names_it(router_port, service, setting, 
 
 
 @pytest.mark.parametrize("service,args,named", [
-    ("global_planner", ["--set", 'services.global_planner.budget_s="soon"'], "budget_s: 'soon'"),
-    ("local_planner", ["--set", 'services.local_planner.follower.cruise_speed="wide"'], "cruise_speed: 'wide'"),
+    ("global_planner", ["--set", 'services.global_planner.budget_s="soon"'], "budget_s = 'soon'"),
+    ("local_planner", ["--set", 'services.local_planner.follower.cruise_speed="wide"'], "cruise_speed = 'wide'"),
     ("fc_bridge", ["--fc", "udpin:999.1.1.1:14550"], "'999.1.1.1' is not an IPv4 address"),
 ])
 def test_a_bad_value_is_reported_before_any_router_answers(service, args, named):

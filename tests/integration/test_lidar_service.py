@@ -39,7 +39,7 @@ def test_replay_of_mit_csail_publishes_every_scan_of_361_beams(procs, router_por
 def test_replay_of_a_zenav_recording_publishes_its_scans(procs, router_port, bus_factory, tmp_path):
     import numpy as np
 
-    from zenav.services.recorder.mcapio import McapRecorder
+    from zenav.recording.mcapio import McapRecorder
     rec = tmp_path / "flight.mcap"
     sent = []
     with McapRecorder(rec) as w:

@@ -16,7 +16,7 @@ import pytest
 from zenav import messages as m
 from zenav.keys import Keys
 from zenav.proc import child_setup as _child_setup
-from zenav.services.recorder.mcapio import McapRecorder, read_all
+from zenav.recording.mcapio import McapRecorder, read_all
 from zenav.testing import REPO, stop_process, wait_for
 
 K = Keys("uav1")

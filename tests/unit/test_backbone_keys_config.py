@@ -127,11 +127,12 @@ def test_shipped_host_configs_and_profiles_load():
     assert ob.bus["connect"] == ob.router["listen"] and gr.bus["connect"] == gr.router["listen"]
 
 
-SERVICE_CLASSES = [
-    ("zenav.services.lidar.service", "LidarService"), ("zenav.services.ground_station.service", "GroundStationService"),
-    ("zenav.services.recorder.service", "RecorderService"), ("zenav.sim.service", "SimService"),
-    ("zenav.services.global_planner.service", "GlobalPlannerService"),
-]
+def _registered() -> list[tuple[str, str]]:
+    from zenav.deploy.registry import SERVICES
+    return [(e.module, e.attr) for e in SERVICES.values()]
+
+
+SERVICE_CLASSES = _registered()
 
 
 def _service_class(module: str, name: str):
@@ -149,7 +150,7 @@ def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
     from zenav import settings as zsettings
 
     cls = _service_class(module, cls_name)
-    known = zsettings.keys(cls.settings_class) if cls.settings_class else cls.setting_keys
+    known = zsettings.keys(cls.settings_class)
     good = sorted(known)[0]
     cls(zconfig.load(), None, logging.getLogger("t"))                                # defaults: fine
     with pytest.raises(zconfig.ConfigError, match=rf"services\.{cls.name}.*{good}x"):
@@ -157,21 +158,18 @@ def test_a_typo_in_a_service_setting_is_refused(module, cls_name):
 
 
 def test_global_planner_replan_table_is_checked():
+    from zenav import settings as zsettings
     from zenav.services.global_planner.settings import PlannerSettings
 
-    assert PlannerSettings.from_config({"replan": {"deviation_m": 3.0}}).replan.deviation_m == 3.0
+    def load(t):
+        return zsettings.load(PlannerSettings, t, "services.global_planner")
+    assert load({"replan": {"deviation_m": 3.0}}).replan.deviation_m == 3.0
     with pytest.raises(zconfig.ConfigError, match="replan.*deviaton_m"):
-        PlannerSettings.from_config({"replan": {"deviaton_m": 3.0}})
+        load({"replan": {"deviaton_m": 3.0}})
 
 
 def test_shipped_host_configs_pass_every_service_check():
     """Every [services.*] table of deploy/hosts/*.toml is accepted by its service."""
-    import logging
-
-    from zenav.services.fc_bridge.bridge import BridgeConfig
-    from zenav.services.local_planner.planner import LocalPlannerConfig
-    from zenav.services.local_planner.service import SHELL_KEYS
-    from zenav.services.mapper.service import slam_config
     from zenav.testing import REPO
 
     classes = {c.name: c for c in (_service_class(m, n) for m, n in SERVICE_CLASSES)}
@@ -180,18 +178,8 @@ def test_shipped_host_configs_pass_every_service_check():
         cfg = zconfig.load(f)
         for name in cfg.data["services"]:
             seen.add(name)
-            table = cfg.service(name)
-            if name in classes:
-                classes[name](cfg, None, logging.getLogger("t"))
-            elif name == "mapper":
-                slam_config(table)
-            elif name == "local_planner":
-                LocalPlannerConfig.from_mapping(table, ignore=SHELL_KEYS)
-            elif name == "fc_bridge":
-                BridgeConfig.from_dict({k: v for k, v in table.items()
-                                        if k not in ("state_hz", "land_on_land_setpoint", "peer")})
-            else:
-                raise AssertionError(f"{f.name}: no check for [services.{name}]")
+            assert name in classes, f"{f.name}: [services.{name}] is no service"
+            classes[name].check_settings(cfg)
     assert {"lidar", "fc_bridge", "mapper"} <= seen
 
 

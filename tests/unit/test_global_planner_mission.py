@@ -13,6 +13,7 @@ import pytest
 
 from zenav import config as zconfig
 from zenav import messages as m
+from zenav import settings as zsettings
 from zenav.services.global_planner import smoothing
 from zenav.services.global_planner.core import GlobalPlannerCore, PlanCode, nearest_free
 from zenav.services.global_planner.planners import FastChecker
@@ -377,22 +378,36 @@ def test_every_default_lives_in_the_settings_dataclass():
     core = GlobalPlannerCore()
     assert core.settings == s and core.budget.max_time_s == s.budget_s
     from zenav.services.global_planner.service import GlobalPlannerService
-    assert GlobalPlannerService.setting_keys == PlannerSettings.keys() == {f.name for f in fields(PlannerSettings)}
-    assert {"mission_radius_m", "unknown_cost", "window_max_cells", "stalled_replan_s"} <= PlannerSettings.keys()
+    assert GlobalPlannerService.settings_class is PlannerSettings
+    assert zsettings.keys(PlannerSettings) == {f.name for f in fields(PlannerSettings)}
+    assert {"mission_radius_m", "unknown_cost", "window_max_cells", "stalled_replan_s"} <= zsettings.keys(PlannerSettings)
 
 
-def test_settings_from_config_refuse_unknown_keys_and_bad_values():
-    s = PlannerSettings.from_config({"unknown_cost": 2, "mission_radius_m": 300, "replan": {"deviation_m": 3}})
+def load(table: dict) -> PlannerSettings:
+    return zsettings.load(PlannerSettings, table, "services.global_planner")
+
+
+def test_settings_load_refuses_unknown_keys_and_bad_values():
+    s = load({"unknown_cost": 2, "mission_radius_m": 300, "replan": {"deviation_m": 3}})
     assert s.unknown_cost == 2.0 and s.mission_radius_m == 300.0 and s.replan == ReplanConfig(deviation_m=3.0)
-    assert PlannerSettings.from_config({}) == PlannerSettings()
+    assert load({}) == PlannerSettings()
     with pytest.raises(zconfig.ConfigError, match="explore_margin_m"):
-        PlannerSettings.from_config({"explore_margin_m": 15.0})
-    with pytest.raises(zconfig.ConfigError, match="replan"):
-        PlannerSettings.from_config({"replan": {"deviaton_m": 3}})
-    for bad in ({"unknown_cost": 0.5}, {"mission_radius_m": -1}, {"unknown_as": "maybe"},
-                {"pose_source": "gps"}, {"seed": 1.5}, {"budget_s": "fast"}, {"occupied_threshold": True}):
-        with pytest.raises(ValueError):
-            PlannerSettings.from_config(bad)
+        load({"explore_margin_m": 15.0})
+    with pytest.raises(zconfig.ConfigError, match=r"services\.global_planner\.replan setting\(s\) deviaton_m"):
+        load({"replan": {"deviaton_m": 3}})
+    for bad, says in [({"unknown_cost": 0.5}, "unknown_cost = 0.5: must be >= 1"),
+                      ({"mission_radius_m": -1}, "mission_radius_m = -1.0: must be > 0 m"),
+                      ({"unknown_as": "maybe"}, "unknown_as = 'maybe'"),
+                      ({"pose_source": "gps"}, "pose_source = 'gps': must be one of"),
+                      ({"seed": 1.5}, "seed = 1.5: expected an integer"),
+                      ({"budget_s": "fast"}, "budget_s = 'fast': expected a number"),
+                      ({"occupied_threshold": True}, "occupied_threshold = True: expected an integer"),
+                      ({"budget_s": math.inf}, "budget_s = inf: must be finite"),
+                      ({"replan": {"min_interval_s": math.inf}}, "replan.min_interval_s = inf: must be finite"),
+                      ({"replan": {"deviation_m": -1}}, "replan.deviation_m = -1.0: must be >= 0 m")]:
+        with pytest.raises(zconfig.ConfigError) as e:
+            load(bad)
+        assert f"services.global_planner.{says}" in str(e.value), str(e.value)
 
 
 # -- the rest of the core's decisions ----------------------------------------------------------

@@ -11,8 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from zenav import messages as m
+from zenav import settings as zsettings
+from zenav.config import ConfigError
 from zenav.services.ground_station import auth
 from zenav.services.ground_station import protocol as proto
+from zenav.services.ground_station.settings import GroundStationSettings
 from zenav.services.ground_station.view import (
     MAX_SCAN_POINTS,
     Outbox,
@@ -108,6 +111,28 @@ def test_bind_policy() -> None:
     with pytest.raises(auth.AuthError, match="at least"):
         auth.check_bind("0.0.0.0", "short")
     assert auth.check_bind("0.0.0.0", auth.new_token())
+
+
+def test_the_bind_policy_is_checked_when_the_settings_load() -> None:
+    """Before the bus opens: a non-loopback host without a token (or with a short one) is a
+    configuration error naming the key; a token file is read, and checked, at start."""
+    def load(**table):
+        return zsettings.load(GroundStationSettings, table, "services.ground_station")
+
+    assert load().host == "127.0.0.1" and load().token == ""
+    with pytest.raises(ConfigError, match=r"services\.ground_station\.token.*0\.0\.0\.0"):
+        load(host="0.0.0.0")
+    with pytest.raises(ConfigError, match="at least 16"):
+        load(token="short")
+    with pytest.raises(ConfigError, match="at least 16"):
+        load(host="0.0.0.0", token="short", token_file="gs.token")      # the inline token wins
+    assert load(host="0.0.0.0", token="a" * 16).token == "a" * 16
+    assert load(host="0.0.0.0", token_file="gs.token").token_file == "gs.token"
+    assert load(vehicles=["uav1", "uav-2"]).vehicles == ("uav1", "uav-2")
+    with pytest.raises(ConfigError, match="vehicle name"):
+        load(vehicles=["uav1", "bad/name"])
+    with pytest.raises(ConfigError, match="command_timeout_s"):
+        load(command_timeout_s=0.0)           # a Command could not carry it
 
 
 def test_token_and_origin_checks() -> None:

@@ -126,7 +126,7 @@ def test_flaser_beam_spacing_follows_the_beam_count():
     without the last beam (ACES, per tests/data/slam/README.md)."""
     import math
 
-    from zenav.services.lidar.carmen import _flaser_angles
+    from zenav.recording.carmen import _flaser_angles
     a = _flaser_angles(361)
     assert math.degrees(a[0]) == pytest.approx(-90) and math.degrees(a[-1]) == pytest.approx(90)
     assert math.degrees(a[1] - a[0]) == pytest.approx(0.5, abs=1e-4)

@@ -8,8 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from zenav import settings as zsettings
+from zenav.config import ConfigError
 from zenav.services.local_planner.planner import LocalPlanner, LocalPlannerConfig, ScanData, VehicleState
-from zenav.services.local_planner.policy import Mode, PolicyConfig
+from zenav.services.local_planner.policy import LinkLostAction, Mode, PolicyConfig
+from zenav.services.local_planner.settings import LocalPlannerSettings
 from zenav.services.local_planner.sim2d import Circle, Lidar2D, World2D
 from zenav.services.local_planner.vfh import VectorFieldHistogram, VfhStatus
 
@@ -137,23 +140,58 @@ def test_scan_gap_resets_the_avoidance_memory() -> None:
     assert not blocked_ahead(gap, 4.2, 3.0), "after a 2 s gap the memory is gone"
 
 
+def load(table: dict) -> LocalPlannerSettings:
+    return zsettings.load(LocalPlannerSettings, table, "services.local_planner")
+
+
 def test_config_from_toml_table() -> None:
     table = {
         "setpoint_ttl_s": 0.4,
-        "rate_hz": 10,  # the shell's own key
-        "vfh": {"safety_margin": 0.7},
-        "follower": {"cruise_speed": 1.0},
+        "tick_hz": 20,  # the shell's own keys
+        "peer": "base",
+        "vfh": {"safety_margin": 0.7, "blind_sectors_deg": [[170, -170]]},
+        "follower": {"cruise_speed": 1, "near_lookaheads": [1.5]},
         "policy": {"on_link_lost": "hold", "link_lost_land_after_s": False},
     }
-    cfg = LocalPlannerConfig.from_mapping(table, ignore=["rate_hz"])
+    cfg = load(table)
     assert cfg.setpoint_ttl_s == 0.4 and cfg.vfh.safety_margin == 0.7
-    assert cfg.follower.cruise_speed == 1.0
-    assert cfg.policy.on_link_lost.value == "hold" and cfg.policy.link_lost_land_after_s is None
-    assert LocalPlannerConfig.from_mapping({}) == LocalPlannerConfig()
-    with pytest.raises(ValueError, match="safety_marign"):
-        LocalPlannerConfig.from_mapping({"vfh": {"safety_marign": 0.7}})
-    with pytest.raises(ValueError, match="rate_hz"):
-        LocalPlannerConfig.from_mapping({"rate_hz": 10})
+    assert cfg.vfh.blind_sectors_deg == ((170.0, -170.0),)
+    assert cfg.follower.cruise_speed == 1.0 and cfg.follower.near_lookaheads == (1.5,)
+    assert cfg.policy.on_link_lost is LinkLostAction.HOLD and cfg.policy.link_lost_land_after_s is None
+    assert cfg.tick_hz == 20.0 and cfg.peer == "base"
+    assert isinstance(LocalPlanner(cfg).config, LocalPlannerConfig)
+    assert load({}) == LocalPlannerSettings()
+    assert load({}).tick_hz == 10.0 and load({}).peer is None  # the shell's effective defaults
+    with pytest.raises(ConfigError, match="safety_marign"):
+        load({"vfh": {"safety_marign": 0.7}})
+    with pytest.raises(ConfigError, match="rate_hz"):
+        load({"rate_hz": 10})
+    with pytest.raises(ConfigError, match=r"follower\.cruise_speed = 'wide'"):
+        load({"follower": {"cruise_speed": "wide"}})
+    with pytest.raises(ConfigError, match="on_link_lost"):
+        load({"policy": {"on_link_lost": "panic"}})
+    with pytest.raises(ConfigError, match="tick_hz"):
+        load({"tick_hz": 0})
+
+
+@pytest.mark.parametrize("raw,expected", [(False, None), ("never", None), (12, 12.0), (0, 0.0), (0.0, 0.0)])
+def test_link_lost_land_after_spellings(raw, expected) -> None:
+    """A number of seconds, or false / "never" for never.  0 is a number: land as soon as the
+    link is lost (the old reader took a 0 for false, by Python's 0 == False)."""
+    assert load({"policy": {"link_lost_land_after_s": raw}}).policy.link_lost_land_after_s == expected
+
+
+@pytest.mark.parametrize("raw", [True, "soon", -1.0, math.inf])
+def test_link_lost_land_after_refuses_other_values(raw) -> None:
+    with pytest.raises(ConfigError, match="link_lost_land_after_s"):
+        load({"policy": {"link_lost_land_after_s": raw}})
+
+
+def test_link_lost_land_after_zero_lands_at_once() -> None:
+    p = planner_with_path(link_lost_land_after_s=0.0)
+    p.update_link(True, 0.0)
+    p.update_link(False, 1.0)
+    assert p.step(scan(World2D(()), 1.0), state(1.0), 1.0).mode is Mode.LAND
 
 
 def test_wire_mode_and_histogram_fields() -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zenav.services.lidar.carmen import Relation
+from zenav.recording.carmen import Relation
 from zenav.services.mapper import bench
 from zenav.services.mapper.evaluate import relation_errors
 from zenav.services.mapper.slam import compose, relative

@@ -12,11 +12,11 @@ from mcap.reader import make_reader
 
 from zenav import messages as m
 from zenav.keys import Keys
+from zenav.recording.mcapio import McapRecorder, Record, RecordingError, peek_type, read_all
+from zenav.recording.replay import check_speed, replay, schedule
+from zenav.recording.schemas import json_schema
 from zenav.services.recorder import export
 from zenav.services.recorder.cli import main as cli_main
-from zenav.services.recorder.mcapio import McapRecorder, Record, RecordingError, peek_type, read_all
-from zenav.services.recorder.replay import check_speed, replay, schedule
-from zenav.services.recorder.schemas import json_schema
 
 K = Keys("uav1")
 

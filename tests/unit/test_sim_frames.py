@@ -9,8 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zenav.sim.autopilot import enu_to_ned, ned_to_enu, px4_custom_mode, yaw_enu_to_ned, yaw_ned_to_enu
+from zenav import settings as zsettings
+from zenav.config import ConfigError
+from zenav.sim.autopilot import Personality, enu_to_ned, ned_to_enu, px4_custom_mode, yaw_enu_to_ned, yaw_ned_to_enu
 from zenav.sim.runner import RunnerConfig, parse_host_port
+from zenav.sim.settings import PERSONALITIES, SimSettings
 from zenav.sim.world import clearance, load_world, parse_world, rasterize
 
 
@@ -39,6 +42,29 @@ def test_runner_options_are_validated() -> None:
         with pytest.raises(ValueError):
             RunnerConfig(**kwargs)
     assert RunnerConfig(time_scale=math.inf).time_scale == math.inf
+
+
+def test_sim_settings_read_host_ports_and_a_param_table() -> None:
+    def load(**table):
+        return zsettings.load(SimSettings, table, "services.sim")
+
+    assert PERSONALITIES == tuple(p.value for p in Personality)
+    st = load(mavlink_target=":14560", autopilot_params={"GUID_TIMEOUT": 2, "WPNAV_SPEED": 300.0})
+    assert st.mavlink_target == ("127.0.0.1", 14560) and st.mavlink_bind == ("127.0.0.1", 0)
+    assert st.params() == {"GUID_TIMEOUT": 2.0, "WPNAV_SPEED": 300.0}
+    # absent: the recommended values of the personality; an empty table: the personality's own
+    assert load().params() == {"GUID_TIMEOUT": 1.0}
+    assert load(personality="px4").params() == {}
+    assert load(autopilot_params={}).params() == {}
+    for table, match in (({"autopilot_params": {"GUID_TIMEOUT": "1"}}, "finite number"),
+                         ({"autopilot_params": {"GUID_TIMEOUT": True}}, "finite number"),
+                         ({"autopilot_params": 1.0}, "table"),
+                         ({"mavlink_target": "localhost"}, "HOST:PORT"),
+                         ({"mavlink_bind": "h:70000"}, "out of range"),
+                         ({"personality": "inav"}, "one of"),
+                         ({"truth_hz": 0.0}, "truth_hz")):
+        with pytest.raises(ConfigError, match=rf"services\.sim\..*{match}"):
+            load(**table)
 
 
 def test_clearance_to_the_truck() -> None:

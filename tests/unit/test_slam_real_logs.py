@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zenav.services.lidar.carmen import LaserRecord, OdomRecord, iter_log, read_lasers, read_relations
+from zenav.recording.carmen import LaserRecord, OdomRecord, iter_log, read_lasers, read_relations
 from zenav.services.mapper import bench
 from zenav.services.mapper.evaluate import relation_errors
 from zenav.testing import SLAM_DATA

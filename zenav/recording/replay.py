@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
-from zenav.services.recorder.mcapio import Record
+from zenav.recording.mcapio import Record
 
 
 def check_speed(speed: float) -> float:

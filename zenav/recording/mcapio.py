@@ -33,12 +33,15 @@ from mcap.writer import CompressionType, Writer
 
 from zenav import __version__ as ZENAV_VERSION  # noqa: N812
 from zenav import messages as m
-from zenav.services.recorder.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
-from zenav.services.recorder.settings import RecorderSettings
+from zenav.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
 
 PROFILE = "zenav"
 UNKNOWN_TYPE = "_unknown"
 MAX_RECORD_BYTES = 512 * 1024 * 1024
+#: defaults of the writer, which the recorder service's settings take as theirs
+FLUSH_PERIOD_S = 0.5
+COMPRESSIONS = ("zstd", "lz4", "none")
+COMPRESSION = "zstd"
 
 
 class RecordingError(ValueError):
@@ -99,8 +102,8 @@ class WriterStats:
 class McapRecorder:
     """Appends zenav samples to an MCAP file.  Not thread-safe: one writer thread owns it."""
 
-    def __init__(self, out: str | Path | BinaryIO, *, flush_period_s: float = RecorderSettings.flush_period_s,
-                 chunk_size: int = 1 << 20, compression: str = RecorderSettings.compression,
+    def __init__(self, out: str | Path | BinaryIO, *, flush_period_s: float = FLUSH_PERIOD_S,
+                 chunk_size: int = 1 << 20, compression: str = COMPRESSION,
                  clock: Callable[[], float] = time.monotonic,
                  metadata: dict[str, str] | None = None):
         if flush_period_s <= 0:
