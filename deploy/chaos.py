@@ -177,6 +177,26 @@ def _link_cuts(faults: list[dict]) -> list[tuple[float, float | None]]:
     return cuts
 
 
+def missing_ranges(seqs: list[int]) -> list[tuple[int, int]]:
+    """The sequence numbers absent from ``seqs`` (in arrival order), as inclusive ranges.  A
+    restarted publisher starts its sequence again: a number more than 5 below the highest of
+    the run that was seen already, or below all of it, starts a new run, judged on its own.  A
+    late sample (recovered after newer ones) fills its gap wherever it arrives."""
+    runs: list[set[int]] = []
+    top = low = 0
+    for s in seqs:
+        if not runs or (s < top - 5 and (s in runs[-1] or s < low)):
+            runs.append(set())
+            top = low = s
+        runs[-1].add(s)
+        top, low = max(top, s), min(low, s)
+    out: list[tuple[int, int]] = []
+    for r in runs:
+        u = sorted(r)
+        out += [(a + 1, b - 1) for a, b in zip(u, u[1:]) if b > a + 1]
+    return out
+
+
 def detect_delays(lost: list[float], cuts: list[tuple[float, float | None]]) -> list[float]:
     """Per cut the onboard noticed: seconds from the cut to the first fc/state stamped with
     ``ground_link`` lost (``lost``: those stamps).  The loss a cut caused is seen before the
@@ -245,22 +265,12 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
             fc_back_s[svc] = fc_link_back_after(states, k["t"], until)
     brake = [v for v in brake_s.values() if v is not None]
 
-    def gaps(seqs: list[int]) -> int:
-        u = sorted(set(seqs))
-        return 0 if not u else sum(b - a - 1 for a, b in zip(u, u[1:]) if b > a + 1)
-
-    # a restarted publisher starts its sequence again: count gaps per run of increasing seqs
-    def gaps_runs(seqs: list[int]) -> int:
-        total, run = 0, []
-        for s in seqs:
-            if run and s < run[-1] - 5:
-                total += gaps(run)
-                run = []
-            run.append(s)
-        return total + gaps(run)
-
-    missing = gaps_runs([s.seq for s in states]) + gaps_runs(poses)
-    missing += sum(v for k, v in mission.bus.counters.items() if k.startswith("rx_missed."))
+    gaps_state, gaps_pose = missing_ranges([s.seq for s in states]), missing_ranges(poses)
+    missed = {k.removeprefix("rx_missed."): int(v) for k, v in mission.bus.counters.items()
+              if k.startswith("rx_missed.") and v}
+    # a sample Zenoh reported missed on fc/state or slam/pose is one of their gaps already
+    missing = sum(b - a + 1 for a, b in gaps_state + gaps_pose) + \
+        sum(v for k, v in missed.items() if k not in ("fc/state", "slam/pose"))
     return {
         "detect_delay_s": round(max(detect), 3) if detect else None,
         "resume_delay_s": round(max(resume), 3) if resume else None,
@@ -269,6 +279,8 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         "fc_link_back_s": {k: None if v is None else round(v, 3) for k, v in fc_back_s.items()},
         "respawn_s": driver.respawn_times(),
         "samples_missing": int(missing),
+        # which: sequence ranges absent on the ground (first 20 per key), misses Zenoh reported
+        "samples_missing_detail": {"fc/state": gaps_state[:20], "slam/pose": gaps_pose[:20], "misses": missed},
         "speed_while_link_down_mps": round(during[len(during) // 2], 3) if during else None,
         "link_cuts": len(cuts),
     }
@@ -316,6 +328,9 @@ def run_chaos(args: argparse.Namespace) -> int:
     from zenav.testing import free_port
 
     sc = load_scenario(args.scenario)
+    if os.environ.get("RUST_LOG"):          # Zenoh's own log of this process (the ground observer)
+        import zenoh
+        zenoh.init_log_from_env_or("error")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     args.isolated = True

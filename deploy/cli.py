@@ -276,14 +276,13 @@ def cmd_cmd(args: argparse.Namespace, rest: list[str]) -> int:
     except (ValueError, m.MessageError) as exc:
         print(f"zenav cmd: {exc}", file=sys.stderr)
         return 2
+    from zenav import commands
     with _tool_bus(cfg) as bus:
-        replies = bus.query(keys.Keys(cfg.vehicle).fc_command, c, m.CommandReply,
-                            timeout_s=args.timeout + 2.0)
-    if not replies:
-        print(f"zenav cmd {a}: no reply from fc_bridge within {args.timeout + 2.0:.0f} s "
-              f"(is fc_bridge running for vehicle {cfg.vehicle!r}?)", file=sys.stderr)
+        r, attempts = commands.send(bus, keys.Keys(cfg.vehicle).fc_command, c)
+    if r is None:
+        print(f"zenav cmd {a}: no reply from fc_bridge within {args.timeout + commands.REPLY_MARGIN_S:.0f} s, "
+              f"{attempts} attempt(s) (is fc_bridge running for vehicle {cfg.vehicle!r}?)", file=sys.stderr)
         return 2
-    r = replies[0]
     print(f"{a}: {'ok' if r.success else 'REFUSED'}" + (f" ({r.reason})" if r.reason else ""))
     return 0 if r.success else 1
 

@@ -257,6 +257,7 @@ class Mission:
         self.optimal_path = np.zeros((0, 2))       # local frame
         self.flight_timeout_s = cfg.flight_timeout_s or FLIGHT_TIMEOUT_MIN_S
         self.mapper_at_takeoff: tuple[float | None, int | None] = (None, None)   # CPU s, scans
+        self.command_retries = 0                   # commands sent again after a lost reply
 
     def plan_reference(self) -> None:
         """The optimal route on the truth (for the report's path ratio) and the flight timeout
@@ -292,11 +293,15 @@ class Mission:
         self.say(f"[{self.obs.now():6.1f} s] phase: {phase}")
 
     def command(self, action: str, timeout_s: float, **kw: Any) -> m.CommandReply:
+        from zenav import commands
         req = m.Command(action=action, timeout_s=timeout_s, **kw)
-        replies = self.bus.query(self.keys.fc_command, req, m.CommandReply, timeout_s=timeout_s + 5.0)
-        if not replies:
-            return m.CommandReply(action=action, success=False, reason="no reply from fc_bridge")
-        return replies[0]
+        reply, attempts = commands.send(self.bus, self.keys.fc_command, req, wait_s=timeout_s + 5.0)
+        if attempts > 1:
+            self.command_retries += attempts - 1
+        if reply is None:
+            return m.CommandReply(action=action, success=False,
+                                  reason=f"no reply from fc_bridge ({attempts} attempt(s))")
+        return reply
 
     def wait(self, pred: Callable[[], bool], timeout_s: float, what: str, period_s: float = 0.1) -> None:
         deadline = time.monotonic() + timeout_s
@@ -461,6 +466,7 @@ class Mission:
             "path_length_m": round(path_len, 2),
             "replans": max(0, len({p.seq for p in o.paths}) - 1),
             "link_dropouts": link_drops,
+            "command_retries": self.command_retries,
             "samples_lost": missing + int(self.bus.counters.get("rx_missed.fc/state", 0)),
             "slam_error_m_median": round(float(np.median(slam_err)), 3) if len(slam_err) else None,
             "slam_error_m_max": round(float(slam_err.max()), 3) if len(slam_err) else None,

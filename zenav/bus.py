@@ -147,7 +147,10 @@ class Bus:
             pub = zext.declare_advanced_publisher(
                 self.session, key, priority=prio, express=exp,
                 congestion_control=zenoh.CongestionControl.DROP,
-                cache=zext.CacheConfig(max_samples=cache),
+                # the cache's replies (what a subscriber recovers after an outage) go as the
+                # samples went, and are never dropped for congestion: the link has just come back
+                cache=zext.CacheConfig(max_samples=cache, replies_config=zext.RepliesConfig(
+                    priority=prio, congestion_control=zenoh.CongestionControl.BLOCK, express=exp)),
                 sample_miss_detection=zext.MissDetectionConfig(heartbeat=RECOVERY_HEARTBEAT_S,
                                                                sporadic_heartbeat=None),
                 publisher_detection=True)

@@ -16,6 +16,7 @@ import queue
 import threading
 from typing import Any
 
+from zenav import commands
 from zenav import keys as zkeys
 from zenav import messages as msg
 from zenav.bus import Publisher
@@ -132,13 +133,13 @@ class GroundStationService(Service):
             self.reject("command", str(exc))
             return proto.reply(req.id, False, error=str(exc))
         self.count(f"commands.{req.action}")
-        replies = self.bus.query(Keys(vehicle).fc_command, cmd, msg.CommandReply,
-                                 timeout_s=self.command_timeout_s + 1.0)
-        if not replies:
+        r, attempts = commands.send(self.bus, Keys(vehicle).fc_command, cmd, wait_s=self.command_timeout_s + 1.0)
+        if attempts > 1:
+            self.count("command_retries", attempts - 1)
+        if r is None:
             return proto.reply(req.id, False, action=req.action,
                                error=f"no answer to {req.action} from {vehicle}'s fc_bridge "
                                      f"(is it running?)")
-        r = replies[0]
         self.log.info("command %s to %s: %s %s", req.action, vehicle,
                       "ok" if r.success else "REFUSED", r.reason)
         return proto.reply(req.id, r.success, action=r.action, reason=r.reason,

@@ -40,3 +40,13 @@ def test_a_flap_the_link_rode_out_is_not_matched_to_a_later_loss():
     assert [round(d, 2) for d in detect_delays(lost, cuts)] == [1.02, 1.05]
     # the outage still running at the end of the run
     assert [round(d, 2) for d in detect_delays([41.0], [(40.0, None)])] == [1.0]
+
+
+def test_missing_samples_are_ranges_and_late_recovered_ones_fill_their_gap():
+    from zenav.deploy.chaos import missing_ranges
+    assert missing_ranges([0, 1, 2, 5, 6, 9]) == [(3, 4), (7, 8)]
+    # an outage's samples recovered after the first live one: nothing missing
+    assert missing_ranges([0, 1, 2, 40, 3, 4, 5] + list(range(6, 40)) + [41]) == []
+    # a restarted publisher counts from 0 again: each run is judged alone
+    assert missing_ranges([0, 1, 2, 3, 10, 11, 0, 1, 3]) == [(4, 9), (2, 2)]
+    assert missing_ranges([]) == []
