@@ -269,8 +269,9 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     missed = {k.removeprefix("rx_missed."): int(v) for k, v in mission.bus.counters.items()
               if k.startswith("rx_missed.") and v}
     # a sample Zenoh reported missed on fc/state or slam/pose is one of their gaps already
+    st_label, pose_label = (mission.keys.area_name(k) for k in (mission.keys.fc_state, mission.keys.slam_pose))
     missing = sum(b - a + 1 for a, b in gaps_state + gaps_pose) + \
-        sum(v for k, v in missed.items() if k not in ("fc/state", "slam/pose"))
+        sum(v for k, v in missed.items() if k not in (st_label, pose_label))
     return {
         "detect_delay_s": round(max(detect), 3) if detect else None,
         "resume_delay_s": round(max(resume), 3) if resume else None,
@@ -280,7 +281,7 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         "respawn_s": driver.respawn_times(),
         "samples_missing": int(missing),
         # which: sequence ranges absent on the ground (first 20 per key), misses Zenoh reported
-        "samples_missing_detail": {"fc/state": gaps_state[:20], "slam/pose": gaps_pose[:20], "misses": missed},
+        "samples_missing_detail": {st_label: gaps_state[:20], pose_label: gaps_pose[:20], "misses": missed},
         "speed_while_link_down_mps": round(during[len(during) // 2], 3) if during else None,
         "link_cuts": len(cuts),
     }

@@ -28,6 +28,7 @@ import zenoh.ext as zext
 
 from zenav import messages as m
 from zenav.config import ConfigError
+from zenav.keys import Keys
 from zenav.log import RateLimited
 
 M = TypeVar("M", bound=m.Message)
@@ -172,7 +173,7 @@ class Bus:
         ``recover=True``: an advanced subscriber that fetches, from publishers declared with
         ``cache``, the samples it missed (late join, link outage); samples that could not be
         recovered (cache too small) are counted as ``rx_missed.<name>``."""
-        label = name or key.rsplit("/", 2)[-2] + "/" + key.rsplit("/", 1)[-1]
+        label = name or Keys.area_name(key)
         kinds = (types,) if isinstance(types, type) else tuple(types)
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -49,6 +49,8 @@ TABLE: tuple[KeyInfo, ...] = (
             "arm, disarm, takeoff, land, hold, goto; replies success or reason"),
     KeyInfo("local/setpoint", (m.Setpoint,), "pub", "local_planner", "onboard", "control",
             "ENU velocity + yaw rate with a time-to-live"),
+    KeyInfo("local/progress", (m.Progress,), "pub", "local_planner", "onboard", "control",
+            "mode and seconds without progress along the path, 2 Hz: the global planner replans out of a trap"),
     KeyInfo("local/histogram", (m.Histogram,), "pub", "local_planner", "onboard", "bulk",
             "VFH polar histogram, blocked sectors, chosen direction"),
     KeyInfo("local/target", (m.LocalTarget,), "pub", "fc_bridge", "onboard", "control",
@@ -95,6 +97,8 @@ class Keys:
     @property
     def setpoint(self) -> str: return self._k("local/setpoint")
     @property
+    def progress(self) -> str: return self._k("local/progress")
+    @property
     def histogram(self) -> str: return self._k("local/histogram")
     @property
     def local_target(self) -> str: return self._k("local/target")
@@ -114,6 +118,11 @@ class Keys:
     def sim_truth(self) -> str: return self._k("sim/truth")
     @property
     def sim_events(self) -> str: return self._k("sim/events")
+
+    @staticmethod
+    def area_name(key: str) -> str:
+        """``zenav/uav1/fc/state`` -> ``fc/state``: how counters and reports name a key."""
+        return "/".join(key.split("/")[-2:])
 
     def health(self, service: str) -> str:
         return self._k(f"health/{check_name(service, 'service name')}")

@@ -548,15 +548,28 @@ class VehicleState(Message):
 @dataclass(kw_only=True)
 class Setpoint(Message):
     """``local/setpoint``: ENU velocity + yaw rate with a time-to-live.  fc_bridge turns an
-    expired setpoint into zero velocity (brake and hover)."""
+    expired setpoint into zero velocity (brake and hover).  v2: ``stalled_s`` moved to
+    :class:`Progress` (a replan request does not travel inside a control message)."""
     TYPE = "setpoint"
+    VERSION = 2
     seq: int = spec(Int(0), default=0)
     velocity: tuple[float, float, float] = spec(Vec(3, -20.0, 20.0), default=(0.0, 0.0, 0.0))
     yaw_rate: float = spec(Float(-6.0, 6.0), default=0.0)
     ttl_s: float = spec(Float(0.01, 5.0), default=0.5)
     mode: str = spec(Str(16, SETPOINT_MODES), default="hold")
     reason: str = spec(REASON, default="")
-    stalled_s: float = spec(Float(0.0, 1e6), default=0.0)   # following without progress (VFH trap)
+
+
+@register
+@dataclass(kw_only=True)
+class Progress(Message):
+    """``local/progress``: how the local planner is getting on along the path, at 2 Hz: its
+    mode, and ``stalled_s``, how long it has followed without progress (a VFH trap; 0 while it
+    moves on).  The global planner replans out of a trap on it; the ground station shows it."""
+    TYPE = "progress"
+    seq: int = spec(Int(0), default=0)
+    mode: str = spec(Str(16, SETPOINT_MODES), default="hold")
+    stalled_s: float = spec(Float(0.0, 1e6), default=0.0)
 
 
 @register

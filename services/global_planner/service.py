@@ -1,7 +1,7 @@
 """global_planner service shell: map + vehicle position + goal -> ``path/global``.
 
 Keys: subscribes ``map/grid`` (deltas; the full grid by query on start and after a gap),
-``fc/state`` or ``slam/pose`` (vehicle position), ``mission/goal``, ``local/setpoint``
+``fc/state`` or ``slam/pose`` (vehicle position), ``mission/goal``, ``local/progress``
 (a local planner stuck in a VFH trap asks for a replan through ``stalled_s``),
 ``slam/correction`` (a loop closure moved the map: handed to the core once the map copy holds
 the delta that completes it, and re-plans if the map moved under the path); watches the
@@ -68,7 +68,7 @@ class GlobalPlannerService(Service):
         self.bus.subscribe(self.keys.map_grid, msg.GridDelta, lambda d, k: self._put("delta", d))
         # recover: a restarted planner fetches the operator's current goal from the publisher's cache
         self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g), recover=True)
-        self.bus.subscribe(self.keys.setpoint, msg.Setpoint, lambda s, k: self._put("setpoint", s))
+        self.bus.subscribe(self.keys.progress, msg.Progress, lambda s, k: self._put("progress", s))
         self.bus.subscribe(self.keys.slam_correction, msg.SlamCorrection, lambda c, k: self._put("correction", c))
         self._correction: msg.SlamCorrection | None = None    # received, its map not yet all in
         self.link = LinkMonitor(self.bus, self.keys, self.settings.peer,
@@ -156,7 +156,7 @@ class GlobalPlannerService(Service):
             self._correction = item
             self.count("corrections")
             return self._corrected(now)
-        if kind == "setpoint":
+        if kind == "progress":
             d = self.core.set_stalled(item.stalled_s, now)
             if d.replan:
                 self.count("stall_replans")

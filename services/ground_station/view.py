@@ -14,7 +14,8 @@ Events (server -> page), all with ``"vehicle"``:
     path       {seq, goal_id, points, planner, cost_m}
     plan       {goal_id, state, code, reason, path_seq}   path/status: the planner's typed outcome
                                              (code, e.g. goal_blocked) and its reason text
-    setpoint   {velocity, yaw_rate, mode, reason, stalled_s}
+    setpoint   {velocity, yaw_rate, mode, reason}
+    progress   {mode, stalled_s}
     histogram  {alpha, magnitudes, blocked, chosen, target}
     scan       {points: [[x, y], ...]}       world frame, at most MAX_SCAN_POINTS
     map        {kind: full|delta, epoch, seq, base_seq, resolution, tile, part, parts,
@@ -49,7 +50,7 @@ TRAIL_LEN = 2000
 TRAIL_MIN_STEP_M = 0.05
 POSE_SOURCES = (m.VehicleState.TYPE, m.Pose.TYPE, m.SimTruth.TYPE)   # best first
 POSE_STALE_S = 1.0
-COALESCED = ("state", "pose", "setpoint", "histogram", "scan", "health", "plan", "path", "goal", "slam")
+COALESCED = ("state", "pose", "setpoint", "progress", "histogram", "scan", "health", "plan", "path", "goal", "slam")
 MAX_PENDING_DELTAS = 64
 FULL_MAP_PART_TILES = 1024     # tiles per page event of a full map
 STATE_FIELDS = ("seq", "armed", "mode", "landed", "position", "velocity", "yaw", "yaw_rate",
@@ -213,9 +214,12 @@ class VehicleView:
             out.append(ev)
         elif isinstance(msg, m.Setpoint):
             ev = {"t": "setpoint", "vehicle": v, "velocity": [_r(c) for c in msg.velocity],
-                  "yaw_rate": _r(msg.yaw_rate), "mode": msg.mode, "reason": msg.reason,
-                  "stalled_s": _r(msg.stalled_s)}
+                  "yaw_rate": _r(msg.yaw_rate), "mode": msg.mode, "reason": msg.reason}
             self.latest["setpoint"] = ev
+            out.append(ev)
+        elif isinstance(msg, m.Progress):
+            ev = {"t": "progress", "vehicle": v, "mode": msg.mode, "stalled_s": _r(msg.stalled_s)}
+            self.latest["progress"] = ev
             out.append(ev)
         elif isinstance(msg, m.Histogram):
             ev = {"t": "histogram", "vehicle": v, "alpha": msg.alpha,

@@ -33,6 +33,8 @@ class LocalPlannerService(Service):
     def configure(self) -> None:
         st: LocalPlannerSettings = self.settings
         self.setpoint_pub = self.bus.publisher(self.keys.setpoint, msg.Setpoint)
+        self.progress_pub = self.bus.publisher(self.keys.progress, msg.Progress)
+        self._progress_due = 0.0
         self.hist_pub = self.bus.publisher(self.keys.histogram, msg.Histogram, bulk=True)
         self.planner = LocalPlanner(st)
         self.tick_s = 1.0 / st.tick_hz
@@ -106,8 +108,13 @@ class LocalPlannerService(Service):
             self._seq += 1
             self.setpoint_pub.put(msg.Setpoint(
                 seq=self._seq, velocity=(out.vx, out.vy, out.vz), yaw_rate=out.yaw_rate,
-                ttl_s=out.ttl_s, mode=out.wire_mode, reason=out.reason[:512],
-                stalled_s=min(out.stalled_s, 1e6) if math.isfinite(out.stalled_s) else 0.0))
+                ttl_s=out.ttl_s, mode=out.wire_mode, reason=out.reason[:512]))
+            now = time.monotonic()
+            if now >= self._progress_due:
+                self._progress_due = now + 1.0 / self.settings.progress_hz
+                self.progress_pub.put(msg.Progress(
+                    seq=self._seq, mode=out.wire_mode,
+                    stalled_s=min(out.stalled_s, 1e6) if math.isfinite(out.stalled_s) else 0.0))
             if hist is not None:
                 self.hist_pub.put(hist)
             self.detail = f"{out.wire_mode}: {out.reason[:120]}"

@@ -21,5 +21,7 @@ class LocalPlannerSettings(LocalPlannerConfig):
 
     tick_hz: float = setting(10.0, "setpoints keep flowing at this rate when scans stop (and then brake)",
                              unit="Hz", gt=0)
+    progress_hz: float = setting(2.0, "how often local/progress (mode, seconds without progress) goes out",
+                                 unit="Hz", gt=0, le=50)
     peer: str | None = setting(None, "the host whose router token is the ground link",
                                doc_default='the other host: "ground" (on "ground": "onboard")')

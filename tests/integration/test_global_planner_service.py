@@ -121,4 +121,18 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     corr.put(m.SlamCorrection(seq=2, loop_closures=2, keyframes=41, shift_m=0.9, newest_shift_m=0.4,
                               region=(40.0, 40.0, 60.0, 50.0), map_seq=mseq[0], trajectory=np.zeros((0, 3), np.float32)))
     assert not wait_for(lambda: len(paths) > n, 2.0)
+
+    # The local planner reports on local/progress that it has made no progress for longer than
+    # stalled_replan_s (8 s, a VFH trap): one replan, not one per report; a new stall, another.
+    progress = bus.publisher(K.progress, m.Progress)
+    n = len(paths)
+    for stalled in (2.0, 8.5, 9.0, 9.5):
+        progress.put(m.Progress(mode="follow", stalled_s=stalled))
+    assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
+    st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
+    assert st.reason.startswith("stalled"), st
+    assert not wait_for(lambda: len(paths) > n + 1, 2.0)
+    progress.put(m.Progress(mode="follow", stalled_s=0.0))
+    progress.put(m.Progress(mode="avoid", stalled_s=8.2))
+    assert wait_for(lambda: len(paths) > n + 1, 10.0), procs.output(svc)[-2000:]
     assert svc.poll() is None

@@ -29,6 +29,7 @@ def samples() -> dict[str, m.Message]:
                        ground_link="up", statustext="EKF3 IMU0 is using GPS"),
         m.Setpoint(seq=9, velocity=(1.0, 0.2, 0.0), yaw_rate=0.1, ttl_s=0.3, mode="avoid",
                    reason="obstacle 2.1 m at 10 deg"),
+        m.Progress(seq=9, mode="follow", stalled_s=3.5),
         m.Pose(seq=4, x=1.5, y=-0.5, yaw=-3.0, covariance=np.eye(3) * 0.01, quality=0.93,
                scan_stamp=1700000000.0),
         m.LocalTarget(seq=1766361600123, active=True, position=(10.0, 0.0, 1.8)),

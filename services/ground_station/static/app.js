@@ -12,7 +12,7 @@
   const S = {                      // everything shown for the selected vehicle
     vehicle: params.get("vehicle") || "", vehicles: [],
     map: null,                     // {epoch, seq, res, tile, tiles, chunks, box, complete, drawn}
-    pose: null, trail: [], path: null, scan: null, setpoint: null, histogram: null,
+    pose: null, trail: [], path: null, scan: null, setpoint: null, progress: null, histogram: null,
     goal: null, state: null, plan: null, health: {}, slam: null,
     counts: { pose: 0, map: 0, path: 0, state: 0, scan: 0, reply: 0, errors: 0 },
   };
@@ -61,6 +61,7 @@
       case "path": S.path = ev; S.counts.path++; break;
       case "plan": onPlan(ev); break;
       case "setpoint": S.setpoint = ev; showSetpoint(); break;
+      case "progress": S.progress = ev; showSetpoint(); break;
       case "histogram": S.histogram = ev; drawHistogram(); break;
       case "scan": S.scan = ev.points; S.counts.scan++; break;
       case "goal": S.goal = ev; break;
@@ -72,7 +73,7 @@
   }
 
   function resetVehicle() {
-    Object.assign(S, { map: null, pose: null, trail: [], path: null, scan: null, setpoint: null,
+    Object.assign(S, { map: null, pose: null, trail: [], path: null, scan: null, setpoint: null, progress: null,
                        histogram: null, goal: null, state: null, plan: null, health: {}, slam: null });
     view.auto = true;
     showState(); showSetpoint(); showHealth(); drawHistogram(); showSlam();
@@ -264,7 +265,8 @@
   }
   function showSetpoint() {
     const sp = S.setpoint;
-    setText("setpoint", sp ? `${sp.mode} ${fmt(sp.velocity[0])}, ${fmt(sp.velocity[1])}, ${fmt(sp.velocity[2])} m/s` : "–");
+    const stall = S.progress && S.progress.stalled_s >= 1 ? ` (no progress for ${fmt(S.progress.stalled_s)} s)` : "";
+    setText("setpoint", sp ? `${sp.mode} ${fmt(sp.velocity[0])}, ${fmt(sp.velocity[1])}, ${fmt(sp.velocity[2])} m/s${stall}` : "–");
   }
   function onPlan(ev) {
     S.plan = ev;
