@@ -226,8 +226,9 @@ class FaultProxy:
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread:
-            self._thread.join(timeout=2.0)
+        for t in (self._thread, self._schedule_thread):   # a schedule stops at its next step
+            if t is not None:
+                t.join(timeout=2.0)
         with self._lock:
             for c in list(self._conns):
                 self._close(c)
@@ -404,7 +405,3 @@ class FaultProxy:
             pass
         s.close()
 
-    @property
-    def connections(self) -> int:
-        with self._lock:
-            return len(self._conns)

@@ -194,7 +194,6 @@ class TwoHosts:
             ns = f"{PREFIX}-{os.getpid()}-{seq}-{n}"
             ifname = f"zv{os.getpid() % 10**6}s{seq % 1000}{'ab'[i]}"      # <= 15 characters
             self.hosts[n] = Host(n, ns, ifname, str(hosts[i]), net.prefixlen)
-        self.created = False
 
     def __getitem__(self, name: str) -> Host:
         return self.hosts[name]
@@ -213,7 +212,6 @@ class TwoHosts:
         try:
             for h in (a, b):
                 _ip("netns", "add", h.ns)
-                self.created = True
                 _ip("-n", h.ns, "link", "set", "lo", "up")
             _ip("link", "add", a.ifname, "netns", a.ns, "type", "veth",
                 "peer", "name", b.ifname, "netns", b.ns)
@@ -232,7 +230,6 @@ class TwoHosts:
         for h in self.hosts.values():
             if h.ns in existing:
                 delete_namespace(h.ns)
-        self.created = False
 
     # ---------------------------------------------------------------- the link
     def _set_link(self, state: str, host: str | None) -> None:

@@ -201,7 +201,6 @@ class Child:
     started_at: float = 0.0
     next_start: float = 0.0
     backoff: float = BACKOFF_INITIAL_S
-    last_exit: int | None = None
 
 
 class Supervisor:
@@ -227,9 +226,6 @@ class Supervisor:
         line = (f"{time.strftime('%H:%M:%S')} {child.spec.name:<24} {state:<8} pid={pid} "
                 f"restarts={child.restarts}" + (f"  {detail}" if detail else ""))
         print(line, file=self.out, flush=True)
-
-    def status_lines(self) -> list[str]:
-        return [f"{c.spec.name:<24} {c.state:<8} restarts={c.restarts}" for c in self.children]
 
     # ---------------------------------------------------------------- start/stop
     def _spawn(self, child: Child) -> None:
@@ -281,7 +277,6 @@ class Supervisor:
                     if now - c.started_at > HEALTHY_RESET_S:
                         c.backoff = BACKOFF_INITIAL_S
                     continue
-                c.last_exit = rc
                 if self.stopping.is_set():
                     continue
                 c.next_start = now + c.backoff

@@ -223,10 +223,6 @@ class UdpLink:
         """Encoder used to build messages (``link.mav.heartbeat_encode(...)``)."""
         return self._enc
 
-    @property
-    def peers(self) -> list[tuple[str, int]]:
-        return list(self._peers)
-
     def _setup_signing(self, m: mavlink.MAVLink) -> None:
         m.signing.secret_key = self._key
         m.signing.link_id = 0

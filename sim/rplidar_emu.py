@@ -178,10 +178,6 @@ class EmulatedRPLidar:
                 self._open_pty()
         self._wake()
 
-    @property
-    def plugged(self) -> bool:
-        return self._master is not None
-
     # ------------------------------------------------------------------ test hooks
     def inject_garbage(self, data: bytes | int, seed: int = 0) -> None:
         """Write ``data`` (or that many random bytes) into the stream at the next chance."""

@@ -259,10 +259,6 @@ class Simulator:
         """Simulation time [s]."""
         return self._time
 
-    @property
-    def physics_dt(self) -> float:
-        return self._dt
-
     def command(self, cmd: VehicleCommand) -> None:
         """Set what the airframe does from now on (motor state and guidance setpoint)."""
         with self._lock:

@@ -18,7 +18,7 @@
 
 Missing keys take the defaults below; unknown top-level tables are an error (a typo must
 not silently fall back to a default), and so are unknown keys of a service's table (each
-service names its settings, :func:`check_keys`).
+service's settings class names its keys: :func:`zenav.settings.load`).
 """
 
 from __future__ import annotations
@@ -58,15 +58,6 @@ def data_dir() -> Path:
         return Path(os.environ["ZENAV_DATA"])
     base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
     return Path(base) / "zenav"
-
-
-def check_keys(table: dict[str, Any], known: Iterable[str], where: str) -> None:
-    """Refuse keys of ``table`` that are not in ``known``: a typo in a setting must not fall
-    back to its default silently."""
-    unknown = sorted(set(table) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown {where} setting(s) {', '.join(unknown)} "
-                          f"(known: {', '.join(sorted(known))})")
 
 
 def coerce(value: Any, like: Any, where: str) -> Any:

@@ -147,11 +147,6 @@ class MapCopy:
         """A map is held (at least one tile)."""
         return self.seq is not None and bool(self.tiles)
 
-    @property
-    def cell_bytes(self) -> int:
-        """Bytes of the tiles held."""
-        return len(self.tiles) * self.tile * self.tile
-
     def tile_bounds(self) -> tuple[int, int, int, int] | None:
         """Bounding box of the known tiles ``(ix0, iy0, ix1, iy1)``, inclusive."""
         return None if self._box is None else (self._box[0], self._box[1], self._box[2], self._box[3])

@@ -28,7 +28,6 @@ import argparse
 import logging
 import os
 import signal
-import socket
 import threading
 import time
 from collections import Counter
@@ -263,5 +262,3 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
     return status
 
 
-def hostname() -> str:
-    return socket.gethostname()

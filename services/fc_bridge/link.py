@@ -17,13 +17,12 @@ class LinkMonitor:
         self.last_beat: float | None = None
         self.lost_count = 0
         self.up_count = 0
-        self.lost_since: float | None = None
 
     def beat(self, now: float) -> str | None:
         """A heartbeat from the autopilot.  Returns ``"up"`` on a transition, else None."""
         self.last_beat = now
         if self.state != "up":
-            self.state, self.lost_since = "up", None
+            self.state = "up"
             self.up_count += 1
             return "up"
         return None
@@ -31,7 +30,7 @@ class LinkMonitor:
     def update(self, now: float) -> str | None:
         """Call periodically.  Returns ``"lost"`` on the transition, else None."""
         if self.state == "up" and self.last_beat is not None and now - self.last_beat > self.timeout_s:
-            self.state, self.lost_since = "lost", now
+            self.state = "lost"
             self.lost_count += 1
             return "lost"
         return None

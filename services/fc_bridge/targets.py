@@ -11,8 +11,6 @@ import enum
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from zenav.services.fc_bridge.frames import FrameError, enu_to_ned, yaw_enu_to_ned, yaw_rate_enu_to_ned
 
 MAV_FRAME_LOCAL_NED = 1
@@ -95,11 +93,3 @@ def position_target(position_enu: object, yaw_enu: float | None = None) -> Local
                           kind="position")
 
 
-def decode_target(type_mask: int, position_ned: object, velocity_ned: object) -> dict[str, np.ndarray | None]:
-    """What a mask makes the autopilot use (for tests and logs): NED position / velocity or None."""
-    out: dict[str, np.ndarray | None] = {"position": None, "velocity": None}
-    if not type_mask & int(POSITION):
-        out["position"] = np.asarray(position_ned, float)
-    if not type_mask & int(VELOCITY):
-        out["velocity"] = np.asarray(velocity_ned, float)
-    return out

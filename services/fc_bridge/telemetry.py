@@ -65,7 +65,6 @@ class Snapshot:
     mode: str = "UNKNOWN"
     system_status: int = 0
     landed: str = "undefined"
-    landed_stamp: float | None = None
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     position_stamp: float | None = None
@@ -131,7 +130,6 @@ class Telemetry:
         self.own_system = own_system
         self._cond = threading.Condition()
         self._s = Snapshot(system=target_system)
-        self._locked_sys = target_system
         self.statustexts: collections.deque[StatusText] = collections.deque(maxlen=history)
         self.acks: collections.deque[Ack] = collections.deque(maxlen=history)
         self.counters: collections.Counter[str] = collections.Counter()
@@ -175,12 +173,6 @@ class Telemetry:
 
     def on_heartbeat(self, fn: Callable[[Snapshot], None]) -> None:
         self._heartbeat_listeners.append(fn)
-
-    def reset_lock(self) -> None:
-        """Forget the locked autopilot identity (a different vehicle may answer after a reconnect)."""
-        with self._cond:
-            if self._locked_sys is None:
-                self._s = replace(self._s, system=None, component=None)
 
     # ------------------------------------------------------------------ intake
     def handle(self, msg: Any) -> str | None:
@@ -244,7 +236,7 @@ class Telemetry:
                        roll=wrap_pi(m.roll), pitch=wrap_pi(m.pitch), attitude_stamp=now)
 
     def _ext_state(self, m: Any, now: float) -> Snapshot | None:
-        return replace(self._s, landed=LANDED.get(int(m.landed_state), "undefined"), landed_stamp=now)
+        return replace(self._s, landed=LANDED.get(int(m.landed_state), "undefined"))
 
     def _sys_status(self, m: Any, now: float) -> Snapshot | None:
         volts = m.voltage_battery / 1000.0 if m.voltage_battery not in (0xFFFF, -1) else 0.0

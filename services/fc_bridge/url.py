@@ -18,8 +18,6 @@ import re
 from dataclasses import dataclass
 
 DEFAULT_BAUD = 115200
-STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600,
-                  1000000, 1500000, 2000000, 3000000)
 _HOST_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 

@@ -1044,4 +1044,3 @@ def make_planner(name: str, **overrides: object) -> RRTStarPlanner:
     return RRTStarPlanner(name, replace(base, **overrides))  # type: ignore[arg-type]
 
 
-PlannerFactory = Callable[..., RRTStarPlanner]

@@ -439,15 +439,6 @@ class ValidityChecker:
         ox, oy, res = self._o
         return float(kernels.path_cost(self._unknown, self.unknown_cost, ox, oy, res, p))
 
-    def first_blocked_segment(self, path: np.ndarray) -> int:
-        """Index of the first blocked segment of a path, or -1 if the path is free."""
-        p = np.asarray(path, dtype=float).reshape(-1, 2)
-        if len(p) < 2:
-            return -1 if len(p) == 0 or self.points_valid(p)[0] else 0
-        ok = self.segments_valid(p[:-1], p[1:])
-        bad = np.flatnonzero(~ok)
-        return int(bad[0]) if len(bad) else -1
-
     def convex_corners(self) -> np.ndarray:
         """ENU positions (K, 2) of convex corners of the blocked region, nudged into free space.
 

@@ -187,11 +187,6 @@ def segment_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.hypot(*(pts - closest).transpose(2, 0, 1))
 
 
-def point_polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance (K,) from each point to an (N, 2) polyline, metres."""
-    return segment_distances(points, path).min(axis=1)
-
-
 def segment_clearance(path: np.ndarray, checker: ValidityChecker) -> np.ndarray:
     """Smallest guaranteed clearance (m) along each segment of a path, sampled every 2 cells.
 

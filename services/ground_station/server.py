@@ -49,7 +49,6 @@ class Client:
     ws: web.WebSocketResponse
     vehicle: str
     outbox: Outbox = field(default_factory=Outbox)
-    wake: asyncio.Event = field(default_factory=asyncio.Event)
     sent: int = 0
     rejected: int = 0
     window_start: float = 0.0

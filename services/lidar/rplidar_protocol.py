@@ -580,11 +580,6 @@ def _longest_run(flags: np.ndarray) -> tuple[int, int]:
 
 # --------------------------------------------------------------------------- express scan
 
-def capsule_checksum(body: np.ndarray | bytes) -> int:
-    """XOR of capsule bytes 2..83."""
-    arr = np.frombuffer(body, np.uint8) if isinstance(body, (bytes, bytearray)) else body
-    return int(np.bitwise_xor.reduce(arr[2:CAPSULE_LEN]))
-
 
 def encode_capsule(start_angle_deg: float, dist_mm: np.ndarray,
                    dtheta_deg: np.ndarray | None = None, new_scan: bool = False) -> bytes:

@@ -41,7 +41,6 @@ import numpy as np
 from zenav.services.mapper.settings import GridParams, SlamConfig
 from zenav.services.mapper.settings import logodds as logodds  # re-exported: it moved with GridParams
 
-UNKNOWN_INT8 = np.int8(-1)
 DEFAULT_TILE = SlamConfig.grow_chunk
 
 # geometry vector of a grid, shared by every kernel (int64): tile shift, index origin and
@@ -577,10 +576,6 @@ class OccupancyGrid:
             blocks[txy[:, 1] - y0 // t, txy[:, 0] - x0 // t] = self._pool[:n]
         return out
 
-    def probability(self) -> np.ndarray:
-        """Occupancy probability per cell of the dense view (float32, 0.5 where unknown)."""
-        return (1.0 - 1.0 / (1.0 + np.exp(self.logodds))).astype(np.float32)
-
     def to_int8(self) -> np.ndarray:
         """Dense view in the zenav convention: -1 unknown, 0..100 percent; ``[iy, ix]``."""
         ny, nx = self.shape
@@ -593,12 +588,6 @@ class OccupancyGrid:
             txy = self._txy[:n]
             blocks[txy[:, 1] - y0 // t, txy[:, 0] - x0 // t] = self.int8_tiles(np.arange(n))
         return out
-
-    def reset_marks(self) -> None:
-        """Drop the per-scan update bookkeeping (the scan stamp keeps counting, so what a
-        publisher saw stays seen)."""
-        self._marks[:] = 0
-        self._tstamp[:] = -1
 
     # ---- construction from stored data
     @classmethod

@@ -91,13 +91,10 @@ class LikelihoodImage:
 
     def pyramid(self) -> list[np.ndarray]:
         """Levels 0..MAX_DEPTH (level 0 is the image), each padded by :attr:`pad` cells; built on
-        first use, kept until :meth:`drop_pyramid` (a cache of recent submaps holds them)."""
+        first use and kept with the image (a cache of recent submaps holds them)."""
         if self._pyramid is None:
             self._pyramid = _build_pyramid(self.image, MAX_DEPTH)
         return self._pyramid
-
-    def drop_pyramid(self) -> None:
-        self._pyramid = None
 
 
 @nb.njit(cache=True)
