@@ -28,39 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from zenav import DEFAULT_VEHICLE
 from zenav import config as zconfig
+from zenav import tools
 
 DEFAULT_GOTO_ALT_M = 1.8     # the mission altitude default (issue 12)
 
 
 # ----------------------------------------------------------------------------- helpers
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="host config TOML (default: built-in single-host defaults)")
-    p.add_argument("--vehicle", default=None, help=f"vehicle name (default {DEFAULT_VEHICLE})")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set services.lidar.source=replay")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="router endpoint for this command (overrides bus.connect)")
-
-
-def _load_cfg(args: argparse.Namespace, extra: Sequence[str] = ()) -> zconfig.HostConfig:
-    over = list(args.overrides) + list(extra)
-    if getattr(args, "connect", None):
-        over.append("bus.connect=" + json.dumps(args.connect))
-    return zconfig.load(args.config, over, vehicle=args.vehicle)
-
-
-def _tool_bus(cfg: zconfig.HostConfig, timeout_ms: int = 3000):
-    """A short-lived client session for CLI tools: fails fast when no router is up."""
-    from zenav.bus import Bus, BusConfig
-    bc = BusConfig.from_section(cfg.bus, connect_timeout_ms=timeout_ms)
-    try:
-        return Bus(bc)
-    except Exception as exc:
-        raise SystemExit(f"zenav: cannot reach a router at {', '.join(bc.connect)} ({exc}).\n"
-                         f"Is `zenav router` (or `zenav up ...`) running?") from None
+# the options, config and bus every command shares (zenav/tools.py)
+_common, _load_cfg, _tool_bus = tools.common_arguments, tools.load_config, tools.tool_bus
 
 
 # ----------------------------------------------------------------------------- run / router / up

@@ -23,26 +23,20 @@ from pathlib import Path
 from typing import Any
 
 from zenav import keys as zkeys
+from zenav import tools
 from zenav.services.recorder.settings import RecorderSettings
-
-
-def _deploy_cli() -> Any:
-    from zenav.deploy import cli as dcli
-    return dcli
-
 
 # ------------------------------------------------------------------------------ record
 
 def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
     from zenav.recording.mcapio import McapRecorder
     from zenav.services.recorder.live import LiveRecorder, default_path
-    dcli = _deploy_cli()
-    cfg = dcli._load_cfg(args)
+    cfg = tools.load_config(args)
     out = Path(args.out) if args.out else default_path("recordings", cfg.vehicle, cfg.host)
     if args.duration is not None and not (args.duration > 0):
         print("zenav record: --duration must be > 0", file=sys.stderr)
         return 2
-    bus = dcli._tool_bus(cfg)
+    bus = tools.tool_bus(cfg)
     stop = threading.Event()
     prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -84,7 +78,6 @@ def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
     from zenav.bus import BULK, CONTROL
     from zenav.recording.mcapio import read_all
     from zenav.recording.replay import check_speed, replay
-    dcli = _deploy_cli()
     try:
         check_speed(args.speed)
         recs, res = read_all(args.file)
@@ -104,8 +97,8 @@ def cmd_replay(args: argparse.Namespace, rest: list[str]) -> int:
         except zkeys.KeyNameError as exc:
             print(f"zenav replay: {exc}", file=sys.stderr)
             return 2
-    cfg = dcli._load_cfg(args)
-    bus = dcli._tool_bus(cfg)
+    cfg = tools.load_config(args)
+    bus = tools.tool_bus(cfg)
     pubs: dict[str, Any] = {}
     stop = threading.Event()
     prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -217,7 +210,7 @@ def cmd_plot(args: argparse.Namespace, rest: list[str]) -> int:
 
 def add_parsers(subparsers: Any) -> None:
     """Add record, replay, export and plot to the ``zenav`` sub-command parser."""
-    common = _deploy_cli()._common
+    common = tools.common_arguments
     s = subparsers.add_parser("record", help="record every key of the vehicle to an MCAP file")
     s.add_argument("--out", help="MCAP file (default recordings/<vehicle>-<host>-<UTC>.mcap)")
     s.add_argument("--duration", type=float, default=None, help="stop after S seconds")

@@ -1,5 +1,6 @@
 """The layering rules, checked on the source: cores import neither Zenoh nor the bus, no service
-imports another service, and the simulator imports no service shell.
+imports another service, neither services nor the simulator import the deployment tools
+(deploy/), and the simulator imports no service shell.
 
 A *shell* is a module that wires a core to the bus: each service's ``service.py``, and the few
 modules listed in :data:`SHELLS` (the live recorder, the command-line tools).  Every other
@@ -47,6 +48,9 @@ def violations(rel: str, source: str) -> list[str]:
         out += [f"{rel}: imports another service, {m}" for m in sorted(mods)
                 if m.startswith("zenav.services.") and not (m == own or m.startswith(own + "."))
                 and m.count(".") >= 2]
+    if parts[0] in ("services", "sim"):
+        out += [f"{rel}: imports the deployment tools, {m}" for m in sorted(mods)
+                if m == "zenav.deploy" or m.startswith("zenav.deploy.")]
     if parts[0] == "sim":
         out += [f"{rel}: the simulator imports a service shell, {m}" for m in sorted(mods)
                 if m.startswith("zenav.services.") and (m.endswith(".service") or ".service." in m)]
@@ -75,3 +79,6 @@ def test_the_check_would_catch_each_kind_of_violation():
     assert violations("sim/runner.py", "from zenav.services.lidar.service import sim_device_path\n")[0] == \
         "sim/runner.py: the simulator imports a service shell, zenav.services.lidar.service"
     assert violations("sim/rplidar_emu.py", "from zenav.services.lidar import rplidar_protocol\n") == []
+    assert violations("services/recorder/cli.py", "def f():\n    from zenav.deploy import cli\n") == [
+        "services/recorder/cli.py: imports the deployment tools, zenav.deploy",
+        "services/recorder/cli.py: imports the deployment tools, zenav.deploy.cli"]
