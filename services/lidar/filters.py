@@ -24,8 +24,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from zenav.history import StampedHistory
 from zenav.services.lidar.scan import Scan
 from zenav.services.lidar.settings import LidarSettings
+
+ATTITUDE_ERROR_GROUND = 0.0     # rad: on the ground the airframe is still
 
 _TWO_PI = 2.0 * math.pi
 
@@ -273,3 +276,67 @@ def beam_times(scan: Scan) -> np.ndarray:
     """Acquisition time of every beam: ``stamp + i * duration / (n - 1)`` (see :class:`Scan`)."""
     n = len(scan)
     return scan.stamp + np.arange(n, dtype=np.float64) * (scan.duration / max(n - 1, 1))
+
+
+def no_return_range(scan: Scan, flt: FilterConfig) -> float:
+    """How far a no-return (+inf) beam saw nothing: the filter's max_range, or less when the
+    source cannot report that far (the RPLidar protocol stops at 16.383 m)."""
+    src_max = float(scan.meta.get("max_range", math.inf))
+    return min(flt.max_range, src_max) if src_max > flt.min_range else flt.max_range
+
+
+class Leveller:
+    """Levels each scan with the vehicle's attitude (hector_mapping's ``base_stabilized``):
+    feed it fc/state (:meth:`attitude`), then :meth:`level` every scan.
+
+    - No attitude, or none fresher than ``attitude_timeout_s``: the scan passes as it is
+      (counted ``unlevelled``).
+    - In the air the attitude applied is not every beam's (fc/state lags, the head sweeps while
+      the airframe rotates): ``attitude_error_rad`` is allowed at range.  On the ground the
+      airframe is still and the sensor only ~0.45 m up: that allowance would blind it.
+    - A scan stamped near the attitude history gets each beam's own attitude and, with
+      ``deskew``, every beam moved into the frame of the first beam's pose; one stamped far from
+      it (a replayed log) gets the latest attitude for all beams and no deskew.
+
+    ``counts`` holds what happened, by name, for the service's health counters."""
+
+    def __init__(self, cfg: LevelConfig, flt: FilterConfig, attitude_timeout_s: float, deskew: bool):
+        self.cfg, self.flt, self.timeout, self.deskew = cfg, flt, attitude_timeout_s, deskew
+        self._latest: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
+        # per-beam attitude and pose, by fc/state stamp: roll, pitch, z, x, y, yaw
+        self._history = StampedHistory(6, seconds=2.0, max_extrapolation_s=0.06, angular=(0, 1, 5))
+        self.counts: dict[str, int] = {}
+
+    def _count(self, name: str, n: int = 1) -> None:
+        self.counts[name] = self.counts.get(name, 0) + n
+
+    def attitude(self, stamp: float, roll: float, pitch: float, position: tuple[float, float, float],
+                 yaw: float, airborne: bool, now: float) -> None:
+        """One fc/state: its stamp, attitude, position, and whether the vehicle is in the air;
+        ``now`` is the local clock (freshness is judged on it)."""
+        self._latest = (roll, pitch, position[2], now, airborne)
+        self._history.add(stamp, (roll, pitch, position[2], position[0], position[1], yaw))
+
+    def level(self, scan: Scan, now: float) -> Scan:
+        att = self._latest
+        if att is None or now - att[3] > self.timeout:
+            self._count("unlevelled")
+            return scan
+        err = self.cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
+        roll, pitch, z, motion = att[0], att[1], att[2], None
+        newest = self._history.newest
+        if newest is not None and scan.duration > 0 and abs(scan.stamp - newest) < self.timeout:
+            h = self._history.at(beam_times(scan))
+            roll, pitch, z = h[:, 0], h[:, 1], h[:, 2]
+            self._count("levelled_per_beam")
+            if self.deskew:
+                motion = relative_motion(h[:, 3:6])
+                self._count("deskewed")
+        out, dropped = level_scan(scan, roll, pitch, z, replace(self.cfg, attitude_error_rad=err), motion,
+                                  no_return_range=no_return_range(scan, self.flt))
+        self._count("levelled")
+        self._count("dropped_ground_or_band", dropped)
+        # no-returns tilted out of the height band within range_max: not free at flight level
+        self._count("dropped_no_return_out_of_band",
+                    int(np.count_nonzero(np.isnan(out.ranges)) - np.count_nonzero(np.isnan(scan.ranges))) - dropped)
+        return out

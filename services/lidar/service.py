@@ -16,29 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import threading
 import time
-from dataclasses import fields, replace
-
-import numpy as np
+from dataclasses import fields
 
 from zenav import messages as msg
-from zenav.history import StampedHistory
 from zenav.service import Service
-from zenav.services.lidar.filters import FilterConfig, LevelConfig, ScanFilter, beam_times, level_scan, relative_motion
+from zenav.services.lidar.filters import FilterConfig, LevelConfig, Leveller, ScanFilter, no_return_range
 from zenav.services.lidar.scan import Scan, ScanSource
 from zenav.services.lidar.settings import SOURCES, LidarSettings
 from zenav.services.lidar.settings import sim_device_path as sim_device_path  # re-exported: the simulator's import
-
-ATTITUDE_ERROR_GROUND = 0.0     # rad: on the ground the airframe is still
-
-
-def no_return_range(scan: Scan, flt: FilterConfig) -> float:
-    """How far a no-return (+inf) beam saw nothing: the filter's max_range, or less when the
-    source cannot report that far (the RPLidar protocol stops at 16.383 m)."""
-    src_max = float(scan.meta.get("max_range", math.inf))
-    return min(flt.max_range, src_max) if src_max > flt.min_range else flt.max_range
 
 
 def to_message(scan: Scan, flt: FilterConfig) -> msg.Scan:
@@ -78,12 +65,8 @@ class LidarService(Service):
                                     angular_resolution=st.angular_resolution)
         self.filter = ScanFilter(self.flt_cfg)
         self.level = st.level
-        self.level_cfg = LevelConfig(**{f.name: getattr(st, f.name) for f in fields(LevelConfig)})
-        self.attitude_timeout = st.attitude_timeout_s
-        self._attitude: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
-        # per-beam attitude and pose, by fc/state stamp: roll, pitch, z, x, y, yaw
-        self._history = StampedHistory(6, seconds=2.0, max_extrapolation_s=0.06, angular=(0, 1, 5))
-        self.deskew = st.deskew
+        self.leveller = Leveller(LevelConfig(**{f.name: getattr(st, f.name) for f in fields(LevelConfig)}),
+                                 self.flt_cfg, st.attitude_timeout_s, st.deskew)
         if self.level:
             self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(st)
@@ -127,43 +110,13 @@ class LidarService(Service):
             self.stopping.wait()
 
     def on_state(self, st: msg.VehicleState, key: str) -> None:
-        self._attitude = (st.roll, st.pitch, st.position[2], time.monotonic(), st.landed == "in_air")
-        self._history.add(st.stamp, (st.roll, st.pitch, st.position[2], st.position[0], st.position[1], st.yaw))
-
-    def _levelled(self, scan: Scan) -> Scan:
-        att = self._attitude
-        if att is None or time.monotonic() - att[3] > self.attitude_timeout:
-            self.count("unlevelled")
-            return scan
-        # In the air the attitude applied is not every beam's (fc/state lags, the head sweeps
-        # while the airframe rotates): allow attitude_error_rad at range.  On the ground the
-        # airframe is still and the sensor only ~0.45 m up: that allowance would blind it.
-        err = self.level_cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
-        roll, pitch, z, motion = att[0], att[1], att[2], None
-        newest = self._history.newest
-        if newest is not None and scan.duration > 0 and abs(scan.stamp - newest) < self.attitude_timeout:
-            # each beam with the attitude of its own time, and moved into the frame of the
-            # first beam's pose (a scan whose stamp is far from fc/state's, e.g. a replayed
-            # log, falls back to the latest attitude for all beams and no deskew)
-            h = self._history.at(beam_times(scan))
-            roll, pitch, z = h[:, 0], h[:, 1], h[:, 2]
-            self.count("levelled_per_beam")
-            if self.deskew:
-                motion = relative_motion(h[:, 3:6])
-                self.count("deskewed")
-        out, dropped = level_scan(scan, roll, pitch, z, replace(self.level_cfg, attitude_error_rad=err), motion,
-                                  no_return_range=no_return_range(scan, self.flt_cfg))
-        self.count("levelled")
-        self.count("dropped_ground_or_band", dropped)
-        # no-returns tilted out of the height band within range_max: not free at flight level
-        self.count("dropped_no_return_out_of_band",
-                   int(np.count_nonzero(np.isnan(out.ranges)) - np.count_nonzero(np.isnan(scan.ranges))) - dropped)
-        return out
+        self.leveller.attitude(st.stamp, st.roll, st.pitch, st.position, st.yaw, st.landed == "in_air",
+                               time.monotonic())
 
     def _publish(self, scan: Scan) -> None:
         try:
             if self.level:
-                scan = self._levelled(scan)
+                scan = self.leveller.level(scan, time.monotonic())
             out = self.filter.apply(scan)
         except ValueError as exc:
             self.reject("scan", str(exc))
@@ -186,6 +139,7 @@ class LidarService(Service):
                     out[f"{k}_milli"] = int(round(v * 1000))   # counters are integers
                 else:
                     out[k] = v
+        out.update(self.leveller.counts)
         out["published"] = self.published
         return out
 

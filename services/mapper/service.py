@@ -38,8 +38,8 @@ import numpy as np
 
 from zenav import messages as msg
 from zenav.config import data_dir
-from zenav.history import StampedHistory
 from zenav.service import Service
+from zenav.services.mapper.odometry import OdometryGate
 from zenav.services.mapper.settings import MapperSettings
 from zenav.services.mapper.tiles import TilePublisher
 
@@ -50,12 +50,6 @@ if TYPE_CHECKING:
 CPU_WINDOW = 100
 
 
-#: a scan stamped within this of the newest fc/state takes the odometry at its own stamp; a
-#: farther one (a replayed log, a clock step between producers) takes the newest fc/state
-ODOM_MATCH_S = 10.0
-#: a scan newer than the newest fc/state by more than this (and less than ODOM_MATCH_S) is
-#: dropped: its prior would be where the vehicle was seconds ago
-ODOM_STALE_S = 0.3
 #: slam/correction goes out once the corrected map's tiles are all sent, or after this long
 CORRECTION_ANNOUNCE_MAX_S = 15.0
 #: keyframes carried by slam/correction (thinned evenly; the message's limit)
@@ -81,10 +75,7 @@ class MapperService(Service):
         self.correction_pub = self.bus.publisher(self.keys.slam_correction, msg.SlamCorrection, cache=1)
         self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
         self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
-        self._odom: tuple[float, float, float, float] | None = None      # x, y, yaw, stamp
-        # fc/state x, y, yaw by stamp: the prior is the autopilot's pose at the scan's stamp,
-        # not whatever fc/state came last (0.1-0.3 s later, jittered by the link)
-        self._odom_history = StampedHistory(3, seconds=5.0, max_extrapolation_s=0.1, angular=(2,))
+        self.odometry = OdometryGate(self.settings.use_odometry)      # fc/state -> each scan's prior
         self._lock = threading.Lock()
         self._pose_seq = 0
         self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
@@ -125,8 +116,7 @@ class MapperService(Service):
 
     def on_state(self, s: msg.VehicleState, key: str) -> None:
         with self._lock:
-            self._odom = (s.position[0], s.position[1], s.yaw, s.stamp)
-            self._odom_history.add(s.stamp, (s.position[0], s.position[1], s.yaw))
+            self.odometry.state(s.stamp, s.position[0], s.position[1], s.yaw)
 
     def on_grid_query(self, _req: None) -> list[msg.MapTiles] | None:
         """The published map (what the deltas built) in parts; None before the first delta."""
@@ -154,34 +144,21 @@ class MapperService(Service):
 
     def _process(self, s: msg.Scan) -> None:
         with self._lock:
-            odom = self._odom
-            if self.settings.use_odometry and odom is not None and self.slam is not None and \
-                    ODOM_STALE_S < s.stamp - odom[3] < ODOM_MATCH_S:
-                # a scan newer than any odometry (the first scans after a link outage can
-                # beat fc/state): its prior would be where the vehicle was, seconds ago
-                self.count("scans_without_fresh_odometry")
-                return
-            if odom is not None and abs(s.stamp - odom[3]) < ODOM_MATCH_S:
-                if self.slam is not None and self._odom_history.gap_at(s.stamp) > ODOM_STALE_S:
-                    # a scan from inside a gap of fc/state (delivered late after an outage):
-                    # no odometry of its time to place it by
-                    self.count("scans_in_odometry_gap")
-                    return
-                x, y, yaw = self._odom_history.at(s.stamp)
-                odom = (float(x), float(y), float(yaw), s.stamp)
-                self.count("odometry_at_scan_stamp")
+            v = self.odometry.for_scan(s.stamp, map_begun=self.slam is not None)
+        if v.counter:
+            self.count(v.counter)
+        if v.skip:
+            return
+        odom = v.pose
         if self.slam is None:
             # The first scan defines the map frame: the autopilot's pose when it has one, so
             # the map, slam/pose, fc/state, goals and paths share one frame.
-            if self.settings.use_odometry and odom is None:
-                self.count("scans_waiting_for_odometry")
-                return
             from zenav.services.mapper.backend import GraphSlam
-            start = (odom[0], odom[1], odom[2]) if odom is not None else (0.0, 0.0, 0.0)
+            start = odom if odom is not None else (0.0, 0.0, 0.0)
             self.slam = GraphSlam(self.slam_cfg, self.settings.backend, initial_pose=start, draw_map=True,
                                   keep_trajectory=False)
             self.log.info("new map at pose (%.2f, %.2f, %.1f deg)", start[0], start[1], math.degrees(start[2]))
-        prior = (odom[0], odom[1], odom[2]) if (self.settings.use_odometry and odom is not None) else None
+        prior = odom if self.settings.use_odometry else None
         t0 = time.thread_time()
         pose, quality, _updated = self.slam.process(np.asarray(s.ranges), np.asarray(s.angles), s.stamp,
                                                     odom_prior=prior, max_range=s.range_max)

@@ -179,3 +179,28 @@ def test_a_no_return_tilted_out_of_the_band_is_not_free_space():
     assert len(level_scan(s, 0.0, math.radians(-15), 1.8, CFG)[0].ranges) == n   # no range: kept
     cruise, _ = level_scan(s, math.radians(0.3), math.radians(-0.5), 1.8, CFG, no_return_range=16.383)
     assert (cruise.ranges == 0).all()
+
+
+def test_the_leveller_decides_when_and_how_a_scan_is_levelled():
+    from dataclasses import replace as dc_replace
+
+    from zenav.services.lidar.filters import FilterConfig, Leveller
+    cfg = dc_replace(CFG, attitude_error_rad=0.08)
+    lv = Leveller(cfg, FilterConfig(), attitude_timeout_s=0.5, deskew=True)
+    tilted = _ray_scan(0.0, math.radians(-10), 1.8, 8.0)   # nose down: the ground 10 m ahead
+    # no attitude yet: the scan passes as it is
+    assert lv.level(tilted, now=10.0) is tilted and lv.counts == {"unlevelled": 1}
+    lv.attitude(100.0, 0.0, math.radians(-10), (0.0, 0.0, 1.8), 0.0, airborne=True, now=10.0)
+    out = lv.level(tilted, now=10.1)
+    assert lv.counts["levelled"] == 1 and lv.counts["dropped_ground_or_band"] > 0
+    assert np.isnan(out.ranges).sum() >= lv.counts["dropped_ground_or_band"]
+    # an attitude older than attitude_timeout_s is not used
+    assert lv.level(tilted, now=10.7) is tilted and lv.counts["unlevelled"] == 2
+    # a scan stamped among the attitude history: each beam its own attitude, and deskewed
+    lv.attitude(100.1, 0.0, math.radians(-10), (0.15, 0.0, 1.8), 0.0, airborne=True, now=10.8)
+    timed = dc_replace(tilted, stamp=100.0, duration=0.1)
+    lv.level(timed, now=10.85)
+    assert lv.counts["levelled_per_beam"] == 1 and lv.counts["deskewed"] == 1
+    # one far from it (a replayed log): the latest attitude for every beam, no deskew
+    lv.level(dc_replace(tilted, stamp=5.0, duration=0.1), now=10.85)
+    assert lv.counts["levelled_per_beam"] == 1 and lv.counts["levelled"] == 3
