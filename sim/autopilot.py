@@ -26,7 +26,6 @@ so the emulator keeps its behaviour under a time-scaled runner.
 from __future__ import annotations
 
 import enum
-import hashlib
 import logging
 import math
 import socket
@@ -34,7 +33,6 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -161,23 +159,6 @@ class AutopilotConfig:
         for name in ("ekf_ready_s", "position_ready_s", "land_detect_s", "land_disarm_s"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0")
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a MAVLink 2 signing key file: 32 raw bytes, 64 hex digits, or else a passphrase
-    hashed with SHA-256 (MAVProxy's ``signing setup <passphrase>`` convention)."""
-    raw = Path(path).read_bytes()
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", errors="strict").strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise ValueError(f"signing key file {path} is empty")
-    return hashlib.sha256(text.encode()).digest()
 
 
 @dataclass

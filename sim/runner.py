@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from zenav.sim.autopilot import AutopilotConfig, EmulatedAutopilot, Personality, load_signing_key
+from zenav.services.fc_bridge.signing import load_key
+from zenav.sim.autopilot import AutopilotConfig, EmulatedAutopilot, Personality
 from zenav.sim.lidar import LidarConfig
 from zenav.sim.settings import SimSettings, host_port
 from zenav.sim.simulator import SimEvent, Simulator, Truth
@@ -309,7 +310,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    key = load_signing_key(args.signing_key) if args.signing_key else None
+    key = load_key(args.signing_key) if args.signing_key else None
     ap_cfg = AutopilotConfig(personality=Personality(args.personality), target=args.mavlink_target,
                              bind=args.mavlink_bind, signing_key=key, ekf_ready_s=args.ekf_ready)
     runner = make_runner(args.scenario, args.seed, density=args.density, autopilot=ap_cfg,

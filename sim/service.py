@@ -22,8 +22,9 @@ import numpy as np
 
 from zenav import messages as msg
 from zenav.service import Service
+from zenav.services.fc_bridge.signing import load_key
 from zenav.services.lidar.settings import sim_device_path
-from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key
+from zenav.sim.autopilot import AutopilotConfig, Personality
 from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
 from zenav.sim.settings import SimSettings
 from zenav.sim.simulator import SimEvent, Truth
@@ -71,7 +72,7 @@ class SimService(Service):
         st: SimSettings = self.settings
         ap = AutopilotConfig(personality=Personality(st.personality), target=st.mavlink_target,
                              bind=st.mavlink_bind,
-                             signing_key=load_signing_key(st.signing_key) if st.signing_key else None,
+                             signing_key=load_key(st.signing_key) if st.signing_key else None,
                              ekf_ready_s=st.ekf_ready_s, params=st.params())
         self.scenario, self.seed = st.scenario, st.seed
         self.runner: SimRunner = make_runner(

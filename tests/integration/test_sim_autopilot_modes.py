@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key, px4_custom_mode
+from zenav.services.fc_bridge.signing import load_key
+from zenav.sim.autopilot import AutopilotConfig, Personality, px4_custom_mode
 from zenav.sim.runner import RunnerConfig, make_runner
 
 mavlink = mavutil.mavlink
@@ -263,10 +264,10 @@ def test_signing_key_file_formats(tmp_path) -> None:
     (tmp_path / "pass").write_text("secret phrase\n")
     (tmp_path / "empty").write_text("\n")
     import hashlib
-    assert load_signing_key(tmp_path / "raw") == raw
-    assert load_signing_key(tmp_path / "hex") == raw
-    assert load_signing_key(tmp_path / "pass") == hashlib.sha256(b"secret phrase").digest()
+    assert load_key(tmp_path / "raw") == raw
+    assert load_key(tmp_path / "hex") == raw
+    assert load_key(tmp_path / "pass") == hashlib.sha256(b"secret phrase").digest()
     with pytest.raises(ValueError, match="empty"):
-        load_signing_key(tmp_path / "empty")
+        load_key(tmp_path / "empty")
     with pytest.raises(ValueError, match="32 bytes"):
         AutopilotConfig(signing_key=b"short")

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from zenav.sim.autopilot import AutopilotConfig, Personality, load_signing_key
+from zenav.services.fc_bridge.signing import load_key
+from zenav.sim.autopilot import AutopilotConfig, Personality
 from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
 from zenav.sim.simulator import SimEvent
 
@@ -192,7 +193,7 @@ def test_flight_into_the_truck_is_reported_as_a_collision() -> None:
 def test_signed_only_mode_ignores_unsigned_commands(tmp_path) -> None:
     key_file = tmp_path / "mavlink.key"
     key_file.write_text("correct horse battery staple\n")
-    key = load_signing_key(key_file)
+    key = load_key(key_file)
     with flying_sim(signing_key=key, client_key=key) as (conn, runner, _events):
         hb = wait_for(conn, "HEARTBEAT")
         assert hb.get_signed()  # what the autopilot sends is signed with the key

@@ -118,11 +118,6 @@ def test_key_file_formats(tmp_path: Path) -> None:
         signing.load_key(tmp_path / "missing")
 
 
-def test_key_is_compatible_with_the_emulator(tmp_path: Path) -> None:
-    from zenav.sim.autopilot import load_signing_key
-    (tmp_path / "k").write_text("zenav test key")
-    assert signing.load_key(tmp_path / "k") == load_signing_key(tmp_path / "k")
-
 
 def test_timestamp_units() -> None:
     assert signing.unix_to_timestamp(signing.SIGNING_EPOCH) == 0
