@@ -629,7 +629,7 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     o = mission.obs
     sx, sy = mission.start
     if grid is not None:
-        from zenav.services.global_planner.maps import GridMap, save_map
+        from zenav.mapfiles import GridMap, save_map
         made.append(save_map(out / "map.yaml", GridMap(np.asarray(grid.cells), float(grid.resolution),
                                                       (float(grid.origin[0]), float(grid.origin[1])))))
         fig, ax = plt.subplots(figsize=(7, 6))

@@ -50,8 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
+from zenav.mapfiles import load_map
+
 from .cases import generate
-from .maps import load_map
 from .optimal import optimal_path
 from .planners import FastChecker, make_planner, planner_names, warm_up
 from .problem import Budget, PlanCode, PlanningProblem, PlanResult, ValidityChecker

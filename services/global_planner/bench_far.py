@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from zenav.mapfiles import load_map
+
 from .core import GlobalPlannerCore
-from .maps import load_map
 from .problem import path_length
 from .settings import PlannerSettings
 

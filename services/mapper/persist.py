@@ -155,55 +155,14 @@ def load_graph_state(path: str | Path, config: SlamConfig | None = None,
         raise ValueError(f"{path}: bad back end state ({exc!r})") from exc
 
 
-def _image_rows(grid: OccupancyGrid) -> np.ndarray:
-    """int8 cells with row 0 = north (image order)."""
-    return grid.to_int8()[::-1]
-
-
-def export_map_server(grid: OccupancyGrid, yaml_path: str | Path,
-                      occupied_thresh: float = 0.65, free_thresh: float = 0.196) -> Path:
-    """Write ``<name>.yaml`` + ``<name>.pgm`` (ROS map_server, trinary: 0 occupied,
-    254 free, 205 unknown; origin is the lower-left corner).  Returns the PGM path."""
+def export_map_server(grid: OccupancyGrid, yaml_path: str | Path) -> Path:
+    """Write ``<name>.yaml`` + ``<name>.pgm`` (ROS map_server, trinary; origin is the lower-left
+    corner) with :func:`zenav.mapfiles.save_map`.  Returns the PGM path."""
+    from zenav.mapfiles import GridMap, save_map
     yaml_path = Path(yaml_path)
-    pgm_path = yaml_path.with_suffix(".pgm")
-    cells = _image_rows(grid)
-    img = np.full(cells.shape, 205, dtype=np.uint8)
-    known = cells >= 0
-    p = cells.astype(np.float32) / 100.0
-    img[known & (p >= occupied_thresh)] = 0
-    img[known & (p <= free_thresh)] = 254
-    ny, nx = img.shape
-    header = f"P5\n# zenav mapper, resolution {grid.resolution} m\n{nx} {ny}\n255\n".encode()
-    _atomic_write(pgm_path, lambda fh: (fh.write(header), fh.write(img.tobytes())))
-    ox, oy = grid.origin
-    text = (f"image: {pgm_path.name}\nresolution: {grid.resolution:.6f}\n"
-            f"origin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
-            f"occupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n"
-            f"mode: trinary\n")
-    _atomic_write(yaml_path, lambda fh: fh.write(text.encode()))
-    return pgm_path
-
-
-def read_pgm(path: str | Path) -> np.ndarray:
-    """Read a binary PGM (P5, 8-bit) as written by :func:`export_map_server`."""
-    data = Path(path).read_bytes()
-    fields: list[bytes] = []
-    i = 0
-    while len(fields) < 4:
-        while data[i:i + 1].isspace():
-            i += 1
-        if data[i:i + 1] == b"#":
-            i = data.index(b"\n", i) + 1
-            continue
-        j = i
-        while not data[j:j + 1].isspace():
-            j += 1
-        fields.append(data[i:j])
-        i = j
-    if fields[0] != b"P5" or int(fields[3]) != 255:
-        raise ValueError(f"{path}: not an 8-bit P5 PGM")
-    nx, ny = int(fields[1]), int(fields[2])
-    return np.frombuffer(data[i + 1:i + 1 + nx * ny], dtype=np.uint8).reshape(ny, nx)
+    save_map(yaml_path, GridMap(grid.to_int8(), grid.resolution, tuple(grid.origin)),
+             comment=f"zenav mapper, resolution {grid.resolution} m")
+    return yaml_path.with_suffix(".pgm")
 
 
 def export_png(grid: OccupancyGrid, path: str | Path,

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from zenav.mapfiles import GridMap, save_map
 from zenav.services.global_planner.bench import ALL_PLANNERS, DEFAULT_CASES, load_cases, main
-from zenav.services.global_planner.maps import GridMap, save_map
 from zenav.services.global_planner.problem import check_query
 
 CONTRACT_NAMES = ["rrt_star", "rrt_star_smart", "modified_rrt_star_smart", "ompl_rrtstar",

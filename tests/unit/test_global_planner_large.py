@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
+from zenav.mapfiles import GridMap, save_map
 from zenav.services.global_planner import guide
 from zenav.services.global_planner.bench import DEFAULT_CASES, load_cases, service_budget
 from zenav.services.global_planner.cases.generate import KINDS, generate
 from zenav.services.global_planner.cases.make_cases import generated_entries
 from zenav.services.global_planner.core import GlobalPlannerCore, PlannerSettings
-from zenav.services.global_planner.maps import GridMap, save_map
 from zenav.services.global_planner.optimal import optimal_path
 from zenav.services.global_planner.planners import FastChecker, make_planner
 from zenav.services.global_planner.problem import Budget, PlanningProblem, ValidityChecker

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from zenav.mapfiles import load_map, parse_map_yaml, read_pgm
 from zenav.services.mapper import persist
-from zenav.services.mapper.persist import export_map_server, export_png, load_state, read_pgm, save_state
+from zenav.services.mapper.persist import export_map_server, export_png, load_state, save_state
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
 from zenav.services.mapper.synthetic import (
     OFFICE_PLACEMENT,
@@ -135,10 +136,13 @@ def test_map_server_export_roundtrip(tmp_path: Path) -> None:
     _feed(slam, 0, 10)
     g = slam.maps.finest
     pgm = export_map_server(g, tmp_path / "map.yaml")
-    text = (tmp_path / "map.yaml").read_text()
-    assert "image: map.pgm" in text and f"resolution: {g.resolution:.6f}" in text
-    ox, oy = g.origin
-    assert f"origin: [{ox:.6f}, {oy:.6f}, 0.0]" in text
+    meta = parse_map_yaml((tmp_path / "map.yaml").read_text())
+    assert meta["image"] == "map.pgm" and meta["resolution"] == g.resolution
+    assert meta["origin"] == [g.origin[0], g.origin[1], 0.0]
+    back = load_map(tmp_path / "map.yaml")          # what the planner reads: 100 / 0 / -1
+    cells = g.to_int8()
+    assert np.array_equal(back.grid == 100, cells >= 65) and np.array_equal(back.grid == 0, (cells >= 0) & (cells <= 19))
+    assert np.array_equal(back.grid == -1, (cells < 0) | ((cells > 19) & (cells < 65)))
     img = read_pgm(pgm)
     cells = g.to_int8()[::-1]                              # image rows run north to south
     assert img.shape == cells.shape
@@ -180,9 +184,8 @@ def test_a_sparse_map_far_out_saves_its_tiles_only_and_exports(tmp_path: Path) -
     for ga, gb in zip(slam.maps.levels, back.maps.levels):
         assert ga.origin_cells == gb.origin_cells and np.array_equal(ga.logodds, gb.logodds)
     pgm = export_map_server(g, tmp_path / "map.yaml")
-    text = (tmp_path / "map.yaml").read_text()
     ox, oy = g.origin
-    assert ox < -412 and f"origin: [{ox:.6f}, {oy:.6f}, 0.0]" in text
+    assert ox < -412 and parse_map_yaml((tmp_path / "map.yaml").read_text())["origin"] == [ox, oy, 0.0]
     img = read_pgm(pgm)
     assert img.shape == g.shape
     out = export_png(g, tmp_path / "map.png")

@@ -1,4 +1,6 @@
-"""ROS ``map_server`` maps (YAML + PGM/PNG) to and from zenav occupancy grids.
+"""ROS ``map_server`` maps (YAML + PGM/PNG) to and from zenav occupancy grids: the one reader
+and writer (the mapper exports its map with it, the planner's benchmarks and the sim mission
+read and write maps with it).
 
 Follows the map_server format (http://wiki.ros.org/map_server): the YAML names the ``image``
 (relative to the YAML), ``resolution`` (m/cell), ``origin`` [x, y, yaw] of the lower-left pixel,
@@ -13,8 +15,11 @@ refused (zenav grids are axis-aligned).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import re
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +32,8 @@ class MapFormatError(ValueError):
 
 @dataclass(frozen=True)
 class GridMap:
-    """A zenav occupancy grid with its geometry (see :mod:`.problem` for the convention)."""
+    """A zenav occupancy grid with its geometry: int8 cells (-1 unknown, 0..100 occupancy),
+    row 0 at ``origin`` y, rows growing north, ``resolution`` metres per cell."""
 
     grid: np.ndarray  # int8 (H, W): -1 unknown, 0..100 percent
     resolution: float
@@ -162,11 +168,14 @@ def load_map(yaml_path: str | Path) -> GridMap:
     return GridMap(grid, resolution, (float(origin[0]), float(origin[1])))
 
 
-def save_map(yaml_path: str | Path, grid_map: GridMap, image_name: str | None = None) -> Path:
-    """Write a map_server YAML + binary PGM (trinary: 0 occupied, 254 free, 205 unknown).
+def save_map(yaml_path: str | Path, grid_map: GridMap, image_name: str | None = None,
+             comment: str = "") -> Path:
+    """Write a map_server YAML + binary PGM (trinary: 0 occupied, 254 free, 205 unknown), each
+    atomically (a reader never sees half a map).  Returns the YAML's path.
 
     Cells with occupancy >= 65 % are written occupied, <= 19 % free, the rest unknown, matching
     the thresholds written to the YAML, so :func:`load_map` returns 100 / 0 / -1 for them.
+    ``comment`` goes into the PGM header.
     """
     yaml_path = Path(yaml_path)
     grid = np.asarray(grid_map.grid)
@@ -178,10 +187,27 @@ def save_map(yaml_path: str | Path, grid_map: GridMap, image_name: str | None = 
     img[grid >= 65] = 0
     img = img[::-1]  # image row 0 = north
     h, w = img.shape
-    (yaml_path.parent / image_name).write_bytes(f"P5\n{w} {h}\n255\n".encode() + img.tobytes())
+    note = "".join(f"# {line}\n" for line in comment.splitlines())
+    atomic_write(yaml_path.parent / image_name, f"P5\n{note}{w} {h}\n255\n".encode() + img.tobytes())
     ox, oy = grid_map.origin
-    yaml_path.write_text(
+    atomic_write(yaml_path, (
         f"image: {image_name}\nresolution: {grid_map.resolution!r}\n"
         f"origin: [{float(ox)!r}, {float(oy)!r}, 0.0]\nnegate: 0\n"
-        f"occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n")
+        f"occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n").encode())
     return yaml_path
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
