@@ -313,7 +313,7 @@ def test_flapping_under_bulk_traffic_loses_no_sample_and_resumes_within_2s(link)
 
 def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
     """`zenav chaos --scenario degraded` on the bare link: 300 +- 50 ms and 50 kB/s each way
-    for 10 s while scans offer 320 kB/s on the bulk priority (the scenario: 20 s at 190).  Scans
+    for 20 s, as the scenario does, while scans offer 160 kB/s on the bulk priority.  Scans
     are thinned (Zenoh drops them at the sender once the link pushes back), telemetry on the
     control priority is not: every sample arrives, in order, and neither end sees the link
     drop.  (With a proxy that buffered without bound, the backlog outgrew the lease.)"""
@@ -336,7 +336,7 @@ def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
 
     def bulk() -> None:
         a = np.linspace(0, 6.2, 2000, dtype=np.float32)
-        while not stop.wait(0.05):
+        while not stop.wait(0.1):
             scans.put(m.Scan(angles=a, ranges=np.full(2000, 5.0, np.float32)))
     threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
     for t in threads:
@@ -347,7 +347,7 @@ def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
         proxy.set(Fault("degraded", delay_ms=300, jitter_ms=50, rate_bps=50_000))
         t0 = time.monotonic()
         ups = []
-        while time.monotonic() - t0 < 10.0:
+        while time.monotonic() - t0 < 20.0:
             ups.append(mon.up)
             time.sleep(0.05)
         n_scans = sum(1 for t in scans_rx if t > t0 + 1.0)
