@@ -21,6 +21,13 @@ def _delta(old: np.ndarray, new: np.ndarray, seq: int) -> m.GridDelta:
     return m.GridDelta(seq=seq, base_seq=seq - 1, epoch=0, resolution=RES, tile=64, tiles=changed)
 
 
+def _status_of(statuses: list[m.PlanStatus], seq: int) -> m.PlanStatus:
+    """The status of path ``seq``: status and path travel on two keys, either may come first."""
+    st = wait_for(lambda: next((s for s in reversed(statuses) if s.path_seq == seq), None), 5.0)
+    assert st is not None, f"no status for path {seq}"
+    return st
+
+
 def _valid(path: np.ndarray, cells: np.ndarray) -> bool:
     pr = PlanningProblem(cells, RES, (0.0, 0.0), tuple(path[0]), tuple(path[-1]), inflation_radius_m=0.6)
     return ValidityChecker(pr).path_valid(path)
@@ -74,7 +81,7 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     # deltas arm them again (improve_rearm_s)
     assert wait_for(lambda: len(paths) > n or send(None), 20.0, period_s=1.0), procs.output(svc)[-3000:]
     p2 = paths[-1]
-    st = next(s for s in reversed(statuses) if s.path_seq == p2.seq)
+    st = _status_of(statuses, p2.seq)
     assert st.reason.startswith("improved"), st
     assert p2.seq > p1.seq and _valid(np.asarray(p2.points), both) and p2.cost_m < 0.98 * p1.cost_m
     assert np.abs(p2.points[:, 1] - 10.0).max() < 1.0    # straight through the middle gap
@@ -87,7 +94,7 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)
     p3 = paths[-1]
     assert p3.seq > p2.seq and _valid(np.asarray(p3.points), top) and p3.points[:, 1].max() > 14.5
-    st = next(s for s in reversed(statuses) if s.path_seq == p3.seq)
+    st = _status_of(statuses, p3.seq)
     assert st.reason.startswith("path_blocked"), st
 
     # A goal inside the wall is refused with the reason, and the service lives on.
@@ -114,7 +121,7 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     assert not wait_for(lambda: len(paths) > n, 2.0)
     send(None)
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
-    st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
+    st = _status_of(statuses, paths[-1].seq)
     assert st.reason.startswith("map_corrected"), st
     # one far from the path changes nothing
     n = len(paths)
@@ -129,7 +136,7 @@ def test_plans_improves_refuses_and_replans_when_the_map_blocks_the_path(procs, 
     for stalled in (2.0, 8.5, 9.0, 9.5):
         progress.put(m.Progress(mode="follow", stalled_s=stalled))
     assert wait_for(lambda: len(paths) > n, 10.0), procs.output(svc)[-2000:]
-    st = next(s for s in reversed(statuses) if s.path_seq == paths[-1].seq)
+    st = _status_of(statuses, paths[-1].seq)
     assert st.reason.startswith("stalled"), st
     assert not wait_for(lambda: len(paths) > n + 1, 2.0)
     progress.put(m.Progress(mode="follow", stalled_s=0.0))
