@@ -5,6 +5,8 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -37,6 +39,38 @@ def link(procs, bus_factory):
 
 def _first(seen, name, alive, after):
     return next((t - after for t, a in seen.get(name, []) if a == alive and t >= after), None)
+
+
+@contextmanager
+def _streams(ob, telemetry_period_s: float, beams: int) -> Iterator[list[tuple[int, float]]]:
+    """From the onboard bus, on threads of their own: fc/state on an advanced publisher (cache
+    2000) every ``telemetry_period_s``, and a ``beams``-wide scan on the bulk priority at 10 Hz.
+    Yields the (seq, wall time) of every fc/state sent; both stop when the block ends."""
+    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
+    scans = ob.publisher(K.scan, m.Scan, bulk=True)
+    stop = threading.Event()
+    sent: list[tuple[int, float]] = []
+
+    def telemetry() -> None:
+        seq = 0
+        while not stop.wait(telemetry_period_s):
+            sent.append((seq, time.time()))
+            pub.put(m.VehicleState(seq=seq, mode="GUIDED"))
+            seq += 1
+
+    def bulk() -> None:
+        a = np.linspace(0, 6.2, beams, dtype=np.float32)
+        while not stop.wait(0.1):
+            scans.put(m.Scan(angles=a, ranges=np.full(beams, 5.0, np.float32)))
+    threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
+    for t in threads:
+        t.start()
+    try:
+        yield sent
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=2)
 
 
 def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
@@ -271,36 +305,13 @@ def test_flapping_under_bulk_traffic_loses_no_sample_and_resumes_within_2s(link)
     proxy, ob, gr, seen = link
     rx: dict[int, float] = {}
     gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: rx.setdefault(s.seq, time.time()), recover=True)
-    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
-    scans = ob.publisher(K.scan, m.Scan, bulk=True)
-    stop = threading.Event()
-    sent: list[tuple[int, float]] = []
-
-    def telemetry() -> None:
-        seq = 0
-        while not stop.wait(0.02):
-            sent.append((seq, time.time()))
-            pub.put(m.VehicleState(seq=seq, mode="GUIDED"))
-            seq += 1
-
-    def bulk() -> None:
-        a = np.linspace(0, 6.2, 1600, dtype=np.float32)
-        while not stop.wait(0.1):
-            scans.put(m.Scan(angles=a, ranges=np.full(1600, 5.0, np.float32)))
-    threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
-    for t in threads:
-        t.start()
-    try:
+    with _streams(ob, 0.02, 1600) as sent:
         assert wait_for(lambda: len(rx) > 25, 10.0)
         flaps = parse_schedule([{"mode": "flap", "count": 10, "down_s": 1.0, "up_s": 1.0}])
         proxy.run_schedule(flaps[:-1], block=True)          # ends with the tenth blackhole
         proxy.set("pass")
         t_back = time.time()
         time.sleep(3.0)
-    finally:
-        stop.set()
-        for t in threads:
-            t.join(timeout=2)
     last = sent[-1][0]
     assert wait_for(lambda: len(rx) >= last + 1, 10.0), f"{len(rx)} of {last + 1} samples"
     missing = sorted(set(range(last + 1)) - set(rx))
@@ -324,41 +335,22 @@ def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
     scans_rx: list[float] = []
     gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: rx.append(s.seq), recover=True)
     gr.subscribe(K.scan, m.Scan, lambda s, k: scans_rx.append(time.monotonic()))
-    pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
-    scans = ob.publisher(K.scan, m.Scan, bulk=True)
-    stop = threading.Event()
-    sent = [0]
-
-    def telemetry() -> None:
-        while not stop.wait(0.05):
-            pub.put(m.VehicleState(seq=sent[0], mode="GUIDED"))
-            sent[0] += 1
-
-    def bulk() -> None:
-        a = np.linspace(0, 6.2, 2000, dtype=np.float32)
-        while not stop.wait(0.1):
-            scans.put(m.Scan(angles=a, ranges=np.full(2000, 5.0, np.float32)))
-    threads = [threading.Thread(target=f, daemon=True) for f in (telemetry, bulk)]
-    for t in threads:
-        t.start()
     try:
-        assert wait_for(lambda: mon.up is True and len(rx) > 10, 10.0)
-        lost_before = [c for c in seen.get("router-ground", []) if not c[1]]
-        proxy.set(Fault("degraded", delay_ms=300, jitter_ms=50, rate_bps=50_000))
-        t0 = time.monotonic()
-        ups = []
-        while time.monotonic() - t0 < 20.0:
-            ups.append(mon.up)
-            time.sleep(0.05)
-        n_scans = sum(1 for t in scans_rx if t > t0 + 1.0)
-        proxy.set("pass")
+        with _streams(ob, 0.05, 2000) as sent:
+            assert wait_for(lambda: mon.up is True and len(rx) > 10, 10.0)
+            lost_before = [c for c in seen.get("router-ground", []) if not c[1]]
+            proxy.set(Fault("degraded", delay_ms=300, jitter_ms=50, rate_bps=50_000))
+            t0 = time.monotonic()
+            ups = []
+            while time.monotonic() - t0 < 20.0:
+                ups.append(mon.up)
+                time.sleep(0.05)
+            n_scans = sum(1 for t in scans_rx if t > t0 + 1.0)
+            proxy.set("pass")
     finally:
-        stop.set()
-        for t in threads:
-            t.join(timeout=2)
         mon.close()
-    assert wait_for(lambda: len(rx) >= sent[0], 10.0), f"{len(rx)} of {sent[0]} samples"
-    assert rx == list(range(sent[0])), "telemetry samples lost or out of order"
+    assert wait_for(lambda: len(rx) >= len(sent), 10.0), f"{len(rx)} of {len(sent)} samples"
+    assert rx == list(range(len(sent))), "telemetry samples lost or out of order"
     assert gr.counters.get("rx_missed.fc/state", 0) == 0
     assert all(ups), "the ground saw the link drop under load"
     assert [c for c in seen.get("router-ground", []) if not c[1]] == lost_before, \
