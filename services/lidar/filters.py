@@ -19,7 +19,7 @@ meaning published on ``lidar/scan`` (see :class:`zenav.messages.Scan`):
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -305,10 +305,7 @@ class Leveller:
         self._latest: tuple[float, float, float, float, bool] | None = None   # roll, pitch, z, t, airborne
         # per-beam attitude and pose, by fc/state stamp: roll, pitch, z, x, y, yaw
         self._history = StampedHistory(6, seconds=2.0, max_extrapolation_s=0.06, angular=(0, 1, 5))
-        self.counts: dict[str, int] = {}
-
-    def _count(self, name: str, n: int = 1) -> None:
-        self.counts[name] = self.counts.get(name, 0) + n
+        self.counts: Counter[str] = Counter()
 
     def attitude(self, stamp: float, roll: float, pitch: float, position: tuple[float, float, float],
                  yaw: float, airborne: bool, now: float) -> None:
@@ -320,7 +317,7 @@ class Leveller:
     def level(self, scan: Scan, now: float) -> Scan:
         att = self._latest
         if att is None or now - att[3] > self.timeout:
-            self._count("unlevelled")
+            self.counts["unlevelled"] += 1
             return scan
         err = self.cfg.attitude_error_rad if att[4] else ATTITUDE_ERROR_GROUND
         roll, pitch, z, motion = att[0], att[1], att[2], None
@@ -328,15 +325,15 @@ class Leveller:
         if newest is not None and scan.duration > 0 and abs(scan.stamp - newest) < self.timeout:
             h = self._history.at(beam_times(scan))
             roll, pitch, z = h[:, 0], h[:, 1], h[:, 2]
-            self._count("levelled_per_beam")
+            self.counts["levelled_per_beam"] += 1
             if self.deskew:
                 motion = relative_motion(h[:, 3:6])
-                self._count("deskewed")
+                self.counts["deskewed"] += 1
         out, dropped = level_scan(scan, roll, pitch, z, replace(self.cfg, attitude_error_rad=err), motion,
                                   no_return_range=no_return_range(scan, self.flt))
-        self._count("levelled")
-        self._count("dropped_ground_or_band", dropped)
+        self.counts["levelled"] += 1
+        self.counts["dropped_ground_or_band"] += dropped
         # no-returns tilted out of the height band within range_max: not free at flight level
-        self._count("dropped_no_return_out_of_band",
-                    int(np.count_nonzero(np.isnan(out.ranges)) - np.count_nonzero(np.isnan(scan.ranges))) - dropped)
+        self.counts["dropped_no_return_out_of_band"] += \
+            int(np.count_nonzero(np.isnan(out.ranges)) - np.count_nonzero(np.isnan(scan.ranges))) - dropped
         return out

@@ -17,13 +17,12 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from zenav.gridsync import coarsen
+from zenav.mapfiles import atomic_write
 from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.grid import OccupancyGrid
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
@@ -32,31 +31,6 @@ STATE_VERSION = 3
 READABLE_VERSIONS = (1, 2, 3)
 PNG_MAX_PIXELS = 4000
 """export_png coarsens a map wider or taller than this many cells."""
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:                                   # make the rename durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def save_state(slam: HectorSlam | GraphSlam, path: str | Path) -> None:
@@ -88,7 +62,7 @@ def save_state(slam: HectorSlam | GraphSlam, path: str | Path) -> None:
         arrays.update({f"backend_{k}": v for k, v in b_arrays.items()})
         meta["backend"] = b_meta
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    _atomic_write(Path(path), lambda fh: np.savez_compressed(fh, **arrays))
+    atomic_write(Path(path), lambda fh: np.savez_compressed(fh, **arrays))
 
 
 def load_state(path: str | Path, config: SlamConfig | None = None) -> HectorSlam:

@@ -110,7 +110,7 @@ def test_a_failed_save_leaves_the_previous_file_intact(tmp_path: Path) -> None:
         raise OSError("disk full")
 
     with pytest.raises(OSError):
-        persist._atomic_write(f, broken)
+        persist.atomic_write(f, broken)      # what save_state writes through
     assert f.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["mapper.npz"]
     assert load_state(f, CFG).scans_processed == 5
