@@ -38,6 +38,9 @@ M = TypeVar("M", bound=m.Message)
 CONTROL = zenoh.Priority.INTERACTIVE_HIGH
 BULK = zenoh.Priority.DATA_LOW
 RECOVERY_HEARTBEAT_S = 0.2     # advanced publishers announce their last sequence number this often
+REFILL_TIMEOUT_S = 1.0         # one refill query of a publisher's cache waits this long for its replies
+REFILL_ATTEMPTS = 10           # and is sent this many times (REFILL_RETRY_S apart) before a gap is lost
+REFILL_RETRY_S = 0.5
 
 
 @dataclass
@@ -167,12 +170,17 @@ class Bus:
     # ------------------------------------------------------------------ subscribe
     def subscribe(self, key: str, types: type[M] | Iterable[type[m.Message]],
                   callback: Callable[[M, str], None], *, name: str | None = None,
-                  recover: bool = False) -> Any:
+                  recover: bool = False, fill: bool = False) -> Any:
         """Call ``callback(msg, key)`` for every valid sample on ``key`` (a key expression).
         Invalid payloads are counted as ``rx_invalid.<name>`` and logged, rate-limited.
         ``recover=True``: an advanced subscriber that fetches, from publishers declared with
         ``cache``, the samples it missed (late join, link outage); samples that could not be
-        recovered (cache too small) are counted as ``rx_missed.<name>``."""
+        recovered (cache too small) are counted as ``rx_missed.<name>``.  It delivers in order:
+        while it recovers a gap, the samples after it wait (for as long as its query takes).
+        ``fill=True``: live first, for telemetry whose observers want the newest sample now
+        (the mission's view of fc/state and slam/pose): a plain subscriber delivers
+        every sample as it comes, and the holes in a publisher's sequence numbers are fetched
+        from its cache in the background and delivered late (:class:`Refill`)."""
         label = name or Keys.area_name(key)
         kinds = (types,) if isinstance(types, type) else tuple(types)
 
@@ -189,24 +197,28 @@ class Bus:
             self.count(f"rx.{label}")
             self._call(callback, label, msg, k)
 
-        if recover:
+        if fill:
+            refill = Refill(self, key, label, on_sample)
+            sub = self.session.declare_subscriber(key, refill.on_live)
+            self._entities.append(sub)
+        elif recover:
+            refill = Refill(self, key, label, on_sample)
             sub = zext.declare_advanced_subscriber(
-                self.session, key, on_sample,
+                self.session, key, refill.on_sample,
                 history=zext.HistoryConfig(detect_late_publishers=True),
                 recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
                 subscriber_detection=True)
             self._entities.append(sub)
-
-            def on_miss(miss: Any) -> None:
-                self.count(f"rx_missed.{label}", int(miss.nb))
-                self.rlog(logging.WARNING, f"miss.{label}", "samples lost for good", key=key,
-                          count=int(miss.nb))
-
-            self._entities.append(sub.sample_miss_listener(on_miss))
+            self._entities.append(sub.sample_miss_listener(refill.on_miss))
         else:
             sub = self.session.declare_subscriber(key, on_sample)
             self._entities.append(sub)
         return sub
+
+    def _spawn(self, target: Callable[[], None], name: str) -> None:
+        t = threading.Thread(target=target, name=name, daemon=True)
+        self._threads.append(t)
+        t.start()
 
     def _call(self, fn: Callable[..., Any], label: str, *args: Any) -> Any:
         try:
@@ -329,6 +341,152 @@ class Bus:
         sub = self.session.liveliness().declare_subscriber(key_expr, cb, history=history)
         self._entities.append(sub)
         return sub
+
+
+class Refill:
+    """A recovering subscriber's second chance: what Zenoh's advanced subscriber gave up on is
+    fetched again from the publisher's cache.
+
+    The advanced subscriber recovers a gap with one query of the publisher's cache (on a
+    heartbeat that shows it behind).  When a flapping link closes the transport that query
+    travels on, the query ends unanswered; Zenoh's subscriber then delivers what it holds and
+    reports the gap as missed, without asking again (zenoh-ext 1.x, advanced_subscriber.rs:
+    one pending query per source, finalised without replies).  Those samples are usually still
+    in the cache (fc/state keeps 60 s).
+
+    Zenoh delivers a source's samples in sequence order, so a sequence number below the
+    highest delivered one that never came is one it gave up on: a *hole*.  The sequence
+    numbers delivered are tracked per source (a watermark and the set above it); on each miss
+    report (which reaches Python on a thread of its own, in no fixed order with the samples)
+    the holes are asked for again by their sequence numbers, ``REFILL_ATTEMPTS`` times
+    ``REFILL_RETRY_S`` apart, on a thread of its own.  What comes back is delivered late, after
+    newer samples (counted ``rx_refilled.<name>``); what never comes back is counted
+    ``rx_missed.<name>`` and logged as lost for good."""
+
+    def __init__(self, bus: Bus, key: str, label: str, deliver: Callable[[zenoh.Sample], None]):
+        self.bus, self.key, self.label, self.deliver = bus, key, label, deliver
+        self._lock = threading.Lock()
+        self._base: dict[str, int] = {}            # source -> every sn up to this one is settled
+        self._above: dict[str, set[int]] = {}      # source -> sns delivered above the watermark
+        self._sources: dict[str, Any] = {}         # source -> its EntityGlobalId
+        self._wake: queue.Queue[str] = queue.Queue()
+        self._worker = False
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        info = sample.source_info
+        if info is not None:
+            with self._lock:
+                self._settle(str(info.source_id), int(info.source_sn), info.source_id)
+        self.deliver(sample)
+
+    def on_live(self, sample: zenoh.Sample) -> None:
+        """A plain subscriber's sample (``Bus.subscribe(..., fill=True)``): delivered at once; a
+        jump in its publisher's sequence numbers wakes the refill of the holes it leaves."""
+        info = sample.source_info
+        jumped = False
+        if info is not None:
+            src, sn = str(info.source_id), int(info.source_sn)
+            with self._lock:
+                # a new hole: past the watermark and past everything delivered above it
+                jumped = src in self._base and sn > max(self._above[src], default=self._base[src]) + 1
+                self._settle(src, sn, info.source_id)
+        self.deliver(sample)
+        if jumped:
+            self._ask(src)
+
+    def _settle(self, src: str, sn: int, source: Any = None) -> None:
+        """``sn`` of ``src`` is delivered (or given up): advance the watermark (lock held)."""
+        if src not in self._base:
+            self._base[src], self._above[src], self._sources[src] = sn, set(), source
+            return
+        above = self._above[src]
+        if sn == self._base[src] + 1:
+            self._base[src] = sn
+            while self._base[src] + 1 in above:
+                above.discard(self._base[src] + 1)
+                self._base[src] += 1
+        elif sn > self._base[src]:
+            above.add(sn)
+
+    def holes(self, src: str) -> list[int]:
+        """Sequence numbers of ``src`` below the highest delivered that never came.  Only the
+        worker asks for them, one source at a time, and settles them before it asks again."""
+        with self._lock:
+            above = self._above.get(src)
+            if not above:
+                return []
+            return [s for s in range(self._base[src] + 1, max(above)) if s not in above]
+
+    def on_miss(self, miss: Any) -> None:
+        src = str(miss.source)
+        with self._lock:
+            known = src in self._base
+        if known:
+            self._ask(src)
+        else:                                       # nothing seen from it: no sequence to ask for
+            self.lost(int(miss.nb))
+
+    def _ask(self, src: str) -> None:
+        """Have the worker (started on first need) look for ``src``'s holes."""
+        with self._lock:
+            start, self._worker = not self._worker, True
+        if start:
+            self.bus._spawn(self._run, f"refill-{self.label}")
+        self._wake.put(src)
+
+    def lost(self, nb: int) -> None:
+        self.bus.count(f"rx_missed.{self.label}", nb)
+        self.bus.rlog(logging.WARNING, f"miss.{self.label}", "samples lost for good", key=self.key, count=nb)
+
+    def selector(self, source: Any, first: int, last: int) -> str:
+        """The cache queryable of one publisher (``<key>/@adv/pub/<zid>/<eid>/_``), for sequence
+        numbers ``first..last`` (inclusive)."""
+        return f"{self.key}/@adv/*/{source.zid}/{source.eid}/**?_sn={first}..{last}"
+
+    def _run(self) -> None:
+        closing = self.bus._closing
+        while not closing.is_set():
+            try:
+                src = self._wake.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if closing.wait(0.1):                   # let the samples after the gap come in
+                continue
+            wanted = set(self.holes(src))
+            if not wanted:
+                continue
+            with self._lock:
+                source = self._sources[src]
+            n = len(wanted)
+            for attempt in range(REFILL_ATTEMPTS):
+                if attempt and closing.wait(REFILL_RETRY_S):
+                    return
+                try:
+                    replies = self.bus.session.get(
+                        self.selector(source, min(wanted), max(wanted)), timeout=REFILL_TIMEOUT_S,
+                        priority=CONTROL, accept_replies=zenoh.ReplyKeyExpr.ANY,
+                        consolidation=zenoh.ConsolidationMode.NONE)
+                    for reply in replies:
+                        s = reply.ok
+                        if s is None or s.source_info is None or int(s.source_info.source_sn) not in wanted:
+                            continue
+                        wanted.discard(int(s.source_info.source_sn))
+                        self.bus.count(f"rx_refilled.{self.label}")
+                        self.on_sample(s)
+                except Exception as exc:  # noqa: BLE001 - a closing session, a transport gone
+                    if closing.is_set():
+                        return
+                    self.bus.rlog(logging.DEBUG, f"refill.{self.label}", "refill query failed", error=repr(exc))
+                if not wanted:
+                    break
+            with self._lock:
+                for sn in sorted(wanted):              # given up: settled all the same
+                    self._settle(src, sn)
+            if wanted:
+                self.lost(len(wanted))
+            else:
+                self.bus.rlog(logging.INFO, f"refilled.{self.label}", "missed samples recovered from the cache",
+                              key=self.key, count=n)
 
 
 def _err_text(err: Any) -> str:
