@@ -12,10 +12,8 @@ every run succeeded.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -23,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from zenav import benchmark
 from zenav.deploy.chaos import SCENARIOS
 
 #: what each run's wall time may be beyond its flight limit: start-up, the faults' own length
@@ -60,17 +59,20 @@ def summarise(scenario: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         "collisions": sum(int(r.get("collisions") or 0) for r in runs),
     }
     for key, _ in DELAYS:
-        vals = [float(r[key]) for r in runs if r.get(key) is not None]
-        row[f"{key}_median"] = round(statistics.median(vals), 3) if vals else None
-        row[f"{key}_max"] = round(max(vals), 3) if vals else None
+        s = benchmark.summary(r.get(key) for r in runs)
+        row[f"{key}_median"] = _round(s.median)
+        row[f"{key}_max"] = _round(s.max)
     missing = [int(r.get("samples_missing") or 0) for r in runs]
     row["samples_missing_total"] = sum(missing)
     row["samples_missing_worst"] = max(missing) if missing else 0
-    gaps = [float(r["onboard_bus_gap_s"]) for r in runs if r.get("onboard_bus_gap_s") is not None]
-    row["onboard_bus_gap_s_max"] = round(max(gaps), 3) if gaps else None
+    row["onboard_bus_gap_s_max"] = _round(benchmark.summary(r.get("onboard_bus_gap_s") for r in runs).max)
     row["failures"] = [{"run": i + 1, "error": r.get("error") or r.get("phase")}
                        for i, r in enumerate(runs) if not r.get("success")]
     return row
+
+
+def _round(v: float | None) -> float | None:
+    return None if v is None else round(v, 3)
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
@@ -79,52 +81,48 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
     head = ["scenario", "success", "collisions"] + [f"{t} delay median / max (s)" for _, t in DELAYS] + \
         ["samples missing total / worst run", "onboard bus gap max (s)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = [r["scenario"], f"{r['successes']}/{r['runs']}", str(r["collisions"])]
-        cells += [f"{fmt(r[f'{k}_median'])} / {fmt(r[f'{k}_max'])}" for k, _ in DELAYS]
-        cells.append(f"{r['samples_missing_total']} / {r['samples_missing_worst']}")
-        cells.append(fmt(r.get("onboard_bus_gap_s_max")))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    cells = [[r["scenario"], f"{r['successes']}/{r['runs']}", r["collisions"]]
+             + [f"{fmt(r[f'{k}_median'])} / {fmt(r[f'{k}_max'])}" for k, _ in DELAYS]
+             + [f"{r['samples_missing_total']} / {r['samples_missing_worst']}", fmt(r.get("onboard_bus_gap_s_max"))]
+             for r in rows]
+    return benchmark.table(head, cells)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="zenav bench chaos", description=__doc__.split("\n\n")[0])
+    p = benchmark.parser("chaos", __doc__, runs=5, runs_help="runs per scenario",
+                         json="write the summary and every run's report here",
+                         out="keep the runs here (default: a new temporary folder)")
     p.add_argument("--scenario", default="all",
                    help=f"a built-in scenario ({', '.join(SCENARIOS)}), a comma-separated list, or all")
-    p.add_argument("--runs", type=int, default=5, help="runs per scenario (default 5)")
     p.add_argument("--mission", default="paper-truck", help="the sim world to fly (default paper-truck)")
     p.add_argument("--seed", type=int, default=1, help="the world's seed (the same in every run)")
     p.add_argument("--timeout", type=float, default=240.0, help="flight time limit of each run (s)")
-    p.add_argument("--out", default=None, help="keep the runs here (default: a new temporary folder)")
-    p.add_argument("--json", default=None, help="write the summary and every run's report here")
     a = p.parse_args(argv)
     names = list(SCENARIOS) if a.scenario == "all" else [s for s in a.scenario.split(",") if s]
     bad = [n for n in names if n not in SCENARIOS]
     if bad or not names:
         p.error(f"unknown scenario(s) {', '.join(bad) or a.scenario!r}; built in: {', '.join(SCENARIOS)}, all")
-    if a.runs < 1:
-        p.error("--runs must be >= 1")
-    from tqdm import tqdm
 
     base = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="zenav-bench-chaos-"))
     timelines = base / "timelines"
     timelines.mkdir(parents=True, exist_ok=True)
-    reports: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
-    jobs = [(n, k) for n in names for k in range(1, a.runs + 1)]
-    bar = tqdm(jobs, desc="chaos", unit="run", file=sys.stderr)
-    for name, k in bar:
-        bar.set_postfix_str(f"{name} run {k}/{a.runs}")
-        folder = base / name / f"run-{k}"
-        rep = run_once(name, a.mission, a.seed, folder, a.timeout)
-        reports[name].append(rep)
-        if (folder / "timeline.png").exists():
-            shutil.copyfile(folder / "timeline.png", timelines / f"{name}-{k}.png")
-        ok = sum(1 for rs in reports.values() for r in rs if r.get("success"))
-        done = sum(len(rs) for rs in reports.values())
-        bar.set_postfix_str(f"{name} run {k}/{a.runs}, {ok}/{done} ok")
-    bar.close()
+    reports: dict[str, list[dict[str, Any]]] = {}
+    with benchmark.progress(len(names) * a.runs, "chaos", enabled=not a.quiet) as bar:
+        def one(name: str, k: int) -> dict[str, Any]:
+            bar.note(f"{name} run {k}/{a.runs}")
+            folder = base / name / f"run-{k}"
+            rep = run_once(name, a.mission, a.seed, folder, a.timeout)
+            if (folder / "timeline.png").exists():
+                shutil.copyfile(folder / "timeline.png", timelines / f"{name}-{k}.png")
+            return rep
+
+        def note(name: str, done: list[dict[str, Any]]) -> str:
+            ok = sum(1 for rs in [*reports.values(), done] for r in rs if r.get("success"))
+            return f"{name} run {len(done)}/{a.runs}, {ok}/{sum(map(len, reports.values())) + len(done)} ok"
+
+        for name in names:
+            reports[name] = benchmark.repeat(lambda i, n=name: one(n, i + 1), a.runs, progress=bar,
+                                             note=lambda done, n=name: note(n, done))
     rows = [summarise(n, reports[n]) for n in names]
     table = markdown(rows)
     print(table)
@@ -134,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nruns in {base}, timelines in {timelines}")
     (base / "summary.md").write_text(table + "\n")
     if a.json:
-        Path(a.json).write_text(json.dumps({"summary": rows, "runs": reports}, indent=2) + "\n")
+        benchmark.write_json(a.json, "chaos", a, {"summary": rows, "runs": reports})
     return 0 if all(r["successes"] == r["runs"] for r in rows) else 1
 
 

@@ -268,6 +268,9 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
     gaps_state, gaps_pose = missing_ranges([s.seq for s in states]), missing_ranges(poses)
     missed = {k.removeprefix("rx_missed."): int(v) for k, v in mission.bus.counters.items()
               if k.startswith("rx_missed.") and v}
+    # what Zenoh gave up on and the cache gave again (zenav.bus.Refill): arrived, late
+    refilled = {k.removeprefix("rx_refilled."): int(v) for k, v in mission.bus.counters.items()
+                if k.startswith("rx_refilled.") and v}
     # a sample Zenoh reported missed on fc/state or slam/pose is one of their gaps already
     st_label, pose_label = (mission.keys.area_name(k) for k in (mission.keys.fc_state, mission.keys.slam_pose))
     missing = sum(b - a + 1 for a, b in gaps_state + gaps_pose) + \
@@ -280,8 +283,10 @@ def analyse(mission: Any, driver: FaultDriver) -> dict[str, Any]:
         "fc_link_back_s": {k: None if v is None else round(v, 3) for k, v in fc_back_s.items()},
         "respawn_s": driver.respawn_times(),
         "samples_missing": int(missing),
-        # which: sequence ranges absent on the ground (first 20 per key), misses Zenoh reported
-        "samples_missing_detail": {st_label: gaps_state[:20], pose_label: gaps_pose[:20], "misses": missed},
+        # which: sequence ranges absent on the ground (first 20 per key), samples lost for good,
+        # and samples fetched again from the publisher's cache after Zenoh gave up on them
+        "samples_missing_detail": {st_label: gaps_state[:20], pose_label: gaps_pose[:20], "misses": missed,
+                                   "refilled": refilled},
         "speed_while_link_down_mps": round(during[len(during) // 2], 3) if during else None,
         "link_cuts": len(cuts),
     }
@@ -323,8 +328,8 @@ def run_chaos(args: argparse.Namespace) -> int:
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
     from zenav.deploy.simcmd import host_overrides, instance_names
     from zenav.deploy.supervisor import Supervisor, load_profile
-    from zenav.gridsync import fetch_copy
     from zenav.keys import Keys
+    from zenav.occupancy import fetch_copy
     from zenav.sim.world import load_world
     from zenav.testing import free_port
 

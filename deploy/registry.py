@@ -40,6 +40,9 @@ SERVICES: dict[str, Entry] = {
                             "zenav.services.ground_station.settings:GroundStationSettings"),
     "recorder": Entry("zenav.services.recorder.service", "RecorderService", 11, "records every key to MCAP",
                       "zenav.services.recorder.settings:RecorderSettings"),
+    "foxglove": Entry("zenav.services.foxglove.service", "FoxgloveService", 24,
+                      "every vehicle live in Foxglove (WebSocket protocol)",
+                      "zenav.services.foxglove.settings:FoxgloveSettings"),
 }
 
 BENCHES: dict[str, Entry] = {

@@ -61,7 +61,7 @@ TABLE: tuple[KeyInfo, ...] = (
             "a loop closure moved the map: how far, where, the corrected keyframes"),
     KeyInfo("map/grid", (m.GridDelta, m.MapTiles), "pub+queryable", "mapper", "ground", "bulk",
             "changed tiles of the sparse map; the whole map as tiles, in parts, on query"),
-    KeyInfo("mission/goal", (m.Goal,), "pub", "ground station", "ground", "control",
+    KeyInfo("mission/goal", (m.Goal,), "pub", "ground_station", "ground", "control",
             "operator goal (ENU)"),
     KeyInfo("path/global", (m.Path,), "pub", "global_planner", "ground", "control",
             "global path with sequence number"),
@@ -166,11 +166,14 @@ def info(key: str) -> KeyInfo:
     return found
 
 
-def markdown_table() -> str:
-    """The key-expression table of docs/architecture.md."""
-    rows = ["| key (`zenav/<vehicle>/...`) | message | kind | producer | host | traffic | content |",
-            "|---|---|---|---|---|---|---|"]
+def markdown_table(consumers: dict[str, list[str]] | None = None) -> str:
+    """The key-expression table of docs/architecture.md; ``consumers`` (suffix -> services, from
+    the services' declared interfaces: :func:`zenav.interface.consumers`) adds its column."""
+    head = "| key (`zenav/<vehicle>/...`) | message | kind | producer | host | traffic |"
+    rows = [head + (" consumers |" if consumers is not None else "") + " content |",
+            "|---|---|---|---|---|---|" + ("---|" if consumers is not None else "") + "---|"]
     for k in TABLE:
         types = ", ".join(t.__name__ for t in k.types)
-        rows.append(f"| `{k.suffix}` | {types} | {k.kind} | {k.producer} | {k.host} | {k.traffic} | {k.doc} |")
+        cons = f" {', '.join(consumers.get(k.suffix, [])) or '-'} |" if consumers is not None else ""
+        rows.append(f"| `{k.suffix}` | {types} | {k.kind} | {k.producer} | {k.host} | {k.traffic} |{cons} {k.doc} |")
     return "\n".join(rows)

@@ -1,20 +1,24 @@
 """Service base: lifecycle, signals, health token and heartbeat.
 
-A service is a thin shell around pure cores.  It subclasses :class:`Service`, lists its keys
-at the top of ``configure()``, and is run by ``zenav run NAME`` (see deploy/registry.py):
+A service is a thin shell around pure cores.  It subclasses :class:`Service`, declares its
+keys as data in ``interface`` (:mod:`zenav.interface`), and is run by ``zenav run NAME`` (see
+deploy/registry.py):
 
     class LidarService(Service):
         name = "lidar"
+        settings_class = LidarSettings
+        interface = (Publishes("scan", msg.Scan, attr="pub", bulk=True),
+                     Subscribes("fc_state", msg.VehicleState, handler="on_state", when=("level", True)))
 
-        def configure(self) -> None:          # declare publishers / subscribers
-            self.pub = self.bus.publisher(self.keys.scan, msg.Scan, bulk=True)
+        def configure(self) -> None:          # build the cores; self.pub exists already
+            ...
 
         def run(self) -> None:                # main loop; return when self.stopping is set
             while not self.stopping.is_set():
                 ...
 
-Lifecycle: configure -> token + heartbeat -> load -> run -> (SIGTERM/SIGINT sets
-``stopping``) -> shutdown() -> bus closed.  The liveliness token
+Lifecycle: publishers -> configure -> subscribers, queryables, watches -> token + heartbeat
+-> load -> run -> (SIGTERM/SIGINT sets ``stopping``) -> shutdown() -> bus closed.  The liveliness token
 ``zenav/<vehicle>/health/<name>`` exists while the process is up (Zenoh removes it within
 milliseconds of a crash or kill -9); a ``Health`` heartbeat on the same key every second
 carries state and counters.  A restarted service is back as soon as its inputs are declared:
@@ -34,11 +38,13 @@ from collections import Counter
 from typing import Any, ClassVar
 
 from zenav import config as zconfig
+from zenav import interface as zif
 from zenav import log as zlog
 from zenav import messages as msg
 from zenav import settings as zsettings
 from zenav.bus import Bus, BusConfig
 from zenav.keys import Keys
+from zenav.link import LinkMonitor, peer_of
 
 
 class Service:
@@ -49,6 +55,9 @@ class Service:
     settings_class: ClassVar[type | None] = None
     """The frozen settings dataclass ``[services.<name>]`` maps onto (:mod:`zenav.settings`):
     loaded and checked before the bus opens, then ``self.settings``."""
+    interface: ClassVar[tuple[zif.Port, ...]] = ()
+    """The keys this service publishes, subscribes, serves and watches (:mod:`zenav.interface`),
+    wired by the base class around ``configure()``."""
     per_host: ClassVar[bool] = False
     """True for services that run on every host (the recorder): their health key is then
     ``health/<name>-<host>`` so the instances do not hide each other in `zenav status`."""
@@ -118,6 +127,50 @@ class Service:
         out = dict(self.bus.counters)
         out.update(self.counters)
         return out
+
+    # ---------------------------------------------------------------- wiring
+    def ports(self) -> list[zif.Port]:
+        """The declared ports this instance wires, for its settings."""
+        return [p for p in self.interface if p.active(self.settings)]
+
+    def wire_outputs(self) -> None:
+        """Publishers (before configure(): its cores may be handed them)."""
+        for p in self.ports():
+            if isinstance(p, zif.Publishes) and not p.per_vehicle and not p.wired_by:
+                setattr(self, p.attr, self._publisher(p, self.keys))
+
+    def wire_inputs(self) -> None:
+        """Subscribers, queryables, watches and the link monitor (after configure(): a
+        callback never runs before the state it needs)."""
+        for p in self.ports():
+            if p.wired_by:
+                continue
+            if isinstance(p, zif.Subscribes):
+                self.bus.subscribe(p.expr(self.keys), p.types, getattr(self, p.handler),
+                                   name=p.name or None, recover=p.recover)
+            elif isinstance(p, zif.Serves):
+                self.bus.queryable(p.expr(self.keys), p.types or None, getattr(self, p.handler),
+                                   name=p.name, workers=p.workers)
+            elif isinstance(p, zif.Watches):
+                self.bus.watch_alive(p.expr(self.keys), getattr(self, p.handler))
+            elif isinstance(p, zif.LinkTo):
+                peer = getattr(self.settings, "peer", None) or peer_of(self.host_cfg.host)
+                setattr(self, p.attr, LinkMonitor(self.bus, self.keys, peer, log=self.log,
+                                                  on_change=getattr(self, p.handler) if p.handler else None))
+
+    def close_links(self) -> None:
+        """Stop the link monitors wire_inputs() started (after shutdown())."""
+        for p in self.interface:
+            if isinstance(p, zif.LinkTo) and isinstance(getattr(self, p.attr, None), LinkMonitor):
+                getattr(self, p.attr).close()
+
+    def publisher_for(self, attr: str, vehicle: str) -> Any:
+        """A ``per_vehicle`` publisher declared in ``interface``, opened for ``vehicle``."""
+        p = next(p for p in self.interface if isinstance(p, zif.Publishes) and p.attr == attr)
+        return self._publisher(p, Keys(vehicle))
+
+    def _publisher(self, p: zif.Publishes, keys: Keys) -> Any:
+        return self.bus.publisher(p.expr(keys), p.types[0], bulk=p.bulk, cache=p.cache)
 
     # ---------------------------------------------------------------- helpers
     def count(self, name: str, n: int = 1) -> None:
@@ -225,7 +278,9 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
         if stop_requested.is_set():
             svc.stopping.set()
         try:
+            svc.wire_outputs()
             svc.configure()
+            svc.wire_inputs()
         except (zconfig.ConfigError, ValueError, TypeError) as exc:
             # a bad setting: one line that names it, not a traceback (which ZENAV_LOG=DEBUG shows)
             log.error(zlog.kv("bad configuration", service=cls.name, error=str(exc)))
@@ -255,6 +310,7 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
                     log.exception("shutdown failed")
                 else:           # after a failed configure() its parts may not exist: no traceback
                     log.debug("shutdown after a failed start: %r", exc)
+            svc.close_links()
         if hb is not None:
             hb.join(timeout=2.0)
         bus.close()

@@ -116,6 +116,17 @@ def check(obj: Any, where: str = "") -> None:
                     raise ConfigError(f"{name} = {v!r}: must be {word} {bound:g}{unit}")
 
 
+def check_vehicle_names(names: tuple[str, ...], key: str = "vehicles") -> None:
+    """A setting that lists vehicles: ConfigError naming the list when a name is not a valid
+    vehicle name (:func:`zenav.keys.check_name`)."""
+    from zenav import keys as zkeys
+    for v in names:
+        try:
+            zkeys.check_name(v, "vehicle name")
+        except zkeys.KeyNameError as exc:
+            raise ConfigError(f"{key} = {list(names)!r}: {exc}") from None
+
+
 def keys(cls: type) -> frozenset[str]:
     """The config keys of a settings class (its field names)."""
     return frozenset(f.name for f in fields(cls))

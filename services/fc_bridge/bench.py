@@ -9,17 +9,17 @@ for 1 s, then stop", land.  Reported (medians over ``--runs`` runs of each run's
 * brake latency: from a setpoint's TTL expiry to the first zero-velocity target on the wire (ms);
 * command latency: arm, takeoff to 2 m, land (until the autopilot shows LAND), in seconds.
 
-    zenav bench fc_bridge [--runs 3] [--expiries 5] [--json OUT] [--plot PNG]
+    zenav bench fc_bridge [--runs 3] [--expiries 5] [--json OUT] [--plot PNG] [--quiet]
+
+JSON output (:func:`zenav.benchmark.write_json`'s envelope): ``medians`` and each run's values (``runs``).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
+import math
 import select
 import socket
-import statistics
 import subprocess
 import sys
 import threading
@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from tqdm import tqdm
 
+from zenav import benchmark
 from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
 from zenav.services.fc_bridge.settings import FcBridgeSettings
 from zenav.services.fc_bridge.url import parse
@@ -148,23 +148,23 @@ def one_run(expiries: int, ttl: float = 0.3) -> dict[str, Any]:
         tap.close()
     stamps = np.array([ts for ts, _ in tap.targets if stream_start <= ts <= stream_end])
     gaps = np.diff(stamps) * 1000.0
-    return {"period_median_ms": float(np.median(gaps)), "period_p99_ms": float(np.percentile(gaps, 99)),
-            "max_gap_ms": float(gaps.max()), "brake_latency_ms": float(np.median(brakes) * 1000.0) if brakes else float("nan"),
+    return {"period_median_ms": benchmark.median(gaps), "period_p99_ms": benchmark.percentile(gaps, 99),
+            "max_gap_ms": float(gaps.max()),
+            "brake_latency_ms": benchmark.median(brakes) * 1000.0 if brakes else float("nan"),
             "arm_s": t_arm, "takeoff_2m_s": t_takeoff, "land_s": t_land, "gaps_ms": gaps.tolist()}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="zenav bench fc_bridge", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=3)
+    p = benchmark.parser("fc_bridge", __doc__, runs=3, json="write the medians (and each run) as JSON here",
+                         plot="histogram of stream periods (PNG)")
     p.add_argument("--expiries", type=int, default=5)
-    p.add_argument("--json", help="write the medians (and each run) as JSON here")
-    p.add_argument("--plot", help="histogram of stream periods (PNG)")
     a = p.parse_args(argv)
-    if a.runs < 1 or a.expiries < 1:
-        p.error("--runs and --expiries must be >= 1")
-    runs = [one_run(a.expiries) for _ in tqdm(range(a.runs), desc="sorties", file=sys.stderr)]
+    if a.expiries < 1:
+        p.error("--expiries must be >= 1")
+    runs = benchmark.repeat(lambda _i: one_run(a.expiries), a.runs, "sorties", unit="sortie", progress=not a.quiet)
     keys = ["period_median_ms", "period_p99_ms", "max_gap_ms", "brake_latency_ms", "arm_s", "takeoff_2m_s", "land_s"]
-    med = {k: statistics.median(r[k] for r in runs) for k in keys}
+    # a quantity no run measured (no brake seen) prints and is written as nan
+    med = {k: math.nan if v is None else v for k, v in benchmark.medians(runs, keys).items()}
     print(f"fc_bridge on the wire (emulated ArduCopter, real UDP), medians of {a.runs} runs:")
     print(f"  setpoint stream period   {med['period_median_ms']:7.1f} ms (p99 {med['period_p99_ms']:.1f} ms, "
           f"max gap {med['max_gap_ms']:.1f} ms; {RATE_HZ:g} Hz = {1000.0 / RATE_HZ:g} ms)")
@@ -173,19 +173,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  takeoff to 2 m           {med['takeoff_2m_s']:7.2f} s")
     print(f"  land (mode LAND)         {med['land_s']:7.2f} s")
     if a.json:
-        Path(a.json).write_text(json.dumps({"medians": med, "runs": [{k: r[k] for k in keys} for r in runs]}, indent=2))
+        benchmark.write_json(a.json, "fc_bridge", a, {"medians": med, "runs": [{k: r[k] for k in keys} for r in runs]})
     if a.plot:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.hist(np.concatenate([r["gaps_ms"] for r in runs]), bins=60)
-        ax.axvline(1000.0 / RATE_HZ, color="k", ls="--", lw=1)
-        ax.set_xlabel("interval between SET_POSITION_TARGET_LOCAL_NED (ms)")
-        ax.set_ylabel("count")
-        ax.set_title(f"fc_bridge setpoint stream at {RATE_HZ:g} Hz")
-        fig.tight_layout()
-        fig.savefig(a.plot, dpi=120)
+        benchmark.plot_histogram(a.plot, {"stream": np.concatenate([r["gaps_ms"] for r in runs])},
+                                 xlabel="interval between SET_POSITION_TARGET_LOCAL_NED (ms)",
+                                 title=f"fc_bridge setpoint stream at {RATE_HZ:g} Hz", target=1000.0 / RATE_HZ,
+                                 figsize=(6, 3.5))
     return 0
 
 

@@ -1,14 +1,9 @@
 """fc_bridge service shell: Zenoh <-> FcBridge (MAVLink to ArduPilot / PX4).
 
-Keys (vehicle-relative, from zenav.keys):
-  subscribes  local/setpoint  Setpoint        ENU velocity + yaw rate with a TTL
-  watches     health/local_planner (liveliness): the planner gone (crashed, killed) brakes at
-              once instead of after the setpoint's TTL
-  publishes   fc/state        VehicleState    at ``state_hz``, from the autopilot's first
-                                              heartbeat and position on
-  queryable   fc/command      Command -> CommandReply   arm, disarm, takeoff, land, hold, goto, resume
-  publishes   local/target    LocalTarget     a goto's target, for the local planner to fly with its
-                                              avoidance (docs/autopilots.md, "goto"); released by resume
+Keys: ``FcBridgeService.interface`` (``zenav status --all`` and docs/architecture.md list it).
+The local planner's token gone (crashed, killed) brakes at once instead of after the
+setpoint's TTL; ``local/target`` carries a goto's target for the local planner to fly with its
+avoidance (docs/autopilots.md, "goto"), released by resume.
 
 ``zenav run fc_bridge --fc URL [--signing-key-file FILE]``; the rest is ``[services.fc_bridge]``,
 :class:`.settings.FcBridgeSettings`.  The MAVLink work runs on the bridge's own threads, so a
@@ -25,7 +20,7 @@ import time
 
 from zenav import messages as msg
 from zenav.config import HostConfig
-from zenav.link import LinkMonitor, peer_of
+from zenav.interface import LinkTo, Publishes, Serves, Subscribes, Watches
 from zenav.service import Service
 from zenav.services.fc_bridge.bridge import BridgeConfig, FcBridge
 from zenav.services.fc_bridge.modes import is_landing
@@ -36,6 +31,18 @@ from zenav.services.fc_bridge.settings import FcBridgeSettings
 class FcBridgeService(Service):
     name = "fc_bridge"
     settings_class = FcBridgeSettings
+    interface = (
+        # Recoverable: the ground gets every sample published while the link was down (60 s
+        # at 20 Hz): telemetry that must not be lost (docs/architecture.md, "Key expressions").
+        Publishes("fc_state", msg.VehicleState, attr="state_pub", cache=1200, doc="at state_hz"),
+        Publishes("local_target", msg.LocalTarget, attr="target_pub", cache=1),
+        Subscribes("setpoint", msg.Setpoint, handler="on_setpoint"),
+        # Several workers: a land or hold must not wait behind a takeoff that waits for altitude.
+        Serves("fc_command", msg.Command, handler="on_command", name="fc_command", workers=4),
+        Watches("health_all", handler="on_planner_alive", service="local_planner",
+                doc="the local planner gone brakes at once"),
+        LinkTo(attr="ground", doc="fc/state ground_link"),
+    )
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -62,19 +69,9 @@ class FcBridgeService(Service):
     def configure(self) -> None:
         st: FcBridgeSettings = self.settings
         self.bridge_cfg = BridgeConfig.from_settings(st, self.host_cfg.base_dir)
-        # Recoverable: the ground gets every sample published while the link was down (60 s
-        # at 20 Hz): telemetry that must not be lost (docs/architecture.md, "Key expressions").
-        self.state_pub = self.bus.publisher(self.keys.fc_state, msg.VehicleState, cache=1200)
-        self.ground = LinkMonitor(self.bus, self.keys, peer_of(self.host_cfg.host) if st.peer is None else st.peer, log=self.log)
-        self.bus.subscribe(self.keys.setpoint, msg.Setpoint, self.on_setpoint)
-        # Several workers: a land or hold must not wait behind a takeoff that waits for altitude.
-        self.bus.queryable(self.keys.fc_command, msg.Command, self.on_command, name="fc_command",
-                           workers=4)
         self.bridge = FcBridge(self.bridge_cfg)
         self._planner_alive = False
-        self.target_pub = self.bus.publisher(self.keys.local_target, msg.LocalTarget, cache=1)
         self.bridge.on_direct_target = self.direct_target
-        self.bus.watch_alive(self.keys.health("local_planner"), self.on_planner_alive)
         self._landing_thread: threading.Thread | None = None
         self.log.info("fc_bridge: %s, setpoints at %g Hz, state at %g Hz%s", self.bridge_cfg.url,
                       self.bridge_cfg.rate_hz, st.state_hz, ", MAVLink 2 signing" if self.bridge_cfg.signing_key else "")
@@ -169,6 +166,3 @@ class FcBridgeService(Service):
 
     def shutdown(self) -> None:
         self.bridge.stop()
-        ground = getattr(self, "ground", None)
-        if ground is not None:
-            ground.close()

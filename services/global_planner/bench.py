@@ -11,7 +11,8 @@ Outputs: progress bar (stderr), markdown table (stdout), ``--json`` with the con
 ``{"cases": [{"case", "optimal_cost_m", "planners": {NAME: {"success_rate", "time_s_mean",
 "time_s_median", "nodes_mean", "cost_m_mean"}}}]}`` (plus, per planner, the extra keys
 ``first_solution_time_s_median`` and ``iterations_median``; None where a planner does not report
-them, as OMPL's) and ``--plot`` with one path per planner per case.
+them, as OMPL's) and ``--plot`` with one path per planner per case.  The JSON is in
+:func:`zenav.benchmark.write_json`'s envelope; ``--trials N`` is the harness's ``--runs N``.
 
 Three protocols, all in one run and all with the same parameters for every zenav planner (the
 final smoothing pass included: on for all, or off for all with ``--no-smoothing``):
@@ -38,10 +39,8 @@ appears on the path (``--budget-s`` then defaults to the service's ``budget_s``)
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -50,7 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from zenav.mapfiles import load_map
+from zenav import benchmark
+from zenav.occupancy import load_map
 
 from .cases import generate
 from .optimal import optimal_path
@@ -98,34 +98,30 @@ class PlannerStats:
         self.results.append(_vetted(result, case))
 
     def cpu_median(self) -> float | None:
-        return float(statistics.median(self.cpu_s)) if self.cpu_s else None
+        return benchmark.median(self.cpu_s)
 
     def cost_median(self) -> float | None:
         """Median distance cost of the successful trials (None if none succeeded)."""
-        costs = [r.cost for r in self.results if r.success]
-        return float(statistics.median(costs)) if costs else None
+        return benchmark.median(r.cost for r in self.results if r.success)
 
     def summary(self) -> dict[str, float | None]:
         """The contract keys of the issue, then the extra keys (see the module docstring)."""
         ok = [r for r in self.results if r.success]
-        times = [r.time_s for r in self.results]
-
-        def mean(values: list[float]) -> float | None:
-            return float(statistics.fmean(values)) if values else None
-
+        times = benchmark.summary(r.time_s for r in self.results)
+        costs = benchmark.summary(r.cost for r in ok)
         first = [r.first_solution_time_s for r in ok if math.isfinite(r.first_solution_time_s)]
         iters = [r.iterations for r in self.results if r.iterations > 0]
         within_1s = [r for r in ok if r.time_s <= 1.0]
         return {
             "success_rate": len(ok) / len(self.results) if self.results else 0.0,
-            "time_s_mean": mean(times),
-            "time_s_median": float(statistics.median(times)) if times else None,
-            "nodes_mean": mean([float(r.nodes) for r in self.results]),
-            "cost_m_mean": mean([r.cost for r in ok]),
-            "first_solution_time_s_median": float(statistics.median(first)) if first else None,
-            "iterations_median": float(statistics.median(iters)) if iters else None,
-            "time_s_max": max(times) if times else None,
-            "cost_m_max": max(r.cost for r in ok) if ok else None,
+            "time_s_mean": times.mean,
+            "time_s_median": times.median,
+            "nodes_mean": benchmark.summary(r.nodes for r in self.results).mean,
+            "cost_m_mean": costs.mean,
+            "first_solution_time_s_median": benchmark.median(first),
+            "iterations_median": benchmark.median(iters),
+            "time_s_max": times.max,
+            "cost_m_max": costs.max,
             "success_within_1s_rate": len(within_1s) / len(self.results) if self.results else 0.0,
         }
 
@@ -202,14 +198,14 @@ def matched_budget(case: Case, stats: dict[str, PlannerStats], ompl_time: str) -
     """Time budget of the equal-time runs: the median time of Modified RRT*-Smart, or a number."""
     if ompl_time == "match":
         ref = stats.get(MATCH_PLANNER)
-        budget = (statistics.median(r.time_s for r in ref.results) if ref and ref.results
+        budget = (benchmark.median(r.time_s for r in ref.results) if ref and ref.results
                   else case.problem.budget.max_time_s)
     else:
         budget = float(ompl_time)
     return max(float(budget or 0.0), 1e-3)
 
 
-def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress,
+def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, progress: benchmark.Progress,
              overrides: dict[str, object] | None = None,
              equal_time: Sequence[str] = ()) -> tuple[dict[str, PlannerStats], dict[str, PlannerStats]]:
     """All trials of all planners on one case; OMPL planners last (their budget may be matched).
@@ -223,9 +219,8 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
     for name in ours:
         planner = make_any_planner(name, overrides)
         st = PlannerStats(time_budget_s=case.problem.budget.max_time_s or math.nan)
-        for seed in range(trials):
-            st.run(planner, case.problem.with_seed(seed), case)
-            progress.update(1)
+        benchmark.repeat(lambda seed, p=planner, s=st: s.run(p, case.problem.with_seed(seed), case), trials,
+                         progress=progress)
         stats[name] = st
     extra: dict[str, PlannerStats] = {}
     if not theirs and not equal_time:
@@ -236,15 +231,15 @@ def run_case(case: Case, planners: Sequence[str], trials: int, ompl_time: str, p
     runs += [(f"{n}@equal_time", anytime_planner(n, overrides), extra) for n in equal_time]
     for name, planner, into in runs:
         st = PlannerStats(time_budget_s=budget)
-        for seed in range(trials):
-            st.run(planner, problem.with_seed(seed), case)
-            progress.update(1)
+        benchmark.repeat(lambda seed, p=planner, s=st: s.run(p, problem.with_seed(seed), case), trials,
+                         progress=progress)
         into[name] = st
     return stats, extra
 
 
 def run_near_optimal(case: Case, planners: Sequence[str], trials: int, delta: float, opt_cost: float,
-                     budget_s: float, progress, overrides: dict[str, object] | None = None) -> dict[str, PlannerStats]:
+                     budget_s: float, progress: benchmark.Progress,
+                     overrides: dict[str, object] | None = None) -> dict[str, PlannerStats]:
     """Time-to-near-optimal runs: each planner until its cost is <= (1 + delta) * optimum."""
     target = (1.0 + delta) * opt_cost
     problem = PlanningProblem(**{**case.problem.__dict__,
@@ -253,14 +248,16 @@ def run_near_optimal(case: Case, planners: Sequence[str], trials: int, delta: fl
     for name in planners:
         planner = make_any_planner(name) if name in OMPL_NAMES else anytime_planner(name, overrides)
         st = PlannerStats(time_budget_s=budget_s)
-        for seed in range(trials):
+
+        def trial(seed: int, planner=planner, st: PlannerStats = st) -> None:
             st.run(planner, problem.with_seed(seed), case)
             r = st.results[-1]
             if r.success and r.cost > target * (1 + 1e-9):
                 st.results[-1] = PlanResult.failure(
                     PlanCode.TIMEOUT, f"target not reached: best {r.cost:.3f} m > {target:.3f} m",
                     r.nodes, r.iterations, r.time_s)
-            progress.update(1)
+
+        benchmark.repeat(trial, trials, progress=progress)
         out[name] = st
     return out
 
@@ -268,10 +265,10 @@ def run_near_optimal(case: Case, planners: Sequence[str], trials: int, delta: fl
 def markdown_table(report: list[dict], budgets: list[dict[str, float]],
                    medians: list[dict[str, float | None]], cpus: list[dict[str, float | None]]) -> str:
     """The Table 1 layout, one row per case and planner."""
-    lines = ["| case | planner | success | time mean (ms) | time median (ms) | time max (ms) | CPU median (ms) | "
-             "first solution median (ms) | iterations median | nodes mean | "
-             "cost mean (m) | cost mean / opt | cost median / opt | cost worst / opt | budget (ms) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    head = ["case", "planner", "success", "time mean (ms)", "time median (ms)", "time max (ms)", "CPU median (ms)",
+            "first solution median (ms)", "iterations median", "nodes mean", "cost mean (m)", "cost mean / opt",
+            "cost median / opt", "cost worst / opt", "budget (ms)"]
+    rows = []
 
     def fmt(v: float | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-" if v is None else f"{v * scale:.{digits}f}"
@@ -282,15 +279,13 @@ def markdown_table(report: list[dict], budgets: list[dict[str, float]],
             ratio = None if s["cost_m_mean"] is None or not opt else s["cost_m_mean"] / opt
             mratio = None if med[name] is None or not opt else med[name] / opt
             wratio = None if s.get("cost_m_max") is None or not opt else s["cost_m_max"] / opt
-            lines.append(f"| {case['case']} (opt {fmt(opt, digits=2)} m) | {name} | {s['success_rate']:.0%} | "
-                         f"{fmt(s['time_s_mean'], 1e3)} | {fmt(s['time_s_median'], 1e3)} | "
-                         f"{fmt(s.get('time_s_max'), 1e3)} | {fmt(cpu[name], 1e3)} | "
-                         f"{fmt(s['first_solution_time_s_median'], 1e3)} | {fmt(s['iterations_median'], digits=0)} | "
-                         f"{fmt(s['nodes_mean'], digits=0)} | "
-                         f"{fmt(s['cost_m_mean'], digits=3)} | {fmt(ratio, digits=3)} | {fmt(mratio, digits=3)} | "
-                         f"{fmt(wratio, digits=3)} | "
-                         f"{fmt(bud[name], 1e3)} |")
-    return "\n".join(lines)
+            rows.append([f"{case['case']} (opt {fmt(opt, digits=2)} m)", name, f"{s['success_rate']:.0%}",
+                         fmt(s["time_s_mean"], 1e3), fmt(s["time_s_median"], 1e3), fmt(s.get("time_s_max"), 1e3),
+                         fmt(cpu[name], 1e3), fmt(s["first_solution_time_s_median"], 1e3),
+                         fmt(s["iterations_median"], digits=0), fmt(s["nodes_mean"], digits=0),
+                         fmt(s["cost_m_mean"], digits=3), fmt(ratio, digits=3), fmt(mratio, digits=3),
+                         fmt(wratio, digits=3), fmt(bud[name], 1e3)])
+    return benchmark.table(head, rows, "ll" + "r" * 13)
 
 
 def verdict(report: list[dict], all_stats: list[dict[str, PlannerStats]], planner: str = MATCH_PLANNER) -> str:
@@ -309,23 +304,24 @@ def verdict(report: list[dict], all_stats: list[dict[str, PlannerStats]], planne
         ok_all += ok
         n_all += len(st.results)
         ratios += r
-        lines.append(f"  {case['case']}: {ok}/{len(st.results)}, median {statistics.median(r) if r else math.nan:.4f}, "
+        lines.append(f"  {case['case']}: {ok}/{len(st.results)}, median {benchmark.median(r) if r else math.nan:.4f}, "
                      f"worst {max(r) if r else math.nan:.4f}")
     if ratios:
-        lines.append(f"  all cases: {ok_all}/{n_all} within 1 s; cost / optimum median {statistics.median(ratios):.4f}, "
+        lines.append(f"  all cases: {ok_all}/{n_all} within 1 s; cost / optimum median {benchmark.median(ratios):.4f}, "
                      f"worst {max(ratios):.4f}")
     return "\n".join(lines)
 
 
 def plot_paths(out: Path, cases: list[Case], all_stats: list[dict[str, PlannerStats]], optimal: list[np.ndarray]) -> None:
     """One panel per case and planner: inflated map, optimal path (dashed), first successful path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(all_stats[0]) if all_stats else []
-    fig, axes = plt.subplots(len(cases), len(names), figsize=(3.2 * len(names), 3.0 * len(cases)), squeeze=False)
+    with benchmark.figure(out, len(cases), len(names), figsize=(3.2 * len(names), 3.0 * len(cases)), dpi=110,
+                          squeeze=False) as (_fig, axes):
+        _plot_panels(axes, names, cases, all_stats, optimal)
+
+
+def _plot_panels(axes, names: list[str], cases: list[Case], all_stats: list[dict[str, PlannerStats]],
+                 optimal: list[np.ndarray]) -> None:
     for row, (case, stats, opt) in enumerate(zip(cases, all_stats, optimal)):
         chk = case.checker
         extent = (chk.bounds_min[0], chk.bounds_max[0], chk.bounds_min[1], chk.bounds_max[1])
@@ -346,17 +342,13 @@ def plot_paths(out: Path, cases: list[Case], all_stats: list[dict[str, PlannerSt
             ax.plot(*case.problem.goal, "g*", ms=5)
             ax.set_xticks([])
             ax.set_yticks([])
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="zenav bench planners", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trials", type=int, default=50, help="seeded trials per case and planner (default 50)")
+    ap = benchmark.parser("planners", __doc__, runs=50, runs_alias="--trials",
+                          runs_help="seeded trials per case and planner", json="write the results JSON here",
+                          plot="write a PNG of one path per planner per case")
     ap.add_argument("--cases", type=Path, default=DEFAULT_CASES, help="cases JSON (default: shipped cases)")
-    ap.add_argument("--json", type=Path, help="write the results JSON here")
-    ap.add_argument("--plot", type=Path, help="write a PNG of one path per planner per case")
     ap.add_argument("--budget-s", type=float, default=None,
                     help="time budget of the zenav planners (s; default: the service's budget_s)")
     ap.add_argument("--near-budget-s", type=float, default=1.0,
@@ -386,23 +378,21 @@ def main(argv: list[str] | None = None) -> int:
                     help="override iterations_after_solution of all zenav planners (0 = stop at the "
                          "first solution, then path optimisation / smoothing)")
     args = ap.parse_args(argv)
-    if args.trials < 1:
-        ap.error("--trials must be >= 1")
     if args.far:
         from .bench_far import run as run_far
 
         budget = args.budget_s if args.budget_s is not None else PlannerSettings.budget_s
-        summaries, table = run_far(args.trials, budget, args.unknown_cost)
+        summaries, table = run_far(args.runs, budget, args.unknown_cost, progress=not args.quiet)
         print(table)
         if args.json:
-            args.json.write_text(json.dumps({"far": summaries}, indent=2) + "\n")
+            benchmark.write_json(args.json, "planners", args, {"far": summaries})
         return 0
     if args.budget_s is None:
         args.budget_s = PlannerSettings.budget_s
     planners = [p for p in args.planners.split(",") if p]
     unknown = [p for p in planners if p not in ALL_PLANNERS]
-    if unknown or args.trials < 1:
-        ap.error(f"unknown planners {unknown}" if unknown else "--trials must be >= 1")
+    if unknown:
+        ap.error(f"unknown planners {unknown}")
     if any(p in OMPL_NAMES for p in planners):
         from .ompl_adapter import ompl_available
 
@@ -411,8 +401,6 @@ def main(argv: list[str] | None = None) -> int:
             planners = [p for p in planners if p not in OMPL_NAMES]
     if args.ompl_time_s == "match" and MATCH_PLANNER not in planners:
         args.ompl_time_s = str(args.budget_s)
-
-    from tqdm import tqdm
 
     overrides: dict[str, object] = {}
     if args.after_solution is not None:
@@ -435,16 +423,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.near_optimal < 0 or not math.isfinite(args.near_optimal):
         ap.error("--near-optimal must be >= 0")
     near = args.near_optimal > 0
-    total = len(cases) * (len(planners) * (2 if near else 1) + len(equal)) * args.trials
+    total = len(cases) * (len(planners) * (2 if near else 1) + len(equal)) * args.runs
     extras: list[dict[str, PlannerStats]] = []
     nears: list[dict[str, PlannerStats]] = []
-    with tqdm(total=total, desc="planners", unit="plan", file=sys.stderr) as bar:
+    with benchmark.progress(total, "planners", unit="plan", enabled=not args.quiet) as bar:
         for case in cases:
-            bar.set_postfix_str(case.name)
+            bar.note(case.name)
             opt_cost, opt_path = optimal_path(case.problem, case.checker)
-            stats, extra = run_case(case, planners, args.trials, args.ompl_time_s, bar, overrides, equal)
+            stats, extra = run_case(case, planners, args.runs, args.ompl_time_s, bar, overrides, equal)
             extras.append(extra)
-            nears.append(run_near_optimal(case, planners, args.trials, args.near_optimal, opt_cost,
+            nears.append(run_near_optimal(case, planners, args.runs, args.near_optimal, opt_cost,
                                           args.near_budget_s, bar, overrides) if near and math.isfinite(opt_cost) else {})
             all_stats.append(stats)
             optimal.append(opt_path)
@@ -486,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
                              [{n: s.cost_median() for n, s in k.items()} for _, k in rows],
                              [{n: s.cpu_median() for n, s in k.items()} for _, k in rows]))
     if args.json:
-        args.json.write_text(json.dumps({"cases": report}, indent=2) + "\n")
+        benchmark.write_json(args.json, "planners", args, {"cases": report})
     if args.plot:
         plot_paths(args.plot, cases, all_stats, optimal)
     return 0

@@ -13,14 +13,14 @@ seeds; the CPU columns are what to compare on a shared machine.
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from zenav.mapfiles import load_map
+from zenav import benchmark
+from zenav.occupancy import load_map
 
 from .core import GlobalPlannerCore
 from .problem import path_length
@@ -111,12 +111,13 @@ def _wall_distance(path: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.min(np.hypot(*(pts - (a + t[:, None] * ab)).T)))
 
 
-def run_case(case: FarCase, trials: int, settings: PlannerSettings) -> dict:
+def run_case(case: FarCase, trials: int, settings: PlannerSettings,
+             progress: bool | benchmark.Progress = False) -> dict:
     cells, res, origin = known_map(case.known)
     start, goal = np.asarray(case.start, float), np.asarray(case.goal, float)
     straight = float(np.hypot(*(goal - start)))
-    rows = []
-    for seed in range(trials):
+
+    def trial(seed: int) -> dict:
         core = GlobalPlannerCore(replace(settings, seed=seed))
         core.set_pose(tuple(start), 0.0)
         core.set_goal(tuple(goal), 0.0)
@@ -147,7 +148,9 @@ def run_case(case: FarCase, trials: int, settings: PlannerSettings) -> dict:
                         "replan_clearance_m": _wall_distance(out2.result.path, a, b) - 0.25 if ok2 else math.nan,
                         "replan_cpu_s": c4 - c3, "replan_wall_s": w4 - w3,
                         "replan_planner_s": out2.result.time_s if out2 is not None else math.nan})
-        rows.append(row)
+        return row
+
+    rows = benchmark.repeat(trial, trials, case.name, progress=progress)
     return {"case": case.name, "goal_distance_m": straight, "trials": rows}
 
 
@@ -155,9 +158,7 @@ def summary(result: dict) -> dict:
     rows = result["trials"]
 
     def med(key: str) -> float | None:
-        vals = [r[key] for r in rows if key in r and r[key] is not None and not (isinstance(r[key], float)
-                                                                             and math.isnan(r[key]))]
-        return float(statistics.median(vals)) if vals else None
+        return benchmark.median(r.get(key) for r in rows)
 
     first = rows[0]
     return {"case": result["case"], "goal_distance_m": result["goal_distance_m"],
@@ -174,26 +175,28 @@ def markdown(summaries: list[dict], budget_s: float) -> str:
     def ms(v: float | None) -> str:
         return "-" if v is None else f"{v * 1e3:.0f}"
 
-    lines = [f"Mission-scale goals (the core end to end; budget_s = {budget_s:g} s; medians; CPU = process time):", "",
-             "| case | window (m) | resolution (m) | cells | success | build CPU / wall (ms) | plan CPU / wall (ms) | "
-             "planner (ms) | length / straight | replan trigger | replan success | replan CPU / wall (ms) | "
-             "replan clearance (m) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
+    head = ["case", "window (m)", "resolution (m)", "cells", "success", "build CPU / wall (ms)", "plan CPU / wall (ms)",
+            "planner (ms)", "length / straight", "replan trigger", "replan success", "replan CPU / wall (ms)",
+            "replan clearance (m)"]
+    rows = []
     for s in summaries:
         win = "-" if s["window_m"] is None else f"{s['window_m'][0]:.0f} x {s['window_m'][1]:.0f}"
         ratio = "-" if s["length_ratio"] is None else f"{s['length_ratio']:.3f}"
         clear = "-" if s["replan_clearance_m"] is None else f"{s['replan_clearance_m']:.2f}"
-        lines.append(f"| {s['case']} | {win} | {s['resolution_m'] or 0:.2f} | {s['cells'] or 0} | {s['success_rate']:.0%} | "
-                     f"{ms(s['build_cpu_s'])} / {ms(s['build_wall_s'])} | {ms(s['plan_cpu_s'])} / {ms(s['plan_wall_s'])} | "
-                     f"{ms(s['planner_s'])} | {ratio} | {', '.join(s['replan_triggers'])} | "
-                     f"{s['replan_success_rate']:.0%} | {ms(s['replan_cpu_s'])} / {ms(s['replan_wall_s'])} | {clear} |")
-    return "\n".join(lines)
+        rows.append([s["case"], win, f"{s['resolution_m'] or 0:.2f}", s["cells"] or 0, f"{s['success_rate']:.0%}",
+                     f"{ms(s['build_cpu_s'])} / {ms(s['build_wall_s'])}", f"{ms(s['plan_cpu_s'])} / {ms(s['plan_wall_s'])}",
+                     ms(s["planner_s"]), ratio, ", ".join(s["replan_triggers"]), f"{s['replan_success_rate']:.0%}",
+                     f"{ms(s['replan_cpu_s'])} / {ms(s['replan_wall_s'])}", clear])
+    return (f"Mission-scale goals (the core end to end; budget_s = {budget_s:g} s; medians; CPU = process time):\n\n"
+            + benchmark.table(head, rows, "llrrrrrrrlrrr"))
 
 
-def run(trials: int, budget_s: float, unknown_cost: float | None = None) -> tuple[list[dict], str]:
+def run(trials: int, budget_s: float, unknown_cost: float | None = None,
+        progress: bool = True) -> tuple[list[dict], str]:
     """All cases; returns (per-case summaries, markdown table)."""
     settings = PlannerSettings(budget_s=budget_s)
     if unknown_cost is not None:
         settings = replace(settings, unknown_cost=unknown_cost)
-    summaries = [summary(run_case(c, trials, settings)) for c in CASES]
+    with benchmark.progress(len(CASES) * trials, "far", enabled=progress) as bar:
+        summaries = [summary(run_case(c, trials, settings, bar)) for c in CASES]
     return summaries, markdown(summaries, budget_s) + f"\n\n(unknown_cost = {settings.unknown_cost:g})"

@@ -1,14 +1,13 @@
 """global_planner service shell: map + vehicle position + goal -> ``path/global``.
 
-Keys: subscribes ``map/grid`` (deltas; the full grid by query on start and after a gap),
-``fc/state`` or ``slam/pose`` (vehicle position), ``mission/goal``, ``local/progress``
-(a local planner stuck in a VFH trap asks for a replan through ``stalled_s``),
-``slam/correction`` (a loop closure moved the map: handed to the core once the map copy holds
-the delta that completes it, and re-plans if the map moved under the path); watches the
-vehicle link (``health/router-<peer>``); publishes ``path/global`` (with a sequence number)
-and ``path/status`` (state, the typed outcome ``code`` of :class:`~.problem.PlanCode`, and a
-human-readable reason: refused only for a goal in a known obstacle, not finite or beyond the
-mission radius; failed when no way is found now; planning while waiting for map or position).
+Keys: ``GlobalPlannerService.interface`` (``zenav status --all`` and docs/architecture.md list
+it).  ``map/grid`` deltas keep a map copy (the full grid by query on start and after a gap); a
+local planner stuck in a VFH trap asks for a replan on ``local/progress`` (``stalled_s``); a
+``slam/correction`` is handed to the core once the map copy holds the delta that completes it,
+and re-plans if the map moved under the path; the vehicle link coming back re-plans.
+``path/status`` carries the state, the typed outcome ``code`` of :class:`~.problem.PlanCode`
+and a human-readable reason: refused only for a goal in a known obstacle, not finite or beyond
+the mission radius; failed when no way is found now; planning while waiting for map or position.
 While the vehicle flies a path that the time budget ended, the worker improves it in idle time
 (:meth:`~.core.GlobalPlannerCore.improve`) and publishes a shorter one with trigger ``improved``.
 
@@ -31,8 +30,8 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from zenav import messages as msg
-from zenav.gridsync import MapCopy, fetch_map
-from zenav.link import LinkMonitor
+from zenav.interface import LinkTo, Publishes, Queries, Subscribes
+from zenav.occupancy import MapCopy, fetch_map
 from zenav.service import Service
 from zenav.services.global_planner.replan import Reason
 from zenav.services.global_planner.settings import PlannerSettings
@@ -50,29 +49,51 @@ class GlobalPlannerService(Service):
     name = "global_planner"
     settings_class = PlannerSettings
     settings: PlannerSettings
+    interface = (
+        Publishes("path", msg.Path, attr="path_pub", cache=1, doc="late joiners get the last"),
+        Publishes("path_status", msg.PlanStatus, attr="status_pub"),
+        Subscribes("slam_pose", msg.Pose, handler="on_pose", when=("pose_source", "slam")),
+        Subscribes("fc_state", msg.VehicleState, handler="on_state", when=("pose_source", "fc_state")),
+        Subscribes("map_grid", msg.GridDelta, handler="on_delta"),
+        Queries("map_grid", doc="the whole map, on start and after a gap"),
+        # recover: a restarted planner fetches the operator's current goal from the publisher's cache
+        Subscribes("goal", msg.Goal, handler="on_goal", recover=True),
+        Subscribes("progress", msg.Progress, handler="on_progress", doc="a stall asks for a replan"),
+        Subscribes("slam_correction", msg.SlamCorrection, handler="on_correction"),
+        LinkTo(handler="on_link", doc="the link back re-plans"),
+    )
 
     def configure(self) -> None:
         self.core: GlobalPlannerCore | None = None          # load() builds it
-        self.path_pub = self.bus.publisher(self.keys.path, msg.Path, cache=1)   # late joiners get the last
-        self.status_pub = self.bus.publisher(self.keys.path_status, msg.PlanStatus)
         self.map = MapCopy()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1000)
         self._urgent = 0                      # URGENT inputs queued so far (ends an improvement round)
         self.goal: msg.Goal | None = None     # the last goal message received
         self._recheck_at: float | None = None
-        if self.settings.pose_source == "slam":
-            self.bus.subscribe(self.keys.slam_pose, msg.Pose, lambda p, k: self._put("pose", (p.x, p.y)))
-        else:
-            self.bus.subscribe(self.keys.fc_state, msg.VehicleState,
-                               lambda s, k: self._put("pose", s.position[:2]))
-        self.bus.subscribe(self.keys.map_grid, msg.GridDelta, lambda d, k: self._put("delta", d))
-        # recover: a restarted planner fetches the operator's current goal from the publisher's cache
-        self.bus.subscribe(self.keys.goal, msg.Goal, lambda g, k: self._put("goal", g), recover=True)
-        self.bus.subscribe(self.keys.progress, msg.Progress, lambda s, k: self._put("progress", s))
-        self.bus.subscribe(self.keys.slam_correction, msg.SlamCorrection, lambda c, k: self._put("correction", c))
         self._correction: msg.SlamCorrection | None = None    # received, its map not yet all in
-        self.link = LinkMonitor(self.bus, self.keys, self.settings.peer,
-                                on_change=lambda up, t: up and self._put("link", None), log=self.log)
+
+    # Zenoh callbacks: queue the input for the worker thread.
+    def on_pose(self, p: msg.Pose, key: str) -> None:
+        self._put("pose", (p.x, p.y))
+
+    def on_state(self, s: msg.VehicleState, key: str) -> None:
+        self._put("pose", s.position[:2])
+
+    def on_delta(self, d: msg.GridDelta, key: str) -> None:
+        self._put("delta", d)
+
+    def on_goal(self, g: msg.Goal, key: str) -> None:
+        self._put("goal", g)
+
+    def on_progress(self, p: msg.Progress, key: str) -> None:
+        self._put("progress", p)
+
+    def on_correction(self, c: msg.SlamCorrection, key: str) -> None:
+        self._put("correction", c)
+
+    def on_link(self, up: bool, t: float) -> None:
+        if up:
+            self._put("link", None)
 
     def load(self) -> None:
         """The core, with its compiled planners warmed up (after the token; inputs queue)."""
@@ -251,8 +272,3 @@ class GlobalPlannerService(Service):
             out["paths_improved"] = self.core.improved_paths
             out["improve_rounds"] = self.core.improve_runs
         return out
-
-    def shutdown(self) -> None:
-        link = getattr(self, "link", None)
-        if link is not None:
-            link.close()

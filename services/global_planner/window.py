@@ -2,7 +2,7 @@
 
 Pure numpy, arrays in and arrays out.  The map comes as a :class:`MapSource`: anything that
 cuts a dense window out of itself (the service shell hands over its sparse
-:class:`zenav.gridsync.MapCopy`; a dense array is wrapped in :class:`DenseMap`), so a plan reads
+:class:`zenav.occupancy.MapCopy`; a dense array is wrapped in :class:`DenseMap`), so a plan reads
 only the cells of its window and never a dense copy of a map that grew to hundreds of metres.
 :class:`~.core.GlobalPlannerCore` decides the rest.
 

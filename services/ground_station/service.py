@@ -2,10 +2,10 @@
 
 Settings: ``[services.ground_station]``, :class:`.settings.GroundStationSettings`.
 
-Listens (every vehicle): all zenav keys (state, poses, scans, setpoints, histograms, paths,
-plan status, map deltas, goals, health) and the liveliness tokens of every service.  Sends:
-``mission/goal`` puts and ``fc/command`` queries of the selected vehicle, on operator request;
-``map/grid`` queries when a vehicle's map has a gap.
+Keys: ``GroundStationService.interface`` (``zenav status --all`` and docs/architecture.md list
+it).  It listens to every key of every vehicle and the liveliness tokens of every service; it
+sends ``mission/goal`` puts and ``fc/command`` queries of the selected vehicle on operator
+request, and ``map/grid`` queries when a vehicle's map has a gap.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from zenav import commands
 from zenav import keys as zkeys
 from zenav import messages as msg
 from zenav.bus import Publisher
-from zenav.gridsync import fetch_map
+from zenav.interface import Publishes, Queries, Subscribes, Watches
 from zenav.keys import Keys
+from zenav.occupancy import fetch_map
 from zenav.service import Service
 from zenav.services.ground_station import protocol as proto
 from zenav.services.ground_station.auth import AuthError
@@ -35,6 +36,14 @@ MAP_RETRY_S = 5.0
 class GroundStationService(Service):
     name = "ground_station"
     settings_class = GroundStationSettings
+    interface = (
+        Subscribes("everything", msg.all_types().values(), handler="_on_message", name="all",
+                   vehicles="all", doc="state, poses, scans, setpoints, paths, map deltas, health"),
+        Watches("health_all", handler="_on_alive", vehicles="all"),
+        Publishes("goal", msg.Goal, attr="goal_pub", cache=1, per_vehicle=True, doc="on operator request"),
+        Queries("fc_command", msg.Command, vehicles="all", doc="on operator request"),
+        Queries("map_grid", vehicles="all", doc="when a vehicle's map has a gap"),
+    )
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -73,9 +82,6 @@ class GroundStationService(Service):
                                      period_s=st.period_s, log=self.log, count=self.count)
         except AuthError as exc:
             raise RuntimeError(str(exc)) from None
-        all_types = tuple(msg.all_types().values())
-        self.bus.subscribe(zkeys.all_vehicles("**"), all_types, self._on_message, name="all")
-        self.bus.watch_alive(zkeys.all_vehicles_health(), self._on_alive)
         self._map_thread = threading.Thread(target=self._map_worker, name="map-fetch", daemon=True)
         self._map_thread.start()
         self.server.start()
@@ -114,7 +120,7 @@ class GroundStationService(Service):
             self._last_goal_id = gid
             pub = self._goal_pubs.get(vehicle)
             if pub is None:
-                pub = self._goal_pubs[vehicle] = self.bus.publisher(Keys(vehicle).goal, msg.Goal, cache=1)
+                pub = self._goal_pubs[vehicle] = self.publisher_for("goal_pub", vehicle)
         try:
             goal = proto.to_goal(req, gid, self.goal_z)
         except msg.MessageError as exc:

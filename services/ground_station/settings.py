@@ -7,10 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from zenav import keys as zkeys
 from zenav.config import ConfigError
 from zenav.services.ground_station import auth
-from zenav.settings import Settings, setting
+from zenav.settings import Settings, check_vehicle_names, setting
 
 
 @dataclass(frozen=True)
@@ -31,11 +30,7 @@ class GroundStationSettings(Settings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for v in self.vehicles:
-            try:
-                zkeys.check_name(v, "vehicle name")
-            except zkeys.KeyNameError as exc:
-                raise ConfigError(f"vehicles = {list(self.vehicles)!r}: {exc}") from None
+        check_vehicle_names(self.vehicles)
         if self.token.strip() or not self.token_file:   # a token file is read (and checked) at start
             try:
                 auth.check_bind(self.host, self.token)

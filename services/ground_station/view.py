@@ -20,7 +20,7 @@ Events (server -> page), all with ``"vehicle"``:
     scan       {points: [[x, y], ...]}       world frame, at most MAX_SCAN_POINTS
     map        {kind: full|delta, epoch, seq, base_seq, resolution, tile, part, parts,
                 tiles: [[ix, iy, run-length cells], ...]}
-               the sparse map's tiles on the world-anchored lattice (see zenav.gridsync):
+               the sparse map's tiles on the world-anchored lattice (see zenav.occupancy):
                tile (ix, iy) covers [ix, ix+1) * tile * resolution m east (same north);
                cells as base64 of (int8 value, uint8 run length - 1) pairs, row-major
                from the south row.  A full map comes in parts (part 0 replaces the page's
@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy
+from zenav.occupancy import MapCopy
 
 MAX_SCAN_POINTS = 720
 TRAIL_LEN = 2000
@@ -263,7 +263,7 @@ class VehicleView:
         return out
 
     def set_full_map(self, answer: Any) -> bool:
-        """A full map (query answer parts from :func:`zenav.gridsync.fetch_map`); ignored
+        """A full map (query answer parts from :func:`zenav.occupancy.fetch_map`); ignored
         when older than what is held of the same mapper run."""
         first = answer[0] if isinstance(answer, (list, tuple)) else answer
         if (self.map.seq is not None and getattr(first, "epoch", None) == self.map.epoch

@@ -9,23 +9,26 @@ scan, with the per-stage split; target < 1 ms per scan.
 
     zenav bench lidar [--beams 1600] [--revolutions 100] [--runs 7] [--chunks 256,1024,4096]
                       [--pty-revolutions 30] [--pty-runs 3] [--polls 0.02,0.05]
-                      [--plot out/bench/lidar.png]
+                      [--plot out/bench/lidar.png] [--json OUT] [--quiet]
 
 A second part reads the emulated device through a real pty with the real driver and
 reports the driver thread's CPU per scan (serial reads included).
+
+JSON output (:func:`zenav.benchmark.write_json`'s envelope): ``pure``, one row per mode and read
+size (``cpu_ms_per_scan_median`` and the stages' ``decode_ms_median``, ``assemble_ms_median``,
+``filter_ms_median``, ms per scan), and ``pty``, one row per
+mode and poll period (``cpu_ms_per_scan_median``, ``_min``, ``_max``).
 """
 
 from __future__ import annotations
 
-import argparse
-import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from zenav import benchmark
 from zenav.services.lidar import rplidar_protocol as proto
 from zenav.services.lidar.driver import RevolutionAssembler
 from zenav.services.lidar.filters import FilterConfig, ScanFilter
@@ -148,36 +151,28 @@ def run_pty(mode: str, beams: int, revolutions: int, poll_period: float) -> floa
 
 
 def _plot(results: dict[tuple[str, int], list[float]], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    labels = [f"{m}\n{c} B" for m, c in results]
-    ax.boxplot(list(results.values()), tick_labels=labels)
-    ax.axhline(TARGET_MS, color="r", ls="--", label="target 1 ms")
-    ax.set_ylabel("CPU ms per scan")
-    ax.set_title("RPLidar decode + assembly + filter, 1600-beam revolutions")
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    benchmark.plot_box(path, {f"{m}\n{c} B": v for (m, c), v in results.items()}, ylabel="CPU ms per scan",
+                       title="RPLidar decode + assembly + filter, 1600-beam revolutions",
+                       target=TARGET_MS, target_label="target 1 ms")
+
+
+def _flag(ms: float) -> str:
+    return "ok" if ms < TARGET_MS else "OVER TARGET"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="zenav bench lidar", description=__doc__.splitlines()[0])
+    ap = benchmark.parser("lidar", __doc__, runs=7, runs_help="runs per case (median reported)",
+                          plot="write a PNG box plot here")
     ap.add_argument("--beams", type=int, default=1600, help="samples per revolution")
     ap.add_argument("--revolutions", type=int, default=100, help="revolutions per run")
-    ap.add_argument("--runs", type=int, default=7, help="runs per case (median reported)")
     ap.add_argument("--chunks", default="256,1024,4096", help="read sizes in bytes, comma-separated")
     ap.add_argument("--modes", default="standard,express")
-    ap.add_argument("--plot", type=Path, default=None, help="write a PNG box plot here")
     ap.add_argument("--pty-revolutions", type=int, default=30,
                     help="turns read from the emulator over a real pty (0 skips this part)")
     ap.add_argument("--pty-runs", type=int, default=3, help="runs per pty case")
     ap.add_argument("--polls", default="0.02,0.05", help="driver poll periods (s) to try")
     args = ap.parse_args(argv)
-    if args.beams < 32 or args.revolutions < 2 or args.runs < 1:
+    if args.beams < 32 or args.revolutions < 2:
         ap.error("need beams >= 32, revolutions >= 2, runs >= 1")
     chunks = [int(c) for c in args.chunks.split(",") if c]
     modes = [m for m in args.modes.split(",") if m]
@@ -185,52 +180,55 @@ def main(argv: list[str] | None = None) -> int:
         if m not in ("standard", "express"):
             ap.error(f"unknown mode {m!r}")
     results: dict[tuple[str, int], list[float]] = {}
-    rows: list[tuple] = []
-    cases = [(m, c) for m in modes for c in chunks]
-    with tqdm(total=len(cases) * args.runs, desc="lidar bench", unit="run") as bar:
+    rows: list[dict] = []
+    with benchmark.progress(len(modes) * len(chunks) * args.runs, "lidar bench", enabled=not args.quiet) as bar:
         for mode in modes:
             stream = synthetic_stream(args.beams, args.revolutions, mode)
             for chunk in chunks:
-                per_scan, stages = [], []
-                for _ in range(args.runs):
-                    r = run_once(stream, mode, chunk)
-                    per_scan.append(1e3 * r.cpu_s / max(r.scans, 1))
-                    stages.append([1e3 * v / max(r.scans, 1)
-                                   for v in (r.decode_s, r.assemble_s, r.filter_s)])
-                    bar.update(1)
+                runs = benchmark.repeat(lambda _i, c=chunk, st=stream, m=mode: run_once(st, m, c), args.runs,
+                                        progress=bar)
+                per_scan = [1e3 * r.cpu_s / max(r.scans, 1) for r in runs]
+                stages = {k: benchmark.median(1e3 * t / max(r.scans, 1) for r, t in zip(runs, times))
+                          for k, times in (("decode", [r.decode_s for r in runs]),
+                                           ("assemble", [r.assemble_s for r in runs]),
+                                           ("filter", [r.filter_s for r in runs]))}
                 results[(mode, chunk)] = per_scan
-                med_stage = np.median(np.array(stages), axis=0)
-                rows.append((mode, chunk, r.scans, statistics.median(per_scan), *med_stage))
+                rows.append({"mode": mode, "read_bytes": chunk, "scans": runs[-1].scans,
+                             "cpu_ms_per_scan_median": benchmark.median(per_scan),
+                             **{f"{k}_ms_median": v for k, v in stages.items()}})
     print(f"\n{args.beams}-beam revolutions, {args.revolutions} per run, median of {args.runs} runs")
-    print(f"{'mode':9s} {'read B':>7s} {'scans':>6s} {'CPU ms/scan':>12s} "
-          f"{'decode':>8s} {'assemble':>9s} {'filter':>8s}")
-    for mode, chunk, scans, med, dec, asm, flt in rows:
-        flag = "ok" if med < TARGET_MS else "OVER TARGET"
-        print(f"{mode:9s} {chunk:7d} {scans:6d} {med:12.3f} {dec:8.3f} {asm:9.3f} {flt:8.3f}  {flag}")
+    print(benchmark.table(
+        ["mode", "read B", "scans", "CPU ms/scan", "decode", "assemble", "filter", "target"],
+        [[r["mode"], r["read_bytes"], r["scans"], f"{r['cpu_ms_per_scan_median']:.3f}", f"{r['decode_ms_median']:.3f}",
+          f"{r['assemble_ms_median']:.3f}", f"{r['filter_ms_median']:.3f}", _flag(r["cpu_ms_per_scan_median"])] for r in rows],
+        "lrrrrrrl", pad=True))
+    pty_rows: list[dict] = []
     if args.pty_revolutions > 0:
         print(f"\nthrough a pty from the emulator process ({args.beams} beams at 10 Hz, "
               f"{args.pty_revolutions} turns, median of {args.pty_runs}): driver thread CPU "
               "incl. serial reads")
         polls = [float(v) for v in args.polls.split(",") if v]
-        pty_rows = []
-        with tqdm(total=len(modes) * len(polls) * args.pty_runs, desc="pty", unit="run") as bar:
+        with benchmark.progress(len(modes) * len(polls) * args.pty_runs, "pty", enabled=not args.quiet) as bar:
             for mode in modes:
                 for poll in polls:
-                    ms = []
-                    for _ in range(args.pty_runs):
-                        ms.append(run_pty(mode, args.beams, args.pty_revolutions, poll))
-                        bar.update(1)
-                    pty_rows.append((mode, poll, statistics.median(ms), min(ms), max(ms)))
-        print(f"{'mode':9s} {'poll s':>7s} {'CPU ms/scan':>12s} {'min':>7s} {'max':>7s}")
-        for mode, poll, med, lo, hi in pty_rows:
-            print(f"{mode:9s} {poll:7.3f} {med:12.3f} {lo:7.3f} {hi:7.3f}  "
-                  f"{'ok' if med < TARGET_MS else 'OVER TARGET'}")
+                    s = benchmark.summary(benchmark.repeat(
+                        lambda _i, m=mode, p=poll: run_pty(m, args.beams, args.pty_revolutions, p),
+                        args.pty_runs, progress=bar))
+                    pty_rows.append({"mode": mode, "poll_s": poll, "cpu_ms_per_scan_median": s.median,
+                                     "cpu_ms_per_scan_min": s.min, "cpu_ms_per_scan_max": s.max})
+        print(benchmark.table(
+            ["mode", "poll s", "CPU ms/scan", "min", "max", "target"],
+            [[r["mode"], f"{r['poll_s']:.3f}", f"{r['cpu_ms_per_scan_median']:.3f}", f"{r['cpu_ms_per_scan_min']:.3f}",
+              f"{r['cpu_ms_per_scan_max']:.3f}", _flag(r["cpu_ms_per_scan_median"])] for r in pty_rows],
+            "lrrrrl", pad=True))
     if args.plot and results:
         _plot(results, args.plot)
         print(f"plot: {args.plot}")
     if rows:
-        worst = max(r[3] for r in rows)
+        worst = max(r["cpu_ms_per_scan_median"] for r in rows)
         print(f"pure path: worst median {worst:.3f} ms per scan (target < {TARGET_MS} ms)")
+    if args.json:
+        benchmark.write_json(args.json, "lidar", args, {"target_ms": TARGET_MS, "pure": rows, "pty": pty_rows})
     return 0
 
 

@@ -1,6 +1,7 @@
 """lidar service shell: a scan source -> shared filtering -> ``lidar/scan``.
 
-Keys: publishes ``lidar/scan`` (bulk), ``health/lidar`` (heartbeat with source and filter counters).
+Keys: ``LidarService.interface`` (``zenav status --all`` and docs/architecture.md list it): the
+scan it publishes, and the autopilot's attitude it reads to level scans.
 
 Settings: ``[services.lidar]``, :class:`.settings.LidarSettings` (source, serial device and
 mounting, replay, filter ranges, levelling and deskew).  A beam with no return (or beyond
@@ -21,6 +22,7 @@ import time
 from dataclasses import fields
 
 from zenav import messages as msg
+from zenav.interface import Publishes, Subscribes
 from zenav.service import Service
 from zenav.services.lidar.filters import FilterConfig, LevelConfig, Leveller, ScanFilter, no_return_range
 from zenav.services.lidar.scan import Scan, ScanSource
@@ -39,6 +41,11 @@ def to_message(scan: Scan, flt: FilterConfig) -> msg.Scan:
 class LidarService(Service):
     name = "lidar"
     settings_class = LidarSettings
+    interface = (
+        Publishes("scan", msg.Scan, attr="pub", bulk=True),
+        Subscribes("fc_state", msg.VehicleState, handler="on_state", when=("level", True),
+                   doc="attitude, to level scans"),
+    )
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -58,7 +65,6 @@ class LidarService(Service):
         return out
 
     def configure(self) -> None:
-        self.pub = self.bus.publisher(self.keys.scan, msg.Scan, bulk=True)
         st: LidarSettings = self.settings
         self.source_kind = st.source
         self.flt_cfg = FilterConfig(min_range=st.min_range, max_range=st.max_range,
@@ -67,8 +73,6 @@ class LidarService(Service):
         self.level = st.level
         self.leveller = Leveller(LevelConfig(**{f.name: getattr(st, f.name) for f in fields(LevelConfig)}),
                                  self.flt_cfg, st.attitude_timeout_s, st.deskew)
-        if self.level:
-            self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
         self.source = self._make_source(st)
         self.published = 0
         self.detail = f"source {self.source_kind}"

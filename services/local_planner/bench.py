@@ -7,9 +7,10 @@ are the medians over ``--runs`` runs of each run's median and 99th percentile.  
 <= 0.5 ms median at 1600 beams (issue 6).
 
     zenav bench vfh [--json OUT] [--runs 5] [--decisions 500] [--beams 360 720 1600] [--plot PNG]
-                    [--scenarios] [--scenario-plot PNG]
+                    [--scenarios] [--scenario-plot PNG] [--quiet]
 
-JSON output: a list of ``{"beams", "median_ms", "p99_ms"}``.
+JSON output (:func:`zenav.benchmark.write_json`'s envelope): ``results``, a list of
+``{"beams", "median_ms", "p99_ms"}``.
 
 ``--scenarios`` also flies the closed-loop harness scenarios (pole on the path, wall across it,
 slalom, 3.2 m corridor, L-shaped corridor) and prints, per scenario, the minimum surface
@@ -19,15 +20,13 @@ flown length over the path length; ``--scenario-plot`` draws the trajectories.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+
+from zenav import benchmark
 
 from .planner import LocalPlanner
 from .sim2d import Box, Circle, ClosedLoopResult, Lidar2D, PointVehicle, World2D, run_closed_loop
@@ -74,43 +73,27 @@ def time_run(vfh: VectorFieldHistogram, data: list, decisions: int, warmup: int 
     return times
 
 
-def benchmark(beams: list[int], runs: int, decisions: int, config: VfhConfig) -> tuple[list[dict], dict]:
+def measure(beams: list[int], runs: int, decisions: int, config: VfhConfig,
+            progress: bool = True) -> tuple[list[dict], dict]:
     """Returns the summary rows and the raw times per beam count (last run)."""
     world = yard()
     rows, raw = [], {}
-    progress = tqdm(total=len(beams) * runs, desc="vfh bench", unit="run", file=sys.stderr)
-    for n in beams:
-        data = scans(n, world)
-        medians, p99s = [], []
-        for _ in range(runs):
-            times = time_run(VectorFieldHistogram(config), data, decisions)
-            medians.append(float(np.median(times)))
-            p99s.append(float(np.percentile(times, 99)))
-            raw[n] = times
-            progress.update()
-        rows.append({"beams": n, "median_ms": round(float(np.median(medians)), 4),
-                     "p99_ms": round(float(np.median(p99s)), 4)})
-    progress.close()
+    with benchmark.progress(len(beams) * runs, "vfh bench", enabled=progress) as bar:
+        for n in beams:
+            data = scans(n, world)
+            per_run = benchmark.repeat(lambda _i, d=data: time_run(VectorFieldHistogram(config), d, decisions),
+                                       runs, progress=bar)
+            raw[n] = per_run[-1]
+            rows.append({"beams": n,
+                         "median_ms": round(benchmark.median(benchmark.median(t) for t in per_run), 4),
+                         "p99_ms": round(benchmark.median(benchmark.percentile(t, 99) for t in per_run), 4)})
     return rows, raw
 
 
 def plot(raw: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for n, times in raw.items():
-        ax.hist(times, bins=60, histtype="step", label=f"{n} beams")
-    ax.axvline(0.5, color="k", linestyle="--", label="0.5 ms target")
-    ax.set_xlabel("time per decision (ms)")
-    ax.set_ylabel("decisions")
-    ax.set_title("VFH+ decision time")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    benchmark.plot_histogram(path, {f"{n} beams": times for n, times in raw.items()},
+                             xlabel="time per decision (ms)", ylabel="decisions", title="VFH+ decision time",
+                             target=0.5, target_label="0.5 ms target")
 
 
 SCENARIOS: dict[str, tuple[World2D, list[list[float]]]] = {
@@ -126,94 +109,78 @@ SCENARIOS: dict[str, tuple[World2D, list[list[float]]]] = {
 }
 
 
-def fly_scenarios() -> dict[str, ClosedLoopResult]:
-    results = {}
-    for name, (world, path) in tqdm(SCENARIOS.items(), desc="scenarios", file=sys.stderr):
+def fly_scenarios(progress: bool = True) -> dict[str, ClosedLoopResult]:
+    def fly(name: str) -> ClosedLoopResult:
+        world, path = SCENARIOS[name]
         planner = LocalPlanner()
         planner.set_path(np.array(path), seq=1, stamp=1.0, altitude=2.0)
         vehicle = PointVehicle(position=np.array([path[0][0], path[0][1], 2.0]))
-        results[name] = run_closed_loop(planner, world, vehicle,
-                                        lidar=Lidar2D(n_beams=720, noise_std=0.02, seed=5))
-    return results
+        return run_closed_loop(planner, world, vehicle, lidar=Lidar2D(n_beams=720, noise_std=0.02, seed=5))
+
+    names = list(SCENARIOS)
+    flown = benchmark.repeat(lambda i: fly(names[i]), len(names), "scenarios", unit="scenario", progress=progress)
+    return dict(zip(names, flown))
 
 
 def report_scenarios(results: dict[str, ClosedLoopResult]) -> None:
-    print(f"{'scenario':>14} {'goal':>5} {'min_clear_m':>11} {'goal_s':>7} {'length_ratio':>12}")
+    rows = []
     for name, r in results.items():
         path = np.array(SCENARIOS[name][1])
         planned = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
         flown = float(np.sum(np.hypot(*np.diff(r.positions[:, :2], axis=0).T)))
-        print(f"{name:>14} {str(r.goal_reached):>5} {r.min_clearance:>11.2f} {r.goal_time:>7.1f}"
-              f" {flown / planned:>12.3f}")
+        rows.append([name, r.goal_reached, f"{r.min_clearance:.2f}", f"{r.goal_time:.1f}", f"{flown / planned:.3f}"])
+    print(benchmark.table(["scenario", "goal", "min_clear_m", "goal_s", "length_ratio"], rows, "rrrrr", pad=True))
 
 
 def plot_scenarios(results: dict[str, ClosedLoopResult], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.patches as patches
-    import matplotlib.pyplot as plt
 
     cols = 3
     rows = -(-len(results) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.5 * rows), squeeze=False)
-    for ax in axes.flat[len(results):]:
-        ax.set_visible(False)
-    for ax, (name, r) in zip(axes.flat, results.items()):
-        world, waypoints = SCENARIOS[name]
-        for o in world.obstacles:
-            if isinstance(o, Circle):
-                ax.add_patch(patches.Circle((o.cx, o.cy), o.radius, color="0.4"))
-            else:
-                ax.add_patch(patches.Rectangle((o.xmin, o.ymin), o.xmax - o.xmin, o.ymax - o.ymin,
-                                               color="0.4"))
-        wp = np.array(waypoints)
-        ax.plot(wp[:, 0], wp[:, 1], "k--", lw=1, label="global path")
-        ax.plot(r.positions[:, 0], r.positions[:, 1], "b-", lw=1.5, label="flown")
-        ax.set_title(f"{name}: min clearance {r.min_clearance:.2f} m")
-        ax.set_aspect("equal")
-        ax.autoscale_view()
-    axes.flat[0].legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="zenav bench vfh", description=__doc__.split("\n")[0])
-    parser.add_argument("--json", type=Path, metavar="OUT", help="write the results as JSON")
-    parser.add_argument("--runs", type=int, default=5, help="runs per beam count (median of runs)")
-    parser.add_argument("--decisions", type=int, default=500, help="timed decisions per run")
-    parser.add_argument("--beams", type=int, nargs="+", default=list(DEFAULT_BEAMS))
-    parser.add_argument("--plot", type=Path, metavar="PNG", help="histogram of decision times")
-    parser.add_argument("--scenarios", action="store_true",
-                        help="also fly the closed-loop harness scenarios and print their numbers")
-    parser.add_argument("--scenario-plot", type=Path, metavar="PNG",
-                        help="draw the scenario trajectories (implies --scenarios)")
-    args = parser.parse_args(argv)
-    if args.runs < 1 or args.decisions < 1 or min(args.beams) < 3:
-        parser.error("--runs and --decisions must be >= 1 and --beams >= 3")
-    return args
+    with benchmark.figure(path, rows, cols, figsize=(5 * cols, 3.5 * rows), dpi=110, squeeze=False) as (_fig, axes):
+        for ax in axes.flat[len(results):]:
+            ax.set_visible(False)
+        for ax, (name, r) in zip(axes.flat, results.items()):
+            world, waypoints = SCENARIOS[name]
+            for o in world.obstacles:
+                if isinstance(o, Circle):
+                    ax.add_patch(patches.Circle((o.cx, o.cy), o.radius, color="0.4"))
+                else:
+                    ax.add_patch(patches.Rectangle((o.xmin, o.ymin), o.xmax - o.xmin, o.ymax - o.ymin,
+                                                   color="0.4"))
+            wp = np.array(waypoints)
+            ax.plot(wp[:, 0], wp[:, 1], "k--", lw=1, label="global path")
+            ax.plot(r.positions[:, 0], r.positions[:, 1], "b-", lw=1.5, label="flown")
+            ax.set_title(f"{name}: min clearance {r.min_clearance:.2f} m")
+            ax.set_aspect("equal")
+            ax.autoscale_view()
+        axes.flat[0].legend(loc="lower left", fontsize=8)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    rows, raw = benchmark(args.beams, args.runs, args.decisions, VfhConfig())
-    print(f"{'beams':>6} {'median_ms':>10} {'p99_ms':>8}")
-    for row in rows:
-        print(f"{row['beams']:>6} {row['median_ms']:>10.3f} {row['p99_ms']:>8.3f}")
+    ap = benchmark.parser("vfh", __doc__, runs=5, runs_help="runs per beam count (median of runs)",
+                          plot="histogram of decision times")
+    ap.add_argument("--decisions", type=int, default=500, help="timed decisions per run")
+    ap.add_argument("--beams", type=int, nargs="+", default=list(DEFAULT_BEAMS))
+    ap.add_argument("--scenarios", action="store_true",
+                    help="also fly the closed-loop harness scenarios and print their numbers")
+    ap.add_argument("--scenario-plot", type=Path, metavar="PNG",
+                    help="draw the scenario trajectories (implies --scenarios)")
+    args = ap.parse_args(argv)
+    if args.decisions < 1 or min(args.beams) < 3:
+        ap.error("--decisions must be >= 1 and --beams >= 3")
+    rows, raw = measure(args.beams, args.runs, args.decisions, VfhConfig(), not args.quiet)
+    print(benchmark.table(["beams", "median_ms", "p99_ms"],
+                          [[r["beams"], f"{r['median_ms']:.3f}", f"{r['p99_ms']:.3f}"] for r in rows], "rrr", pad=True))
     print(f"(median over {args.runs} runs of {args.decisions} decisions each)")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+        benchmark.write_json(args.json, "vfh", args, {"results": rows})
     if args.plot:
-        args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot(raw, args.plot)
     if args.scenarios or args.scenario_plot:
-        results = fly_scenarios()
+        results = fly_scenarios(not args.quiet)
         report_scenarios(results)
         if args.scenario_plot:
-            args.scenario_plot.parent.mkdir(parents=True, exist_ok=True)
             plot_scenarios(results, args.scenario_plot)
     return 0
 

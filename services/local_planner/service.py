@@ -1,10 +1,10 @@
 """local_planner service shell: scans + vehicle state + global path -> setpoints.
 
-Keys: subscribes ``lidar/scan``, ``fc/state``, ``path/global``, ``local/target`` (the
-operator's ``goto`` from fc_bridge: flown straight, with avoidance, ahead of the path until it
-is released); watches the ground link
-(``health/router-ground``); publishes ``local/setpoint`` (control, with a TTL) once per scan
-and on a timer, and ``local/histogram`` (bulk) once per scan.
+Keys: ``LocalPlannerService.interface`` (``zenav status --all`` and docs/architecture.md list
+it).  ``local/target`` is the operator's ``goto`` from fc_bridge: flown straight, with
+avoidance, ahead of the path until it is released.  ``local/setpoint`` (control, with a TTL)
+goes out once per scan and on a timer, ``local/histogram`` (bulk) once per scan, and
+``local/progress`` at ``progress_hz``.
 
 Settings: ``[services.local_planner]``, :class:`.settings.LocalPlannerSettings` (the core's
 :class:`.planner.LocalPlannerConfig`, sub-tables ``vfh``, ``follower``, ``policy``, plus the
@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from zenav import messages as msg
-from zenav.link import LinkMonitor, peer_of
+from zenav.interface import LinkTo, Publishes, Subscribes
 from zenav.service import Service
 from zenav.services.local_planner.planner import LocalPlanner, ScanData, VehicleState
 from zenav.services.local_planner.settings import LocalPlannerSettings
@@ -29,13 +29,21 @@ from zenav.services.local_planner.settings import LocalPlannerSettings
 class LocalPlannerService(Service):
     name = "local_planner"
     settings_class = LocalPlannerSettings
+    interface = (
+        Publishes("setpoint", msg.Setpoint, attr="setpoint_pub"),
+        Publishes("progress", msg.Progress, attr="progress_pub"),
+        Publishes("histogram", msg.Histogram, attr="hist_pub", bulk=True),
+        Subscribes("scan", msg.Scan, handler="on_scan"),
+        Subscribes("fc_state", msg.VehicleState, handler="on_state"),
+        # recover: a restarted local planner fetches the current path and target from their caches
+        Subscribes("path", msg.Path, handler="on_path", recover=True),
+        Subscribes("local_target", msg.LocalTarget, handler="on_target", recover=True),
+        LinkTo(handler="on_link", doc="the link-loss policy"),
+    )
 
     def configure(self) -> None:
         st: LocalPlannerSettings = self.settings
-        self.setpoint_pub = self.bus.publisher(self.keys.setpoint, msg.Setpoint)
-        self.progress_pub = self.bus.publisher(self.keys.progress, msg.Progress)
         self._progress_due = 0.0
-        self.hist_pub = self.bus.publisher(self.keys.histogram, msg.Histogram, bulk=True)
         self.planner = LocalPlanner(st)
         self.tick_s = 1.0 / st.tick_hz
         self._lock = threading.Lock()
@@ -43,14 +51,7 @@ class LocalPlannerService(Service):
         self._scan: ScanData | None = None
         self._state: VehicleState | None = None
         self._seq = 0
-        self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
-        self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
-        # recover: a restarted local planner fetches the current path from the planner's cache
-        self.bus.subscribe(self.keys.path, msg.Path, self.on_path, recover=True)
         self._target_seq = -1
-        self.bus.subscribe(self.keys.local_target, msg.LocalTarget, self.on_target, recover=True)
-        self.link = LinkMonitor(self.bus, self.keys, peer_of(self.host_cfg.host) if st.peer is None else st.peer,
-                                on_change=self.on_link, log=self.log)
 
     # ------------------------------------------------------------- inputs (Zenoh threads)
     def on_scan(self, s: msg.Scan, key: str) -> None:
@@ -126,8 +127,3 @@ class LocalPlannerService(Service):
                    rejected_paths=st.rejected_paths, invalid_returns=st.invalid_returns,
                    no_return_beams=st.no_return_beams, steps=st.steps)
         return out
-
-    def shutdown(self) -> None:
-        link = getattr(self, "link", None)
-        if link is not None:
-            link.close()

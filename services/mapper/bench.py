@@ -14,21 +14,19 @@ the final graph; the front end's own and the raw odometry's are printed beside t
 the loop closures (``loop_closures``) and the optimisation times (``optimisation_ms_median``,
 ``optimisation_ms_p99``).  Afterwards it times 1600-beam scans of the synthetic office world
 (``--synthetic-beams 0`` to skip), median of ``--runs`` runs, against the >= 40 scans/s target.
+The JSON is in :func:`zenav.benchmark.write_json`'s envelope, these keys beside it.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from zenav import benchmark
 from zenav.recording.carmen import LaserRecord, read_lasers, read_relations
 from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.evaluate import relation_errors
@@ -74,19 +72,20 @@ def run_log(lasers: list[LaserRecord], config: SlamConfig, use_odometry: bool,
     stamps = np.empty(len(lasers))
     poses = np.empty((len(lasers), 3))
     spent = cpu = 0.0
-    for i, rec in enumerate(tqdm(lasers, desc="slam", unit="scan", disable=not progress,
-                                 mininterval=0.5)):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        pose, _, _ = slam.process(rec.ranges, rec.angles, rec.stamp,
-                                  odom_prior=rec.odom if use_odometry else None,
-                                  max_range=rec.max_range)
-        if live and i - last_redraw >= LIVE_REDRAW_SCANS and slam.redraw_due:
-            slam.redraw()
-            last_redraw = i
-        spent += time.perf_counter() - t0
-        cpu += time.thread_time() - c0
-        stamps[i] = rec.stamp
-        poses[i] = slam.front.pose
+    with benchmark.progress(len(lasers), "slam", unit="scan", enabled=progress) as bar:
+        for i, rec in enumerate(lasers):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            pose, _, _ = slam.process(rec.ranges, rec.angles, rec.stamp,
+                                      odom_prior=rec.odom if use_odometry else None,
+                                      max_range=rec.max_range)
+            if live and i - last_redraw >= LIVE_REDRAW_SCANS and slam.redraw_due:
+                slam.redraw()
+                last_redraw = i
+            spent += time.perf_counter() - t0
+            cpu += time.thread_time() - c0
+            stamps[i] = rec.stamp
+            poses[i] = slam.front.pose
+            bar.update()
     slam.bench_cpu_s = cpu            # type: ignore[attr-defined]
     slam.bench_front_poses = poses    # type: ignore[attr-defined]
     return stamps, slam.trajectory(), spent, slam
@@ -104,11 +103,11 @@ def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True,
     ranges = [cast_scan(world, p, ang, noise_std=0.01, rng=rng) for p in truth]
     odom = truth + np.column_stack([np.cumsum(rng.normal(0, 0.01, (scans, 2)), axis=0),
                                     np.cumsum(rng.normal(0, 0.005, scans))])
-    rates: list[float] = []
-    worst = 0.0
-    for _ in tqdm(range(runs), desc=f"{beams}-beam runs", disable=not progress):
+
+    def one(_run: int) -> tuple[float, float, float]:
+        """(scans per second, scans per CPU second, worst pose error) of one run."""
         slam = GraphSlam(SlamConfig(initial_size_m=20.0), initial_pose=tuple(truth[0]))
-        spent = cpu = 0.0
+        spent = cpu = worst = 0.0
         for i in range(scans):
             t0, c0 = time.perf_counter(), time.thread_time()
             pose, _, _ = slam.process(ranges[i], ang, float(i) * 0.1, odom_prior=odom[i],
@@ -116,18 +115,19 @@ def synthetic_rate(beams: int, scans: int, runs: int, progress: bool = True,
             spent += time.perf_counter() - t0
             cpu += time.thread_time() - c0
             worst = max(worst, float(np.hypot(*(pose[:2] - truth[i, :2]))))
-        rates.append(scans / spent)
-        if cpu_rates is not None:
-            cpu_rates.append(scans / cpu if cpu > 0 else math.inf)
-    return statistics.median(rates), rates, worst
+        return scans / spent, scans / cpu if cpu > 0 else math.inf, worst
+
+    out = benchmark.repeat(one, runs, f"{beams}-beam runs", progress=progress)
+    rates = [rate for rate, _, _ in out]
+    if cpu_rates is not None:
+        cpu_rates.extend(c for _, c, _ in out)
+    return benchmark.median(rates), rates, max(w for _, _, w in out)
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="zenav bench slam", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> int:
+    ap = benchmark.parser("slam", __doc__, runs=3, runs_help="runs of the synthetic timing")
     ap.add_argument("--log", required=True, type=Path, help="CARMEN log (FLASER / ROBOTLASER1)")
     ap.add_argument("--relations", type=Path, help="ground-truth relations file")
-    ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--png", type=Path, help="write the final map (finest level) as PNG")
     ap.add_argument("--no-odometry", action="store_true",
                     help="ignore the log's wheel odometry (scan matching alone)")
@@ -140,13 +140,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--synthetic-beams", type=int, default=1600,
                     help="also time synthetic scans with this many beams (0: skip)")
     ap.add_argument("--synthetic-scans", type=int, default=200)
-    ap.add_argument("--runs", type=int, default=3, help="runs of the synthetic timing")
-    ap.add_argument("--quiet", action="store_true", help="no progress bars")
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = ap.parse_args(argv)
     progress = not args.quiet
     lasers = read_lasers(args.log)
     if args.max_scans > 0:
@@ -183,9 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         "live": args.live,
     }
     if args.live:
-        r = np.array(slam.redraw_ms) if slam.redraw_ms else np.zeros(1)
-        out.update({"redraws": slam.redraws, "redraw_ms_median": float(np.median(r)),
-                    "redraw_ms_max": float(r.max())})
+        r = benchmark.summary(slam.redraw_ms or [0.0])
+        out.update({"redraws": slam.redraws, "redraw_ms_median": r.median, "redraw_ms_max": r.max})
     print(f"{args.log.name}: {n} scans of {out['beams']} beams, "
           f"{out['scans_per_s']:.0f} scans/s (one core; {out['scans_per_cpu_s']:.0f} per CPU "
           f"second), prior: "
@@ -227,21 +220,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.synthetic_beams > 0:
         cpu_rates: list[float] = []
         med, rates, worst = synthetic_rate(args.synthetic_beams, args.synthetic_scans,
-                                           max(1, args.runs), progress, cpu_rates)
+                                           args.runs, progress, cpu_rates)
+        cpu_rate = benchmark.median(cpu_rates)
         out.update({"synthetic_beams": args.synthetic_beams,
                     "synthetic_scans_per_s": med,
                     "synthetic_scans_per_s_runs": rates,
-                    "synthetic_scans_per_cpu_s": statistics.median(cpu_rates),
+                    "synthetic_scans_per_cpu_s": cpu_rate,
                     "synthetic_max_pose_error_m": worst,
                     "synthetic_target_met": med >= TARGET_1600_BEAMS})
         print(f"  synthetic {args.synthetic_beams}-beam scans: median {med:.0f} scans/s "
-              f"({statistics.median(cpu_rates):.0f} per CPU second) over "
+              f"({cpu_rate:.0f} per CPU second) over "
               f"{len(rates)} runs (target >= {TARGET_1600_BEAMS:.0f}: "
               f"{'met' if med >= TARGET_1600_BEAMS else 'NOT met'}), worst pose error "
               f"{worst:.3f} m")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
+        benchmark.write_json(args.json, "slam", args, out)
     return 0
 
 

@@ -15,22 +15,20 @@ time, each :class:`~zenav.messages.GridDelta` encoded as it goes on the wire.
 Prints and writes (``--json``): route length and flight time; map/grid bytes/s on the link
 (mean over the flight, the largest 1 s and 10 s windows), the same without a budget (what
 the deltas would need), tiles and bytes of the published map (one query answer), the SLAM's
-map memory, the median CPU per scan, the SLAM's worst pose error against the truth.
+map memory, the median CPU per scan, the SLAM's worst pose error against the truth.  The JSON
+is in :func:`zenav.benchmark.write_json`'s envelope, these keys beside it.  One flight, no
+repetitions (the flight is long, and seeded).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import statistics
-import sys
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 
+from zenav import benchmark
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
 from zenav.services.mapper.synthetic import World as SegWorld
 from zenav.services.mapper.synthetic import beam_angles, cast_scan
@@ -153,25 +151,25 @@ def run(world_name: str, seed: int, speed: float, back: bool, cfg: PublishConfig
     cpu: deque[float] = deque()
     worst = 0.0
     t_wall = time.perf_counter()
-    for i, p in enumerate(poses):
-        w = SegWorld(near(segs, p[:2], MAX_RANGE)) if len(segs) else SegWorld(np.zeros((0, 4)))
-        r = cast_scan(w, p, ang, max_range=MAX_RANGE, noise_std=0.005, rng=rng) \
-            if len(w.segments) else np.full(BEAMS, MAX_RANGE, np.float32)
-        r = np.where(r >= MAX_RANGE, np.inf, r).astype(np.float32)       # no return: +inf
-        t0 = time.thread_time()
-        est, _, _ = slam.process(r, ang, i / RATE_HZ, odom_prior=p + drift[i], max_range=MAX_RANGE)
-        cpu.append(time.thread_time() - t0)
-        worst = max(worst, math.hypot(est[0] - p[0], est[1] - p[1]))
-        if (i + 1) % per_period == 0:
-            now = (i + 1) / RATE_HZ
-            for pub, out in ((budgeted, sent), (unlimited, demand)):
-                d = pub.collect(slam.maps.finest, now)
-                out.append(len(d.encode()) if d is not None else 0)
-        if progress and i % 200 == 0:
-            print(f"\r  {i / RATE_HZ:6.0f} s of {len(poses) / RATE_HZ:.0f} s flight, "
-                  f"{slam.maps.finest.n_tiles} tiles", end="", file=sys.stderr, flush=True)
-    if progress:
-        print(file=sys.stderr)
+    with benchmark.progress(len(poses), f"{world_name}, {len(poses) / RATE_HZ:.0f} s flight", unit="scan",
+                            enabled=progress) as bar:
+        for i, p in enumerate(poses):
+            w = SegWorld(near(segs, p[:2], MAX_RANGE)) if len(segs) else SegWorld(np.zeros((0, 4)))
+            r = cast_scan(w, p, ang, max_range=MAX_RANGE, noise_std=0.005, rng=rng) \
+                if len(w.segments) else np.full(BEAMS, MAX_RANGE, np.float32)
+            r = np.where(r >= MAX_RANGE, np.inf, r).astype(np.float32)       # no return: +inf
+            t0 = time.thread_time()
+            est, _, _ = slam.process(r, ang, i / RATE_HZ, odom_prior=p + drift[i], max_range=MAX_RANGE)
+            cpu.append(time.thread_time() - t0)
+            worst = max(worst, math.hypot(est[0] - p[0], est[1] - p[1]))
+            if (i + 1) % per_period == 0:
+                now = (i + 1) / RATE_HZ
+                for pub, out in ((budgeted, sent), (unlimited, demand)):
+                    d = pub.collect(slam.maps.finest, now)
+                    out.append(len(d.encode()) if d is not None else 0)
+            bar.update()
+            if i % 200 == 0:
+                bar.note(f"{slam.maps.finest.n_tiles} tiles")
     answer = budgeted.answer() or []
     answer_bytes = [len(a.encode()) for a in answer]
     seg_len = np.hypot(*np.diff(path, axis=0).T).sum()
@@ -205,15 +203,14 @@ def run(world_name: str, seed: int, speed: float, back: bool, cfg: PublishConfig
         "dense_equivalent_bytes": int(sum(l.shape[0] * l.shape[1] * 12 for l in slam.maps.levels)),
         "query_answer_parts": len(answer), "query_answer_bytes": int(sum(answer_bytes)),
         "query_answer_max_part_bytes": int(max(answer_bytes, default=0)),
-        "cpu_ms_per_scan_median": round(statistics.median(cpu) * 1e3, 2),
+        "cpu_ms_per_scan_median": round(benchmark.median(cpu) * 1e3, 2),
         "slam_error_m_max": round(worst, 3),
         "wall_s": round(time.perf_counter() - t_wall, 1),
     }
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="zenav bench maplink", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> int:
+    ap = benchmark.parser("maplink", __doc__, json="write the results here")
     d = PublishConfig()
     ap.add_argument("--world", default="campus", help="sim world name or file (default campus)")
     ap.add_argument("--seed", type=int, default=1)
@@ -225,13 +222,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--min-change", type=int, default=d.min_change,
                     help=f"min_change (default {d.min_change}; 1: every change is sent)")
     ap.add_argument("--max-s", type=float, default=0.0, help="fly at most this long (0: the route)")
-    ap.add_argument("--json", type=Path, help="write the results here")
-    ap.add_argument("--quiet", action="store_true")
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    a = _parser().parse_args(argv)
+    a = ap.parse_args(argv)
     cfg = PublishConfig(publish_period_s=a.period, link_budget_bytes_s=a.budget,
                         min_change=a.min_change)
     out = run(a.world, a.seed, a.speed, a.back, cfg, a.max_s, not a.quiet)
@@ -254,8 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  CPU per scan (median) {out['cpu_ms_per_scan_median']} ms, SLAM error max "
           f"{out['slam_error_m_max']} m, {out['wall_s']} s wall")
     if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(out, indent=2) + "\n")
+        benchmark.write_json(a.json, "maplink", a, out)
     return 0
 
 

@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from zenav.gridsync import coarsen
-from zenav.mapfiles import atomic_write
+from zenav.occupancy import atomic_write, coarsen
 from zenav.services.mapper.backend import BackendConfig, GraphSlam
 from zenav.services.mapper.grid import OccupancyGrid
 from zenav.services.mapper.slam import HectorSlam, SlamConfig
@@ -131,8 +130,8 @@ def load_graph_state(path: str | Path, config: SlamConfig | None = None,
 
 def export_map_server(grid: OccupancyGrid, yaml_path: str | Path) -> Path:
     """Write ``<name>.yaml`` + ``<name>.pgm`` (ROS map_server, trinary; origin is the lower-left
-    corner) with :func:`zenav.mapfiles.save_map`.  Returns the PGM path."""
-    from zenav.mapfiles import GridMap, save_map
+    corner) with :func:`zenav.occupancy.save_map`.  Returns the PGM path."""
+    from zenav.occupancy import GridMap, save_map
     yaml_path = Path(yaml_path)
     save_map(yaml_path, GridMap(grid.to_int8(), grid.resolution, tuple(grid.origin)),
              comment=f"zenav mapper, resolution {grid.resolution} m")

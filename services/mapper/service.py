@@ -1,10 +1,10 @@
 """mapper service shell: lidar scans (+ autopilot odometry) -> SLAM pose and occupancy grid.
 
-Keys: subscribes ``lidar/scan`` and, with ``use_odometry``, ``fc/state``; publishes
+Keys: ``MapperService.interface`` (``zenav status --all`` and docs/architecture.md list it):
 ``slam/pose`` per scan (recoverable after a link outage), ``map/grid`` as deltas of changed
 tiles within a link budget (bulk; see tiles.TilePublisher), ``slam/correction`` after a loop
-closure, and answers queries on ``map/grid`` with the whole published map as its tiles, in
-samples of bounded size.
+closure, and the whole published map as its tiles, in samples of bounded size, on a query on
+``map/grid``.
 
 The SLAM is :class:`~.backend.GraphSlam`: the Hector front end and the loop-closing pose graph.
 ``slam/pose`` is the corrected pose; the published map is the corrected map (the graph's
@@ -38,6 +38,7 @@ import numpy as np
 
 from zenav import messages as msg
 from zenav.config import data_dir
+from zenav.interface import Publishes, Serves, Subscribes
 from zenav.service import Service
 from zenav.services.mapper.odometry import OdometryGate
 from zenav.services.mapper.settings import MapperSettings
@@ -59,6 +60,15 @@ CORRECTION_TRAJECTORY_MAX = 4096
 class MapperService(Service):
     name = "mapper"
     settings_class = MapperSettings
+    interface = (
+        Publishes("slam_pose", msg.Pose, attr="pose_pub", cache=1000),
+        Publishes("slam_correction", msg.SlamCorrection, attr="correction_pub", cache=1),
+        Publishes("map_grid", msg.GridDelta, attr="delta_pub", bulk=True),
+        Subscribes("scan", msg.Scan, handler="on_scan"),
+        Subscribes("fc_state", msg.VehicleState, handler="on_state", when=("use_odometry", True),
+                   doc="odometry: each scan's prior"),
+        Serves("map_grid", None, handler="on_grid_query", name="grid", doc="the whole map as tiles, in parts"),
+    )
     settings: MapperSettings
 
     def configure(self) -> None:
@@ -71,17 +81,10 @@ class MapperService(Service):
         self._announce: tuple[Correction, float] | None = None   # redrawn, not yet announced
         self._redraw_job: RedrawJob | None = None                # drawing on its thread
         self._correction_seq = 0
-        self.pose_pub = self.bus.publisher(self.keys.slam_pose, msg.Pose, cache=1000)
-        self.correction_pub = self.bus.publisher(self.keys.slam_correction, msg.SlamCorrection, cache=1)
-        self.delta_pub = self.bus.publisher(self.keys.map_grid, msg.GridDelta, bulk=True)
         self.scans: queue.Queue[msg.Scan] = queue.Queue(maxsize=50)
         self.odometry = OdometryGate(self.settings.use_odometry)      # fc/state -> each scan's prior
         self._lock = threading.Lock()
         self._pose_seq = 0
-        self.bus.subscribe(self.keys.scan, msg.Scan, self.on_scan)
-        if self.settings.use_odometry:
-            self.bus.subscribe(self.keys.fc_state, msg.VehicleState, self.on_state)
-        self.bus.queryable(self.keys.map_grid, None, self.on_grid_query, name="grid")
 
     def load(self) -> None:
         """The SLAM settings (numba kernels behind them) and the saved map, after the token:

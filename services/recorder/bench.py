@@ -1,25 +1,24 @@
 """Recorder benchmark: can one host record a flight's traffic, and how faithful is replay?
 
-    zenav bench recorder [--seconds 20] [--runs 3] [--out DIR]
+    zenav bench recorder [--seconds 20] [--runs 3] [--out DIR] [--quiet]
 
 A synthetic flight of ``--seconds`` at the real rates (1600-beam scans at 10 Hz, fc/state at
 50 Hz, setpoints and histograms at 10 Hz, a 64x64-tile map delta at 1 Hz) is written to MCAP
 as fast as possible, read back, and replayed (speed 1, no-op publisher) to measure lateness.
 Prints medians over ``--runs`` runs: write throughput (messages/s, MB/s, x real time), file
-size, read throughput, replay lateness (median / max).  ``--out`` also writes JSON + PNG.
+size, read throughput, replay lateness (median / max).  ``--out`` also writes JSON
+(:func:`zenav.benchmark.write_json`'s envelope: ``medians`` and each run's values, ``runs``) + PNG.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from zenav import benchmark
 from zenav import messages as m
 from zenav.keys import Keys
 from zenav.recording.mcapio import McapRecorder, read_all
@@ -76,26 +75,21 @@ def one_run(flight: list[tuple[int, str, bytes]], seconds: float, tmp: Path) -> 
     return {"messages": len(flight), "payload_mb": nbytes / 1e6, "write_s": w,
             "write_msgs_per_s": len(flight) / w, "write_mb_per_s": nbytes / 1e6 / w,
             "write_x_realtime": seconds / w, "file_mb": f.stat().st_size / 1e6,
-            "read_msgs_per_s": len(recs) / r, "replay_late_median_ms": 1e3 * statistics.median(lateness),
+            "read_msgs_per_s": len(recs) / r, "replay_late_median_ms": 1e3 * benchmark.median(lateness),
             "replay_late_max_ms": 1e3 * max(lateness)}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="zenav bench recorder", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = benchmark.parser("recorder", __doc__, runs=3, json="", out="folder for recorder_bench.json and .png")
     p.add_argument("--seconds", type=float, default=20.0, help="length of the synthetic flight")
-    p.add_argument("--runs", type=int, default=3)
-    p.add_argument("--out", default=None, help="folder for recorder_bench.json and .png")
     a = p.parse_args(argv)
-    if a.seconds <= 0 or a.runs < 1:
-        p.error("--seconds must be > 0 and --runs >= 1")
+    if a.seconds <= 0:
+        p.error("--seconds must be > 0")
     flight = synthetic_flight(a.seconds)
-    from tqdm import tqdm
-    runs = []
     with tempfile.TemporaryDirectory() as d:
-        for _ in tqdm(range(a.runs), desc="recorder bench", unit="run"):
-            runs.append(one_run(flight, a.seconds, Path(d)))
-    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        runs = benchmark.repeat(lambda _i: one_run(flight, a.seconds, Path(d)), a.runs, "recorder bench",
+                                progress=not a.quiet)
+    med = benchmark.medians(runs)
     print(f"synthetic flight: {a.seconds:g} s, {med['messages']:.0f} messages, "
           f"{med['payload_mb']:.1f} MB of payload (medians of {a.runs} runs)")
     print(f"  write   {med['write_msgs_per_s']:10.0f} msg/s  {med['write_mb_per_s']:7.1f} MB/s  "
@@ -105,19 +99,13 @@ def main(argv: list[str] | None = None) -> int:
           f"max {med['replay_late_max_ms']:.2f} ms (speed 1, first 3 s)")
     if a.out:
         out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "recorder_bench.json").write_text(json.dumps({"median": med, "runs": runs}, indent=2))
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        names = ["write_x_realtime", "read_msgs_per_s"]
-        ax.bar(["write (x real time)", "read (k msg/s)"],
-               [med[names[0]], med[names[1]] / 1e3], color=["tab:blue", "tab:green"])
-        ax.set_title(f"recorder, {a.seconds:g} s synthetic flight, median of {a.runs}")
-        fig.tight_layout()
-        fig.savefig(out / "recorder_bench.png", dpi=100)
-        plt.close(fig)
+        benchmark.write_json(out / "recorder_bench.json", "recorder", a, {"medians": med, "runs": runs})
+        benchmark.plot_bars(out / "recorder_bench.png", ["write (x real time)", "read (k msg/s)"],
+                            {f"median of {a.runs} (min-max)": [
+                                benchmark.summary(r["write_x_realtime"] for r in runs),
+                                benchmark.summary(r["read_msgs_per_s"] / 1e3 for r in runs)]},
+                            title=f"recorder, {a.seconds:g} s synthetic flight, median of {a.runs}",
+                            figsize=(6, 3.5), dpi=100)
         print(f"wrote {out / 'recorder_bench.json'} and {out / 'recorder_bench.png'}")
     return 0
 

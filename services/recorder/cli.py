@@ -1,9 +1,11 @@
 """``zenav record | replay | export | plot`` (wired into deploy/cli.py by :func:`add_parsers`).
 
     zenav record [--out FILE] [--duration S]            every key of the vehicle to MCAP
+    zenav record --foxglove [--out FILE]                the same, in the form Foxglove opens
     zenav replay FILE [--speed X] [--key K ...]         re-publish, same order, original timing / X
     zenav export FILE --key K --csv OUT                 CSV of one key
     zenav export FILE --png OUT                         map + trajectory
+    zenav export FILE --foxglove OUT                    an MCAP that Foxglove opens as it is
     zenav plot FILE --out PNG                           map + trajectory, setpoints, link state
     zenav record --info FILE                            what a recording holds
 
@@ -36,14 +38,21 @@ def cmd_record(args: argparse.Namespace, rest: list[str]) -> int:
     if args.duration is not None and not (args.duration > 0):
         print("zenav record: --duration must be > 0", file=sys.stderr)
         return 2
+    if args.foxglove and not args.out:
+        out = out.with_name(f"{out.stem}-foxglove.mcap")
     bus = tools.tool_bus(cfg)
     stop = threading.Event()
     prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        writer = McapRecorder(out, flush_period_s=args.flush_period,
-                              metadata={"vehicle": cfg.vehicle, "host": cfg.host})
+        meta = {"vehicle": cfg.vehicle, "host": cfg.host}
+        if args.foxglove:        # converted as it arrives (zenav.recording.foxglove)
+            from zenav.recording.foxglove import FoxgloveMcapWriter
+            writer: Any = FoxgloveMcapWriter(out, flush_period_s=args.flush_period, metadata=meta)
+        else:
+            writer = McapRecorder(out, flush_period_s=args.flush_period, metadata=meta)
         rec = LiveRecorder(bus.session, zkeys.Keys(cfg.vehicle).everything, writer)
-        print(f"recording {zkeys.Keys(cfg.vehicle).everything} to {out} (Ctrl-C to stop)", flush=True)
+        print(f"recording {zkeys.Keys(cfg.vehicle).everything} to {out}"
+              f"{' for Foxglove' if args.foxglove else ''} (Ctrl-C to stop)", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.2):
             if deadline is not None and time.monotonic() >= deadline:
@@ -161,8 +170,8 @@ def _progress(total: int, quiet: bool) -> Any:
 def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
     from zenav.recording.mcapio import RecordingError, read_all
     from zenav.services.recorder import export
-    if not args.csv and not args.png:
-        print("zenav export: give --csv OUT (with --key K) and/or --png OUT", file=sys.stderr)
+    if not args.csv and not args.png and not args.foxglove:
+        print("zenav export: give --csv OUT (with --key K), --png OUT and/or --foxglove OUT", file=sys.stderr)
         return 2
     if args.csv and not args.key:
         print("zenav export: --csv needs --key K (e.g. fc/state)", file=sys.stderr)
@@ -186,6 +195,14 @@ def cmd_export(args: argparse.Namespace, rest: list[str]) -> int:
     if args.png:
         export.map_png(export.extract_tracks(recs), args.png, title=Path(args.file).name)
         print(f"{args.png}: map and trajectory")
+    if args.foxglove:
+        from zenav.recording.foxglove import export as foxglove_export
+        r = foxglove_export(recs, args.foxglove)
+        print(f"{args.foxglove}: {r.outputs} Foxglove messages on {r.channels} channels from {r.messages} "
+              f"samples ({r.invalid} invalid) in {r.seconds:.2f} s, {r.bytes / 1e6:.2f} MB")
+        bad = {k: v for k, v in r.counters.items() if k.startswith(("unconvertible.", "channels.log_errors"))}
+        if bad:
+            print(f"zenav export: not converted: {bad}", file=sys.stderr)
     return 0
 
 
@@ -217,6 +234,8 @@ def add_parsers(subparsers: Any) -> None:
     s.add_argument("--flush-period", type=float, default=RecorderSettings.flush_period_s,
                    help="close a chunk at least this often (s): what a crash can lose")
     s.add_argument("--info", metavar="FILE", help="print what a recording holds and exit")
+    s.add_argument("--foxglove", action="store_true",
+                   help="record in the form Foxglove opens (its schemas, stamps as times) instead of raw")
     common(s)
     s.set_defaults(fn=lambda a, r: cmd_info(a.info) if a.info else cmd_record(a, r))
 
@@ -233,11 +252,12 @@ def add_parsers(subparsers: Any) -> None:
     common(s)
     s.set_defaults(fn=cmd_replay)
 
-    s = subparsers.add_parser("export", help="CSV of a key, PNG of map and trajectory")
+    s = subparsers.add_parser("export", help="CSV of a key, PNG of map and trajectory, MCAP for Foxglove")
     s.add_argument("file")
     s.add_argument("--key", help="key for --csv, e.g. fc/state")
     s.add_argument("--csv", metavar="OUT")
     s.add_argument("--png", metavar="OUT")
+    s.add_argument("--foxglove", metavar="OUT", help="an MCAP that Foxglove opens as it is (its schemas)")
     s.set_defaults(fn=cmd_export)
 
     s = subparsers.add_parser("plot", help="trajectory over the map, setpoints and link state")

@@ -20,7 +20,7 @@ from typing import IO, Any
 import numpy as np
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy
+from zenav.occupancy import MapCopy
 from zenav.recording.mcapio import Record
 
 LINK_LEVEL = {"up": 1.0, "unknown": 0.5, "lost": 0.0}

@@ -2,6 +2,9 @@
 
 Settings: ``[services.recorder]``, :class:`.settings.RecorderSettings`.  One file per run:
 ``<out_dir>/<vehicle>-<host>-<UTC>.mcap``.
+
+Keys: ``RecorderService.interface``: every key of the vehicle, as the raw samples, wired by
+:class:`~.live.LiveRecorder` in ``load()`` (the MCAP writer loads after the token).
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from zenav.interface import Subscribes
 from zenav.service import Service
 from zenav.services.recorder.settings import RecorderSettings
 
@@ -17,6 +21,9 @@ class RecorderService(Service):
     name = "recorder"
     settings_class = RecorderSettings
     per_host = True          # one per host: health/recorder-<host>
+    interface = (
+        Subscribes("everything", wired_by="LiveRecorder", doc="raw samples, every message type, to MCAP"),
+    )
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:

@@ -73,13 +73,17 @@ def _streams(ob, telemetry_period_s: float, beams: int) -> Iterator[list[tuple[i
             t.join(timeout=2)
 
 
-def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
+@pytest.mark.parametrize("mode", ["recover", "fill"])
+def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link, mode):
+    """recover: the advanced subscriber brings the outage back, in order, before the live
+    samples after it.  fill: a plain subscriber takes the live samples as they come, and what
+    the outage dropped is fetched from the cache (zenav.bus.Refill)."""
     from zenav.link import LinkMonitor
     proxy, ob, gr, seen = link
     mon = LinkMonitor(ob, K, "ground")
     assert wait_for(lambda: mon.up, 5.0)
     got: list[int] = []
-    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: got.append(s.seq), recover=True)
+    gr.subscribe(K.fc_state, m.VehicleState, lambda s, k: got.append(s.seq), **{mode: True})
     pub = ob.publisher(K.fc_state, m.VehicleState, cache=2000)
     seq = 0
 
@@ -91,7 +95,10 @@ def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
             time.sleep(0.02)
 
     publish(25)
-    assert wait_for(lambda: len(got) == 25, 5.0), got
+    # a plain subscriber (fill) gets nothing sent before its declaration reached the publisher
+    assert wait_for(lambda: got and got[-1] == 24, 5.0), got
+    first = got[0] if mode == "fill" else 0
+    assert got == list(range(first, 25))
     t_cut = time.monotonic()
     proxy.set("blackhole")
     publish(150)                                   # 3 s of 50 Hz telemetry into the void
@@ -105,8 +112,12 @@ def test_blackhole_is_detected_within_lease_and_samples_are_recovered(link):
     proxy.set("pass")
     publish(25)
     assert wait_for(lambda: _first(seen, "router-ground", True, t_back) is not None, 5.0)
-    assert wait_for(lambda: len(got) >= seq, 10.0), f"{len(got)} of {seq}"
-    assert got == list(range(seq)), "samples missing or out of order"
+    assert wait_for(lambda: len(got) >= seq - first, 10.0), f"{len(got)} of {seq - first}, {dict(gr.counters)}"
+    if mode == "recover":
+        assert got == list(range(seq)), "samples missing or out of order"
+    else:
+        assert sorted(got) == list(range(first, seq)), "samples missing or doubled"
+        assert gr.counters["rx_refilled.fc/state"] >= 100, "the outage came from the cache"
     assert gr.counters.get("rx_missed.fc/state", 0) == 0
     mon.close()
 
@@ -313,7 +324,7 @@ def test_flapping_under_bulk_traffic_loses_no_sample_and_resumes_within_2s(link)
         t_back = time.time()
         time.sleep(3.0)
     last = sent[-1][0]
-    assert wait_for(lambda: len(rx) >= last + 1, 10.0), f"{len(rx)} of {last + 1} samples"
+    assert wait_for(lambda: len(rx) >= last + 1, 20.0), f"{len(rx)} of {last + 1} samples, {dict(gr.counters)}"
     missing = sorted(set(range(last + 1)) - set(rx))
     assert not missing, f"{len(missing)} samples lost: {missing[:20]}"
     assert gr.counters.get("rx_missed.fc/state", 0) == 0
@@ -349,8 +360,11 @@ def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
             proxy.set("pass")
     finally:
         mon.close()
-    assert wait_for(lambda: len(rx) >= len(sent), 10.0), f"{len(rx)} of {len(sent)} samples"
-    assert rx == list(range(len(sent))), "telemetry samples lost or out of order"
+    assert wait_for(lambda: len(rx) >= len(sent), 20.0), f"{len(rx)} of {len(sent)} samples, {dict(gr.counters)}"
+    assert sorted(rx) == list(range(len(sent))), "telemetry samples lost or doubled"
+    # in order, but for what was fetched again from the cache after Zenoh gave up on it
+    late = sum(1 for a, b in zip(rx, rx[1:], strict=False) if b < a)
+    assert late <= gr.counters.get("rx_refilled.fc/state", 0), "telemetry samples out of order"
     assert gr.counters.get("rx_missed.fc/state", 0) == 0
     assert all(ups), "the ground saw the link drop under load"
     assert [c for c in seen.get("router-ground", []) if not c[1]] == lost_before, \

@@ -81,6 +81,15 @@ def test_echo_prints_a_live_message_and_sigterm_is_clean(procs, router_port):
     r = zenav("echo", "health/lidar", "--count", "1", "--timeout", "10",
               "--connect", f"tcp/127.0.0.1:{router_port}")
     assert r.returncode == 0 and "published" in r.stdout and "counters" in r.stdout
+    # --all: under each live service, the keys its class declares, with its message counts
+    r = zenav("status", "--all", "--json", "--connect", f"tcp/127.0.0.1:{router_port}")
+    assert r.returncode == 0, r.stderr
+    lidar = next(x for x in json.loads(r.stdout) if x["service"] == "lidar")
+    ports = {(p["kind"], p["key"]): p for p in lidar["interface"]}
+    assert ports[("pub", "lidar/scan")]["types"] == "Scan" and ports[("pub", "lidar/scan")]["messages"] >= 2
+    assert "when level = true" in ports[("sub", "fc/state")]["notes"]
+    r = zenav("status", "--all", "--connect", f"tcp/127.0.0.1:{router_port}")
+    assert r.returncode == 0 and "lidar/scan" in r.stdout and "pybullet" not in r.stdout, r.stdout
     svc.send_signal(signal.SIGTERM)
     assert svc.wait(timeout=10) == 0
     assert "stopped service=lidar status=0" in procs.output(svc)

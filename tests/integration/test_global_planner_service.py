@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from zenav import messages as m
-from zenav.gridsync import tiles_of_dense
 from zenav.keys import Keys
+from zenav.occupancy import tiles_of_dense
 from zenav.services.global_planner.problem import PlanningProblem, ValidityChecker
 from zenav.testing import wait_for
 from zenav.testing import wall_room as _grid

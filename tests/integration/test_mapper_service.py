@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy, fetch_map
 from zenav.keys import Keys
+from zenav.occupancy import MapCopy, fetch_map
 from zenav.testing import CSAIL, wait_for
 
 K = Keys("uav1")

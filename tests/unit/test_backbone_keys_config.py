@@ -72,8 +72,10 @@ def test_no_other_source_file_spells_a_key_string():
 
 
 def test_architecture_doc_key_table_is_the_generated_one():
+    from zenav.deploy import docgen
     doc = (REPO / "docs" / "architecture.md").read_text()
-    assert keys.markdown_table() in doc
+    assert docgen.key_table() in doc
+    assert docgen.key_table().startswith(keys.markdown_table().split("\n")[0][:40])
 
 
 def test_config_defaults_file_and_overrides(tmp_path):

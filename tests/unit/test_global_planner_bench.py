@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from zenav.mapfiles import GridMap, save_map
+from zenav import benchmark
+from zenav.occupancy import GridMap, save_map
 from zenav.services.global_planner.bench import ALL_PLANNERS, DEFAULT_CASES, load_cases, main
 from zenav.services.global_planner.problem import check_query
 
@@ -53,7 +54,8 @@ def test_bench_end_to_end_json_table_plot(tmp_path):
                        cwd=REPO, capture_output=True, text=True, timeout=110)
     assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads(out_json.read_text())
-    assert list(data) == ["cases"] and len(data["cases"]) == 1
+    assert data["bench"] == "planners" and data["args"]["runs"] == 2     # the harness's envelope
+    assert list(benchmark.results(data)) == ["cases"] and len(data["cases"]) == 1
     case = data["cases"][0]
     assert set(case) == {"case", "optimal_cost_m", "planners", "near_optimal"} and case["case"] == "tiny"
     near = case["near_optimal"]  # time-to-near-optimal protocol, default 5 %

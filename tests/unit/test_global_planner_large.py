@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from zenav.mapfiles import GridMap, save_map
+from zenav.occupancy import GridMap, save_map
 from zenav.services.global_planner import guide
 from zenav.services.global_planner.bench import DEFAULT_CASES, load_cases, service_budget
 from zenav.services.global_planner.cases.generate import KINDS, generate

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from zenav.mapfiles import GridMap, MapFormatError, load_map, parse_map_yaml, save_map
+from zenav.occupancy import GridMap, MapFormatError, load_map, parse_map_yaml, save_map
 
 
 def write(tmp_path, yaml: str, img: np.ndarray, name: str = "m.pgm", ascii_pgm: bool = False):

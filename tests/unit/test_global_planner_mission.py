@@ -457,7 +457,7 @@ def test_a_refusal_on_receipt_is_answered_before_the_other_pending_plans():
 def test_the_core_plans_from_a_sparse_copy_and_reads_only_its_window() -> None:
     """At campus scale the planner never builds a dense copy of the map: the core cuts its window
     from the shell's sparse MapCopy, and the result is the same as from the dense grid."""
-    from zenav.gridsync import MapCopy
+    from zenav.occupancy import MapCopy
 
     tile = 64
     dense = np.full((4 * tile, 6 * tile), -1, np.int8)           # 19.2 x 12.8 m at 0.05 m

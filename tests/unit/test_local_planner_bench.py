@@ -14,7 +14,9 @@ def test_bench_main_writes_json_list(tmp_path: Path) -> None:
     rc = bench.main(["--runs", "1", "--decisions", "5", "--beams", "360", "1600",
                      "--json", str(out), "--plot", str(png)])
     assert rc == 0
-    rows = json.loads(out.read_text())
+    doc = json.loads(out.read_text())
+    assert doc["bench"] == "vfh" and doc["args"]["runs"] == 1
+    rows = doc["results"]
     assert [r["beams"] for r in rows] == [360, 1600]
     for row in rows:
         assert set(row) == {"beams", "median_ms", "p99_ms"}

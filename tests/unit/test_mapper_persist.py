@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zenav.mapfiles import load_map, parse_map_yaml, read_pgm
+from zenav.occupancy import load_map, parse_map_yaml, read_pgm
 from zenav.services.mapper import persist
 from zenav.services.mapper.persist import export_map_server, export_png, load_state, save_state
 from zenav.services.mapper.slam import HectorSlam, SlamConfig

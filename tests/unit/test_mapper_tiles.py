@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy, assemble
+from zenav.occupancy import MapCopy, assemble
 from zenav.services.mapper.grid import OccupancyGrid
 from zenav.services.mapper.tiles import PublishConfig, TilePublisher
 

@@ -17,6 +17,6 @@ def test_synthetic_flight_rates() -> None:
 def test_bench_main_writes_json_and_png(tmp_path, capsys) -> None:
     assert main(["--seconds", "1", "--runs", "1", "--out", str(tmp_path)]) == 0
     d = json.loads((tmp_path / "recorder_bench.json").read_text())
-    assert d["median"]["messages"] == len(synthetic_flight(1.0))
+    assert d["bench"] == "recorder" and d["medians"]["messages"] == len(synthetic_flight(1.0))
     assert (tmp_path / "recorder_bench.png").stat().st_size > 1000
     assert "write" in capsys.readouterr().out

@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import msgpack
 from mcap import records as mr
@@ -99,7 +99,35 @@ class WriterStats:
     per_key: dict[str, int] = field(default_factory=dict)
 
 
-class McapRecorder:
+class PeriodicFlush:
+    """An MCAP writer that closes its open chunk every ``flush_period_s``, so that a crash
+    loses at most that much.  Its subclass sets ``_w`` (a writer with ``flush()``), ``_clock``,
+    ``_period``, ``_last_flush``, ``_closed`` and ``stats`` (:class:`WriterStats`)."""
+
+    _w: Any
+    _clock: Callable[[], float]
+    _period: float
+    _last_flush: float
+    _closed: bool
+    stats: WriterStats
+
+    def maybe_flush(self) -> bool:
+        """Flush if the flush period has passed (call it from an idle loop too)."""
+        if self._clock() - self._last_flush >= self._period:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Close the open chunk and push everything to the OS (survives kill -9)."""
+        if self._closed:
+            return
+        self._w.flush()
+        self._last_flush = self._clock()
+        self.stats.flushes += 1
+
+
+class McapRecorder(PeriodicFlush):
     """Appends zenav samples to an MCAP file.  Not thread-safe: one writer thread owns it."""
 
     def __init__(self, out: str | Path | BinaryIO, *, flush_period_s: float = FLUSH_PERIOD_S,
@@ -174,21 +202,6 @@ class McapRecorder:
         self.stats.bytes += len(payload)
         self.stats.per_key[key] = self.stats.per_key.get(key, 0) + 1
         self.maybe_flush()
-
-    def maybe_flush(self) -> bool:
-        """Flush if the flush period has passed (call it from an idle loop too)."""
-        if self._clock() - self._last_flush >= self._period:
-            self.flush()
-            return True
-        return False
-
-    def flush(self) -> None:
-        """Close the open chunk and push everything to the OS (survives kill -9)."""
-        if self._closed:
-            return
-        self._w.flush()
-        self._last_flush = self._clock()
-        self.stats.flushes += 1
 
     def close(self) -> None:
         """Write the summary (indexes, statistics) and footer; idempotent."""

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from zenav.mapfiles import GridMap, save_map
+from zenav.occupancy import GridMap, save_map
 from zenav.sim.world import load_world, rasterize
 
 HERE = Path(__file__).resolve().parent

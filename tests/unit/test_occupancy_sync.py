@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from zenav import messages as m
-from zenav.gridsync import MapCopy, assemble, coarsen
+from zenav.occupancy import MapCopy, assemble, coarsen
 
 RES, T = 0.05, 8
 
