@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 KERNELS_STAMP := $(VENV)/.kernels
 KERNEL_SRC := $(wildcard services/global_planner/*.py services/mapper/*.py)
 
-.PHONY: sim test venv clean system-deps-sim system-deps-test bytecode kernels
+.PHONY: sim test test-sitl venv clean system-deps-sim system-deps-test bytecode kernels
 # the system packages must be there before the venv is built
 .NOTPARALLEL:
 
@@ -49,9 +49,20 @@ kernels: $(KERNELS_STAMP)
 sim: system-deps-sim $(STAMP) bytecode kernels
 	$(VENV)/bin/zenav sim --scenario paper-truck --out out/sim
 
+# The unit tests (pure: no processes, ports or files in common) run on two workers; the
+# integration, chaos and browser tests start real processes and routers and stay serial.
 test: system-deps-test $(STAMP) bytecode kernels
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest tests
+	$(PY) -m pytest -n 2 tests/unit
+	$(PY) -m pytest tests --ignore=tests/unit
+
+# `make test-sitl SITL=path/to/arducopter`: real ArduCopter firmware (SITL) flying zenav's worlds
+# (tests/sitl: the lockstep physics, the emulated autopilot's conformance with SITL, the seed's
+# missions).  Not part of `make test`, which needs nothing outside the checkout.  Build a SITL
+# with ./waf configure --board sitl && ./waf copter in an ArduPilot tree.
+test-sitl: system-deps-sim $(STAMP) bytecode kernels
+	@test -n "$(SITL)" || { echo "make test-sitl: name the ArduCopter SITL binary: make test-sitl SITL=path/to/arducopter" >&2; exit 2; }
+	ZENAV_SITL="$(abspath $(SITL))" $(PY) -m pytest tests/sitl
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

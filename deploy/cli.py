@@ -6,6 +6,7 @@
     zenav certs [--out DIR] [--days N]      CA + onboard/ground certificates for the TLS link
     zenav status [--watch] [--json]         which services are alive, on which host
     zenav echo KEY [--count N] [--json]     decode and print live messages
+    zenav foxglove [--port P] [--layout F]  every vehicle live in Foxglove (ws://127.0.0.1:8765)
     zenav cmd arm|disarm|takeoff ALT|land|hold|goto X Y [Z]|resume
     zenav bench NAME [...]                  benchmarks ({benches})
     zenav record | replay FILE | export FILE | plot FILE    MCAP recordings
@@ -102,7 +103,44 @@ def _health_snapshot(bus: Any, vehicle_expr: str, listen_s: float) -> dict[str, 
         out[k] = {"vehicle": veh, "service": svc, "host": host, "alive": True,
                   "state": h.state if h else ("running" if svc.startswith("router-") else "?"),
                   "pid": h.pid if h else None, "uptime_s": round(h.uptime_s, 1) if h else None,
-                  "detail": h.detail if h else ""}
+                  "detail": h.detail if h else "", "counters": dict(h.counters) if h else {}}
+    return out
+
+
+def _service_class(instance: str) -> Any:
+    """The class of a live service named ``instance`` (``recorder-ground`` is the recorder),
+    imported with the C libraries' start-up chatter on stdout (pybullet's build time) muted;
+    None for a router or an unknown name."""
+    from zenav.deploy import registry
+    name = instance if instance in registry.SERVICES else instance.rsplit("-", 1)[0]
+    if name not in registry.SERVICES or not registry.available(registry.SERVICES[name]):
+        return None
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            return registry.load(registry.SERVICES, name)
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _interface(instance: str, counters: dict[str, int]) -> list[dict[str, Any]]:
+    """The declared ports of a live service (zenav.interface), each with the heartbeat's
+    message count for it (``tx.<key>`` for a publisher, ``rx.<name>`` for a subscriber)."""
+    from zenav import interface as zif
+    cls = _service_class(instance)
+    if cls is None:
+        return []
+    out = []
+    for p, (kind, key, types, notes) in zip(cls.interface, zif.rows(cls.interface), strict=True):
+        n = None
+        if p.kind == "pub":
+            n = counters.get(f"tx.{p.suffix()}")
+        elif p.kind == "sub":
+            n = counters.get(f"rx.{getattr(p, 'name', '') or p.suffix()}")
+        out.append({"kind": kind, "key": key, "types": types, "notes": notes, "messages": n})
     return out
 
 
@@ -114,6 +152,9 @@ def cmd_status(args: argparse.Namespace, rest: list[str]) -> int:
         if args.watch:
             return _status_watch(bus, veh, args)
         snap = _health_snapshot(bus, veh, args.listen)
+    if args.all:
+        for r in snap.values():
+            r["interface"] = _interface(r["service"], r["counters"])
     if args.json:
         print(json.dumps(sorted(snap.values(), key=lambda r: (r["vehicle"], r["host"], r["service"]))))
         return 0
@@ -125,6 +166,9 @@ def cmd_status(args: argparse.Namespace, rest: list[str]) -> int:
         up = f"{r['uptime_s']:.0f}s" if r["uptime_s"] is not None else "-"
         print(f"{r['vehicle']:<8} {r['host']:<10} {r['service']:<18} {r['state']:<9} "
               f"{r['pid'] or '-':>7} {up:>8}  {r['detail']}")
+        for port in r.get("interface", []):
+            n = "" if port["messages"] is None else f"{port['messages']} msgs"
+            print(f"{'':<8}   {port['kind']:<6} {port['key']:<22} {port['types']:<15} {n:>11}  {port['notes']}")
     del keys
     return 0
 
@@ -225,6 +269,25 @@ def cmd_echo(args: argparse.Namespace, rest: list[str]) -> int:
         except KeyboardInterrupt:
             pass
     return 0
+
+
+# ----------------------------------------------------------------------------- foxglove
+
+def cmd_foxglove(args: argparse.Namespace, rest: list[str]) -> int:
+    """The foxglove service in the foreground (as `zenav run foxglove`), or --layout: write
+    the Foxglove layout of --vehicle and exit."""
+    if args.layout:
+        from pathlib import Path
+
+        from zenav.foxglove import layout_json
+        vehicle = _load_cfg(args).vehicle
+        Path(args.layout).write_text(layout_json(vehicle))
+        print(f"{args.layout}: Foxglove layout of {vehicle}")
+        return 0
+    from zenav.deploy import registry
+    from zenav.service import run_service
+    cls = registry.load(registry.SERVICES, "foxglove")
+    return run_service(cls, _load_cfg(args, cls.config_overrides(args)))
 
 
 # ----------------------------------------------------------------------------- cmd
@@ -355,7 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--watch", action="store_true", help="print services appearing / disappearing")
     s.add_argument("--duration", type=float, default=None, help="with --watch: stop after S seconds")
     s.add_argument("--json", action="store_true")
-    s.add_argument("--all", action="store_true", help="every vehicle on the network")
+    s.add_argument("--all", action="store_true",
+                   help="every vehicle on the network, and under each service the keys it declares "
+                        "(publishes, subscribes, serves, queries, watches) with its message counts")
     s.add_argument("--listen", type=float, default=1.2, help="seconds to gather heartbeats")
     _common(s)
     s.set_defaults(fn=cmd_status)
@@ -367,6 +432,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=None, help="give up after S seconds without a message")
     _common(s)
     s.set_defaults(fn=cmd_echo)
+
+    s = sub.add_parser("foxglove", help="serve every vehicle live to Foxglove (WebSocket protocol)")
+    s.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    s.add_argument("--port", type=int, help="port to listen on (default 8765; 0: any free port)")
+    s.add_argument("--layout", metavar="FILE", help="write the Foxglove layout of --vehicle to FILE and exit")
+    _common(s)
+    s.set_defaults(fn=cmd_foxglove)
 
     s = sub.add_parser("cmd", help="operator command to the flight controller bridge")
     s.add_argument("action", choices=["arm", "disarm", "takeoff", "land", "hold", "goto", "resume"],
@@ -415,6 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how long to run the parts that exist while the mission is incomplete")
     s.add_argument("--isolated", action="store_true",
                    help="free ports for the routers and MAVLink (run beside another sim)")
+    s.add_argument("--autopilot", choices=["emulated", "ardupilot-sitl"], default=None,
+                   help="what flies: the emulated autopilot (default) or real ArduCopter firmware, SITL, "
+                        "with the simulator as its physics")
+    s.add_argument("--sitl", default=None, metavar="PATH",
+                   help="the ArduCopter SITL binary (default: [services.sim] sitl)")
+    s.add_argument("--speedup", type=float, default=None,
+                   help="SITL's --speedup: fly N times faster than real time (lockstep)")
     _common(s)
     s.set_defaults(fn=cmd_sim)
     return p

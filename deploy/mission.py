@@ -180,10 +180,10 @@ class Observer:
         self.obs = Observations()
         self.start = start_world
         o = self.obs
-        bus.subscribe(keys.fc_state, m.VehicleState, self._on_state, recover=True)
+        bus.subscribe(keys.fc_state, m.VehicleState, self._on_state, fill=True)
         bus.subscribe(keys.sim_truth, m.SimTruth, self._on_truth)
         bus.subscribe(keys.sim_events, m.SimEvent, lambda e, k: self._add(o.events, e), recover=True)
-        bus.subscribe(keys.slam_pose, m.Pose, self._on_pose, recover=True)
+        bus.subscribe(keys.slam_pose, m.Pose, self._on_pose, fill=True)
         bus.subscribe(keys.slam_correction, m.SlamCorrection,
                       lambda c, k: self._add(o.corrections, (o.now(), c)))
         bus.subscribe(keys.path, m.Path, lambda p, k: self._add(o.paths, p))
@@ -330,8 +330,15 @@ class Mission:
         self._set_phase("waiting for the autopilot")
         self.wait(lambda: self.obs.state is not None and self.obs.state.fc_link == "up",
                   self.cfg.arm_timeout_s, "fc/state with the FC link up")
-        self._set_phase("arming")
         deadline = time.monotonic() + self.cfg.arm_timeout_s
+        # the autopilot's estimator first (fc/state ekf_ok, gps_ok): arming is then accepted at
+        # once, instead of at the next of fc_bridge's back-off retries (seconds: at SITL's
+        # --speedup, a good part of the flight).  Not a condition: the attempts below follow
+        # anyway, and say why they are refused.
+        while time.monotonic() < deadline and not (self.obs.state is not None and self.obs.state.ekf_ok
+                                                   and self.obs.state.gps_ok):
+            time.sleep(0.1)
+        self._set_phase("arming")
         while True:
             r = self.command("arm", 10.0)
             if r.success:
@@ -368,13 +375,19 @@ class Mission:
         if not hasattr(self, "_goal_pub"):
             self._goal_pub = self.bus.publisher(self.keys.goal, m.Goal, cache=1)   # a restarted planner gets it
         pub = self._goal_pub
-        # The goal is re-sent until the planner answers it (a late subscriber misses one put);
-        # "planning" (e.g. waiting for the first map) is not an answer yet.
+        # The goal is re-sent every second until the planner answers it (a late subscriber misses
+        # one put); "planning" (e.g. waiting for the first map) is not an answer yet.  The answer
+        # is looked for more often: a sim that runs faster than real time (SITL --speedup) flies
+        # the whole mission in seconds.
+        sent = [-math.inf]
+
         def answered() -> bool:
-            pub.put(goal)
+            if time.monotonic() - sent[0] >= 1.0:
+                pub.put(goal)
+                sent[0] = time.monotonic()
             return any(s.goal_id == goal_id and s.state != "planning" for s in self.obs.statuses)
 
-        self.wait(answered, 60.0, "the global planner's answer to the goal", 1.0)
+        self.wait(answered, 60.0, "the global planner's answer to the goal", 0.1)
         st = [s for s in self.obs.statuses if s.goal_id == goal_id and s.state != "planning"][-1]
         if st.state in ("refused", "failed"):
             raise MissionFailed(f"goal {st.state}: {st.reason}")
@@ -629,7 +642,7 @@ def write_plots(out: Path, mission: Mission, grid: m.Grid | None) -> list[Path]:
     o = mission.obs
     sx, sy = mission.start
     if grid is not None:
-        from zenav.mapfiles import GridMap, save_map
+        from zenav.occupancy import GridMap, save_map
         made.append(save_map(out / "map.yaml", GridMap(np.asarray(grid.cells), float(grid.resolution),
                                                       (float(grid.origin[0]), float(grid.origin[1])))))
         fig, ax = plt.subplots(figsize=(7, 6))

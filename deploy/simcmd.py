@@ -46,6 +46,37 @@ def host_overrides(args: argparse.Namespace, out: Path) -> dict[str, list[str]]:
     return {"ground": common + ground, "onboard": common + onboard}
 
 
+def autopilot_args(args: argparse.Namespace) -> list[str]:
+    """The sim service's options for what flies: ``--autopilot ardupilot-sitl`` runs ArduCopter
+    SITL (``--sitl PATH``, absolute: the service runs elsewhere) with the simulator as its
+    physics, ``--speedup N`` times faster than real time."""
+    out: list[str] = []
+    if getattr(args, "autopilot", None):
+        out += ["--autopilot", args.autopilot]
+    if getattr(args, "sitl", None):
+        out += ["--sitl", str(Path(args.sitl).expanduser().resolve())]
+    if getattr(args, "speedup", None) is not None:
+        out += ["--speedup", f"{args.speedup:g}"]
+    return out
+
+
+def check_sitl(args: argparse.Namespace, profile) -> None:
+    """With ``--autopilot ardupilot-sitl``, the SITL binary must be there (``--sitl`` or the sim's
+    ``sitl`` setting) before anything starts; ProfileError says how to get one otherwise."""
+    if getattr(args, "autopilot", None) != "ardupilot-sitl":
+        return
+    path = args.sitl
+    if not path:
+        sim = next((c for c in profile.children if c.name.endswith("/sim")), None)
+        path = sim.host_config().service("sim").get("sitl", "") if sim is not None else ""
+    hint = "build one with ./waf configure --board sitl && ./waf copter in an ArduPilot tree"
+    if not path:
+        raise ProfileError(f"--autopilot ardupilot-sitl needs the ArduCopter SITL binary: --sitl PATH ({hint})")
+    p = Path(path).expanduser()
+    if not (p.is_file() and os.access(p, os.X_OK)):
+        raise ProfileError(f"--sitl {path}: not an executable file ({hint})")
+
+
 def instance_names(children: list) -> list[str]:
     """The health names the profile's processes appear under (per-host services carry the host)."""
     from zenav.deploy import registry
@@ -67,11 +98,13 @@ def run_sim(args: argparse.Namespace) -> int:
         # everything the run writes goes under --out (the map's state too), not into the
         # user's data folder; ZENAV_DATA, when set, still wins
         os.environ["ZENAV_DATA"] = str((out / "data").resolve())
-    extra = {"sim": ["--scenario", args.scenario, "--seed", str(args.seed)]}
+    extra = {"sim": ["--scenario", args.scenario, "--seed", str(args.seed), *autopilot_args(args)]}
     profile = load_profile("sim", extra_args=extra, host_overrides=host_overrides(args, out))
     missing = profile.missing
     present = [c for c in profile.children if not c.missing]
-    print(f"zenav sim: scenario {args.scenario}, seed {args.seed}")
+    print(f"zenav sim: scenario {args.scenario}, seed {args.seed}"
+          + (f", autopilot {args.autopilot}" if getattr(args, "autopilot", None) else "")
+          + (f", speedup {args.speedup:g}" if getattr(args, "speedup", None) is not None else ""))
     if missing:
         print("zenav sim: the full mission is not available yet; missing parts:")
         for c in missing:
@@ -80,6 +113,7 @@ def run_sim(args: argparse.Namespace) -> int:
               f"(logs in {out / 'logs'})")
     try:
         check_ports_free(profile)
+        check_sitl(args, profile)
     except ProfileError as exc:
         print(f"zenav sim: {exc}", flush=True)
         (out / "report.json").write_text(json.dumps({"success": False, "error": str(exc)}, indent=2))
@@ -132,7 +166,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
 def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threading.Thread) -> int:
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
-    from zenav.gridsync import fetch_copy
+    from zenav.occupancy import fetch_copy
     from zenav.sim.world import load_world
 
     ground = next(c for c in profile.children if c.name == "ground/router")
@@ -152,11 +186,12 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
                                                               return_home=args.return_home))
             report = mission.run(services)
             grid = fetch_copy(bus, keys.map_grid, timeout_s=5.0)     # the sparse map, dense views
-            if grid is not None:
-                report.update(map_quality(grid, world, mission.start,
-                                          spawned=spawned_obstacles(world, mission.obs.events)))
             mission.link.close()
-            plots = write_plots(out, mission, grid)
+        sup.stopping.set()           # everything is fetched: the processes stop while the plots are drawn
+        if grid is not None:
+            report.update(map_quality(grid, world, mission.start,
+                                      spawned=spawned_obstacles(world, mission.obs.events)))
+        plots = write_plots(out, mission, grid)
     finally:
         sup.stopping.set()
         t.join(timeout=60)

@@ -8,7 +8,9 @@ plain pymavlink script written for ArduCopter SITL) talks to it unchanged:
   ephemeral port and also answers every peer that sent it a valid message.
 * ArduCopter personality: HEARTBEAT (autopilot ARDUPILOTMEGA), modes STABILIZE 0,
   ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17; arming refused with a
-  STATUSTEXT until the EKF is ready; the boot-time fall-back to STABILIZE when RC comes up;
+  STATUSTEXT until the EKF is ready, and SYS_STATUS's pre-arm-check bit healthy from then on;
+  the boot-time fall-back to STABILIZE when RC comes up (checked against ArduCopter 4.7 SITL:
+  zenav.sim.conformance, docs/autopilots.md);
   NAV_TAKEOFF in GUIDED; SET_POSITION_TARGET_LOCAL_NED (position / velocity / yaw /
   yaw-rate masks; LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED); GUID_TIMEOUT;
   LAND with auto-disarm; SET_MODE and MAV_CMD_DO_SET_MODE; a minimal PARAM protocol.
@@ -138,7 +140,13 @@ class AutopilotConfig:
     signing_key: bytes | None = None                  # 32 bytes; None: no signing
     ekf_ready_s: float = SimSettings.ekf_ready_s   # arming is refused before this (real cold start: ~40 s)
     position_ready_s: float = 1.0  # modes needing a position (GUIDED, LOITER, ...) refused before this
-    rc_fallback_s: float | None = 5.0  # ArduCopter: at this time the RC mode switch (STABILIZE) wins
+    #                                (PX4; ArduCopter takes any mode while disarmed, as ArduCopter 4.7 SITL does)
+    boot_s: float = 1.9            # ArduCopter: HEARTBEAT state BOOT until "ArduPilot Ready" (4.7 SITL: 1.9 s)
+    rc_fallback_s: float | None = 2.1  # ArduCopter: at this time the RC mode switch (STABILIZE) wins (SITL: 2.1 s)
+    #: ArduCopter: GPS_RAW_INT has a 3-D fix after this fraction of ``ekf_ready_s`` (4.7 SITL: the fix
+    #: at 9.6 s, the EKF using GPS at 41 s)
+    gps_fix_fraction: float = 0.25
+    prearm_text_period_s: float = 30.0  # ArduCopter: "PreArm: ..." while not armable, this often
     land_detect_s: float = 1.0     # on the ground this long = landed
     land_disarm_s: float = 1.0     # ArduCopter LAND: disarm this long after landing is detected
     takeoff_tolerance: float = 0.1  # m: takeoff complete within this of the target altitude
@@ -156,7 +164,7 @@ class AutopilotConfig:
             raise ValueError("a MAVLink 2 signing key has exactly 32 bytes")
         if not (1 <= self.system_id <= 255 and 0 <= self.component_id <= 255):
             raise ValueError("system_id must be 1-255 and component_id 0-255")
-        for name in ("ekf_ready_s", "position_ready_s", "land_detect_s", "land_disarm_s"):
+        for name in ("ekf_ready_s", "position_ready_s", "boot_s", "land_detect_s", "land_disarm_s"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0")
 
@@ -335,6 +343,7 @@ class EmulatedAutopilot:
         self._rtl_phase = 0
         self._mode_set_at: float | None = None
         self._rc_fallback_done = False
+        self._next_prearm_text = self.config.prearm_text_period_s
         self._sp_times: list[float] = []          # PX4: stamps of recent setpoints
         self._stream_start: float | None = None
         self._next_send: dict[str, float] = {name: 0.0 for name in self.config.rates_hz}
@@ -365,6 +374,16 @@ class EmulatedAutopilot:
     def ekf_ready(self) -> bool:
         return self._now >= self.config.ekf_ready_s
 
+    @property
+    def gps_fix(self) -> bool:
+        """A 3-D GPS fix: before the EKF uses it on ArduCopter (it checks the GPS for a while
+        first), with the EKF on PX4."""
+        return self.ekf_ready or (not self.px4 and self._now >= self.config.gps_fix_fraction * self.config.ekf_ready_s)
+
+    def _arm_refusal(self) -> str:
+        """What ArduCopter says while the estimator is not ready (4.7 SITL, in this order)."""
+        return "AHRS: waiting for home" if not self.gps_fix else "Need Position Estimate"
+
     def process(self, now: float, truth: Truth) -> VehicleCommand:
         """Handle incoming MAVLink, run mode logic and detectors; return the airframe command."""
         self._now, self._truth = now, truth
@@ -378,6 +397,7 @@ class EmulatedAutopilot:
                 self.link.stats.ignored += 1
                 log.warning("ignored %s: %s", msg.get_type(), exc)
         self._rc_fallback()
+        self._prearm_report()
         self._land_detector(truth)
         self._auto_disarm()
         if self.px4:
@@ -454,7 +474,9 @@ class EmulatedAutopilot:
             self.statustext(f"Flight mode change failed: {name} needs a mission", mavlink.MAV_SEVERITY_WARNING)
             return FAILED if not self.px4 else DENIED
         needs_position = behaviour in (Behaviour.GUIDED, Behaviour.HOLD, Behaviour.RTL, Behaviour.TAKEOFF)
-        if needs_position and self._now < self.config.position_ready_s:
+        if not self.px4 and not self.armed:
+            return ACCEPTED            # ArduCopter: any mode while disarmed (it checks them on arming)
+        if needs_position and (self._now < self.config.position_ready_s or (not self.px4 and not self.ekf_ready)):
             self.statustext("Flight mode change failed: need position estimate", mavlink.MAV_SEVERITY_WARNING)
             return FAILED if not self.px4 else TEMPORARILY_REJECTED
         if self.px4 and name == "OFFBOARD" and not self._px4_stream_ok():
@@ -480,11 +502,20 @@ class EmulatedAutopilot:
     def _request_mode(self, base_mode: int, custom: int, sub: int = 0) -> int:
         name = self._mode_from_numbers(base_mode, custom, sub)
         if name is None:
-            return UNSUPPORTED if not self.px4 else DENIED
+            return FAILED if not self.px4 else DENIED   # ArduCopter 4.7: FAILED for a mode it does not have
         result = self._mode_change_result(name)
         if result == ACCEPTED:
             self._set_mode(name, "(commanded)")
         return result
+
+    def _prearm_report(self) -> None:
+        """ArduCopter repeats its failing pre-arm check as "PreArm: ..." every 30 s while disarmed."""
+        period = self.config.prearm_text_period_s
+        if self.px4 or self.armed or self.ekf_ready or period <= 0 or self._now < self._next_prearm_text:
+            return
+        self._next_prearm_text = self._now + period
+        if self._now >= self.config.boot_s:
+            self.statustext(f"PreArm: {self._arm_refusal()}", mavlink.MAV_SEVERITY_CRITICAL)
 
     def _rc_fallback(self) -> None:
         """ArduCopter just after boot: when RC comes up, the mode switch position (STABILIZE)
@@ -503,7 +534,7 @@ class EmulatedAutopilot:
             return ACCEPTED
         if not force:
             if not self.ekf_ready:
-                self.statustext("PreArm: AHRS: waiting for home" if not self.px4 else
+                self.statustext(f"Arm: {self._arm_refusal()}" if not self.px4 else
                                 "Preflight Fail: ekf2 missing data", mavlink.MAV_SEVERITY_CRITICAL)
                 return FAILED if not self.px4 else DENIED
             behaviour = _BEHAVIOUR[self.mode]
@@ -523,12 +554,14 @@ class EmulatedAutopilot:
         if not self.armed:
             return ACCEPTED
         if not force and not self.landed:
-            self.statustext("Disarm: vehicle is flying" if not self.px4 else "Disarming denied: not landed",
-                            mavlink.MAV_SEVERITY_WARNING)
+            if self.px4:     # ArduCopter 4.7 refuses a disarm in the air without a STATUSTEXT
+                self.statustext("Disarming denied: not landed", mavlink.MAV_SEVERITY_WARNING)
             return FAILED if not self.px4 else DENIED
         self.armed = False
         self._takeoff_z = None
-        self.statustext(f"Disarming motors{(' (' + reason + ')') if reason else ''}")
+        log.info("disarmed%s", f" ({reason})" if reason else "")
+        self.statustext("Disarming motors" if not self.px4 else
+                        f"Disarming motors{(' (' + reason + ')') if reason else ''}")
         return ACCEPTED
 
     def _auto_disarm(self) -> None:
@@ -762,8 +795,10 @@ class EmulatedAutopilot:
             self.link.stats.ignored += 1
             return
         result = self._request_mode(msg.base_mode, msg.custom_mode)
-        # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id (11)
-        self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, msg)
+        # PX4 answers SET_MODE with a COMMAND_ACK whose command is the message id (11); ArduCopter
+        # 4.7 does not answer it at all (SITL, zenav.sim.conformance): the HEARTBEAT tells
+        if self.px4:
+            self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, msg)
 
     def _on_position_target(self, msg: Any) -> None:
         if not self._for_us(msg):
@@ -962,14 +997,11 @@ class EmulatedAutopilot:
                                                   int((t.position[2] - self.home[2]) * 1000),
                                                   *(int(max(-32768, min(32767, x))) for x in v), hdg)
         if name == "SYS_STATUS":
-            sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                       | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                       | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
-            health = sensors if self.ekf_ready else sensors & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            present, enabled, health = self._sensor_bits()
             flown = max(0.0, self._now - self._armed_at) if self.armed else 0.0
             remaining = max(0, 100 - int(flown / 12.0))  # ~20 min endurance
             volts = int((21.0 + 4.2 * remaining / 100.0) * 1000)
-            return mav.sys_status_encode(sensors, sensors, health, 150, volts, 2500 if self.armed else 50,
+            return mav.sys_status_encode(present, enabled, health, 150, volts, 2500 if self.armed else 50,
                                          remaining, 0, 0, 0, 0, 0, 0)
         if name == "EXTENDED_SYS_STATE":
             if self.landed:
@@ -981,9 +1013,9 @@ class EmulatedAutopilot:
             else:
                 state = mavlink.MAV_LANDED_STATE_IN_AIR
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, state)
-        if name == "GPS_RAW_INT":  # no fix until the EKF is ready (as a cold GPS), then a 3-D fix
+        if name == "GPS_RAW_INT":  # no fix at first (a cold GPS), then a 3-D fix (gps_fix)
             lat, lon, alt = self._lat_lon_alt(t.position)
-            fix, sats, eph = (mavlink.GPS_FIX_TYPE_3D_FIX, 14, 80) if self.ekf_ready else (mavlink.GPS_FIX_TYPE_NO_FIX, 3, 9999)
+            fix, sats, eph = (mavlink.GPS_FIX_TYPE_3D_FIX, 14, 80) if self.gps_fix else (mavlink.GPS_FIX_TYPE_NO_FIX, 3, 9999)
             v = t.velocity
             cog = int(round(math.degrees(math.atan2(v[0], v[1])) * 100)) % 36000
             return mav.gps_raw_int_encode(int(self._now * 1e6), fix, lat, lon, alt, eph, eph, int(math.hypot(v[0], v[1]) * 100),
@@ -993,6 +1025,42 @@ class EmulatedAutopilot:
         if name == "HOME_POSITION":
             return self._home_position()
         raise KeyError(name)
+
+    def _sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS present, enabled and health.  ArduCopter's are those 4.7 SITL reports:
+        the position and altitude controllers enabled in the modes that use them, AHRS and GPS
+        enabled and healthy once the EKF uses GPS, logging while armed; and on both
+        personalities ``MAV_SYS_STATUS_PREARM_CHECK`` present and enabled, and healthy once the
+        pre-arm checks pass (what MAVSDK's ``health.is_armable`` reads)."""
+        b = mavlink
+        ready = self.ekf_ready
+        prearm = b.MAV_SYS_STATUS_PREARM_CHECK
+        if self.px4:
+            sensors = (b.MAV_SYS_STATUS_SENSOR_3D_GYRO | b.MAV_SYS_STATUS_SENSOR_3D_ACCEL | b.MAV_SYS_STATUS_SENSOR_3D_MAG
+                       | b.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | b.MAV_SYS_STATUS_SENSOR_GPS | prearm)
+            health = sensors if ready else sensors & ~(b.MAV_SYS_STATUS_SENSOR_GPS | prearm)
+            return sensors, sensors, health
+        always = (b.MAV_SYS_STATUS_SENSOR_3D_GYRO | b.MAV_SYS_STATUS_SENSOR_3D_ACCEL | b.MAV_SYS_STATUS_SENSOR_3D_MAG
+                  | b.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | b.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                  | b.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | b.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                  | b.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | b.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+                  | b.MAV_SYS_STATUS_TERRAIN | b.MAV_SYS_STATUS_SENSOR_BATTERY | b.MAV_SYS_STATUS_SENSOR_PROPULSION)
+        control = b.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | b.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        estimator = b.MAV_SYS_STATUS_AHRS | b.MAV_SYS_STATUS_SENSOR_GPS
+        present = (always | control | estimator | b.MAV_SYS_STATUS_LOGGING | b.MAV_SYS_STATUS_GEOFENCE
+                   | prearm)
+        enabled = always | prearm
+        if _BEHAVIOUR[self.mode] is not Behaviour.MANUAL:
+            enabled |= control
+        if ready:
+            enabled |= estimator
+        if self.armed:
+            enabled |= b.MAV_SYS_STATUS_LOGGING
+        # healthy: ArduPilot also sets the health of what is absent or off (logging, fence, proximity)
+        health = always | b.MAV_SYS_STATUS_LOGGING | b.MAV_SYS_STATUS_GEOFENCE | b.MAV_SYS_STATUS_SENSOR_PROXIMITY
+        if ready:
+            health |= estimator | control | prearm
+        return present, enabled, health
 
     def _estimator_status(self) -> Any:
         """ArduPilot EKF_STATUS_REPORT or PX4 ESTIMATOR_STATUS: attitude and velocities from
@@ -1020,8 +1088,12 @@ class EmulatedAutopilot:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        status = mavlink.MAV_STATE_ACTIVE if self.armed else (
-            mavlink.MAV_STATE_STANDBY if self.ekf_ready else mavlink.MAV_STATE_CALIBRATING)
+        if self.px4:
+            status = mavlink.MAV_STATE_ACTIVE if self.armed else (
+                mavlink.MAV_STATE_STANDBY if self.ekf_ready else mavlink.MAV_STATE_CALIBRATING)
+        else:   # ArduCopter: BOOT until initialised, then STANDBY on the ground, ACTIVE in the air
+            status = mavlink.MAV_STATE_BOOT if self._now < self.config.boot_s else (
+                mavlink.MAV_STATE_STANDBY if self.landed else mavlink.MAV_STATE_ACTIVE)
         autopilot = mavlink.MAV_AUTOPILOT_PX4 if self.px4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         return self.link.mav.heartbeat_encode(self.config.mav_type, autopilot, base, self.custom_mode, status)
 

@@ -11,21 +11,22 @@ is the headroom over real time (target: >= 3).  It is quoted per CPU second of t
 (single-threaded) process, so other load on a shared machine does not count against it,
 and per wall second.  Also measured: the same loop without the lidar, and the median cost
 of one revolution.  Medians over ``--runs`` runs.
+
+    zenav bench sim [--scenario NAME ...] [--seconds 20] [--runs 3] [--out out/bench] [--no-plot] [--quiet]
+
+``--out`` gets ``sim.json`` (:func:`zenav.benchmark.write_json`'s envelope, the medians per
+scenario under ``results``) and ``sim.png``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import socket
-import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
+from zenav import benchmark
 from zenav.sim.autopilot import ACCEPTED, AutopilotConfig
 from zenav.sim.control import Setpoint
 from zenav.sim.lidar import LidarConfig
@@ -78,57 +79,44 @@ def one_run(scenario: str, seed: int, seconds: float, samples: int, lidar: bool,
                 scan_ms.append((time.process_time() - t0) * 1e3)
         return {"rtf": simulated / cpu if cpu > 0 else 0.0, "rtf_wall": simulated / busy if busy > 0 else 0.0,
                 "scans": runner.stats.scans - scans0, "sim_s": simulated,
-                "scan_ms": statistics.median(scan_ms) if scan_ms else 0.0}
+                "scan_ms": benchmark.median(scan_ms) if scan_ms else 0.0}
     finally:
         runner.close()
 
 
-def _plot(results: dict[str, dict[str, float]], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _plot(raw: dict[tuple[str, bool], list[dict[str, float]]], scenarios: list[str], path: Path) -> None:
+    def rtf(lidar: bool) -> list[benchmark.Summary]:
+        return [benchmark.summary(r["rtf"] for r in raw[(s, lidar)]) for s in scenarios]
 
-    names = list(results)
-    x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.bar(x - 0.2, [results[n]["rtf_lidar"] for n in names], 0.4, label="physics + autopilot + lidar 10 Hz")
-    ax.bar(x + 0.2, [results[n]["rtf_no_lidar"] for n in names], 0.4, label="without lidar")
-    ax.axhline(TARGET_HEADROOM, color="red", linestyle="--", label=f"target {TARGET_HEADROOM:.0f}x")
-    ax.set_xticks(x, names)
-    ax.set_ylabel("simulated s per CPU s (median)")
-    ax.set_title("zenav simulator: real-time factor on one core")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    benchmark.plot_bars(path, scenarios, {"physics + autopilot + lidar 10 Hz": rtf(True), "without lidar": rtf(False)},
+                        ylabel="simulated s per CPU s (median, min-max)",
+                        title="zenav simulator: real-time factor on one core",
+                        target=TARGET_HEADROOM, target_label=f"target {TARGET_HEADROOM:.0f}x")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="zenav bench sim", description=__doc__.split("\n\n")[0])
+    p = benchmark.parser("sim", __doc__, runs=3, runs_help="runs per configuration (median)", json="",
+                         out="directory for sim.json and sim.png", out_default="out/bench")
     p.add_argument("--scenario", action="append", choices=BUILTIN_WORLDS,
                    help="scenario(s) to measure (default: paper-truck and forest)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
-    p.add_argument("--runs", type=int, default=3, help="runs per configuration (median)")
     p.add_argument("--samples", type=int, default=1600, help="lidar rays per revolution")
     p.add_argument("--lidar-hz", type=float, default=10.0)
-    p.add_argument("--out", default="out/bench", help="directory for sim.json and sim.png")
     p.add_argument("--no-plot", action="store_true")
     args = p.parse_args(argv)
-    if args.runs < 1 or not args.seconds > 0:
-        p.error("--runs must be >= 1 and --seconds > 0")
-    from tqdm import tqdm
+    if not args.seconds > 0:
+        p.error("--seconds must be > 0")
 
     scenarios = args.scenario or ["paper-truck", "forest"]
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # receives (and drops) the telemetry
     sink.bind(("127.0.0.1", 0))
     results: dict[str, dict[str, float]] = {}
+    jobs = [(s, lidar) for s in scenarios for lidar in (True, False)]
+    raw: dict[tuple[str, bool], list[dict[str, float]]] = {j: [] for j in jobs}
     try:
-        jobs = [(s, lidar) for s in scenarios for lidar in (True, False)]
-        raw: dict[tuple[str, bool], list[dict[str, float]]] = {j: [] for j in jobs}
-        with tqdm(total=len(jobs) * args.runs, desc="sim bench", unit="run", file=sys.stderr) as bar:
-            for run in range(args.runs):
+        with benchmark.progress(len(jobs) * args.runs, "sim bench", enabled=not args.quiet) as bar:
+            for run in range(args.runs):      # every configuration once per round: load swings hit all alike
                 for scenario, lidar in jobs:
                     raw[(scenario, lidar)].append(one_run(scenario, args.seed + run, args.seconds, args.samples,
                                                           lidar, sink.getsockname()[1], args.lidar_hz))
@@ -138,30 +126,27 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simulator real-time factor (simulated s per CPU s), {args.seconds:.0f} simulated s per run, "
           f"median of {args.runs} runs, lidar {args.samples} rays at {args.lidar_hz:g} Hz, physics 240 Hz, "
           f"autopilot 100 Hz")
-    print(f"{'scenario':<12} {'RTF lidar':>10} {'(min-max)':>13} {'RTF no lidar':>13} {'wall RTF':>9} "
-          f"{'scan CPU ms':>12} {'scans':>6}")
     for scenario in scenarios:
         with_l, without = raw[(scenario, True)], raw[(scenario, False)]
-        rtfs = [r["rtf"] for r in with_l]
+        rtf = benchmark.summary(r["rtf"] for r in with_l)
         results[scenario] = {
-            "rtf_lidar": statistics.median(rtfs), "rtf_lidar_min": min(rtfs), "rtf_lidar_max": max(rtfs),
-            "rtf_no_lidar": statistics.median(r["rtf"] for r in without),
-            "rtf_wall_lidar": statistics.median(r["rtf_wall"] for r in with_l),
-            "scan_ms": statistics.median(r["scan_ms"] for r in with_l),
-            "scans_per_run": statistics.median(r["scans"] for r in with_l)}
-        r = results[scenario]
-        print(f"{scenario:<12} {r['rtf_lidar']:>9.1f}x {r['rtf_lidar_min']:>5.1f}-{r['rtf_lidar_max']:<5.1f}x "
-              f"{r['rtf_no_lidar']:>12.1f}x {r['rtf_wall_lidar']:>8.1f}x {r['scan_ms']:>12.2f} "
-              f"{r['scans_per_run']:>6.0f}")
+            "rtf_lidar": rtf.median, "rtf_lidar_min": rtf.min, "rtf_lidar_max": rtf.max,
+            "rtf_no_lidar": benchmark.median(r["rtf"] for r in without),
+            **{k: benchmark.median(r[key] for r in with_l)
+               for k, key in (("rtf_wall_lidar", "rtf_wall"), ("scan_ms", "scan_ms"), ("scans_per_run", "scans"))}}
+    print(benchmark.table(
+        ["scenario", "RTF lidar", "(min-max)", "RTF no lidar", "wall RTF", "scan CPU ms", "scans"],
+        [[s, f"{r['rtf_lidar']:.1f}x", f"{r['rtf_lidar_min']:.1f}-{r['rtf_lidar_max']:.1f}x", f"{r['rtf_no_lidar']:.1f}x",
+          f"{r['rtf_wall_lidar']:.1f}x", f"{r['scan_ms']:.2f}", f"{r['scans_per_run']:.0f}"] for s, r in results.items()],
+        "lrrrrrr", pad=True))
     worst = min(r["rtf_lidar"] for r in results.values())
     verdict = "meets" if worst >= TARGET_HEADROOM else "MISSES"
     print(f"worst median real-time factor with the lidar: {worst:.1f}x "
           f"({verdict} the {TARGET_HEADROOM:.0f}x target)")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "sim.json").write_text(json.dumps({"args": vars(args), "results": results}, indent=2))
+    benchmark.write_json(out / "sim.json", "sim", args, {"results": results})
     if not args.no_plot:
-        _plot(results, out / "sim.png")
+        _plot(raw, scenarios, out / "sim.png")
         print(f"plot: {out / 'sim.png'}")
     return 0
 

@@ -1,11 +1,15 @@
 """Zenoh shell of the simulator: ``zenav run sim --scenario NAME --seed N``.
 
-Keys: publishes ``sim/truth`` (ground truth at ``truth_hz``) and ``sim/events``
-(collisions, the pop-up, scenario start, goal reached); subscribes ``path/global`` to make
-the pop-up obstacle appear on the current path after the first plan (``popup`` world).
+Keys: ``SimService.interface`` (``zenav status --all`` and docs/architecture.md list it):
+``sim/truth`` (ground truth at ``truth_hz``), ``sim/events`` (collisions, the pop-up, scenario
+start, goal reached), and ``path/global``, read to make the pop-up obstacle appear on the
+current path after the first plan (``popup`` world).
 The vehicle's other interfaces are not Zenoh: the emulated autopilot speaks MAVLink on UDP
 (fc_bridge connects with ``udpin:127.0.0.1:14550``) and the emulated RPLidar serves its
-serial protocol on a pty (the lidar service's ``source = "sim"`` device path).
+serial protocol on a pty (the lidar service's ``source = "sim"`` device path).  With
+``autopilot = "ardupilot-sitl"`` real ArduCopter firmware (SITL) flies instead, with the
+simulator as its physics in lockstep (:mod:`zenav.sim.sitl`), and sends its MAVLink to the
+same ``mavlink_target``.
 
 Settings: ``[services.sim]``, :class:`zenav.sim.settings.SimSettings` (``--scenario``, ``--seed``
 and the other options below are overrides of its keys).
@@ -14,6 +18,7 @@ and the other options below are overrides of its keys).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import threading
 from typing import Any
@@ -21,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from zenav import messages as msg
+from zenav.interface import Publishes, Subscribes
 from zenav.service import Service
 from zenav.services.fc_bridge.signing import load_key
 from zenav.services.lidar.settings import sim_device_path
@@ -28,7 +34,8 @@ from zenav.sim.autopilot import AutopilotConfig, Personality
 from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
 from zenav.sim.settings import SimSettings
 from zenav.sim.simulator import SimEvent, Truth
-from zenav.sim.world import clearance
+from zenav.sim.sitl import SitlConfig, SitlRunner, make_sitl_runner
+from zenav.sim.world import clearance, load_world
 
 #: simulator event kinds -> (sim/events kind, detail prefix)
 _EVENT_KINDS = {"collision": ("collision", "contact with"), "collision_end": ("collision", "contact ended with"),
@@ -38,6 +45,11 @@ _EVENT_KINDS = {"collision": ("collision", "contact with"), "collision_end": ("c
 class SimService(Service):
     name = "sim"
     settings_class = SimSettings
+    interface = (
+        Publishes("sim_truth", msg.SimTruth, attr="truth_pub"),
+        Publishes("sim_events", msg.SimEvent, attr="event_pub", cache=64, doc="recoverable"),
+        Subscribes("path", msg.Path, handler="on_path", doc="the pop-up goes on the current path"),
+    )
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
@@ -47,6 +59,10 @@ class SimService(Service):
         p.add_argument("--personality", choices=[x.value for x in Personality])
         p.add_argument("--mavlink-target", help="HOST:PORT the autopilot sends to")
         p.add_argument("--ekf-ready", type=float, help="seconds before arming is allowed")
+        p.add_argument("--autopilot", choices=["emulated", "ardupilot-sitl"],
+                       help="the emulated autopilot or ArduCopter SITL with the simulator as its physics")
+        p.add_argument("--sitl", help="the ArduCopter SITL binary (autopilot ardupilot-sitl)")
+        p.add_argument("--speedup", type=float, help="SITL's --speedup (autopilot ardupilot-sitl)")
 
     @classmethod
     def config_overrides(cls, a: argparse.Namespace) -> list[str]:
@@ -63,21 +79,32 @@ class SimService(Service):
             out.append(f'services.sim.mavlink_target="{a.mavlink_target}"')
         if a.ekf_ready is not None:
             out.append(f"services.sim.ekf_ready_s={a.ekf_ready}")
+        if a.autopilot:
+            out.append(f'services.sim.autopilot="{a.autopilot}"')
+        if a.sitl:
+            out.append(f"services.sim.sitl={json.dumps(a.sitl)}")
+        if a.speedup is not None:
+            out.append(f"services.sim.sitl_speedup={a.speedup}")
         return out
 
     def configure(self) -> None:
-        self.truth_pub = self.bus.publisher(self.keys.sim_truth, msg.SimTruth)
-        self.event_pub = self.bus.publisher(self.keys.sim_events, msg.SimEvent, cache=64)  # recoverable
-        self.bus.subscribe(self.keys.path, msg.Path, self.on_path)
         st: SimSettings = self.settings
-        ap = AutopilotConfig(personality=Personality(st.personality), target=st.mavlink_target,
-                             bind=st.mavlink_bind,
-                             signing_key=load_key(st.signing_key) if st.signing_key else None,
-                             ekf_ready_s=st.ekf_ready_s, params=st.params())
         self.scenario, self.seed = st.scenario, st.seed
-        self.runner: SimRunner = make_runner(
-            self.scenario, self.seed, density=st.density, autopilot=ap,
-            runner=RunnerConfig(time_scale=st.time_scale, truth_hz=st.truth_hz))
+        rc = RunnerConfig(time_scale=st.time_scale, truth_hz=st.truth_hz)
+        if st.autopilot == "ardupilot-sitl":
+            if not st.sitl:
+                raise ValueError('autopilot = "ardupilot-sitl" needs the SITL binary: sitl = PATH (--sitl)')
+            sitl = SitlConfig(binary=st.sitl, defaults=st.sitl_defaults, speedup=st.sitl_speedup,
+                              rate_hz=st.sitl_rate_hz, instance=st.sitl_instance, mavlink_target=st.mavlink_target,
+                              params=st.params())
+            self.runner: SimRunner = make_sitl_runner(load_world(self.scenario, seed=self.seed, density=st.density),
+                                                      self.seed, sitl, runner=rc)
+        else:
+            ap = AutopilotConfig(personality=Personality(st.personality), target=st.mavlink_target,
+                                 bind=st.mavlink_bind,
+                                 signing_key=load_key(st.signing_key) if st.signing_key else None,
+                                 ekf_ready_s=st.ekf_ready_s, params=st.params())
+            self.runner = make_runner(self.scenario, self.seed, density=st.density, autopilot=ap, runner=rc)
         self.runner.add_truth_hook(self.on_truth)
         self.runner.add_event_hook(self.on_event)
         self.world = self.runner.sim.world
@@ -88,12 +115,15 @@ class SimService(Service):
         if st.rplidar:
             self.rplidar = self.runner.attach_rplidar(
                 device_path=st.rplidar_device or sim_device_path(self.host_cfg.vehicle))
-        assert self.runner.autopilot is not None
-        host, port = self.runner.autopilot.address
-        th, tp = ap.target
-        where = f"MAVLink udp {host}:{port} -> {th}:{tp} (udpin:{th}:{tp})"
-        if self.rplidar is not None:
-            where += f"; RPLidar {self.rplidar.device_path}"
+        th, tp = st.mavlink_target
+        if isinstance(self.runner, SitlRunner):
+            where = "ArduCopter SITL (starts with the service)"
+        else:
+            assert self.runner.autopilot is not None
+            host, port = self.runner.autopilot.address
+            where = f"MAVLink udp {host}:{port} -> {th}:{tp} (udpin:{th}:{tp})"
+        self.rplidar_where = f"; RPLidar {self.rplidar.device_path}" if self.rplidar is not None else ""
+        where += self.rplidar_where
         self.log.info("sim %s seed %d: %s", self.scenario, self.seed, where)
         print(f"zenav sim: {where}", flush=True)
         self.detail = where
@@ -138,7 +168,11 @@ class SimService(Service):
     def run(self) -> None:
         self.event_pub.put(msg.SimEvent(kind="scenario", sim_time=0.0,
                                         detail=f"{self.scenario} seed {self.seed} started"))
-        self.runner.start()
+        self.runner.start()             # SITL, if it flies, starts here: in the main thread it dies with
+        if isinstance(self.runner, SitlRunner):
+            self.detail = where = self.runner.process.describe() + self.rplidar_where
+            self.log.info("sim %s seed %d: %s", self.scenario, self.seed, where)
+            print(f"zenav sim: {where}", flush=True)
         while self.sleep(0.5):
             if not self.runner.running:
                 raise RuntimeError("simulation loop stopped unexpectedly")
@@ -147,6 +181,10 @@ class SimService(Service):
             self.counters["sim.ticks"] = s.ticks
             self.counters["sim.hook_errors"] = s.hook_errors
             self.counters["sim.overruns"] = s.overruns
+            if isinstance(self.runner, SitlRunner):
+                self.counters["sitl.frames"] = self.runner.frames
+                self.counters["sitl.frames_resent"] = self.runner.duplicates
+                self.counters["sitl.bad_packets"] = self.runner.bad_packets
             if self.runner.autopilot is not None:
                 ls = self.runner.autopilot.link.stats
                 self.counters["mavlink.rx"] = ls.rx_messages

@@ -27,6 +27,11 @@ class Personality(enum.Enum):
 
 PERSONALITIES: tuple[str, ...] = tuple(p.value for p in Personality)
 
+#: what plays the flight controller: the emulated autopilot (:mod:`zenav.sim.autopilot`, its
+#: ``personality``) or real ArduCopter firmware, SITL, with the simulator as its physics
+#: (:mod:`zenav.sim.sitl`)
+AUTOPILOTS: tuple[str, ...] = ("emulated", "ardupilot-sitl")
+
 #: the autopilot parameters docs/autopilots.md ("ArduPilot (Copter 4.x)") tells users to set, so
 #: sim mode flies the configuration a real vehicle flies: a dead fc_bridge's last velocity target
 #: expires after 1 s, not ArduCopter's default 3 s.  What ``autopilot_params`` defaults to.
@@ -74,7 +79,22 @@ class SimSettings(Settings):
                               le=1000)
     goal_radius: float = setting(1.0, "sim/events says goal_reached when the vehicle is this close to the "
                                  "world's goal (horizontally)", unit="m", gt=0)
+    autopilot: str = setting("emulated", "what flies the vehicle: the emulated autopilot (its `personality`) or "
+                             "ArduCopter SITL with the simulator as its physics (`sitl`)", choices=AUTOPILOTS)
     personality: str = setting("arducopter", "the emulated autopilot", choices=PERSONALITIES)
+    sitl: str = setting("", "autopilot = \"ardupilot-sitl\": the ArduCopter SITL binary (`./waf configure --board "
+                        "sitl && ./waf copter` in an ArduPilot tree builds build/sitl/bin/arducopter)",
+                        doc_default="none")
+    sitl_defaults: tuple[str, ...] = setting((), "parameter files SITL loads before sim/ardupilot/zenav-quad.parm; "
+                                             "empty: the copter.parm beside the binary or in its ArduPilot tree "
+                                             "(Tools/autotest/default_params)")
+    sitl_speedup: float = setting(1.0, "SITL's --speedup: simulated seconds per wall second it paces the "
+                                  "lockstep physics to (`time_scale` is the emulated autopilot's)", gt=0, le=100)
+    sitl_rate_hz: float = setting(800.0, "physics frames per simulated second (SITL's SIM_RATE_HZ; one "
+                                  "pybullet step each); at least 1.8 x ArduCopter's 400 Hz loop, or its gyro-rate "
+                                  "pre-arm check refuses to arm", unit="Hz", ge=50, le=2000)
+    sitl_instance: int | None = setting(None, "SITL's -I N (its ports shift by 10 N); unset: the first N whose "
+                                        "ports are free", ge=0, lt=100, doc_default="the first free one")
     mavlink_target: tuple[str, int] = setting(("127.0.0.1", 14550), "HOST:PORT the emulated autopilot sends "
                                               "MAVLink to (SITL udpclient); fc_bridge listens with udpin:HOST:PORT",
                                               parse=host_port, doc_default='"127.0.0.1:14550"')
@@ -82,12 +102,12 @@ class SimSettings(Settings):
                                             "(port 0: any free port)", parse=host_port, doc_default='"127.0.0.1:0"')
     signing_key: str = setting("", "file of the MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase); "
                                "signing is then required; empty: no signing")
-    ekf_ready_s: float = setting(8.0, "arming is refused with a PreArm: STATUSTEXT for this long after start",
-                                 unit="s", ge=0)
+    ekf_ready_s: float = setting(8.0, "the emulated autopilot refuses to arm (an Arm: STATUSTEXT) for this long "
+                                 "after start", unit="s", ge=0)
     autopilot_params: Mapping[str, float] | None = setting(
         None, "autopilot parameters (a table NAME = number) loaded over the personality's defaults, like the "
-        "param file of a real Pixhawk; unknown names are refused; absent: the values docs/autopilots.md "
-        "recommends", parse=param_table,
+        "param file of a real Pixhawk; unknown names are refused (SITL: passed on, loaded last); absent: the "
+        "values docs/autopilots.md recommends", parse=param_table,
         doc_default="{GUID_TIMEOUT = 1.0} (arducopter), {} (px4)")
     rplidar: bool = setting(True, "serve the emulated RPLidar on a pty (what the lidar service's source = "
                             "\"sim\" reads)")

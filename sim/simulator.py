@@ -16,7 +16,7 @@ import enum
 import math
 import threading
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +97,8 @@ class VehicleConfig:
     physics_hz: float = 240.0
     limits: ControlLimits = field(default_factory=ControlLimits)
     gains: ControlGains = field(default_factory=ControlGains)
+    #: principal moments of inertia (kg m^2, body axes); None: the collision cylinder's
+    inertia: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("mass", "radius", "height", "physics_hz"):
@@ -110,6 +112,9 @@ class VehicleConfig:
             raise ValueError(f"VehicleConfig.idle_thrust must be in [0, 1), got {self.idle_thrust}")
         if not 50.0 <= self.physics_hz <= 2000.0:
             raise ValueError(f"VehicleConfig.physics_hz must be in [50, 2000], got {self.physics_hz}")
+        if self.inertia is not None and (len(self.inertia) != 3
+                                         or not all(math.isfinite(v) and v > 0 for v in self.inertia)):
+            raise ValueError(f"VehicleConfig.inertia must be 3 finite numbers > 0, got {self.inertia}")
 
 
 @dataclass(frozen=True)
@@ -172,6 +177,7 @@ class Simulator:
         seeds = np.random.SeedSequence(seed).spawn(2)
         self._rng = np.random.default_rng(seeds[0])  # wind gusts
         self._gust = np.zeros(3)
+        self._wind_mean = np.asarray(world.wind.mean, dtype=float)
         pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=self._cid)
         pb.setTimeStep(self._dt, physicsClientId=self._cid)
         self._ground = self._create_ground()
@@ -250,6 +256,8 @@ class Simulator:
         pb.setCollisionFilterGroupMask(body, -1, GROUP_VEHICLE, GROUP_WORLD, physicsClientId=self._cid)
         pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, lateralFriction=0.9,
                           physicsClientId=self._cid)
+        if v.inertia is not None:
+            pb.changeDynamics(body, -1, localInertiaDiagonal=list(v.inertia), physicsClientId=self._cid)
         return body
 
     # ------------------------------------------------------------------ public API
@@ -280,6 +288,29 @@ class Simulator:
             self._remainder -= n * self._dt
             for _ in range(n):
                 self._physics_step()
+            return self._state
+
+    @property
+    def dt(self) -> float:
+        """One physics step [s] (``1 / physics_hz``)."""
+        return self._dt
+
+    def step_wrench(self, force_body: np.ndarray, torque_body: np.ndarray,
+                    on_stepped: Callable[[float, tuple, tuple, tuple, tuple], None] | None = None) -> Truth:
+        """One physics step of :attr:`dt` with the airframe's own force and torque (body FLU, at
+        the centre of mass: what an external flight controller's motors produce,
+        :mod:`zenav.sim.motors`) in place of the built-in controllers; drag, wind and contacts
+        as in :meth:`step`.  Returns the truth afterwards.
+
+        ``on_stepped(time, position, quaternion_xyzw, velocity, angular_velocity_enu)`` is called
+        with pybullet's state right after the step, before the contacts, events and truth are
+        worked out: a lockstep caller answers from it at once, and its peer computes meanwhile."""
+        # runs once per SITL frame, thousands of times a second: checked on floats, not numpy
+        if len(force_body) != 3 or len(torque_body) != 3 or not all(map(math.isfinite, (*force_body, *torque_body))):
+            raise ValueError("force_body and torque_body must be finite 3-vectors")
+        f, tq = np.asarray(force_body, dtype=float), np.asarray(torque_body, dtype=float)
+        with self._lock:
+            self._physics_step((f, tq), on_stepped)
             return self._state
 
     def truth(self) -> Truth:
@@ -396,10 +427,13 @@ class Simulator:
         heading = math.atan2(seg[i][1], seg[i][0])
         return xy, heading  # a box's local x along the path: the wide side (local y) blocks it
 
-    def _read_state(self) -> Truth:
+    def _read_state(self, raw: tuple[tuple, tuple, tuple, tuple] | None = None) -> Truth:
         cid, vid = self._cid, self._vehicle_id
-        pos, orn = pb.getBasePositionAndOrientation(vid, physicsClientId=cid)
-        lin, ang = pb.getBaseVelocity(vid, physicsClientId=cid)
+        if raw is None:
+            pos, orn = pb.getBasePositionAndOrientation(vid, physicsClientId=cid)
+            lin, ang = pb.getBaseVelocity(vid, physicsClientId=cid)
+        else:
+            pos, orn, lin, ang = raw
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         position = np.array(pos)
         self._history.append((self._time, position.copy(), rot))
@@ -408,7 +442,7 @@ class Simulator:
                      on_ground=self._ground_contact, in_collision=bool(self._contacts), wind=self._wind_now())
 
     def _wind_now(self) -> np.ndarray:
-        return np.asarray(self.world.wind.mean, dtype=float) + self._gust
+        return self._wind_mean + self._gust
 
     def _update_gust(self) -> None:
         """First-order Gauss-Markov gusts: stationary std ``gust_std``, correlation ``gust_tau``."""
@@ -418,10 +452,14 @@ class Simulator:
         a = math.exp(-self._dt / w.gust_tau)
         self._gust = a * self._gust + w.gust_std * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
 
-    def _physics_step(self) -> None:
+    def _physics_step(self, wrench: tuple[np.ndarray, np.ndarray] | None = None,
+                      on_stepped: Callable[[float, tuple, tuple, tuple, tuple], None] | None = None) -> None:
         s = self._state
-        rot = np.array(pb.getMatrixFromQuaternion(s.quaternion.tolist())).reshape(3, 3)
-        force, torque_body = self._actuation(s, rot)
+        rot = self._history[-1][2]          # the rotation of s, as _read_state computed it
+        if wrench is None:
+            force, torque_body = self._actuation(s, rot)
+        else:
+            force, torque_body = rot @ wrench[0], wrench[1]
         self._update_gust()
         air = s.velocity - self._wind_now()  # drag acts on the velocity relative to the air
         force = force - (self.vehicle.drag_linear + self.vehicle.drag_quadratic * math.hypot(*air.tolist())) * air
@@ -431,9 +469,15 @@ class Simulator:
         pb.applyExternalTorque(vid, -1, (rot @ torque_body).tolist(), pb.WORLD_FRAME, physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
         self._time += self._dt
-        pre_speed = float(np.linalg.norm(v))
+        raw = None
+        if on_stepped is not None:
+            pos, orn = pb.getBasePositionAndOrientation(vid, physicsClientId=cid)
+            lin, ang = pb.getBaseVelocity(vid, physicsClientId=cid)
+            raw = (pos, orn, lin, ang)
+            on_stepped(self._time, pos, orn, lin, ang)
+        pre_speed = math.hypot(*v.tolist())
         self._update_contacts(pre_speed, s.velocity[2])
-        self._state = self._read_state()
+        self._state = self._read_state(raw)
 
     def _actuation(self, s: Truth, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Thrust force (ENU) and body torque for the current command."""

@@ -13,6 +13,8 @@ _.allow_unsigned_callback   # pymavlink: which unsigned packets are accepted
 _.relinearizeSkip           # gtsam.ISAM2Params
 _.dtr                       # pyserial: the RPLidar A1 adapter's motor line
 _.checkMotion               # OMPL calls it on the motion validator
+_.on_subscribe              # foxglove-sdk: the WebSocket server calls its listener's on_subscribe
+_.on_unsubscribe            # foxglove-sdk: and on_unsubscribe
 __new__                     # OMPL's state validity checker wrapper (nanobind)
 
 # -- loaded by name: deploy/registry.py imports each service class from a string
@@ -52,4 +54,5 @@ _.bytes_dropped
 # -- read by pytest and selenium
 pytestmark                  # pytest: a module's marks
 _needs_netns                # pytest: an autouse fixture
+pytest_ignore_collect       # pytest: a conftest hook (tests/sitl is collected only when named)
 _.binary_location           # selenium ChromeOptions: which chromium to drive

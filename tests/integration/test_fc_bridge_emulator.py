@@ -193,8 +193,9 @@ def test_ardupilot_guided_is_reasserted_after_the_boot_fallback() -> None:
 @pytest.mark.parametrize("personality,estimator", [("arducopter", "EKF_STATUS_REPORT"), ("px4", "ESTIMATOR_STATUS")])
 def test_gps_and_ekf_readiness_come_from_the_autopilots_own_reports(personality: str, estimator: str) -> None:
     """The emulator streams GPS_RAW_INT and its personality's estimator report (as ArduPilot and
-    PX4 do); the bridge's gps_ok / ekf_ok follow them: no fix and no absolute position until the
-    EKF is ready, then a 3-D fix and every needed estimator bit."""
+    PX4 do); the bridge's gps_ok / ekf_ok follow them: no absolute position until the EKF is
+    ready, then a 3-D fix and every needed estimator bit.  ArduCopter has its GPS fix well before
+    its EKF uses it (as 4.7 SITL: zenav.sim.conformance), PX4 not before its estimator is ready."""
     port = udp_port()
     with emulated_autopilot(port, personality, ekf_ready_s=2.0) as runner, bridge(port) as b:
         assert link_up(b)
@@ -202,7 +203,9 @@ def test_gps_and_ekf_readiness_come_from_the_autopilots_own_reports(personality:
                         and b.telemetry.snapshot().gps_fix is not None, 5.0)
         assert runner.sim.time < 2.0
         s = b.telemetry.snapshot()
-        assert s.gps_fix < 3 and not b.vehicle_state()["gps_ok"] and not b.vehicle_state()["ekf_ok"]
+        assert not b.vehicle_state()["ekf_ok"]
+        if personality == "px4":
+            assert s.gps_fix < 3 and not b.vehicle_state()["gps_ok"]
         assert wait_for(lambda: b.vehicle_state()["ekf_ok"] and b.vehicle_state()["gps_ok"], 6.0)
         s = b.telemetry.snapshot()
         assert s.gps_fix == 3 and s.estimator_flags & 16 and not s.estimator_flags & 128

@@ -102,7 +102,7 @@ def test_modes_that_cannot_arm_or_need_a_mission_are_refused(h: Harness) -> None
     assert h.mode(9) == ACCEPTED                     # LAND
     assert h.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == FAILED
     assert any("not armable" in t.text for t in h.received("STATUSTEXT"))
-    assert h.mode(99) == UNSUPPORTED
+    assert h.mode(99) == FAILED                      # no such mode: FAILED, as ArduCopter 4.7 SITL answers
     assert h.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == ACCEPTED  # forced
 
 
@@ -195,10 +195,11 @@ def test_disarm_delay_disarms_an_idle_vehicle_on_the_ground(h: Harness) -> None:
 
 
 def test_set_mode_message_and_streams_control(h: Harness) -> None:
+    h.received("COMMAND_ACK")
     h.conn.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)
     h.step(0.05)
-    ack = h.received("COMMAND_ACK")[-1]
-    assert ack.command == 11 and ack.result == ACCEPTED and h.ap.mode == "LOITER"
+    # ArduCopter 4.7 changes the mode without a COMMAND_ACK (zenav.sim.conformance): the heartbeat says
+    assert h.ap.mode == "LOITER" and not h.received("COMMAND_ACK")
     h.received("LOCAL_POSITION_NED")
     assert h.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20_000) == ACCEPTED  # 50 Hz
     h.step(2.0)

@@ -126,7 +126,7 @@ def test_plain_pymavlink_script_arms_takes_off_flies_velocity_and_lands() -> Non
             assert set_mode(conn, "GUIDED") == ACCEPTED
         conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         text = wait_for(conn, "STATUSTEXT")
-        assert text is not None and text.text.startswith("PreArm")
+        assert text is not None and text.text.startswith(("PreArm", "Arm:"))
         assert wait_for(conn, "COMMAND_ACK").result == FAILED
         # when RC comes up, the mode switch (STABILIZE) replaces GUIDED: a script must re-assert it
         sim_sleep(runner, max(0.0, 1.6 - runner.sim.time))

@@ -18,7 +18,7 @@ from zenav.testing import REPO
 pytestmark = pytest.mark.timeout(300)
 
 # what a wheel must carry besides Python modules, by installed path
-DATA = ["zenav/sim/worlds/paper-truck.toml", "zenav/services/ground_station/static/index.html",
+DATA = ["zenav/sim/worlds/paper-truck.toml", "zenav/sim/ardupilot/zenav-quad.parm", "zenav/services/ground_station/static/index.html",
         "zenav/services/ground_station/static/app.js", "zenav/deploy/profiles/sim.toml",
         "zenav/deploy/hosts/onboard.toml", "zenav/deploy/systemd/zenav-onboard.service",
         "zenav/services/global_planner/cases/cases.json", "zenav/services/global_planner/cases/paper-like.pgm"]
@@ -77,12 +77,17 @@ def test_pyproject_lists_every_package_folder() -> None:
 OUTSIDE = re.compile(r"\.\./shared|/work/|/home/\w|/Users/\w|ZENAV_SHARED|DESIGN\.md|notes/zenoh")
 
 
+#: the one file that may name the CI machine's folder beside the checkout: CI's entry point,
+#: which runs the SITL tests with the ArduCopter SITL build kept there
+CI_ENTRY = ".ci/run"
+
+
 def test_no_file_names_a_path_outside_the_repository() -> None:
     hits = []
     me = Path(__file__).resolve().relative_to(REPO).as_posix()
     for f in _git_files():
         p = REPO / f
-        if f == me or not p.is_file() or p.suffix in (".gz", ".png", ".pgm", ".mcap"):
+        if f in (me, CI_ENTRY) or not p.is_file() or p.suffix in (".gz", ".png", ".pgm", ".mcap"):
             continue
         try:
             text = p.read_text()
