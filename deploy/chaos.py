@@ -326,7 +326,7 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
 def run_chaos(args: argparse.Namespace) -> int:
     from zenav.bus import Bus, BusConfig
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
-    from zenav.deploy.simcmd import host_overrides, instance_names
+    from zenav.deploy.simcmd import autopilot_args, check_sitl, host_overrides, instance_names
     from zenav.deploy.supervisor import Supervisor, load_profile
     from zenav.keys import Keys
     from zenav.occupancy import fetch_copy
@@ -345,12 +345,14 @@ def run_chaos(args: argparse.Namespace) -> int:
     proxy = FaultProxy(("127.0.0.1", free_port()), ("127.0.0.1", ground_port)).start()
     over["onboard"] = [o for o in over["onboard"] if not o.startswith("router.connect")] + \
         [f'router.connect=["tcp/127.0.0.1:{proxy.port}"]']
-    extra = {"sim": ["--scenario", args.mission, "--seed", str(args.seed)]}
+    extra = {"sim": ["--scenario", args.mission, "--seed", str(args.seed), *autopilot_args(args)]}
     profile = load_profile("sim", extra_args=extra, host_overrides=over)
     if profile.missing:
         print(f"zenav chaos: parts missing: {', '.join(c.name for c in profile.missing)}")
         return 2
-    print(f"zenav chaos {sc.name}: mission {args.mission}, link through fault proxy :{proxy.port}")
+    check_sitl(args, profile)           # ProfileError: cmd_chaos prints it
+    print(f"zenav chaos {sc.name}: mission {args.mission}, link through fault proxy :{proxy.port}"
+          + (f", autopilot {args.autopilot}" if getattr(args, "autopilot", None) else ""))
     sup = Supervisor(profile, log_dir=out / "logs")
     t_sup = threading.Thread(target=sup.run, name="supervisor", daemon=True)
     t_sup.start()

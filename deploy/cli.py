@@ -380,6 +380,17 @@ def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
 
 # ----------------------------------------------------------------------------- main
 
+def _autopilot_options(s: argparse.ArgumentParser) -> None:
+    """What flies the simulated vehicle (zenav sim, zenav chaos): zenav.deploy.simcmd.autopilot_args."""
+    s.add_argument("--autopilot", choices=["emulated", "ardupilot-sitl"], default=None,
+                   help="what flies: the emulated autopilot (default) or real ArduCopter firmware, SITL, "
+                        "with the simulator as its physics")
+    s.add_argument("--sitl", default=None, metavar="PATH",
+                   help="the ArduCopter SITL binary (default: [services.sim] sitl)")
+    s.add_argument("--speedup", type=float, default=None,
+                   help="SITL's --speedup: fly N times faster than real time (lockstep)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from zenav.deploy import registry
     benches = ", ".join(registry.BENCHES)      # the registry is the one list of them
@@ -461,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--out", default="out/chaos")
     s.add_argument("--timeout", type=float, default=240.0, help="flight time limit (s)")
+    _autopilot_options(s)
     _common(s)
     s.set_defaults(fn=cmd_chaos)
 
@@ -487,13 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how long to run the parts that exist while the mission is incomplete")
     s.add_argument("--isolated", action="store_true",
                    help="free ports for the routers and MAVLink (run beside another sim)")
-    s.add_argument("--autopilot", choices=["emulated", "ardupilot-sitl"], default=None,
-                   help="what flies: the emulated autopilot (default) or real ArduCopter firmware, SITL, "
-                        "with the simulator as its physics")
-    s.add_argument("--sitl", default=None, metavar="PATH",
-                   help="the ArduCopter SITL binary (default: [services.sim] sitl)")
-    s.add_argument("--speedup", type=float, default=None,
-                   help="SITL's --speedup: fly N times faster than real time (lockstep)")
+    _autopilot_options(s)
     _common(s)
     s.set_defaults(fn=cmd_sim)
     return p

@@ -91,6 +91,38 @@ class RunStats:
         return self.sim_time / self.busy_time if self.busy_time > 0 else 0.0
 
 
+class RunLoop:
+    """The bookkeeping after each physics step that every runner's loop shares: truth and
+    scans at their own rates, the run's statistics, and the real-time factor in the log."""
+
+    def __init__(self, runner: SimRunner) -> None:
+        self.runner = runner
+        self.sim0, self.wall0 = runner.sim.time, time.perf_counter()
+        self.next_truth = self.next_scan = runner.sim.time
+        self.last_wall, self.last_sim, self.last_busy = self.wall0, self.sim0, 0.0
+
+    def after_step(self, truth: Truth, now: float, t_busy: float) -> None:
+        r, cfg, stats = self.runner, self.runner.config, self.runner.stats
+        if now + 1e-9 >= self.next_truth:
+            self.next_truth = max(self.next_truth + 1.0 / cfg.truth_hz, now)
+            r._call(r._truth_hooks, truth)
+        if r._scan_hooks and now + 1e-9 >= self.next_scan:
+            self.next_scan = max(self.next_scan + 1.0 / cfg.lidar_hz, now)
+            angles, ranges = r.sim.lidar_scan()
+            stats.scans += 1
+            r._call(r._scan_hooks, now, angles, ranges)
+        wall = time.perf_counter()
+        stats.busy_time += wall - t_busy
+        stats.ticks += 1
+        stats.sim_time, stats.wall_time = now - self.sim0, wall - self.wall0
+        if wall - self.last_wall >= cfg.log_every_s:
+            rtf = (now - self.last_sim) / (wall - self.last_wall)
+            busy = stats.busy_time - self.last_busy
+            stats.rtf_samples.append(rtf)
+            r._log_pace(now, rtf, (now - self.last_sim) / busy if busy > 0 else math.inf)
+            self.last_wall, self.last_sim, self.last_busy = wall, now, stats.busy_time
+
+
 class SimRunner:
     """Drives a simulator (and optionally an emulated autopilot) in real time."""
 
@@ -186,35 +218,15 @@ class SimRunner:
         """Blocking loop until :meth:`stop` or ``duration`` simulated seconds have passed."""
         cfg = self.config
         tick = 1.0 / cfg.control_hz
-        sim0, wall0 = self.sim.time, time.perf_counter()
-        base_sim, base_wall = sim0, wall0
-        next_truth = next_scan = self.sim.time
-        last_log_wall, last_log_sim, last_log_busy = wall0, sim0, 0.0
+        loop = RunLoop(self)
+        base_sim, base_wall = loop.sim0, loop.wall0
         while not self._stop.is_set():
-            if duration is not None and self.sim.time - sim0 >= duration - 1e-9:
+            if duration is not None and self.sim.time - loop.sim0 >= duration - 1e-9:
                 break
             t_busy = time.perf_counter()
             truth = self._tick(tick)
             now = self.sim.time
-            if now + 1e-9 >= next_truth:
-                next_truth = max(next_truth + 1.0 / cfg.truth_hz, now)
-                self._call(self._truth_hooks, truth)
-            if self._scan_hooks and now + 1e-9 >= next_scan:
-                next_scan = max(next_scan + 1.0 / cfg.lidar_hz, now)
-                angles, ranges = self.sim.lidar_scan()
-                self.stats.scans += 1
-                self._call(self._scan_hooks, now, angles, ranges)
-            wall = time.perf_counter()
-            self.stats.busy_time += wall - t_busy
-            self.stats.ticks += 1
-            self.stats.sim_time, self.stats.wall_time = now - sim0, wall - wall0
-            if wall - last_log_wall >= cfg.log_every_s:
-                rtf = (now - last_log_sim) / (wall - last_log_wall)
-                busy = self.stats.busy_time - last_log_busy
-                self.stats.rtf_samples.append(rtf)
-                log.info("t=%.1f s real-time factor %.2f (headroom %.1fx)", now, rtf,
-                         (now - last_log_sim) / busy if busy > 0 else math.inf)
-                last_log_wall, last_log_sim, last_log_busy = wall, now, self.stats.busy_time
+            loop.after_step(truth, now, t_busy)
             if math.isfinite(cfg.time_scale):
                 target = base_wall + (now - base_sim) / cfg.time_scale
                 delay = target - time.perf_counter()
@@ -223,8 +235,11 @@ class SimRunner:
                 elif delay < -0.5:  # too slow for the requested pace: re-base instead of racing
                     self.stats.overruns += 1
                     base_sim, base_wall = now, time.perf_counter()
-        self.stats.wall_time = time.perf_counter() - wall0
+        self.stats.wall_time = time.perf_counter() - loop.wall0
         return self.stats
+
+    def _log_pace(self, now: float, rtf: float, headroom: float) -> None:
+        log.info("t=%.1f s real-time factor %.2f (headroom %.1fx)", now, rtf, headroom)
 
     def _tick(self, dt: float) -> Truth:
         sim, ap = self.sim, self.autopilot

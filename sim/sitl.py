@@ -53,7 +53,7 @@ import numpy as np
 from zenav.proc import stop_group
 from zenav.sim.jsonphysics import encode_state, fdm_state_world, heading_deg, parse_servo_packet
 from zenav.sim.motors import QuadConfig, QuadMotors
-from zenav.sim.runner import RunnerConfig, RunStats, SimRunner
+from zenav.sim.runner import RunLoop, RunnerConfig, RunStats, SimRunner
 from zenav.sim.settings import SimSettings
 from zenav.sim.simulator import Simulator, VehicleConfig
 
@@ -312,17 +312,15 @@ class SitlRunner(SimRunner):
         self.sim.close()
 
     def run(self, duration: float | None = None) -> RunStats:
-        cfg, sim = self.config, self.sim
+        sim = self.sim
         dt = sim.dt
-        sim0, wall0 = sim.time, time.perf_counter()
-        next_truth = next_scan = sim.time
-        last_log_wall, last_log_sim, last_log_busy = wall0, sim0, 0.0
+        loop = RunLoop(self)
         last_count: int | None = None
         reply = b""
         waited_since = time.monotonic()
         self._prev_v = sim.truth().velocity.tolist()
         while not self._stop.is_set():
-            if duration is not None and sim.time - sim0 >= duration - 1e-9:
+            if duration is not None and sim.time - loop.sim0 >= duration - 1e-9:
                 break
             try:
                 data, addr = self._sock.recvfrom(1024)
@@ -365,29 +363,13 @@ class SitlRunner(SimRunner):
             for ev in sim.drain_events():
                 log.info("event %s %s at (%.2f, %.2f, %.2f) speed %.2f", ev.kind, ev.obstacle, *ev.position, ev.speed)
                 self._call(self._event_hooks, ev)
-            now = sim.time
-            if now + 1e-9 >= next_truth:
-                next_truth = max(next_truth + 1.0 / cfg.truth_hz, now)
-                self._call(self._truth_hooks, truth)
-            if self._scan_hooks and now + 1e-9 >= next_scan:
-                next_scan = max(next_scan + 1.0 / cfg.lidar_hz, now)
-                angles, ranges = sim.lidar_scan()
-                self.stats.scans += 1
-                self._call(self._scan_hooks, now, angles, ranges)
-            wall = time.perf_counter()
-            self.stats.busy_time += wall - t_busy
-            self.stats.ticks += 1
-            self.stats.sim_time, self.stats.wall_time = now - sim0, wall - wall0
-            if wall - last_log_wall >= cfg.log_every_s:
-                rtf = (now - last_log_sim) / (wall - last_log_wall)
-                busy = self.stats.busy_time - last_log_busy
-                self.stats.rtf_samples.append(rtf)
-                log.info("t=%.1f s real-time factor %.2f (physics headroom %.1fx), %d frames, %d re-sent",
-                         now, rtf, (now - last_log_sim) / busy if busy > 0 else math.inf, self.frames,
-                         self.duplicates)
-                last_log_wall, last_log_sim, last_log_busy = wall, now, self.stats.busy_time
-        self.stats.wall_time = time.perf_counter() - wall0
+            loop.after_step(truth, sim.time, t_busy)
+        self.stats.wall_time = time.perf_counter() - loop.wall0
         return self.stats
+
+    def _log_pace(self, now: float, rtf: float, headroom: float) -> None:
+        log.info("t=%.1f s real-time factor %.2f (physics headroom %.1fx), %d frames, %d re-sent",
+                 now, rtf, headroom, self.frames, self.duplicates)
 
     def _answer(self, t: float, pos: tuple, orn: tuple, lin: tuple, ang: tuple) -> None:
         """The state line for SITL, sent as soon as pybullet has stepped (floats: numpy's

@@ -47,8 +47,11 @@ RESULT_NAMES = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsup
                 5: "in progress", 6: "cancelled"}
 
 #: STATUSTEXT fragments meaning "try again later" (estimator / GPS / calibration not ready yet).
-TRANSIENT_HINTS = ("prearm", "preflight", "ekf", "gps", "position estimate", "not ready", "calibrat",
-                   "waiting", "initialising", "initializing", "missing data", "home")
+#: ArduCopter SITL's first seconds: "Arm: Accels inconsistent", "Arm: Gyros inconsistent" while
+#: its IMUs settle, "Need Alt Estimate", "AHRS: waiting for home".
+TRANSIENT_HINTS = ("prearm", "preflight", "ekf", "gps", "position estimate", "alt estimate", "not ready",
+                   "calibrat", "inconsistent", "ahrs", "waiting", "initialising", "initializing",
+                   "missing data", "home")
 
 
 @dataclass(frozen=True)

@@ -214,6 +214,9 @@ def test_ack_reasons() -> None:
     assert commands.ack_reason(4, _t("PreArm: Need Position Estimate"), "arming") == \
         "not armable yet: PreArm: Need Position Estimate"
     assert commands.ack_reason(4, _t("Arm: Mode not armable"), "arming") == "denied: Arm: Mode not armable"
+    # ArduCopter 4.7 SITL while its IMUs and estimator settle: worth trying again, not a denial
+    for text in ("Arm: Accels inconsistent", "Arm: Gyros inconsistent", "Need Alt Estimate"):
+        assert commands.ack_reason(4, _t(text), "arming") == f"not armable yet: {text}"
     assert commands.ack_reason(2, [], "takeoff").startswith("denied: takeoff denied")
     assert commands.ack_reason(3, [], "mode X").startswith("unsupported")
     assert commands.ack_reason(1, _t("Switching to Offboard is currently not available"), "mode OFFBOARD") == \
