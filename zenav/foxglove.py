@@ -723,7 +723,8 @@ def layout(vehicle: str) -> fl.Layout:
                     visible=True, color_mode="gradient", color_field="shade",
                     gradient=("#000000ff", "#ffffffff"), min_value=0.0, max_value=254.0),
                 T("scan"): fl.BaseRendererLaserScanTopicSettings(
-                    visible=True, point_size=4.0, color_mode="flat", flat_color="#ff3030ff"),
+                    # a colour field too: Foxglove 1.x colours by intensity without one, whatever the mode
+                    visible=True, point_size=4.0, color_mode="flat", flat_color="#ff3030ff", color_field="range"),
                 T(zkeys.Keys.area_name(zkeys.Keys(vehicle).slam_pose)): fl.BaseRendererPoseTopicSettings(
                     visible=True, type="arrow", color="#30c0ffff"),
                 **scene}))

@@ -43,6 +43,11 @@ def wait_port(port: int, timeout_s: float = 10.0) -> None:
 
 stop_process = stop_group     # SIGTERM the group, SIGKILL after a grace
 
+#: ``zenav sim`` / ``zenav chaos`` options of the suite's flights: the emulated autopilot's EKF is
+#: ready 2 s after start instead of 8 s.  The wait itself is tested with fc_bridge
+#: (tests/integration/test_fc_bridge_emulator.py); in every mission it would only cost suite time.
+FAST_EKF = ("--set", "services.sim.ekf_ready_s=2")
+
 
 class Procs:
     """Starts zenav subprocesses (``python -m zenav.deploy.cli ...``) and stops them all."""

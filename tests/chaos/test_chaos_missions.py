@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from zenav.testing import REPO
+from zenav.testing import FAST_EKF, REPO
 
 pytestmark = [pytest.mark.chaos, pytest.mark.slow, pytest.mark.timeout(480)]
 
@@ -30,7 +30,7 @@ def _chaos(scenario: str, tmp_path) -> dict:
     out = tmp_path / "out"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / "data")}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "chaos", "--scenario", scenario,
-                        "--vehicle", f"ch{os.getpid()}", "--out", str(out)],
+                        "--vehicle", f"ch{os.getpid()}", "--out", str(out), *FAST_EKF],
                        cwd=REPO, capture_output=True, text=True, timeout=460, env=env)
     report = json.loads((out / "report.json").read_text())
     report["_stdout"] = r.stdout[-3000:]

@@ -10,21 +10,23 @@ import sys
 
 import pytest
 
-from zenav.testing import REPO
+from zenav.testing import FAST_EKF, REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
 
 
 def fly(scenario: str, tmp_path, attempt: int) -> tuple[subprocess.CompletedProcess, dict, object]:
     out = tmp_path / f"out{attempt}"
     env = {**os.environ, "ZENAV_DATA": str(tmp_path / f"data{attempt}")}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", scenario, "--isolated",
-                        "--vehicle", f"mt{os.getpid()}", "--out", str(out)],
+                        "--vehicle", f"mt{os.getpid()}", "--out", str(out), *FAST_EKF],
                        cwd=REPO, capture_output=True, text=True, timeout=400, env=env)
     return r, json.loads((out / "report.json").read_text()), out
 
 
-@pytest.mark.parametrize("scenario", ["paper-truck", "popup"])
+# paper-truck: tests/integration/test_foxglove_live.py flies it, watched live in Foxglove
+@pytest.mark.parametrize("scenario", ["popup"])
 def test_mission_flies_to_success(scenario, tmp_path):
     # A whole simulated flight is not bit-reproducible (processes, timing): one failed attempt is
     # flown again, and both must fail for the test to fail.  Collisions fail at once.

@@ -17,7 +17,7 @@ import sys
 
 import pytest
 
-from zenav.testing import REPO
+from zenav.testing import FAST_EKF, REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -32,7 +32,7 @@ def fly(tmp_path, attempt: int) -> tuple[subprocess.CompletedProcess, dict, obje
     out = tmp_path / f"out{attempt}"
     env = {k: v for k, v in os.environ.items() if k != "ZENAV_DATA"}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", "hall", "--return-home",
-                        "--isolated", "--vehicle", f"lp{os.getpid()}", "--out", str(out), *GPS_DENIED, *FAST],
+                        "--isolated", "--vehicle", f"lp{os.getpid()}", "--out", str(out), *GPS_DENIED, *FAST, *FAST_EKF],
                        cwd=REPO, capture_output=True, text=True, timeout=560, env=env)
     return r, json.loads((out / "report.json").read_text()), out
 

@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from zenav.testing import REPO
+from zenav.testing import FAST_EKF, REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -27,7 +27,7 @@ def test_flies_across_an_empty_field_on_scans_without_returns(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "ZENAV_DATA"}
     r = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", "open-field", "--isolated",
                         "--vehicle", f"of{os.getpid()}", "--out", str(out),
-                        "--set", "services.local_planner.follower.cruise_speed=2.5"],
+                        "--set", "services.local_planner.follower.cruise_speed=2.5", *FAST_EKF],
                        cwd=REPO, capture_output=True, text=True, timeout=560, env=env)
     report = json.loads((out / "report.json").read_text())
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted((out / "logs").glob("*.log")))
