@@ -405,27 +405,37 @@ def _json_spec(s: m.Spec) -> dict[str, Any]:
     if isinstance(s, m.Vec):
         return {"type": "array", "items": _json_spec(s.item), "minItems": s.n, "maxItems": s.n}
     if isinstance(s, m.Array):
-        out: dict[str, Any] = {"type": ["number", "null"] if s.posinf else "number"}
+        out: dict[str, Any] = {"type": "number", **({"description": "null: +inf"} if s.posinf else {})}
         for _ in s.shape:
             out = {"type": "array", "items": out}
         return out
-    if isinstance(s, m.Optional):
-        inner = _json_spec(s.inner)
-        return {"anyOf": [{"type": "null"}, inner]}
+    if isinstance(s, m.Optional):                # null when absent: not in "required" (json_schema)
+        return _json_spec(s.inner)
     if isinstance(s, m.StrIntMap):
-        return {"type": "object", "additionalProperties": {"type": "integer"}}
+        return {"type": "object", "properties": {}, "additionalProperties": {"type": "integer"}}
     return {"type": "array"}                     # Tiles: lists of (ix, iy, cells)
 
 
 def json_schema(cls: type[m.Message], extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """The JSON Schema of ``cls``'s :meth:`~zenav.messages.Message.to_jsonable` form (plus
-    ``extra`` properties), titled ``zenav.<type>``: the JSON channel's schema name."""
-    props: dict[str, Any] = {"type": {"const": cls.TYPE}, "v": {"const": cls.VERSION}}
+    ``extra`` properties), titled ``zenav.<type>``: the JSON channel's schema name.
+
+    Written for Foxglove's reader of JSON Schemas, which lists a channel's fields for its panels
+    and refuses a schema whose every property does not name one "type" (a ``const`` alone, an
+    ``anyOf``, a list of types): an optional field has its value's type and is not required,
+    an array that may hold +inf holds numbers (+inf is null in JSON)."""
+    props: dict[str, Any] = {"type": {"type": "string", "const": cls.TYPE},
+                             "v": {"type": "integer", "const": cls.VERSION}}
+    required = list(props)
     for f in dataclasses.fields(cls):
-        props[f.name] = _json_spec(f.metadata["spec"])
+        spec = f.metadata["spec"]
+        props[f.name] = _json_spec(spec)
+        if not isinstance(spec, m.Optional):
+            required.append(f.name)
     props.update(extra or {})
+    required += list(extra or {})
     return {"title": f"zenav.{cls.TYPE}", "type": "object", "description": (cls.__doc__ or "").strip(),
-            "properties": props, "required": list(props)}
+            "properties": props, "required": required}
 
 
 _NUM = {"type": "number"}

@@ -246,10 +246,33 @@ def test_every_other_key_is_a_json_channel_with_its_schema():
     for key, msg in msgs:
         (o,) = conv.convert(key, msg)
         assert o.topic == "/uav1/" + Keys.area_name(key) and o.schema == f"zenav.{msg.TYPE}"
-        assert o.json_schema["type"] == "object" and set(o.json_schema["required"]) == set(o.message)
+        assert o.json_schema["type"] == "object"
+        assert set(o.json_schema["required"]) <= set(o.message) == set(o.json_schema["properties"])
     (o,) = zfox.Converter().convert(K1.slam_pose, m.Pose(stamp=T0, x=1.0, y=2.0, yaw=0.3))
     p = pb(o)
     assert o.topic == "/uav1/slam/pose" and p.frame_id == "uav1/map" and p.pose.position.y == 2.0
+
+
+def _typeless(schema: dict, at: str = "") -> list[str]:
+    """Properties Foxglove's JSON Schema reader refuses: without one "type" name of its own."""
+    bad = [] if isinstance(schema.get("type"), str) else [at or "(root)"]
+    for name, sub in schema.get("properties", {}).items():
+        bad += _typeless(sub, f"{at}.{name}")
+    if isinstance(schema.get("items"), dict):
+        bad += _typeless(schema["items"], f"{at}[]")
+    return bad
+
+
+def test_every_json_schema_names_one_type_for_every_field_as_foxglove_reads_it():
+    """Foxglove lists a JSON channel's fields from its schema and refuses the whole channel when
+    a property has no single "type" (seen in Foxglove: "Unsupported type undefined" for a
+    ``const`` field); optional fields are not required, and a message has every property."""
+    schemas = [zfox.schema_of(cls) for cls in m.REGISTRY.values()] + [zfox.LINK_SCHEMA]
+    assert len(schemas) >= 20
+    for schema in schemas:
+        assert _typeless(schema) == [], schema["title"]
+    s = zfox.schema_of(m.Command)
+    assert "altitude" in s["properties"] and "altitude" not in s["required"]      # Optional
 
 
 def test_a_message_that_cannot_be_converted_is_counted_and_reported_never_raised(monkeypatch):
