@@ -205,6 +205,23 @@ class Service:
 WAITING_LOG_S = 5.0
 
 
+def add_listen_arguments(p: argparse.ArgumentParser, settings: Any, what: str) -> None:
+    """``--host`` and ``--port`` of a service that serves something (``what``) on a socket;
+    ``settings`` is its settings class, whose ``host`` and ``port`` are the defaults."""
+    p.add_argument("--host", help=f"address of {what} (default {settings.host})")
+    p.add_argument("--port", type=int, help=f"port of {what} (default {settings.port})")
+
+
+def listen_overrides(section: str, a: argparse.Namespace) -> list[str]:
+    """The config overrides of :func:`add_listen_arguments`' options, for ``[services.<section>]``."""
+    out = []
+    if a.host:
+        out.append(f'services.{section}.host="{a.host}"')
+    if a.port is not None:
+        out.append(f"services.{section}.port={int(a.port)}")
+    return out
+
+
 def _open_bus(bus_cfg: BusConfig, log: logging.Logger, stop: threading.Event) -> Bus | None:
     """Open the Zenoh session on a helper thread, so the main thread keeps taking SIGINT and
     SIGTERM while ``zenoh.open`` waits for a router that is not there (a client waits forever

@@ -29,7 +29,7 @@ from zenav.foxglove import Channels, Converter
 from zenav.interface import Queries, Subscribes
 from zenav.keys import Keys
 from zenav.occupancy import fetch_map
-from zenav.service import Service
+from zenav.service import Service, add_listen_arguments, listen_overrides
 from zenav.services.foxglove.settings import FoxgloveSettings
 
 MAP_RETRY_S = 5.0
@@ -46,17 +46,11 @@ class FoxgloveService(Service):
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
-        p.add_argument("--host", help=f"address of the WebSocket server (default {FoxgloveSettings.host})")
-        p.add_argument("--port", type=int, help=f"port of the WebSocket server (default {FoxgloveSettings.port})")
+        add_listen_arguments(p, FoxgloveSettings, "the WebSocket server")
 
     @classmethod
     def config_overrides(cls, a: argparse.Namespace) -> list[str]:
-        out = []
-        if a.host:
-            out.append(f'services.foxglove.host="{a.host}"')
-        if a.port is not None:
-            out.append(f"services.foxglove.port={int(a.port)}")
-        return out
+        return listen_overrides("foxglove", a)
 
     def configure(self) -> None:
         st: FoxgloveSettings = self.settings

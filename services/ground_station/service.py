@@ -23,7 +23,7 @@ from zenav.bus import Publisher
 from zenav.interface import Publishes, Queries, Subscribes, Watches
 from zenav.keys import Keys
 from zenav.occupancy import fetch_map
-from zenav.service import Service
+from zenav.service import Service, add_listen_arguments, listen_overrides
 from zenav.services.ground_station import protocol as proto
 from zenav.services.ground_station.auth import AuthError
 from zenav.services.ground_station.server import PageServer
@@ -47,17 +47,11 @@ class GroundStationService(Service):
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
-        p.add_argument("--host", help=f"address of the web page (default {GroundStationSettings.host})")
-        p.add_argument("--port", type=int, help=f"port of the web page (default {GroundStationSettings.port})")
+        add_listen_arguments(p, GroundStationSettings, "the web page")
 
     @classmethod
     def config_overrides(cls, a: argparse.Namespace) -> list[str]:
-        out = []
-        if a.host:
-            out.append(f'services.ground_station.host="{a.host}"')
-        if a.port is not None:
-            out.append(f"services.ground_station.port={int(a.port)}")
-        return out
+        return listen_overrides("ground_station", a)
 
     # ------------------------------------------------------------------ setup
     def configure(self) -> None:
