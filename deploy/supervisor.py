@@ -33,7 +33,7 @@ from typing import TextIO
 
 from zenav import config as zconfig
 from zenav.deploy import registry
-from zenav.proc import child_setup, stop_group
+from zenav.proc import child_setup, stop_groups
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 
@@ -313,24 +313,26 @@ class Supervisor:
             self.stop()
 
     def stop(self) -> None:
-        """Services in reverse start order, then routers: SIGTERM, then SIGKILL after a grace."""
+        """The services, then the routers (the services' last messages still have a router):
+        each group SIGTERMed at once, SIGKILLed after a grace."""
         self.stopping.set()
-        order = [c for c in reversed(self.children) if not c.spec.is_router] + \
-                [c for c in reversed(self.children) if c.spec.is_router]
-        for c in order:
-            self._terminate(c)
+        self._terminate([c for c in reversed(self.children) if not c.spec.is_router])
+        self._terminate([c for c in reversed(self.children) if c.spec.is_router])
         for f in self._logs:
             f.close()
         self._logs.clear()
 
-    def _terminate(self, c: Child) -> None:
-        p = c.proc
-        if p is None or p.poll() is not None:
-            if c.state in ("running", "backoff"):
-                self._say(c, "stopped")
-            return
-        stop_group(p, STOP_GRACE_S)
-        self._say(c, "stopped", f"exit={p.returncode}")
+    def _terminate(self, children: list[Child]) -> None:
+        live = []
+        for c in children:
+            if c.proc is None or c.proc.poll() is not None:
+                if c.state in ("running", "backoff"):
+                    self._say(c, "stopped")
+            else:
+                live.append(c)
+        stop_groups([c.proc for c in live], STOP_GRACE_S)
+        for c in live:
+            self._say(c, "stopped", f"exit={c.proc.returncode}")
 
     def pids(self) -> dict[str, int]:
         return {c.spec.name: c.proc.pid for c in self.children

@@ -22,18 +22,32 @@ def child_setup() -> None:
 
 def stop_group(p: subprocess.Popen, grace_s: float = 5.0) -> int | None:
     """SIGTERM the process group of ``p``, SIGKILL it after ``grace_s``; the exit status."""
-    if p.poll() is not None:
-        return p.returncode
-    try:
-        os.killpg(p.pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return p.wait(timeout=5)
-    try:
-        p.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(timeout=5)
+    stop_groups([p], grace_s)
     return p.returncode
+
+
+def stop_groups(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
+    """:func:`stop_group` for several processes at once: every group gets its SIGTERM first,
+    then each has what is left of the one ``grace_s`` before its SIGKILL.  Stopping ten
+    services this way takes as long as the slowest, not the sum."""
+    import time
+
+    live = []
+    for p in procs:
+        if p.poll() is not None:
+            continue
+        try:
+            os.killpg(p.pid, signal.SIGTERM)
+            live.append(p)
+        except ProcessLookupError:
+            p.wait(timeout=5)
+    deadline = time.monotonic() + grace_s
+    for p in live:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(timeout=5)
