@@ -55,6 +55,7 @@ BENCHES: dict[str, Entry] = {
     "fc_bridge": Entry("zenav.services.fc_bridge.bench", "main", 4, "setpoint stream period, TTL brake latency, command times"),
     "missions": Entry("zenav.deploy.bench_missions", "main", 12, "the sim mission over random worlds"),
     "chaos": Entry("zenav.deploy.bench_chaos", "main", 25, "every chaos scenario N times: delays and samples missing as statistics"),
+    "sitl": Entry("zenav.deploy.bench_sitl", "main", 23, "a mission on ArduCopter SITL in real time and at --speedup: the wall-time ratio"),
     "recorder": Entry("zenav.services.recorder.bench", "main", 11, "MCAP write/read throughput, replay lateness"),
 }
 

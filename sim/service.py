@@ -34,7 +34,7 @@ from zenav.sim.autopilot import AutopilotConfig, Personality
 from zenav.sim.runner import RunnerConfig, SimRunner, make_runner
 from zenav.sim.settings import SimSettings
 from zenav.sim.simulator import SimEvent, Truth
-from zenav.sim.sitl import SitlConfig, SitlRunner, make_sitl_runner
+from zenav.sim.sitl import SitlConfig, SitlRunner, make_sitl_runner, raise_priority
 from zenav.sim.world import clearance, load_world
 
 #: simulator event kinds -> (sim/events kind, detail prefix)
@@ -94,6 +94,8 @@ class SimService(Service):
         if st.autopilot == "ardupilot-sitl":
             if not st.sitl:
                 raise ValueError('autopilot = "ardupilot-sitl" needs the SITL binary: sitl = PATH (--sitl)')
+            # before the runner's threads and SITL start: they inherit it
+            self.log.info("sim: %s", raise_priority(st.sitl_nice))
             sitl = SitlConfig(binary=st.sitl, defaults=st.sitl_defaults, speedup=st.sitl_speedup,
                               rate_hz=st.sitl_rate_hz, instance=st.sitl_instance, mavlink_target=st.mavlink_target,
                               params=st.params())

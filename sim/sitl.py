@@ -95,6 +95,21 @@ class SitlConfig:
             raise ValueError(f"instance must be in [0, 100), got {self.instance}")
 
 
+def raise_priority(nice: int) -> str:
+    """Set this thread's nice value (Linux: per thread; threads and processes started from it
+    afterwards inherit it), so the lockstep physics and SITL go first on a busy machine.  A
+    value the process may not take (below 0 without root or CAP_SYS_NICE) leaves it as it is.
+    Returns what happened, for the log."""
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice == before:
+        return f"physics and SITL at nice {before}"
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except PermissionError:
+        return f"physics and SITL stay at nice {before} (nice {nice} needs root or CAP_SYS_NICE)"
+    return f"physics and SITL at nice {nice} (was {before})"
+
+
 def find_copter_parm(binary: str | Path) -> Path | None:
     """ArduPilot's ``copter.parm`` for a SITL binary: beside it, or in its ArduPilot tree."""
     b = Path(binary).resolve()

@@ -195,3 +195,33 @@ def test_zenav_sim_hands_the_autopilot_options_to_the_sim_service(fake_binary: P
     assert f'services.sim.sitl="{fake_binary.resolve()}"' in sets
     st = SimSettings(autopilot="ardupilot-sitl", sitl=str(fake_binary), sitl_speedup=4.0)
     assert st.sitl_rate_hz >= 1.8 * 400          # ArduCopter's gyro-rate pre-arm check
+
+
+def test_the_lockstep_pair_takes_its_priority_per_thread_or_says_why_not(monkeypatch):
+    """raise_priority sets the calling thread's nice (Linux nice is per thread: the sim service
+    calls it before its runner threads and SITL start, and they inherit it); a value the
+    process may not take leaves it as it was, and the log line says so."""
+    import os
+    import threading
+
+    from zenav.sim.sitl import raise_priority
+
+    main_before = os.getpriority(os.PRIO_PROCESS, 0)
+    seen = {}
+
+    def worker():
+        seen["said"] = raise_priority(main_before + 1)          # always allowed: nicer
+        seen["nice"] = os.getpriority(os.PRIO_PROCESS, 0)
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join(10)
+    assert seen["nice"] == main_before + 1 and f"at nice {main_before + 1}" in seen["said"]
+    assert os.getpriority(os.PRIO_PROCESS, 0) == main_before    # this thread untouched
+    assert raise_priority(main_before) == f"physics and SITL at nice {main_before}"
+
+    def refuse(*_a):
+        raise PermissionError(13, "Permission denied")
+    monkeypatch.setattr(os, "setpriority", refuse)
+    said = raise_priority(main_before - 5)
+    assert said.startswith(f"physics and SITL stay at nice {main_before}") and "CAP_SYS_NICE" in said
