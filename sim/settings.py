@@ -95,7 +95,7 @@ class SimSettings(Settings):
                                   "pre-arm check refuses to arm", unit="Hz", ge=50, le=2000)
     sitl_instance: int | None = setting(None, "SITL's -I N (its ports shift by 10 N); unset: the first N whose "
                                         "ports are free", ge=0, lt=100, doc_default="the first free one")
-    sitl_nice: int = setting(-5, "nice value of the lockstep physics and SITL (the vehicle's physics and "
+    sitl_nice: int = setting(-10, "nice value of the lockstep physics and SITL (the vehicle's physics and "
                              "autopilot, which in flight share no CPU with the navigation stack): they go first "
                              "when the machine is busy; below 0 needs root or CAP_SYS_NICE, without it they keep "
                              "the default (said in the log)", ge=-20, le=19)
