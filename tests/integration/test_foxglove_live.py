@@ -220,8 +220,6 @@ def test_a_foxglove_client_receives_and_decodes_every_channel_of_two_vehicles(pr
     assert occ[2, 3] == 100 and occ[2, 11] == 100
 
 
-
-
 def fly_watched(procs, out: Path, veh: str) -> tuple[dict, str, Exception | None, dict, dict]:
     """One `zenav sim --isolated` paper-truck flight with `zenav foxglove` on its ground router
     and a Foxglove client subscribed to everything: (report, sim output, the client's failure
