@@ -364,7 +364,7 @@ def run_chaos(args: argparse.Namespace) -> int:
     t_ref = time.time()
     try:
         time.sleep(0.5)
-        with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
+        with Bus(BusConfig.from_table(cfg.bus, connect_timeout_ms=10000)) as bus:
             mission = Mission(bus, keys, load_world(args.mission, seed=args.seed),
                               MissionConfig(scenario=args.mission, seed=args.seed, flight_timeout_s=args.timeout))
             driver = FaultDriver(sc, proxy, sup, bus, keys)

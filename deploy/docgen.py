@@ -6,8 +6,9 @@ Each generated block sits between two markers:
     ...
     <!-- end settings NAME -->
 
-* docs/configuration.md: a ``settings NAME`` block per service whose registry entry names its
-  settings dataclass (:func:`zenav.settings.markdown`).
+* docs/configuration.md: a ``settings NAME`` block per table of the host file
+  (:data:`zenav.config.TABLES`: host, router, bus) and per service whose registry entry names
+  its settings dataclass (:func:`zenav.settings.markdown`).
 * docs/architecture.md: ``keys`` (the key table, :data:`zenav.keys.TABLE`, with each key's
   consumers drawn from the services' declared interfaces), ``listeners`` (who publishes and who
   consumes each key) and ``interfaces`` (each service's ports, :mod:`zenav.interface`).
@@ -24,6 +25,7 @@ import re
 import sys
 from pathlib import Path
 
+from zenav import config as zconfig
 from zenav import interface as zif
 from zenav import keys as zkeys
 from zenav.deploy.registry import SERVICES
@@ -102,7 +104,9 @@ def _block(tag: str, where: str, body: str) -> str:
 
 def blocks() -> dict[Path, list[tuple[str, str, str]]]:
     """Doc -> [(tag, source, body)] of every generated block."""
-    conf = [(f"settings {name}", where, markdown(cls)) for name, (where, cls) in settings_classes().items()]
+    conf = [(f"settings {name}", f"zenav.config:{cls.__name__}", markdown(cls))
+            for name, cls in zconfig.TABLES.items() if cls is not None]
+    conf += [(f"settings {name}", where, markdown(cls)) for name, (where, cls) in settings_classes().items()]
     arch = [("keys", "zenav.keys.TABLE and the services' interfaces", key_table()),
             ("listeners", "the services' interfaces", listeners_table()),
             ("interfaces", "the services' interfaces", interfaces_table())]

@@ -62,7 +62,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
     log = zlog.setup(router_name(cfg))
     bc = router_bus_config(cfg, listen, connect)
     access = routercfg.access_spec(cfg)
-    if access is not None and cfg.router["access"].get("log_denials", True):
+    if access is not None and cfg.router.access is not None and cfg.router.access.log_denials:
         # Zenoh reports ACL decisions only at TRACE: route them into "access denied" records.
         zenoh.init_log_from_env_or(routercfg.ACL_LOG_FILTER)
         routercfg.DenialLog(log).start()
@@ -73,7 +73,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    repair_s = float(cfg.router.get("split_repair_s", 0.0 if bc.connect else 3.0))
+    repair_s = cfg.router.split_repair(connect)
     keys = Keys(cfg.vehicle)
     t0 = time.monotonic()
     repairs = 0

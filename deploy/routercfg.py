@@ -1,17 +1,16 @@
 """Router configuration generated from the host config: endpoints, link tuning, TLS, access control.
 
 One host runs one Zenoh router.  Its services are plain-TCP clients of it on 127.0.0.1; the only
-traffic between the hosts is the router-to-router *link*, configured here from the host TOML:
+traffic between the hosts is the router-to-router *link*, configured here from the host TOML
+(the tables' keys and defaults: :class:`zenav.config.RouterTable`, docs/configuration.md):
 
     [router]
     listen = ["tcp/127.0.0.1:7447"]      # services of this host (loopback, plain TCP); the ground
                                          # router also listens for the link, e.g. "tls/10.42.0.1:7448"
     connect = []                         # onboard: the ground router's link endpoint(s)
-    lease_ms = 1000                      # announced lease: the other router declares this one lost after
-                                         # ~lease of silence (default 1000 connecting, 2000 accepting)
+    lease_ms = 1000                      # announced lease (the default depends on the role: below)
     priority_links = true                # control (prio 1-5) and bulk (6-7) on separate connections
-    split_repair_s = 3.0                 # (default on a router without connect, 0 otherwise) see
-                                         # deploy/router.py: reopen the session on a split link
+    split_repair_s = 3.0                 # see deploy/router.py: reopen the session on a split link
 
     [router.tls]                         # mutual TLS on the link (paths relative to this file)
     ca = "certs/ca.pem"
@@ -91,7 +90,6 @@ ROLE_PRODUCES: dict[str, frozenset[str]] = {
 }
 CONTROL_PRIO = "1-5"
 BULK_PRIO = "6-7"
-DEFAULT_RETRY_MAX_MS = 1000
 # RUST_LOG-style filter that makes the router log every access-control denial (Zenoh logs them
 # at TRACE in its ACL interceptor); everything else stays at WARN.
 ACL_LOG_FILTER = "warn,zenoh::net::routing::interceptor::access_control=trace"
@@ -132,15 +130,13 @@ class AccessSpec:
 
 def tls_files(cfg: zconfig.HostConfig) -> TlsFiles | None:
     """The ``[router.tls]`` table resolved against the config file's folder (None: no TLS)."""
-    t = cfg.router.get("tls")
-    if not t:
+    t = cfg.router.tls
+    if t is None:
         return None
-    if not isinstance(t, dict):
-        raise RouterConfigError("[router.tls] must be a table with ca, cert and key")
-    missing = [k for k in ("ca", "cert", "key") if not t.get(k)]
+    missing = [k for k in ("ca", "cert", "key") if not getattr(t, k)]
     if missing:
         raise RouterConfigError(f"[router.tls] lacks {', '.join(missing)} (run `zenav certs`)")
-    files = TlsFiles(*(cfg.resolve(str(t[k])) for k in ("ca", "cert", "key")))
+    files = TlsFiles(cfg.resolve(t.ca), cfg.resolve(t.cert), cfg.resolve(t.key))
     for name, p in zip(("ca", "cert", "key"), (files.ca, files.cert, files.key)):
         if not p.is_file():
             raise RouterConfigError(f"[router.tls] {name} = {p}: no such file (run `zenav certs`)")
@@ -149,26 +145,21 @@ def tls_files(cfg: zconfig.HostConfig) -> TlsFiles | None:
 
 def access_spec(cfg: zconfig.HostConfig) -> AccessSpec | None:
     """The ``[router.access]`` table (None: access control off)."""
-    a = cfg.router.get("access")
-    if not a:
+    a = cfg.router.access
+    if a is None or not a.enabled:
         return None
-    if not isinstance(a, dict):
-        raise RouterConfigError("[router.access] must be a table")
-    if not a.get("enabled", True):
-        return None
-    role = str(a.get("role", cfg.host))
+    role = a.role if a.role is not None else cfg.host
     if role not in ROLES:
         raise RouterConfigError(f"[router.access] role {role!r} is not one of {', '.join(ROLES)} "
                                 f"(set role, or name the host onboard/ground)")
-    peer = str(a.get("peer", ROLES[1 - ROLES.index(role)]))
-    vehicles = a.get("vehicles", [cfg.vehicle])
-    if not isinstance(vehicles, list) or not vehicles:
+    peer = a.peer if a.peer is not None else ROLES[1 - ROLES.index(role)]
+    vehicles = a.vehicles if a.vehicles is not None else (cfg.vehicle,)
+    if not vehicles:
         raise RouterConfigError("[router.access] vehicles must be a non-empty list of names")
-    ifaces = a.get("local_interfaces", ["lo"])
-    if not isinstance(ifaces, list) or not all(isinstance(i, str) and i for i in ifaces):
+    if not all(a.local_interfaces):
         raise RouterConfigError("[router.access] local_interfaces must be a list of interface names")
     return AccessSpec(role, peer, tuple(zkeys.check_name(v, "vehicle name") for v in vehicles),
-                      tuple(ifaces))
+                      a.local_interfaces)
 
 
 # ----------------------------------------------------------------------------- endpoints
@@ -318,10 +309,9 @@ def access_control_section(spec: AccessSpec) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- the router's config
 
-#: default ``lease_ms`` of the router that connects the link (onboard) and of the one that accepts
-#: it (ground): the acceptor's lease is the longer, so it always expires a silent link first
-CONNECTOR_LEASE_MS = 1000
-ACCEPTOR_LEASE_MS = 2000
+#: ``lease_ms`` by role (the one place they are defined is :mod:`zenav.config`)
+CONNECTOR_LEASE_MS = zconfig.CONNECTOR_LEASE_MS
+ACCEPTOR_LEASE_MS = zconfig.ACCEPTOR_LEASE_MS
 
 
 def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
@@ -329,20 +319,17 @@ def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
     """The router's :class:`BusConfig` from the host config (``listen``/``connect`` override
     ``[router]``); raises :class:`RouterConfigError` for an unsafe or unworkable table."""
     r = cfg.router
-    listen = list(listen if listen is not None else r.get("listen", []))
-    connect = list(connect if connect is not None else r.get("connect", []))
+    listen = list(listen if listen is not None else r.listen)
+    connect = list(connect if connect is not None else r.connect)
     tls = tls_files(cfg)
     access = access_spec(cfg)
     if access is not None and tls is None:
         raise RouterConfigError("[router.access] identifies the hosts by certificate: "
                                 "configure [router.tls] too")
     check_endpoints(listen, connect, tls)
-    lease_ms = int(r.get("lease_ms", CONNECTOR_LEASE_MS if connect else ACCEPTOR_LEASE_MS))
-    if not 100 <= lease_ms <= 60_000:
-        raise RouterConfigError(f"router.lease_ms = {lease_ms}: use 100..60000 (1000 detects a "
-                                f"silent link in ~1 s)")
-    retry_max = int(r.get("retry_max_ms", DEFAULT_RETRY_MAX_MS))
-    split = bool(r.get("priority_links", True))
+    lease_ms = r.lease(connect)                 # its range is checked when the table is loaded
+    retry_max = r.retry_max_ms
+    split = r.priority_links
     extra: dict[str, Any] = {
         "connect/timeout_ms": -1,                 # keep trying at start-up, in the background
         "connect/exit_on_failure": False,         # and never give up on the link
@@ -353,7 +340,7 @@ def router_bus_config(cfg: zconfig.HostConfig, listen: list[str] | None = None,
         extra["transport/link/tls"] = tls_section(tls)
     if access is not None:
         extra["access_control"] = access_control_section(access)
-    extra.update(dict(r.get("extra", {})))        # the user's raw inserts win
+    extra.update(r.extra)                         # the user's raw inserts win
     return BusConfig(mode="router", listen=listen, connect=link_endpoints(connect, split),
                      lease_ms=lease_ms, shared_memory=False,
                      retry_period_ms=(100, retry_max), extra=extra)

@@ -130,7 +130,7 @@ def run_sim(args: argparse.Namespace) -> int:
     seen: dict[str, bool] = {}
     try:
         time.sleep(0.5)
-        with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
+        with Bus(BusConfig.from_table(cfg.bus, connect_timeout_ms=10000)) as bus:
             bus.watch_alive(keys.health_all, lambda k, alive: seen.__setitem__(k, alive))
             t_end = time.monotonic() + args.duration
             last: list[str] = []
@@ -180,7 +180,7 @@ def _fly(args: argparse.Namespace, out: Path, profile, sup: Supervisor, t: threa
     report: dict = {}
     try:
         time.sleep(0.5)
-        with Bus(BusConfig.from_section(cfg.bus, connect_timeout_ms=10000)) as bus:
+        with Bus(BusConfig.from_table(cfg.bus, connect_timeout_ms=10000)) as bus:
             mission = Mission(bus, keys, world, MissionConfig(scenario=args.scenario, seed=args.seed,
                                                               inflation_m=inflation, cruise_speed_mps=cruise,
                                                               return_home=args.return_home))

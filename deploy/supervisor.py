@@ -118,7 +118,7 @@ def load_profile(name_or_file: str, config_override: str | None = None,
         if h.get("router", True):
             children.append(ChildSpec(f"{hname}/router", hname,
                                       py + ["router", "--config", str(cfg_path)] + set_args,
-                                      cfg_path, is_router=True, listen=list(cfg.router.get("listen", [])),
+                                      cfg_path, is_router=True, listen=list(cfg.router.listen),
                                       overrides=sets))
         for svc in h.get("services", []):
             entry = registry.SERVICES.get(svc)

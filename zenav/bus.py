@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import re
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -27,7 +26,7 @@ import zenoh
 import zenoh.ext as zext
 
 from zenav import messages as m
-from zenav.config import ConfigError
+from zenav.config import BusTable, check_endpoint
 from zenav.keys import Keys
 from zenav.log import RateLimited
 
@@ -41,16 +40,20 @@ RECOVERY_HEARTBEAT_S = 0.2     # advanced publishers announce their last sequenc
 REFILL_TIMEOUT_S = 1.0         # one refill query of a publisher's cache waits this long for its replies
 REFILL_ATTEMPTS = 10           # and is sent this many times (REFILL_RETRY_S apart) before a gap is lost
 REFILL_RETRY_S = 0.5
+_BUS = BusTable()              # the [bus] table's defaults
 
 
 @dataclass
 class BusConfig:
-    mode: str = "client"                       # client | peer | router
-    connect: Sequence[str] = ("tcp/127.0.0.1:7447",)
-    listen: Sequence[str] = ()
-    lease_ms: int = 1000
-    shared_memory: bool = False
-    connect_timeout_ms: int = -1               # -1: wait for the router forever
+    """One session's Zenoh settings.  A service's come from its host's ``[bus]`` table
+    (:class:`zenav.config.BusTable`, whose defaults these are: :meth:`from_table`); the
+    router's from ``[router]`` (deploy/routercfg.py)."""
+    mode: str = _BUS.mode                      # client | peer | router
+    connect: Sequence[str] = _BUS.connect
+    listen: Sequence[str] = _BUS.listen
+    lease_ms: int = _BUS.lease_ms
+    shared_memory: bool = _BUS.shared_memory
+    connect_timeout_ms: int = _BUS.connect_timeout_ms   # -1: wait for the router forever
     retry_period_ms: tuple[int, int] = (100, 500)
     extra: dict[str, Any] = field(default_factory=dict)   # raw "path": value json5 inserts
 
@@ -59,23 +62,14 @@ class BusConfig:
             check_endpoint(ep)
 
     @classmethod
-    def from_section(cls, sect: dict[str, Any], **kw: Any) -> BusConfig:
-        args = {k: sect[k] for k in ("mode", "connect", "listen", "lease_ms", "shared_memory",
-                                     "connect_timeout_ms") if k in sect}
-        if "extra" in sect:
-            args["extra"] = dict(sect["extra"])
+    def from_table(cls, table: BusTable, **kw: Any) -> BusConfig:
+        """The session settings of a host's ``[bus]`` table; ``kw`` overrides fields."""
+        args: dict[str, Any] = dict(mode=table.mode, connect=table.connect, listen=table.listen,
+                                    lease_ms=table.lease_ms, shared_memory=table.shared_memory,
+                                    connect_timeout_ms=table.connect_timeout_ms,
+                                    extra=dict(table.extra))
         args.update(kw)
         return cls(**args)
-
-
-_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/[^/\s].*$")
-
-
-def check_endpoint(ep: Any) -> None:
-    """Refuse a malformed Zenoh endpoint at once (ConfigError), so a typo is not reported as
-    an unreachable router: ``<protocol>/<address>``, e.g. ``tcp/127.0.0.1:7447``."""
-    if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-        raise ConfigError(f"bad endpoint {ep!r}: expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447")
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:

@@ -16,15 +16,18 @@
     [services.<name>]           # one table per service, read by that service only
     ...
 
-Missing keys take the defaults below; unknown top-level tables are an error (a typo must
-not silently fall back to a default), and so are unknown keys of a service's table (each
-service's settings class names its keys: :func:`zenav.settings.load`).
+Each table but ``services`` is a settings class here (:class:`HostTable`, :class:`RouterTable`,
+:class:`BusTable`), each service's table one of its own (:func:`zenav.settings.load`): missing
+keys take the class's defaults, and unknown tables, unknown keys and values of the wrong type
+or out of range are errors (a typo must not silently fall back to a default).
+docs/configuration.md lists every key, generated from the classes.
 """
 
 from __future__ import annotations
 
 import copy
 import os
+import re
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -33,21 +36,153 @@ from typing import Any
 
 from zenav import DEFAULT_VEHICLE
 from zenav.keys import check_name
+from zenav.settings import ConfigError, Settings, setting
+from zenav.settings import load as load_table
+
+__all__ = ["ConfigError", "HostConfig", "HostTable", "BusTable", "RouterTable", "RouterTls",
+           "RouterAccess", "load", "data_dir", "parse_override"]
 
 DEFAULT_ROUTER_PORT = 7447
+LOCAL_ROUTER = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
 
-DEFAULTS: dict[str, Any] = {
-    "host": {"name": "local", "vehicle": DEFAULT_VEHICLE},
-    # router.lease_ms: its default depends on the router's role (zenav.deploy.routercfg)
-    "router": {"listen": [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "connect": []},
-    "bus": {"connect": [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "mode": "client",
-            "lease_ms": 1000, "shared_memory": False},
-    "services": {},
-}
+#: ``router.lease_ms`` by role: the router that connects the link (onboard) announces the shorter
+#: lease, the one that accepts it (ground) the longer, so the acceptor always expires a silent
+#: link first (the other way round the link can split: deploy/routercfg.py)
+CONNECTOR_LEASE_MS = 1000
+ACCEPTOR_LEASE_MS = 2000
+#: ``router.split_repair_s`` of the router that accepts the link (deploy/router.py); 0 on the other
+ACCEPTOR_SPLIT_REPAIR_S = 3.0
 
 
-class ConfigError(ValueError):
-    pass
+@dataclass(frozen=True)
+class HostTable(Settings):
+    """``[host]``: who this host is."""
+    name: str = setting("local", "this host's name: `zenav status` shows it, the routers name "
+                        "their health key after it, and access control takes it as the role")
+    vehicle: str = setting(DEFAULT_VEHICLE, "the vehicle this host serves: the first part of "
+                           "every key (`--vehicle` overrides it)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_name(self.vehicle, "vehicle name")
+
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/[^/\s].*$")
+
+
+def check_endpoint(ep: Any) -> None:
+    """Refuse a malformed Zenoh endpoint at once (ConfigError), so a typo is not reported as
+    an unreachable router: ``<protocol>/<address>``, e.g. ``tcp/127.0.0.1:7447``."""
+    if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+        raise ConfigError(f"bad endpoint {ep!r}: expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447")
+
+
+def _endpoints(eps: tuple[str, ...], where: str) -> None:
+    for ep in eps:
+        try:
+            check_endpoint(ep)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class BusTable(Settings):
+    """``[bus]``: how this host's services reach their router."""
+    connect: tuple[str, ...] = setting((LOCAL_ROUTER,), "the router the services connect to")
+    listen: tuple[str, ...] = setting((), "endpoints a service listens on itself (peer mode only)")
+    mode: str = setting("client", "Zenoh session mode of every service: keep it `client`, peers "
+                        "would bypass the routers",
+                        choices=("client", "peer", "router"))
+    lease_ms: int = setting(1000, "the lease a service announces: its router expires it after "
+                            "about this much silence", unit="ms", ge=100, le=60_000)
+    shared_memory: bool = setting(False, "Zenoh shared-memory transport between the host's processes")
+    connect_timeout_ms: int = setting(-1, "how long a service waits for its router at start; -1: "
+                                      "forever (the CLI tools wait 3000)", unit="ms", ge=-1)
+    extra: dict[str, Any] = setting(factory=dict, help="raw Zenoh configuration inserts, "
+                                    "`\"path/to/key\" = value`, applied last")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _endpoints((*self.connect, *self.listen), "bus")
+
+
+@dataclass(frozen=True)
+class RouterTls(Settings):
+    """``[router.tls]``: mutual TLS on the link, with the files from `zenav certs` (paths
+    relative to the host file)."""
+    ca: str = setting("", "the CA certificate that signs both hosts")
+    cert: str = setting("", "this host's certificate")
+    key: str = setting("", "this host's private key")
+
+
+@dataclass(frozen=True)
+class RouterAccess(Settings):
+    """``[router.access]``: Zenoh access control (needs ``[router.tls]``)."""
+    enabled: bool = setting(True, "false turns access control off")
+    role: str | None = setting(None, "this host's identity: onboard or ground",
+                               doc_default="host.name")
+    peer: str | None = setting(None, "the other host's certificate common name",
+                               doc_default="the other role")
+    vehicles: tuple[str, ...] | None = setting(None, "the vehicles whose keys the rules cover",
+                                               doc_default="[host.vehicle]")
+    local_interfaces: tuple[str, ...] = setting(("lo",), "the interfaces this host's own services "
+                                                "connect on")
+    log_denials: bool = setting(True, "log `access denied subject=... key=...` records (costs "
+                                "Zenoh TRACE parsing)")
+
+
+@dataclass(frozen=True)
+class RouterTable(Settings):
+    """``[router]``: this host's Zenoh router (`zenav router`; deploy/routercfg.py turns the
+    table into the router's Zenoh configuration)."""
+    listen: tuple[str, ...] = setting((LOCAL_ROUTER,), "this host's services (plain TCP, "
+                                      "loopback); the ground also listens for the link, e.g. "
+                                      "`tls/10.42.0.1:7448`")
+    connect: tuple[str, ...] = setting((), "the other router's link endpoint(s): set on the "
+                                       "onboard host only")
+    lease_ms: int | None = setting(None, "the lease this router announces: the other router "
+                                   "expires it after about one lease of silence. The router that "
+                                   "accepts the link keeps the longer one, so it always expires a "
+                                   "silent link first (a split link otherwise: deploy/routercfg.py)",
+                                   unit="ms", ge=100, le=60_000,
+                                   doc_default=f"{CONNECTOR_LEASE_MS} with connect, "
+                                               f"{ACCEPTOR_LEASE_MS} without")
+    priority_links: bool = setting(True, "each connect endpoint becomes two, `?prio=1-5` "
+                                   "(control) and `?prio=6-7` (bulk)")
+    retry_max_ms: int = setting(1000, "cap of the reconnect back-off; connect endpoints retry "
+                                "forever", unit="ms", ge=10)
+    split_repair_s: float | None = setting(None, "reopen the router session when the peer "
+                                           "router's token is alive but its heartbeat has been "
+                                           "silent this long (eclipse-zenoh/zenoh#2806); 0 = off",
+                                           unit="s", ge=0,
+                                           doc_default=f"{ACCEPTOR_SPLIT_REPAIR_S:g} without "
+                                                       "connect, 0 with")
+    extra: dict[str, Any] = setting(factory=dict, help="raw Zenoh configuration inserts, "
+                                    "`\"path/to/key\" = value`, applied last")
+    tls: RouterTls | None = setting(None, "mutual TLS on the link")
+    access: RouterAccess | None = setting(None, "Zenoh access control")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _endpoints((*self.listen, *self.connect), "router")
+
+    def lease(self, connect: Iterable[str] | None = None) -> int:
+        """The lease to announce, for the link endpoints ``connect`` (default: the table's)."""
+        if self.lease_ms is not None:
+            return self.lease_ms
+        return CONNECTOR_LEASE_MS if list(self.connect if connect is None else connect) else ACCEPTOR_LEASE_MS
+
+    def split_repair(self, connect: Iterable[str] | None = None) -> float:
+        """The split-link repair delay (0: off), for the link endpoints ``connect``."""
+        if self.split_repair_s is not None:
+            return self.split_repair_s
+        return 0.0 if list(self.connect if connect is None else connect) else ACCEPTOR_SPLIT_REPAIR_S
+
+
+#: the host file's tables: each but ``services`` is a settings class (each service loads its own
+#: ``[services.<name>]`` table with its class)
+TABLES: dict[str, type | None] = {"host": HostTable, "router": RouterTable, "bus": BusTable,
+                                  "services": None}
 
 
 def data_dir() -> Path:
@@ -58,32 +193,6 @@ def data_dir() -> Path:
         return Path(os.environ["ZENAV_DATA"])
     base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
     return Path(base) / "zenav"
-
-
-def coerce(value: Any, like: Any, where: str) -> Any:
-    """``value`` as the type of ``like`` (a setting's default: bool, int, float or str; any
-    other default passes the value through), or ConfigError naming ``where`` (the key) and
-    the value: a setting of the wrong type must say which setting it is."""
-    try:
-        if isinstance(like, bool):
-            if not isinstance(value, bool):
-                raise TypeError("expected true/false")
-            return value
-        if isinstance(like, int):
-            if isinstance(value, bool) or float(value) != int(value):
-                raise TypeError("expected an integer")
-            return int(value)
-        if isinstance(like, float):
-            if isinstance(value, bool):
-                raise TypeError("expected a number")
-            return float(value)
-        if isinstance(like, str):
-            if not isinstance(value, str):
-                raise TypeError("expected a string")
-            return value
-        return value
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ConfigError(f"{where}: {value!r}: {exc}") from None
 
 
 def _merge(base: dict, over: dict, where: str = "") -> dict:
@@ -122,29 +231,31 @@ def _set(d: dict, keys: list[str], value: Any) -> None:
 
 @dataclass
 class HostConfig:
-    data: dict[str, Any]
+    """A loaded host file: its ``[host]``, ``[router]`` and ``[bus]`` tables, checked, and the
+    raw ``[services.<name>]`` tables, which each service loads with its own settings class."""
+    data: dict[str, Any]                        # the merged tables, as read (with the overrides)
     path: Path | None = None
     base_dir: Path = field(default_factory=Path.cwd)
+    identity: HostTable = field(init=False)
+    router: RouterTable = field(init=False)
+    bus: BusTable = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.identity = load_table(HostTable, self.data.get("host"), "host")
+        self.router = load_table(RouterTable, self.data.get("router"), "router")
+        self.bus = load_table(BusTable, self.data.get("bus"), "bus")
 
     @property
     def host(self) -> str:
-        return str(self.data["host"]["name"])
+        return self.identity.name
 
     @property
     def vehicle(self) -> str:
-        return str(self.data["host"]["vehicle"])
-
-    @property
-    def router(self) -> dict[str, Any]:
-        return self.data["router"]
-
-    @property
-    def bus(self) -> dict[str, Any]:
-        return self.data["bus"]
+        return self.identity.vehicle
 
     def service(self, name: str) -> dict[str, Any]:
         """The ``[services.<name>]`` table (empty when absent)."""
-        return copy.deepcopy(self.data["services"].get(name, {}))
+        return copy.deepcopy(self.data.get("services", {}).get(name, {}))
 
     def resolve(self, p: str | Path) -> Path:
         """A path from the config, relative to the config file's folder."""
@@ -154,6 +265,9 @@ class HostConfig:
 
 def load(path: str | Path | None = None, overrides: Iterable[str] = (),
          vehicle: str | None = None) -> HostConfig:
+    """The host file at ``path`` (None: every default), with ``--set`` style ``overrides`` and a
+    ``vehicle`` name that wins over ``host.vehicle``.  Unknown tables and keys, values of the
+    wrong type and values out of range raise ConfigError naming the key."""
     data: dict[str, Any] = {}
     base_dir = Path.cwd()
     if path is not None:
@@ -165,20 +279,19 @@ def load(path: str | Path | None = None, overrides: Iterable[str] = (),
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path}: {exc}") from None
         base_dir = path.resolve().parent
-    unknown = set(data) - set(DEFAULTS)
+    unknown = set(data) - set(TABLES)
     if unknown:
         raise ConfigError(f"{path}: unknown table(s) {', '.join(sorted(unknown))} "
-                          f"(known: {', '.join(DEFAULTS)})")
-    merged = _merge(DEFAULTS, data)
+                          f"(known: {', '.join(TABLES)})")
+    merged = _merge({name: {} for name in TABLES}, data)
     for item in overrides:
         keys, value = parse_override(item)
+        if keys[0] not in TABLES:
+            raise ConfigError(f"override {item!r}: unknown table {keys[0]!r} (known: {', '.join(TABLES)})")
         _set(merged, keys, value)
     if vehicle:
         merged["host"]["vehicle"] = vehicle
-    check_name(merged["host"]["vehicle"], "vehicle name")
-    for sect in ("router", "bus"):
-        for k in ("listen", "connect"):
-            v = merged[sect].get(k, [])
-            if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
-                raise ConfigError(f"{sect}.{k} must be a list of endpoint strings")
+    for name in TABLES:
+        if not isinstance(merged[name], dict):
+            raise ConfigError(f"{name}: expected a table, got {merged[name]!r}")
     return HostConfig(merged, Path(path) if path else None, base_dir)

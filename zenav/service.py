@@ -267,7 +267,7 @@ def run_service(cls: type[Service], cfg: zconfig.HostConfig) -> int:
         log.debug("check_settings() raised", exc_info=True)
         return 2
     try:
-        bus_cfg = BusConfig.from_section(cfg.bus)
+        bus_cfg = BusConfig.from_table(cfg.bus)
     except zconfig.ConfigError as exc:
         log.error(zlog.kv("bad configuration", error=str(exc)))
         return 2

@@ -11,8 +11,8 @@ Declare each field with :func:`setting`::
 
 :func:`load` builds one from a config table: unknown keys are refused (a typo must not fall
 back to a default silently), values are coerced to the field's type and checked against its
-range, absent keys keep their defaults; every error is a :class:`~zenav.config.ConfigError`
-naming the key, its value and what was expected.  :func:`markdown` writes the table of a
+range, absent keys keep their defaults; every error is a :class:`ConfigError` (also
+importable as ``zenav.config.ConfigError``) naming the key, its value and what was expected.  :func:`markdown` writes the table of a
 settings class for the docs (``docs/configuration.md`` is generated from them: ``python -m
 zenav.settings --write``, and a test fails when it is stale).
 
@@ -29,9 +29,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import MISSING, Field, dataclass, fields, is_dataclass
 from typing import Any, TypeVar
 
-from zenav.config import ConfigError
-
 T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used: the message names the key, the value and
+    what was expected."""
 
 _META = "zenav"
 
@@ -88,8 +91,16 @@ def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def _is_settings(tp: Any) -> bool:
-    return isinstance(tp, type) and is_dataclass(tp)
+def _table(tp: Any) -> type | None:
+    """The settings class of a sub-table field: ``tp`` itself, or ``X`` of an optional ``X |
+    None`` (a table that is off unless present); None for a plain value."""
+    if isinstance(tp, type) and is_dataclass(tp):
+        return tp
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and isinstance(args[0], type) and is_dataclass(args[0]):
+            return args[0]
+    return None
 
 
 def check(obj: Any, where: str = "") -> None:
@@ -148,10 +159,11 @@ def load(cls: type[T], table: Mapping[str, Any] | None, where: str) -> T:
             continue
         raw, tp, key = table[f.name], hints[f.name], f"{where}.{f.name}"
         m = f.metadata.get(_META)
-        if _is_settings(tp):
+        sub = _table(tp)
+        if sub is not None:
             if not isinstance(raw, Mapping):
                 raise ConfigError(f"{key}: expected a table, got {raw!r}")
-            kw[f.name] = load(tp, raw, key)
+            kw[f.name] = load(sub, raw, key)
         elif m is not None and m.parse is not None:
             try:
                 kw[f.name] = m.parse(raw)
@@ -198,6 +210,10 @@ def coerce(value: Any, tp: Any, where: str) -> Any:
         if args and len(args) != len(value):
             raise bad(f"an array of {len(args)}")
         return tuple(coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args))) if args else tuple(value)
+    if origin is dict or tp is dict:
+        if not isinstance(value, Mapping):
+            raise bad("a table")
+        return dict(value)
     if tp is bool:
         if not isinstance(value, bool):
             raise bad("true or false")
@@ -231,8 +247,9 @@ def rows(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
         m = f.metadata.get(_META)
         if m is None:
             continue
-        if _is_settings(hints[f.name]):
-            out += rows(hints[f.name], f"{prefix}{f.name}.")
+        sub = _table(hints[f.name])
+        if sub is not None:
+            out += rows(sub, f"{prefix}{f.name}.")
             continue
         default = f.default if f.default is not MISSING else (
             f.default_factory() if f.default_factory is not MISSING else None)  # type: ignore[misc]

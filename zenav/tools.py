@@ -34,7 +34,7 @@ def load_config(args: argparse.Namespace, extra: Sequence[str] = ()) -> zconfig.
 def tool_bus(cfg: zconfig.HostConfig, timeout_ms: int = 3000) -> Any:
     """A short-lived client session for CLI tools: fails fast when no router is up."""
     from zenav.bus import Bus, BusConfig
-    bc = BusConfig.from_section(cfg.bus, connect_timeout_ms=timeout_ms)
+    bc = BusConfig.from_table(cfg.bus, connect_timeout_ms=timeout_ms)
     try:
         return Bus(bc)
     except Exception as exc:

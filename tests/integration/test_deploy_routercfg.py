@@ -52,15 +52,15 @@ def get(c: zenoh.Config, key: str):
 def test_shipped_sim_onboard_router_retries_forever_on_two_priority_links():
     cfg = zconfig.load(REPO / "deploy/hosts/sim-onboard.toml")
     c = rc.zenoh_router_config(cfg)
-    ground = zconfig.load(REPO / "deploy/hosts/sim-ground.toml").router["listen"][0]
+    ground = zconfig.load(REPO / "deploy/hosts/sim-ground.toml").router.listen[0]
     assert get(c, "connect/endpoints") == [f"{ground}?prio=1-5", f"{ground}?prio=6-7"]
     assert get(c, "connect/timeout_ms") == -1 and get(c, "connect/exit_on_failure") is False
-    assert get(c, "connect/retry")["period_max_ms"] == rc.DEFAULT_RETRY_MAX_MS
+    assert get(c, "connect/retry")["period_max_ms"] == zconfig.RouterTable().retry_max_ms
     assert get(c, "transport/unicast/max_links") == 2
     assert get(c, "scouting/multicast/enabled") is False and get(c, "scouting/gossip/enabled") is False
     assert get(c, "transport/link/tx/lease") == 1000 and get(c, "transport/link/tx/keep_alive") == 4
     assert get(c, "access_control")["enabled"] is False
-    assert get(c, "listen/endpoints") == cfg.router["listen"]
+    assert get(c, "listen/endpoints") == list(cfg.router.listen)
 
 
 def test_priority_split_can_be_turned_off_and_metadata_is_kept(tmp_path: Path):
@@ -118,8 +118,8 @@ def test_missing_or_incomplete_tls_and_access_tables_are_refused(tmp_path, cert_
         rc.router_bus_config(tls_host(tmp_path, cert_dir, "ground", ["tcp/127.0.0.1:1"], [],
                                       access=False,
                                       extra='[router.access]\nrole = "pilot"\n'))
-    with pytest.raises(rc.RouterConfigError, match="lease_ms"):
-        rc.router_bus_config(host(tmp_path, "[router]\nlease_ms = 5\n"))
+    with pytest.raises(zconfig.ConfigError, match="router.lease_ms = 5: must be >= 100 ms"):
+        host(tmp_path, "[router]\nlease_ms = 5\n")     # refused as the host file is loaded
 
 
 def test_relative_certificate_paths_resolve_against_the_config_file(tmp_path, cert_dir):

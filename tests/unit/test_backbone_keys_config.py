@@ -80,7 +80,7 @@ def test_architecture_doc_key_table_is_the_generated_one():
 
 def test_config_defaults_file_and_overrides(tmp_path):
     d = zconfig.load()
-    assert d.vehicle == "uav1" and d.bus["connect"] == ["tcp/127.0.0.1:7447"]
+    assert d.vehicle == "uav1" and d.bus.connect == ("tcp/127.0.0.1:7447",)
     f = tmp_path / "host.toml"
     f.write_text('[host]\nname = "onboard"\nvehicle = "uav3"\n'
                  '[services.lidar]\nsource = "replay"\nfile = "logs/a.clf"\n')
@@ -89,7 +89,7 @@ def test_config_defaults_file_and_overrides(tmp_path):
     assert c.host == "onboard" and c.vehicle == "uav3"
     lid = c.service("lidar")
     assert lid == {"source": "replay", "file": "logs/a.clf", "speed": 2.5, "loop": True}
-    assert c.router["connect"] == ["tcp/10.0.0.2:7447"]
+    assert c.router.connect == ("tcp/10.0.0.2:7447",)
     assert c.service("x")["name"] == "plain words"
     assert c.resolve(lid["file"]) == tmp_path / "logs/a.clf"
     assert zconfig.load(f, vehicle="uav9").vehicle == "uav9"
@@ -107,10 +107,43 @@ def test_config_errors_are_clear(tmp_path):
         zconfig.load(tmp_path / "missing.toml")
     with pytest.raises(zconfig.ConfigError, match="KEY=VALUE"):
         zconfig.load(None, ["novalue"])
-    with pytest.raises(zconfig.ConfigError, match="endpoint"):
+    with pytest.raises(zconfig.ConfigError, match="bus.connect = 7447: expected an array"):
         zconfig.load(None, ["bus.connect=7447"])
-    with pytest.raises(keys.KeyNameError):
+    with pytest.raises(zconfig.ConfigError, match="bus: bad endpoint '7447'"):
+        zconfig.load(None, ['bus.connect=["7447"]'])
+    with pytest.raises(zconfig.ConfigError, match="host: invalid vehicle name"):
         zconfig.load(None, vehicle="bad/name")
+
+
+@pytest.mark.parametrize("item, error", [
+    ("router.lease_m=500", r"unknown router setting\(s\) lease_m \(known: .*lease_ms"),
+    ("router.lease_ms=50", r"router.lease_ms = 50: must be >= 100 ms"),
+    ("router.lease_ms=fast", r"router.lease_ms = 'fast': expected an integer"),
+    ("router.priority_links=1", r"router.priority_links = 1: expected true or false"),
+    ("router.tls.cafile=x", r"unknown router.tls setting\(s\) cafile"),
+    ("router.access.role=5", r"router.access.role = 5: expected a string"),
+    ("router.access=true", r"router.access: expected a table"),
+    ("bus.mode=peers", r"bus.mode = 'peers': must be one of"),
+    ("bus.shared_mem=true", r"unknown bus setting\(s\) shared_mem"),
+    ("host.nmae=x", r"unknown host setting\(s\) nmae"),
+    ("hots.name=x", r"unknown table 'hots'"),
+])
+def test_host_tables_refuse_typos_and_bad_values(item, error):
+    # [host], [router] and [bus] are settings classes too: a typo must not fall back to a default
+    with pytest.raises(zconfig.ConfigError, match=error):
+        zconfig.load(None, [item])
+
+
+def test_router_defaults_by_role():
+    one = zconfig.load()
+    assert one.router.lease() == zconfig.ACCEPTOR_LEASE_MS and one.router.split_repair() == 3.0
+    onboard = zconfig.load(None, ['router.connect=["tcp/127.0.0.1:7448"]'])
+    assert onboard.router.lease() == zconfig.CONNECTOR_LEASE_MS and onboard.router.split_repair() == 0.0
+    # the command line's connect endpoints decide the role when they are given
+    assert one.router.lease(["tcp/127.0.0.1:7448"]) == zconfig.CONNECTOR_LEASE_MS
+    assert onboard.router.split_repair([]) == 3.0
+    set_ = zconfig.load(None, ["router.lease_ms=1500", "router.split_repair_s=0"])
+    assert set_.router.lease() == 1500 and set_.router.split_repair() == 0.0
 
 
 def test_shipped_host_configs_and_profiles_load():
@@ -125,8 +158,8 @@ def test_shipped_host_configs_and_profiles_load():
     ob = zconfig.load(REPO / "deploy/hosts/sim-onboard.toml")
     gr = zconfig.load(REPO / "deploy/hosts/sim-ground.toml")
     # the onboard router's link goes to the ground router; each host's services use their own
-    assert ob.router["connect"] == gr.router["listen"]
-    assert ob.bus["connect"] == ob.router["listen"] and gr.bus["connect"] == gr.router["listen"]
+    assert ob.router.connect == gr.router.listen
+    assert ob.bus.connect == ob.router.listen and gr.bus.connect == gr.router.listen
 
 
 def _registered() -> list[tuple[str, str]]:
