@@ -523,5 +523,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 141
 
 
+def script() -> None:
+    """The ``zenav`` command (and ``python -m zenav.deploy.cli``, as which the supervisor starts
+    every service): :func:`main`, then the process ends without the interpreter's teardown.
+    Everything is closed by then (the bus, the files, the children); what the teardown would
+    still do is free memory, and for the numba kernels of the mapper and the planner that takes
+    half a second, at every service stop and at the end of every ``zenav sim`` (a good part of a
+    SITL flight at ``--speedup``).  A command that leaves a non-daemon thread running gets the
+    ordinary exit, which waits for it."""
+    status = main()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(status)
+    import logging
+    logging.shutdown()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):     # a closed pipe: nothing more can be said
+            pass
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()
