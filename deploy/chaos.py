@@ -300,6 +300,8 @@ def timeline_png(out: Path, mission: Any, driver: FaultDriver, t_ref: float) -> 
     o = mission.obs
     with o.lock:
         states = list(o.state_log)
+    # in the order they were stamped: the samples recovered after an outage arrive last
+    states = sorted({(s.stamp, s.seq): s for s in states}.values(), key=lambda s: (s.stamp, s.seq))
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     if states:
         t = np.array([s.stamp - t_ref for s in states])

@@ -426,11 +426,15 @@ class Mission:
     # ---------------------------------------------------------------- run + report
     def run(self, services: list[str]) -> dict[str, Any]:
         error = ""
+        # The reference route (seconds of CPU on a large world) is only needed once the goal is
+        # sent: it is planned while the services start and the vehicle arms and takes off.
+        reference = threading.Thread(target=self.plan_reference, name="reference-route", daemon=True)
+        reference.start()
         try:
-            self.plan_reference()
             self.wait_for_services(services)
             self.arm()
             self.takeoff()
+            reference.join()
             self.fly_to_goal()
             if self.cfg.return_home:
                 self.fly_to_goal(2, (0.0, 0.0))
@@ -444,6 +448,7 @@ class Mission:
                 self.say(f"  local planner: {mode}: {why}")
             if self.obs.state is not None and self.obs.state.armed:
                 self.command("land", 30.0)
+        reference.join()
         return self.report(error)
 
     def report(self, error: str) -> dict[str, Any]:

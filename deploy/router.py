@@ -66,6 +66,10 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
         # Zenoh reports ACL decisions only at TRACE: route them into "access denied" records.
         zenoh.init_log_from_env_or(routercfg.ACL_LOG_FILTER)
         routercfg.DenialLog(log).start()
+    else:
+        # Zenoh's own warnings and errors (a transport closed because a message it may not drop
+        # could not be queued, a link refused) in the router's log: a link fault leaves evidence
+        zenoh.init_log_from_env_or("warn")
     stop = threading.Event()
 
     def on_signal(signum: int, _f: Any) -> None:
