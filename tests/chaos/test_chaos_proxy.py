@@ -263,7 +263,7 @@ def test_outages_about_one_lease_long_never_leave_the_link_split(link):
     reconnect into the stale transport and leave the link split (eclipse-zenoh/zenoh#2806;
     seen in about one dropout-1s chaos mission in six): the ground never hears the onboard
     router again.  Every outage here must end with traffic in both directions, by itself or
-    by the ground router's split repair (6 s)."""
+    by the ground router's split repair (`router.split_repair_s`, 3 s)."""
     from zenav.link import LinkMonitor
     proxy, ob, gr, seen = link
     up_ground = LinkMonitor(gr, K, "onboard")
