@@ -12,12 +12,9 @@ every run succeeded.
 
 from __future__ import annotations
 
-import json
 import shutil
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -34,21 +31,10 @@ DELAYS = (("detect_delay_s", "detect"), ("brake_delay_s", "brake"), ("resume_del
 
 def run_once(scenario: str, mission: str, seed: int, out: Path, flight_timeout_s: float) -> dict[str, Any]:
     """One `zenav chaos` in a process of its own; its report (or a failure saying why)."""
-    cmd = [sys.executable, "-m", "zenav.deploy.cli", "chaos", "--scenario", scenario, "--mission", mission,
-           "--seed", str(seed), "--out", str(out), "--timeout", str(flight_timeout_s)]
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=flight_timeout_s + MARGIN_S)
-        (out / "stdout.txt").write_text(r.stdout + r.stderr)
-    except subprocess.TimeoutExpired as exc:
-        return {"success": False, "error": f"timed out after {exc.timeout:.0f} s", "wall_s": time.monotonic() - t0}
-    try:
-        rep = json.loads((out / "report.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return {"success": False, "error": f"no report ({exc}); exit {r.returncode}", "wall_s": time.monotonic() - t0}
-    rep["wall_s"] = round(time.monotonic() - t0, 1)
-    return rep
+    return benchmark.run_report([sys.executable, "-m", "zenav.deploy.cli", "chaos", "--scenario", scenario,
+                                 "--mission", mission, "--seed", str(seed), "--out", str(out),
+                                 "--timeout", str(flight_timeout_s)], out, flight_timeout_s + MARGIN_S,
+                                keep_output=True)
 
 
 def summarise(scenario: str, runs: list[dict[str, Any]]) -> dict[str, Any]:

@@ -8,8 +8,6 @@ holds ``summary`` and each seed's report (``runs``)."""
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -18,16 +16,8 @@ from zenav import benchmark
 
 
 def _run(scenario: str, seed: int, out: Path, timeout_s: float) -> dict:
-    cmd = [sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", scenario, "--seed", str(seed),
-           "--isolated", "--out", str(out)]
-    try:
-        subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        return {"seed": seed, "success": False, "error": f"timed out after {timeout_s:.0f} s"}
-    try:
-        rep = json.loads((out / "report.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return {"seed": seed, "success": False, "error": f"no report ({exc})"}
+    rep = benchmark.run_report([sys.executable, "-m", "zenav.deploy.cli", "sim", "--scenario", scenario,
+                                "--seed", str(seed), "--isolated", "--out", str(out)], out, timeout_s)
     rep["seed"] = seed
     return rep
 

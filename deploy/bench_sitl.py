@@ -9,11 +9,8 @@ wall times of both kinds of flight and the ratio's target (1/3 at ``--speedup 4`
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from zenav import benchmark
@@ -21,20 +18,9 @@ from zenav import benchmark
 
 def fly(sitl: str, scenario: str, speedup: float, out: Path, timeout_s: float) -> dict:
     """One `zenav sim --autopilot ardupilot-sitl` flight: its report plus ``wall_s``."""
-    cmd = [sys.executable, "-m", "zenav.deploy.cli", "sim", "--autopilot", "ardupilot-sitl", "--sitl", sitl,
-           "--scenario", scenario, "--isolated", "--speedup", f"{speedup:g}", "--out", str(out)]
-    t0 = time.monotonic()
-    try:
-        subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "wall_s": None}
-    wall = time.monotonic() - t0
-    try:
-        rep = json.loads((out / "report.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return {"success": False, "error": f"no report ({exc})", "wall_s": None}
-    rep["wall_s"] = round(wall, 2)
-    return rep
+    return benchmark.run_report([sys.executable, "-m", "zenav.deploy.cli", "sim", "--autopilot", "ardupilot-sitl",
+                                 "--sitl", sitl, "--scenario", scenario, "--isolated",
+                                 "--speedup", f"{speedup:g}", "--out", str(out)], out, timeout_s)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,7 +34,9 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -142,6 +144,29 @@ def repeat(fn: Callable[[int], T], runs: int, label: str = "", *, progress: bool
 
 
 # ----------------------------------------------------------------------------- statistics
+
+def run_report(cmd: Sequence[str], out: Path, timeout_s: float, *, keep_output: bool = False) -> dict[str, Any]:
+    """One zenav command that writes ``out/report.json`` (``zenav sim``, ``zenav chaos``), in a
+    process of its own: its report plus ``wall_s``, the whole command's wall time (start-up and
+    shut-down included).  When it times out or writes no report: ``{"success": False, "error":
+    why, "wall_s": ...}``.  ``keep_output`` keeps its stdout and stderr in ``out/stdout.txt``."""
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(list(cmd), capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"success": False, "error": f"timed out after {timeout_s:.0f} s",
+                "wall_s": round(time.monotonic() - t0, 2)}
+    wall = round(time.monotonic() - t0, 2)
+    if keep_output:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stdout.txt").write_text(r.stdout + r.stderr)
+    try:
+        rep = json.loads((out / "report.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return {"success": False, "error": f"no report ({exc}); exit {r.returncode}", "wall_s": wall}
+    rep["wall_s"] = wall
+    return rep
+
 
 def _values(values: Iterable[float | None]) -> list[float]:
     """The values that are numbers: None and NaN are runs that did not measure it."""

@@ -193,3 +193,17 @@ def test_no_bench_keeps_a_private_copy_of_the_harness():
     found = [f"{p.relative_to(REPO)}: {why} ({what!r})" for p in files for what, why in PRIVATE.items()
              if what in p.read_text()]
     assert not found, "\n".join(found)
+
+
+def test_run_report_reads_the_commands_report_and_says_why_there_is_none(tmp_path):
+    import sys
+    write = f"import pathlib; pathlib.Path({str(tmp_path / 'a')!r}).mkdir(); " \
+            f"pathlib.Path({str(tmp_path / 'a' / 'report.json')!r}).write_text('{{\"success\": true}}'); print('flew')"
+    rep = benchmark.run_report([sys.executable, "-c", write], tmp_path / "a", 60.0, keep_output=True)
+    assert rep["success"] is True and rep["wall_s"] >= 0
+    assert (tmp_path / "a" / "stdout.txt").read_text().startswith("flew")
+    none = benchmark.run_report([sys.executable, "-c", "raise SystemExit(3)"], tmp_path / "b", 60.0)
+    assert none["success"] is False and "no report" in none["error"] and "exit 3" in none["error"]
+    slow = benchmark.run_report([sys.executable, "-c", "import time; time.sleep(30)"], tmp_path / "c", 0.5)
+    assert slow == {"success": False, "error": "timed out after 0 s", "wall_s": slow["wall_s"]}
+    assert slow["wall_s"] >= 0.5
