@@ -166,17 +166,22 @@ class RouterTable(Settings):
         super().__post_init__()
         _endpoints((*self.listen, *self.connect), "router")
 
+    def connects(self, connect: Iterable[str] | None = None) -> bool:
+        """Whether this router connects the link (onboard) rather than accepting it (ground),
+        with the link endpoints ``connect`` (default: the table's)."""
+        return bool(list(self.connect if connect is None else connect))
+
     def lease(self, connect: Iterable[str] | None = None) -> int:
         """The lease to announce, for the link endpoints ``connect`` (default: the table's)."""
         if self.lease_ms is not None:
             return self.lease_ms
-        return CONNECTOR_LEASE_MS if list(self.connect if connect is None else connect) else ACCEPTOR_LEASE_MS
+        return CONNECTOR_LEASE_MS if self.connects(connect) else ACCEPTOR_LEASE_MS
 
     def split_repair(self, connect: Iterable[str] | None = None) -> float:
         """The split-link repair delay (0: off), for the link endpoints ``connect``."""
         if self.split_repair_s is not None:
             return self.split_repair_s
-        return 0.0 if list(self.connect if connect is None else connect) else ACCEPTOR_SPLIT_REPAIR_S
+        return 0.0 if self.connects(connect) else ACCEPTOR_SPLIT_REPAIR_S
 
 
 #: the host file's tables: each but ``services`` is a settings class (each service loads its own

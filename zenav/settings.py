@@ -11,10 +11,11 @@ Declare each field with :func:`setting`::
 
 :func:`load` builds one from a config table: unknown keys are refused (a typo must not fall
 back to a default silently), values are coerced to the field's type and checked against its
-range, absent keys keep their defaults; every error is a :class:`ConfigError` (also
-importable as ``zenav.config.ConfigError``) naming the key, its value and what was expected.  :func:`markdown` writes the table of a
-settings class for the docs (``docs/configuration.md`` is generated from them: ``python -m
-zenav.settings --write``, and a test fails when it is stale).
+range, absent keys keep their defaults; every error is a :class:`ConfigError` (also importable
+as ``zenav.config.ConfigError``) naming the key, its value and what was expected.
+:func:`markdown` writes the table of a settings class for the docs (``docs/configuration.md``
+is generated from them, the host file's tables included: ``python -m zenav.deploy.docgen
+--write``, and a test fails when it is stale).
 
 This module imports nothing of Zenoh: cores may hold their settings classes.
 """
@@ -35,6 +36,7 @@ T = TypeVar("T")
 class ConfigError(ValueError):
     """A configuration value that cannot be used: the message names the key, the value and
     what was expected."""
+
 
 _META = "zenav"
 
