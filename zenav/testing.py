@@ -7,6 +7,7 @@ Everything started through :class:`Procs` is stopped by PID (its process group) 
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -85,6 +86,18 @@ class Procs:
         for p in reversed(self.procs):
             stop_process(p)
 
+
+
+def chaos_evidence(report: dict, run_dir: Path) -> str:
+    """What a failed chaos assertion shows: the report's link numbers, and the onboard local
+    planner's own account of its modes and of the link (a brake on stale inputs names the input
+    and its age), from ``run_dir/logs``."""
+    keys = ("success", "error", "first_attempt_error", "collisions", "detect_delay_s", "resume_delay_s",
+            "samples_missing", "speed_while_link_down_mps", "onboard_bus_gap_s", "faults")
+    log = run_dir / "logs" / "onboard_local_planner.log"
+    lines = log.read_text().splitlines() if log.is_file() else [f"(no {log})"]
+    said = [ln for ln in lines if " mode " in ln or " link " in ln]
+    return json.dumps({k: report.get(k) for k in keys}) + "\n" + "\n".join(said[-40:])
 
 
 def wait_for(pred: Callable[[], object], timeout_s: float, period_s: float = 0.02) -> object:

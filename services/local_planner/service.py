@@ -52,6 +52,7 @@ class LocalPlannerService(Service):
         self._state: VehicleState | None = None
         self._seq = 0
         self._target_seq = -1
+        self._mode: str | None = None
 
     # ------------------------------------------------------------- inputs (Zenoh threads)
     def on_scan(self, s: msg.Scan, key: str) -> None:
@@ -119,6 +120,9 @@ class LocalPlannerService(Service):
             if hist is not None:
                 self.hist_pub.put(hist)
             self.detail = f"{out.wire_mode}: {out.reason[:120]}"
+            if out.mode.value != self._mode:      # why the vehicle stopped or went on, once per change
+                self.log.info("mode %s -> %s: %s", self._mode or "start", out.mode.value, out.reason[:200])
+                self._mode = out.mode.value
 
     def health_counters(self) -> dict[str, int]:
         out = super().health_counters()

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from zenav.testing import FAST_EKF, REPO
+from zenav.testing import FAST_EKF, REPO, chaos_evidence
 
 pytestmark = [pytest.mark.chaos, pytest.mark.slow, pytest.mark.timeout(480)]
 
@@ -54,20 +54,23 @@ def _bench(scenario: str, tmp_path) -> tuple[dict, dict, str]:
 def test_dropout_5s_is_detected_survived_and_nothing_is_lost(tmp_path):
     """Through `zenav bench chaos` (one run; a failed mission that did not collide is flown once
     more, as in chaos())."""
-    r, row, out = _bench("dropout-5s", tmp_path / "a1")
+    at = tmp_path / "a1"
+    r, row, out = _bench("dropout-5s", at)
     if not r["success"] and r.get("collisions") == 0:
-        r, row, out = _bench("dropout-5s", tmp_path / "a2")
+        at = tmp_path / "a2"
+        r, row, out = _bench("dropout-5s", at)
+    why = chaos_evidence(r, at / "bench" / "dropout-5s" / "run-1")
     assert r["success"] and row["successes"] == row["runs"] == 1, out
     assert r["collisions"] == 0 and row["collisions"] == 0
-    assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5
-    assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0
+    assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5, why
+    assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0, why
     assert row["resume_delay_s_median"] == row["resume_delay_s_max"] == r["resume_delay_s"]
-    assert r["samples_missing"] == 0 and row["samples_missing_total"] == 0
+    assert r["samples_missing"] == 0 and row["samples_missing_total"] == 0, why
     # the vehicle's own bus never stalled: a lost ground link must not hold onboard traffic
     # (one fresh-clone run in about eleven saw 3.05 s, and the vehicle braked on stale inputs)
-    assert r["onboard_bus_gap_s"] is not None and r["onboard_bus_gap_s"] < 1.0, r["onboard_bus_gap_s"]
+    assert r["onboard_bus_gap_s"] is not None and r["onboard_bus_gap_s"] < 1.0, why
     # policy "continue": the vehicle kept flying its path while the ground was away
-    assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3
+    assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3, why
     assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"]
     assert "| dropout-5s | 1/1 | 0 |" in out
 

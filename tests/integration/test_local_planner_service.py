@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -59,6 +60,10 @@ def test_follows_a_path_brakes_on_stale_input_and_refuses_old_paths(procs, route
     # Stale inputs: without scans the planner brakes within its scan timeout (0.5 s) + a tick.
     time.sleep(1.0)
     assert sps[-1].mode == "brake" and sps[-1].velocity[:2] == (0.0, 0.0), sps[-1]
+    # and says so, once, with the cause: the log is how an operator learns why it stopped
+    assert wait_for(lambda: re.search(r"mode follow -> brake: (vehicle state|scan) stale \(0\.\d+ s > 0\.5 s\)",
+                                      procs.output(svc)), 3.0), procs.output(svc)
+    assert procs.output(svc).count("-> brake") == 2                  # at start (no state yet), and now
     # An obstacle wall all around: zero horizontal velocity.
     for _ in range(5):
         state_pub.put(m.VehicleState(position=(0.0, 0.0, 1.8), yaw=math.pi / 2, landed="in_air"))

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from zenav.proc import child_setup, stop_group
-from zenav.testing import REPO
+from zenav.testing import REPO, chaos_evidence
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -37,18 +37,23 @@ def _chaos(sitl: str, out: Path) -> tuple[dict, str]:
 
 
 def test_a_5s_link_dropout_is_survived_on_arducopter_sitl(sitl_binary: str, tmp_path: Path) -> None:
-    r, text = _chaos(sitl_binary, tmp_path / "a1")
+    out = tmp_path / "a1"
+    r, text = _chaos(sitl_binary, out)
     assert r.get("collisions") == 0, text[-4000:]
     if not r.get("success"):                    # as the emulator's chaos tests: one more flight
         first = r.get("error")
-        r, text = _chaos(sitl_binary, tmp_path / "a2")
+        out = tmp_path / "a2"
+        r, text = _chaos(sitl_binary, out)
         r["first_attempt_error"] = first
+    why = chaos_evidence(r, out)
     assert r.get("success") and r["collisions"] == 0, text[-4000:]
     assert "autopilot ardupilot-sitl" in text
-    assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"]
-    assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5, r["detect_delay_s"]
-    assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0, r["resume_delay_s"]
-    assert r["samples_missing"] == 0
+    assert [f["mode"] for f in r["faults"]][:2] == ["blackhole", "pass"], why
+    assert r["detect_delay_s"] is not None and r["detect_delay_s"] < 1.5, why
+    assert r["resume_delay_s"] is not None and r["resume_delay_s"] < 3.0, why
+    assert r["samples_missing"] == 0, why
+    # the vehicle's own bus never stalled: a lost ground link must not hold onboard traffic
+    assert r["onboard_bus_gap_s"] is not None and r["onboard_bus_gap_s"] < 1.0, why
     # the onboard half flew on while the ground was away (policy "continue")
-    assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3
-    assert (tmp_path / "a1" / "timeline.png").exists() or (tmp_path / "a2" / "timeline.png").exists()
+    assert r["speed_while_link_down_mps"] is not None and r["speed_while_link_down_mps"] > 0.3, why
+    assert (out / "timeline.png").exists()
