@@ -15,8 +15,10 @@ speed at the kill, or under 0.3 m/s, before the next fault; None: it did not bra
 from a new bridge that talks to the autopilot: it streams setpoints again),
 ``resume_delay_s`` (link back -> the ground receives a live fc/state sample again), ``samples_missing`` (fc/state and slam/pose sequence gaps on the
 ground, plus unrecoverable misses), ``onboard_bus_gap_s`` (the longest silence of sim/truth at
-the onboard recorder while the faults ran: the vehicle's own bus must not stall), ``respawn_s`` (kill -> back on liveliness, per
-service), ``collisions`` and ``success``; plus ``timeline.png``.
+the onboard recorder while the faults ran: the vehicle's own bus must not stall),
+``onboard_stalls`` (each silence of sim/truth over 1.5 s on the onboard router during the
+faults, with the router's native stacks taken meanwhile: :mod:`zenav.deploy.stallwatch`),
+``respawn_s`` (kill -> back on liveliness, per service), ``collisions`` and ``success``; plus ``timeline.png``.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ class FaultDriver:
         self.kills: list[dict[str, Any]] = []
         self.alive_events: list[tuple[float, str, bool]] = []
         self.done = threading.Event()
+        self.t0: float | None = None            # when the faults began
         bus.watch_alive(keys.health_all, lambda k, a: self.alive_events.append((time.time(), k.rsplit("/", 1)[1], a)))
 
     def run(self, mission: Any, stop: threading.Event) -> None:
@@ -101,7 +104,7 @@ class FaultDriver:
             time.sleep(0.1)
         if stop.wait(self.sc.at_s):
             return
-        t0 = time.time()
+        t0 = self.t0 = time.time()
         if self.sc.schedule:
             self.proxy.run_schedule(self.sc.schedule, block=True)
         if self.sc.kill_host:
@@ -329,6 +332,7 @@ def run_chaos(args: argparse.Namespace) -> int:
     from zenav.bus import Bus, BusConfig
     from zenav.deploy.mission import Mission, MissionConfig, map_quality, save_report, spawned_obstacles, write_plots
     from zenav.deploy.simcmd import autopilot_args, check_sitl, host_overrides, instance_names
+    from zenav.deploy.stallwatch import StallWatch
     from zenav.deploy.supervisor import Supervisor, load_profile
     from zenav.keys import Keys
     from zenav.occupancy import fetch_copy
@@ -360,6 +364,7 @@ def run_chaos(args: argparse.Namespace) -> int:
     t_sup.start()
     ground = next(c for c in profile.children if c.name == "ground/router")
     cfg = ground.host_config()
+    onboard_bus = next(c for c in profile.children if c.name == "onboard/router").host_config().bus
     keys = Keys(cfg.vehicle)
     stop = threading.Event()
     report: dict[str, Any] = {}
@@ -370,12 +375,23 @@ def run_chaos(args: argparse.Namespace) -> int:
             mission = Mission(bus, keys, load_world(args.mission, seed=args.seed),
                               MissionConfig(scenario=args.mission, seed=args.seed, flight_timeout_s=args.timeout))
             driver = FaultDriver(sc, proxy, sup, bus, keys)
-            t_f = threading.Thread(target=driver.run, args=(mission, stop), name="faults", daemon=True)
-            t_f.start()
-            services = instance_names([c for c in profile.children if not c.is_router])
-            report = mission.run(services)
-            stop.set()
+            # the vehicle's own bus must not stall: if it does, the onboard router's stacks say why
+            with Bus(BusConfig.from_table(onboard_bus, connect_timeout_ms=10000)) as ob:
+                watch = StallWatch(ob, keys.sim_truth, lambda: sup.pids().get("onboard/router"), out / "logs",
+                                   name="onboard_router",
+                                   active=lambda: driver.t0 is not None and not stop.is_set())
+                t_f = threading.Thread(target=driver.run, args=(mission, stop), name="faults", daemon=True)
+                t_f.start()
+                services = instance_names([c for c in profile.children if not c.is_router])
+                try:
+                    report = mission.run(services)
+                finally:
+                    stop.set()
+                    watch.close()
             t_f.join(timeout=60)
+            report["onboard_stalls"] = [{"t_s": round(s["t"] - t_ref, 3), "silent_s": s["silent_s"],
+                                         "file": os.path.relpath(s["file"], out), "digest": s["digest"]}
+                                        for s in watch.stalls]
             time.sleep(1.0)                       # the last recovered samples
             report.update(analyse(mission, driver))
             report["faults"] = [{k: v for k, v in f.items() if k != "t"} | {"t_s": round(f["t"] - t_ref, 3)}

@@ -93,7 +93,7 @@ def chaos_evidence(report: dict, run_dir: Path) -> str:
     planner's own account of its modes and of the link (a brake on stale inputs names the input
     and its age), from ``run_dir/logs``."""
     keys = ("success", "error", "first_attempt_error", "collisions", "detect_delay_s", "resume_delay_s",
-            "samples_missing", "speed_while_link_down_mps", "onboard_bus_gap_s", "faults")
+            "samples_missing", "speed_while_link_down_mps", "onboard_bus_gap_s", "onboard_stalls", "faults")
     log = run_dir / "logs" / "onboard_local_planner.log"
     lines = log.read_text().splitlines() if log.is_file() else [f"(no {log})"]
     said = [ln for ln in lines if " mode " in ln or " link " in ln]
