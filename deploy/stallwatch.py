@@ -7,7 +7,9 @@ routing what its clients sent.  It has not been reproduced on demand, so what ha
 the router is unknown.  :class:`StallWatch` catches the next one: it listens to a steady
 stream on the router (``sim/truth``, 20 Hz) and, when the stream falls silent for
 ``silent_s`` while the router process lives, has ``gdb`` print every thread's native stack
-into a file (Zenoh's Rust frames are named in its wheel), once per silence.
+into a file (Zenoh's Rust frames are named in its wheel), once per silence.  gdb holds the
+router for the second or two it takes: only on a silence that is a fault already.
+It only times the samples' arrival, and never reads them.
 
 :func:`digest` turns such a dump into one line per busy thread (idle Tokio workers parked in
 ``epoll_wait`` or on their condition variable are left out), for a test's failure message.

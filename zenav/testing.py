@@ -87,7 +87,6 @@ class Procs:
             stop_process(p)
 
 
-
 def chaos_evidence(report: dict, run_dir: Path) -> str:
     """What a failed chaos assertion shows: the report's link numbers, and the onboard local
     planner's own account of its modes and of the link (a brake on stale inputs names the input
