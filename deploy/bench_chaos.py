@@ -52,6 +52,8 @@ def summarise(scenario: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     row["samples_missing_total"] = sum(missing)
     row["samples_missing_worst"] = max(missing) if missing else 0
     row["onboard_bus_gap_s_max"] = _round(benchmark.summary(r.get("onboard_bus_gap_s") for r in runs).max)
+    # silences of the onboard router caught with its stacks (zenav.deploy.stallwatch), per run
+    row["onboard_stalls"] = [{"run": i + 1, **s} for i, r in enumerate(runs) for s in r.get("onboard_stalls") or []]
     row["failures"] = [{"run": i + 1, "error": r.get("error") or r.get("phase")}
                        for i, r in enumerate(runs) if not r.get("success")]
     return row
@@ -66,10 +68,11 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         return "-" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
 
     head = ["scenario", "success", "collisions"] + [f"{t} delay median / max (s)" for _, t in DELAYS] + \
-        ["samples missing total / worst run", "onboard bus gap max (s)"]
+        ["samples missing total / worst run", "onboard bus gap max (s)", "onboard router stalls"]
     cells = [[r["scenario"], f"{r['successes']}/{r['runs']}", r["collisions"]]
              + [f"{fmt(r[f'{k}_median'])} / {fmt(r[f'{k}_max'])}" for k, _ in DELAYS]
-             + [f"{r['samples_missing_total']} / {r['samples_missing_worst']}", fmt(r.get("onboard_bus_gap_s_max"))]
+             + [f"{r['samples_missing_total']} / {r['samples_missing_worst']}", fmt(r.get("onboard_bus_gap_s_max")),
+                len(r.get("onboard_stalls") or [])]
              for r in rows]
     return benchmark.table(head, cells)
 

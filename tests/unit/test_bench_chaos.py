@@ -14,7 +14,8 @@ def test_a_scenario_row_gives_medians_maxima_totals_and_the_failed_runs():
         {"success": False, "collisions": 1, "detect_delay_s": 1.2, "resume_delay_s": 6.8, "samples_missing": 4,
          "error": "collided"},
         {"success": True, "collisions": 0, "detect_delay_s": 0.9, "resume_delay_s": 0.7, "samples_missing": 1,
-         "onboard_bus_gap_s": 3.05},
+         "onboard_bus_gap_s": 3.05, "onboard_stalls": [{"t_s": 21.0, "silent_s": 1.6, "file": "logs/x.txt",
+                                                       "digest": ["rx-0: push_network_message"]}]},
         {"success": False, "error": "timed out after 420 s"},          # a run that produced no report
     ]
     row = summarise("flapping", runs)
@@ -24,9 +25,10 @@ def test_a_scenario_row_gives_medians_maxima_totals_and_the_failed_runs():
     assert row["brake_delay_s_median"] is None and row["brake_delay_s_max"] is None
     assert row["samples_missing_total"] == 5 and row["samples_missing_worst"] == 4
     assert row["onboard_bus_gap_s_max"] == 3.05
+    assert [(s["run"], s["silent_s"]) for s in row["onboard_stalls"]] == [(3, 1.6)]
     assert row["failures"] == [{"run": 2, "error": "collided"}, {"run": 4, "error": "timed out after 420 s"}]
     table = markdown([row])
-    assert "| flapping | 2/4 | 1 | 1 / 1.2 | - / - | 0.7 / 6.8 | 5 / 4 | 3.05 |" in table
+    assert "| flapping | 2/4 | 1 | 1 / 1.2 | - / - | 0.7 / 6.8 | 5 / 4 | 3.05 | 1 |" in table
 
 
 def test_unknown_scenarios_and_no_runs_are_refused():
