@@ -164,13 +164,20 @@ class _Bucket:
 
 
 class FaultProxy:
-    """``FaultProxy(listen=("127.0.0.1", 0), target=("127.0.0.1", 7448)).start()``."""
+    """``FaultProxy(listen=("127.0.0.1", 0), target=("127.0.0.1", 7448)).start()``.
+
+    ``recv_buffer``: the receive buffer (bytes) of the side the proxied client connects to.
+    Loopback's own grows to megabytes, so a blackhole takes seconds of traffic before the
+    sender's socket holds data it cannot send; a radio's buffers, or a peer that is gone, leave
+    unsent data at once.  A small buffer is that case (tests/chaos/test_chaos_proxy.py)."""
 
     def __init__(self, listen: tuple[str, int], target: tuple[str, int], *, seed: int = 0,
-                 on_transition: Callable[[dict], None] | None = None):
+                 on_transition: Callable[[dict], None] | None = None, recv_buffer: int | None = None):
         self.target = target
         self.lsock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if recv_buffer is not None:           # accepted connections inherit it
+            self.lsock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(recv_buffer))
         self.lsock.bind(listen)
         self.lsock.listen(16)
         self.lsock.setblocking(False)

@@ -60,6 +60,8 @@ def router_name(cfg: zconfig.HostConfig) -> str:
 def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
                connect: list[str] | None = None) -> int:
     log = zlog.setup(router_name(cfg))
+    # before Zenoh builds its runtimes (at the first session): their threads come from here
+    os.environ.setdefault("ZENOH_RUNTIME", routercfg.runtime_param(cfg))
     bc = router_bus_config(cfg, listen, connect)
     access = routercfg.access_spec(cfg)
     if access is not None and cfg.router.access is not None and cfg.router.access.log_denials:
@@ -99,7 +101,7 @@ def run_router(cfg: zconfig.HostConfig, listen: list[str] | None = None,
                                  connect=",".join(bc.connect) or "-", lease_ms=bc.lease_ms,
                                  tls=routercfg.tls_files(cfg) is not None,
                                  access=f"{access.role}, peer {access.peer}" if access else "off",
-                                 split_repair_s=repair_s))
+                                 split_repair_s=repair_s, zenoh_runtime=os.environ["ZENOH_RUNTIME"]))
                 print(f"zenav router {cfg.host}: listening on {', '.join(bc.listen) or '(nothing)'}"
                       + (f", connecting to {', '.join(bc.connect)}" if bc.connect else ""), flush=True)
                 first = False

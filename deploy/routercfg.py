@@ -357,6 +357,15 @@ def zenoh_router_config(cfg: zconfig.HostConfig, listen: list[str] | None = None
         raise RouterConfigError(f"zenoh refused the router configuration: {exc}") from None
 
 
+def runtime_param(cfg: zconfig.HostConfig) -> str:
+    """``ZENOH_RUNTIME`` for the router process: Zenoh reads its thread counts from the
+    environment, not from the configuration.  ``router.rx_threads`` receive threads: closing a
+    TCP link whose peer stopped reading blocks the closing thread for up to Zenoh's 10 s
+    SO_LINGER (eclipse-zenoh/zenoh#2350), and with Zenoh's 2 the two links of a lost peer
+    starved the router of threads to read its own services with (docs/zenoh.md)."""
+    return f"(rx: (worker_threads: {cfg.router.rx_threads}))"
+
+
 _SECTIONS = ("mode", "connect", "listen", "scouting", "transport", "access_control")
 
 
@@ -367,7 +376,8 @@ def router_json5(cfg: zconfig.HostConfig, listen: list[str] | None = None,
     c = zenoh_router_config(cfg, listen, connect)
     doc = {k: json.loads(c.get_json(k)) for k in _SECTIONS}
     head = (f"// zenav router configuration for host {cfg.host!r}, vehicle {cfg.vehicle!r}\n"
-            f"// generated from {cfg.path or 'built-in defaults'} by deploy/routercfg.py\n")
+            f"// generated from {cfg.path or 'built-in defaults'} by deploy/routercfg.py\n"
+            f"// run it with ZENOH_RUNTIME='{runtime_param(cfg)}' in the environment\n")
     return head + json.dumps(doc, indent=2) + "\n"
 
 

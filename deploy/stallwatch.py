@@ -1,15 +1,12 @@
 """Evidence of a stalled router, taken while it is stalled.
 
-In about one dropout run in 35 (``zenav bench chaos``, session 13), every onboard service's
-traffic stopped at the onboard recorder for 9.8 s, starting as the onboard router expired the
-dead ground link, while the router's own publications still arrived: the router stopped
-routing what its clients sent.  It has not been reproduced on demand, so what happened inside
-the router is unknown.  :class:`StallWatch` catches the next one: it listens to a steady
-stream on the router (``sim/truth``, 20 Hz) and, when the stream falls silent for
-``silent_s`` while the router process lives, has ``gdb`` print every thread's native stack
-into a file (Zenoh's Rust frames are named in its wheel), once per silence.  gdb holds the
-router for the second or two it takes: only on a silence that is a fault already.
-It only times the samples' arrival, and never reads them.
+A router that stops routing what its clients send (its receive threads blocked: the case of
+the dead links' SO_LINGER close in docs/zenoh.md, found this way) shows nothing in its logs.
+:class:`StallWatch` listens to a steady stream on the router (``sim/truth``, 20 Hz) and, when
+the stream falls silent for ``silent_s`` while the router process lives, has ``gdb`` print
+every thread's native stack into a file (Zenoh's Rust frames are named in its wheel), once
+per silence.  gdb holds the router for the second or two it takes: only on a silence that is
+a fault already.  It only times the samples' arrival, and never reads them.
 
 :func:`digest` turns such a dump into one line per busy thread (idle Tokio workers parked in
 ``epoll_wait`` or on their condition variable are left out), for a test's failure message.
@@ -36,7 +33,7 @@ IDLE_FRAMES = ("epoll_wait", "park_condvar", "park_timeout", "Driver>::turn", "I
 IDLE_POOL = "blocking::pool::Inner>::run"
 #: frames that say nothing about what the thread is doing
 NOISE_FRAMES = ("syscall", "__futex", "futex_wait", "core::ops::function", "std::sys::", "start_thread",
-                "clone3", "__GI___", "LocalKey", "enter_runtime", "BlockingTask", "Harness<",
+                "clone3", "LocalKey", "enter_runtime", "BlockingTask", "Harness<",
                 "Core<", "task::core", "task::harness", "scheduler::multi_thread::worker::run")
 
 _THREAD = re.compile(r'^Thread \d+ \(Thread 0x[0-9a-f]+ \(LWP \d+\) "([^"]*)"\):')

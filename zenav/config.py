@@ -157,6 +157,11 @@ class RouterTable(Settings):
                                            unit="s", ge=0,
                                            doc_default=f"{ACCEPTOR_SPLIT_REPAIR_S:g} without "
                                                        "connect, 0 with")
+    rx_threads: int = setting(6, "threads of Zenoh's receive runtime in the router (Zenoh's own "
+                              "default is 2). Closing a dead TCP link blocks one of them for up "
+                              "to 10 s (SO_LINGER): with 2, the two links of a lost peer stopped "
+                              "the router reading its own services (docs/zenoh.md). "
+                              "`ZENOH_RUNTIME` in the environment wins", ge=2, le=64)
     extra: dict[str, Any] = setting(factory=dict, help="raw Zenoh configuration inserts, "
                                     "`\"path/to/key\" = value`, applied last")
     tls: RouterTls | None = setting(None, "mutual TLS on the link")

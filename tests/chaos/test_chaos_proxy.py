@@ -370,3 +370,56 @@ def test_a_slow_link_flooded_with_bulk_carries_every_telemetry_sample(link):
     assert [c for c in seen.get("router-ground", []) if not c[1]] == lost_before, \
         "the onboard saw the ground router go"
     assert n_scans >= 5, "the slow link must still pass scans"
+
+
+def test_losing_the_link_never_stalls_the_onboard_routers_own_services(procs, bus_factory, tmp_path):
+    """A lost peer with unsent data on both links: the onboard router keeps routing between its
+    own services.  Closing a TCP link whose peer stopped reading blocks the closing thread for up
+    to Zenoh's 10 s SO_LINGER; with Zenoh's 2 receive threads, the two links of the lost peer
+    took both, and the router read none of its services until the link came back (without
+    router.rx_threads: 6 of 11 such 4 s blackholes stalled the onboard bus 1.6-2.4 s; with it,
+    0 of 8).  The proxy's small receive buffer leaves unsent data at once, as a radio does."""
+    from zenav.deploy.stallwatch import StallWatch
+    ground, onboard = free_port(), free_port()
+    procs.router(ground, host="ground")
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground), recv_buffer=8192).start()
+    router = procs.router(onboard, connect=[proxy.port], host="onboard")
+    src, dst, scans, gr = (bus_factory(p) for p in (onboard, onboard, onboard, ground))
+    gr.session.declare_subscriber("zenav/uav1/**", lambda s: None)        # all of it goes to the ground
+    got: list[float] = []
+    dst.session.declare_subscriber(K.sim_truth, lambda s: got.append(time.monotonic()))
+    watch = StallWatch(dst, K.sim_truth, lambda: router.pid, tmp_path, name="onboard_router",
+                       silent_s=1.0, min_samples=20)
+    truth = src.session.declare_publisher(K.sim_truth)
+    scan_pub = scans.publisher(K.scan, m.Scan, bulk=True)
+    stop = threading.Event()
+    a = np.linspace(0, 6.2, 720, dtype=np.float32)
+
+    def stream() -> None:
+        i = 0
+        while not stop.wait(0.05):
+            truth.put(b"truth")
+            if i % 2 == 0:
+                scan_pub.put(m.Scan(angles=a, ranges=np.full(720, 5.0, np.float32)))
+            i += 1
+
+    t = threading.Thread(target=stream, daemon=True)
+    t.start()
+    worst: list[tuple[float, float]] = []
+    try:
+        assert wait_for(lambda: len(got) > 40, 10.0), "no onboard stream"
+        for _ in range(3):
+            cut = time.monotonic()
+            proxy.set(Fault("blackhole"))             # past the ground's 2 s lease: the links are closed
+            time.sleep(4.0)
+            proxy.set(Fault("pass"))
+            time.sleep(3.0)
+            seen = [x for x in got if x >= cut - 0.1]
+            worst.append(max(((b - a_, a_ - cut) for a_, b in zip(seen, seen[1:])), default=(9.9, 0.0)))
+    finally:
+        stop.set()
+        t.join(timeout=2)
+        watch.close()
+        proxy.close()
+    digests = [d for s in watch.stalls for d in s["digest"]]
+    assert all(gap < 0.5 for gap, _ in worst), (worst, digests)

@@ -43,3 +43,13 @@ def test_an_empty_or_idle_dump_has_nothing_to_say():
     assert digest("") == []
     idle = DUMP.split("Thread 1 (")[0]
     assert digest(idle) == []
+
+
+def test_a_thread_blocked_in_a_socket_close_is_named_by_the_call():
+    dump = f'''Thread 9 (Thread 0x7f307dbf96c0 (LWP 5060) "rx-1"):
+#0  0x00007f3088316a1a in __GI___close (fd=13) at ../sysdeps/unix/sysv/linux/close.c:27
+#1  0x00007f307f5fb9dd in core[37f591cfbe66b0b1]::ptr::drop_glue::<zenoh_link_tcp[6e3e95430cee042f]::unicast::LinkUnicastTcp> () {SO}
+#2  0x00007f307f38b472 in <zenoh_transport[c9982c04f4557434]::unicast::universal::link::TransportLinkUnicastUniversal>::start_rx::{{closure#0}}::{{closure#0}} () {SO}
+'''
+    (line,) = digest(dump)
+    assert line.startswith("rx-1: __GI___close <- core::ptr::drop_glue <- TransportLinkUnicastUniversal::start_rx")
