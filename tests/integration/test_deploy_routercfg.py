@@ -187,6 +187,8 @@ def test_print_config_is_loadable_json5_with_the_access_rules(tmp_path, cert_dir
     acl = get(c, "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert get(c, "listen/endpoints") == ["tcp/127.0.0.1:7447", "tls/10.42.0.1:7448"]
+    # the receive threads are not Zenoh configuration: the header says what zenohd needs
+    assert "// run it with ZENOH_RUNTIME='(rx: (worker_threads: 6))' in the environment" in r.stdout
     bad = subprocess.run([sys.executable, "-m", "zenav.deploy.cli", "router", "--print-config",
                           "--set", 'router.listen=["tls/127.0.0.1:7448"]'],
                          cwd=REPO, capture_output=True, text=True, timeout=60)
