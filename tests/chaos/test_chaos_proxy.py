@@ -20,17 +20,24 @@ pytestmark = pytest.mark.chaos
 K = Keys("uav1")
 
 
-@pytest.fixture
-def link(procs, bus_factory):
-    """ground router <- proxy <- onboard router, a bus client on each side."""
+def _link(procs, bus_factory, recv_buffer: int | None = None):
+    """ground router <- proxy <- onboard router, a bus client on each side, the link up:
+    ``(proxy, onboard port, onboard router process, ob, gr, seen)``."""
     ground, onboard = free_port(), free_port()
     procs.router(ground, host="ground")          # accepts the link: lease 2 s; the onboard's 1 s
-    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground)).start()
-    procs.router(onboard, connect=[proxy.port], host="onboard")
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground), recv_buffer=recv_buffer).start()
+    router = procs.router(onboard, connect=[proxy.port], host="onboard")
     ob, gr = bus_factory(onboard), bus_factory(ground)
     seen: dict[str, list[tuple[float, bool]]] = {}
     ob.watch_alive(K.health_all, lambda k, a: seen.setdefault(k.rsplit("/", 1)[1], []).append((time.monotonic(), a)))
     assert wait_for(lambda: seen.get("router-ground"), 10.0), "link never came up"
+    return proxy, onboard, router, ob, gr, seen
+
+
+@pytest.fixture
+def link(procs, bus_factory):
+    """``(proxy, ob, gr, seen)`` of :func:`_link`."""
+    proxy, _, _, ob, gr, seen = _link(procs, bus_factory)
     try:
         yield proxy, ob, gr, seen
     finally:
@@ -380,45 +387,26 @@ def test_losing_the_link_never_stalls_the_onboard_routers_own_services(procs, bu
     router.rx_threads: 6 of 11 such 4 s blackholes stalled the onboard bus 1.6-2.4 s; with it,
     0 of 8).  The proxy's small receive buffer leaves unsent data at once, as a radio does."""
     from zenav.deploy.stallwatch import StallWatch
-    ground, onboard = free_port(), free_port()
-    procs.router(ground, host="ground")
-    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground), recv_buffer=8192).start()
-    router = procs.router(onboard, connect=[proxy.port], host="onboard")
-    src, dst, scans, gr = (bus_factory(p) for p in (onboard, onboard, onboard, ground))
+    proxy, onboard, router, ob, gr, _ = _link(procs, bus_factory, recv_buffer=8192)
     gr.session.declare_subscriber("zenav/uav1/**", lambda s: None)        # all of it goes to the ground
+    local = bus_factory(onboard)                                          # another onboard service
     got: list[float] = []
-    dst.session.declare_subscriber(K.sim_truth, lambda s: got.append(time.monotonic()))
-    watch = StallWatch(dst, K.sim_truth, lambda: router.pid, tmp_path, name="onboard_router",
+    local.session.declare_subscriber(K.fc_state, lambda s: got.append(time.monotonic()))
+    watch = StallWatch(local, K.fc_state, lambda: router.pid, tmp_path, name="onboard_router",
                        silent_s=1.0, min_samples=20)
-    truth = src.session.declare_publisher(K.sim_truth)
-    scan_pub = scans.publisher(K.scan, m.Scan, bulk=True)
-    stop = threading.Event()
-    a = np.linspace(0, 6.2, 720, dtype=np.float32)
-
-    def stream() -> None:
-        i = 0
-        while not stop.wait(0.05):
-            truth.put(b"truth")
-            if i % 2 == 0:
-                scan_pub.put(m.Scan(angles=a, ranges=np.full(720, 5.0, np.float32)))
-            i += 1
-
-    t = threading.Thread(target=stream, daemon=True)
-    t.start()
     worst: list[tuple[float, float]] = []
     try:
-        assert wait_for(lambda: len(got) > 40, 10.0), "no onboard stream"
-        for _ in range(3):
-            cut = time.monotonic()
-            proxy.set(Fault("blackhole"))             # past the ground's 2 s lease: the links are closed
-            time.sleep(4.0)
-            proxy.set(Fault("pass"))
-            time.sleep(3.0)
-            seen = [x for x in got if x >= cut - 0.1]
-            worst.append(max(((b - a_, a_ - cut) for a_, b in zip(seen, seen[1:])), default=(9.9, 0.0)))
+        with _streams(ob, 0.05, 720):                 # fc/state at 20 Hz, scans at 10 Hz
+            assert wait_for(lambda: len(got) > 40, 10.0), "no onboard stream"
+            for _ in range(3):
+                cut = time.monotonic()
+                proxy.set(Fault("blackhole"))         # past the ground's 2 s lease: the links are closed
+                time.sleep(4.0)
+                proxy.set(Fault("pass"))
+                time.sleep(3.0)
+                seen = [x for x in got if x >= cut - 0.1]
+                worst.append(max(((b - a_, a_ - cut) for a_, b in zip(seen, seen[1:])), default=(9.9, 0.0)))
     finally:
-        stop.set()
-        t.join(timeout=2)
         watch.close()
         proxy.close()
     digests = [d for s in watch.stalls for d in s["digest"]]
